@@ -1,0 +1,28 @@
+"""Errors raised by legibml for bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ConfigError(ValueError):
+    """A configuration or data file is invalid.
+
+    The message always names the file, the field (or row) and what was
+    expected, e.g. ``scene.toml: task.precedence[1]: unknown item 'blue'
+    (expected one of: 'red', 'green')``.
+
+    Args:
+        source: The file (or a description such as ``"<dict>"``) that holds
+            the bad value.
+        field: Dotted path of the bad field, e.g. ``"items[2].position"``;
+            empty when the problem concerns the whole file.
+        message: What is wrong and what was expected.
+    """
+
+    def __init__(self, source: str | Path, field: str, message: str) -> None:
+        self.source = str(source)
+        self.field = field
+        self.message = message
+        where = f"{self.source}: {field}" if field else self.source
+        super().__init__(f"{where}: {message}")

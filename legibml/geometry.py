@@ -1,0 +1,217 @@
+"""Batched, differentiable planar geometry in torch.
+
+Polygons are held padded: ``vertices`` of shape ``(..., V, 2)`` with a
+boolean ``mask`` of shape ``(..., V)`` whose ``True`` entries form a prefix
+(the first ``n`` vertices are the polygon, counter-clockwise, without the
+closing repeat). All lengths are in metres.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def rotation(angle: Tensor) -> Tensor:
+    """Rotation matrices.
+
+    Args:
+        angle: Angles in radians, shape ``(...)``.
+
+    Returns:
+        Matrices of shape ``(..., 2, 2)``.
+    """
+    c, s = torch.cos(angle), torch.sin(angle)
+    return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
+
+
+def rectangle_corners(center: Tensor, size: Tensor, angle: Tensor) -> Tensor:
+    """Corners of rotated rectangles, counter-clockwise.
+
+    Args:
+        center: Centres, shape ``(..., 2)``, metres.
+        size: Side lengths ``(width, height)``, shape ``(..., 2)``, metres.
+        angle: Rotation about the centre, shape ``(...)``, radians.
+
+    Returns:
+        Corners, shape ``(..., 4, 2)``, starting at the local ``(-w/2, -h/2)``.
+    """
+    signs = torch.tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], dtype=center.dtype)
+    local = 0.5 * size.unsqueeze(-2) * signs  # (..., 4, 2)
+    return center.unsqueeze(-2) + local @ rotation(angle).transpose(-1, -2)
+
+
+def neighbours(mask: Tensor) -> tuple[Tensor, Tensor]:
+    """Indices of the previous and next vertex of each vertex of padded polygons.
+
+    Args:
+        mask: Valid vertices, shape ``(..., V)``, a prefix of each row.
+
+    Returns:
+        ``(prev, next)``, integer tensors of shape ``(..., V)``; padded
+        vertices point to themselves.
+    """
+    v = mask.shape[-1]
+    count = mask.sum(-1, keepdim=True).clamp(min=1)
+    idx = torch.arange(v).expand(mask.shape)
+    nxt = torch.where(mask, (idx + 1) % count, idx)
+    prv = torch.where(mask, (idx - 1) % count, idx)
+    return prv, nxt
+
+
+def gather_vertices(vertices: Tensor, index: Tensor) -> Tensor:
+    """``vertices[..., index[...], :]`` for padded polygons of shape ``(..., V, 2)``."""
+    return torch.gather(vertices, -2, index.unsqueeze(-1).expand(*index.shape, 2))
+
+
+def offset_polygons(vertices: Tensor, mask: Tensor, distance: float) -> Tensor:
+    """Offset counter-clockwise polygons outward by ``distance`` with mitre joins.
+
+    Each edge moves ``distance`` along its outward normal and each vertex to
+    the meeting point of its two moved edges. A negative distance shrinks the
+    polygon. Mitre joins keep the vertex count (and so the batch shape); at a
+    vertex of interior angle θ the corner moves ``distance / sin(θ/2)``, so a
+    very acute corner of a static obstacle is over-inflated (conservative).
+
+    Args:
+        vertices: Shape ``(..., V, 2)``, metres.
+        mask: Shape ``(..., V)``.
+        distance: Offset in metres.
+
+    Returns:
+        Offset vertices, shape ``(..., V, 2)``; padded entries unchanged.
+    """
+    if distance == 0.0:
+        return vertices
+    prv, nxt = neighbours(mask)
+    p = gather_vertices(vertices, prv)
+    n = gather_vertices(vertices, nxt)
+    n_in = _unit_normal(vertices - p)
+    n_out = _unit_normal(n - vertices)
+    denom = (1.0 + (n_in * n_out).sum(-1, keepdim=True)).clamp(min=1e-6)
+    shifted = vertices + distance * (n_in + n_out) / denom
+    return torch.where(mask.unsqueeze(-1), shifted, vertices)
+
+
+def _unit_normal(edge: Tensor) -> Tensor:
+    """Outward unit normal of counter-clockwise polygon edges, shape ``(..., 2)``."""
+    normal = torch.stack([edge[..., 1], -edge[..., 0]], -1)
+    return normal / normal.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+
+
+def polygon_edges(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    """Edge end points of padded polygons.
+
+    Returns:
+        ``(a, b)`` of shape ``(..., V, 2)`` each: edge ``i`` runs from vertex
+        ``i`` to the next vertex. Padded entries are zero-length edges.
+    """
+    _, nxt = neighbours(mask)
+    return vertices, gather_vertices(vertices, nxt)
+
+
+def _cross(o: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """z of ``(a - o) × (b - o)``, broadcast over leading dimensions."""
+    return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
+
+
+def segments_intersect(p: Tensor, q: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """Whether closed segments ``pq`` and ``ab`` meet (touching counts).
+
+    All arguments broadcast; each has a trailing dimension of 2. Collinear
+    segments are reported as meeting only when they overlap.
+
+    Returns:
+        Boolean tensor of the broadcast shape without the trailing 2.
+    """
+    d1 = _cross(a, b, p)
+    d2 = _cross(a, b, q)
+    d3 = _cross(p, q, a)
+    d4 = _cross(p, q, b)
+    straddle = (d1 * d2 <= 0) & (d3 * d4 <= 0)
+    collinear = (d1 == 0) & (d2 == 0)
+    lo_pq, hi_pq = torch.minimum(p, q), torch.maximum(p, q)
+    lo_ab, hi_ab = torch.minimum(a, b), torch.maximum(a, b)
+    overlap = ((lo_pq <= hi_ab) & (lo_ab <= hi_pq)).all(-1)
+    return straddle & (~collinear | overlap)
+
+
+def points_in_polygons(points: Tensor, vertices: Tensor, mask: Tensor) -> Tensor:
+    """Even–odd point-in-polygon test for padded polygons.
+
+    Args:
+        points: Shape ``(B, P, 2)``.
+        vertices: Shape ``(B, O, V, 2)``.
+        mask: Shape ``(B, O, V)``; polygons without vertices contain nothing.
+
+    Returns:
+        Boolean ``(B, P, O)``: point ``p`` lies inside polygon ``o``
+        (boundary points may fall either way).
+    """
+    a, b = polygon_edges(vertices, mask)  # (B, O, V, 2)
+    pt = points[:, :, None, None, :]  # (B, P, 1, 1, 2)
+    a = a[:, None]
+    b = b[:, None]
+    ay, by, py = a[..., 1], b[..., 1], pt[..., 1]
+    spans = (ay > py) != (by > py)
+    t = (py - ay) / torch.where(by == ay, torch.ones_like(by), by - ay)
+    x_cross = a[..., 0] + t * (b[..., 0] - a[..., 0])
+    hits = spans & (pt[..., 0] < x_cross) & mask[:, None]
+    return (hits.sum(-1) % 2) == 1
+
+
+def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, Tensor]:
+    """Points at given fractions of the arc length of polylines.
+
+    Args:
+        waypoints: Polylines, shape ``(..., L, D)``; repeated trailing points
+            (zero-length segments) are allowed as padding.
+        fractions: Fractions in ``[0, 1]``, shape ``(F,)``.
+
+    Returns:
+        ``(points, arc)``: points of shape ``(..., F, D)`` and the arc length
+        from the first waypoint to each, shape ``(..., F)``, metres.
+    """
+    seg = waypoints[..., 1:, :] - waypoints[..., :-1, :]
+    seg_len = safe_norm(seg)  # (..., L-1)
+    cum = torch.cumsum(seg_len, -1)
+    total = cum[..., -1:]
+    target = fractions * total  # (..., F)
+    before = torch.cat([torch.zeros_like(cum[..., :1]), cum[..., :-1]], -1)  # (..., L-1)
+    # Segment holding each target: the last segment whose start lies at or before it.
+    index = (before.unsqueeze(-2) <= target.unsqueeze(-1)).sum(-1) - 1
+    index = index.clamp(0, seg_len.shape[-1] - 1)
+    # Skip zero-length padding segments at the end: step back to a real one.
+    length_at = torch.gather(seg_len, -1, index)
+    nonzero = seg_len > 0
+    last_real = torch.where(nonzero.any(-1), (nonzero * torch.arange(seg_len.shape[-1])).argmax(-1), 0)
+    index = torch.where(length_at > 0, index, torch.minimum(index, last_real.unsqueeze(-1)))
+    length_at = torch.gather(seg_len, -1, index)
+    start_len = torch.gather(before, -1, index)
+    local = ((target - start_len) / length_at.clamp(min=1e-12)).clamp(0.0, 1.0)
+    idx = index.unsqueeze(-1).expand(*index.shape, waypoints.shape[-1])
+    origin = torch.gather(waypoints[..., :-1, :], -2, idx)
+    step = torch.gather(seg, -2, idx)
+    points = origin + local.unsqueeze(-1) * step
+    return points, target
+
+
+def safe_norm(v: Tensor) -> Tensor:
+    """Euclidean norm over the last axis, with zero (not NaN) gradient at the origin."""
+    sq = (v * v).sum(-1)
+    positive = sq > 0
+    return torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+
+
+def distances(a: Tensor, b: Tensor) -> Tensor:
+    """Pairwise Euclidean distances with a NaN-free gradient.
+
+    Args:
+        a: Shape ``(..., N, D)``.
+        b: Shape ``(..., M, D)``.
+
+    Returns:
+        Shape ``(..., N, M)``.
+    """
+    return safe_norm(a.unsqueeze(-2) - b.unsqueeze(-3))
+

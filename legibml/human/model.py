@@ -1,0 +1,96 @@
+"""The interface of human motion models (the seed's trajectory generator G_H).
+
+A human motion model has a cost ``C`` over trajectories and returns, for
+batches of (layout, source, target) triples, the optimal trajectory ``ξ*``
+under it and its cost-to-go ``C(ξ*)``. The legibility objective needs three
+things of it, all batched over a :class:`~legibml.scene.SceneBatch`:
+
+* :meth:`HumanModel.cost_to_go` — ``C(ξ*_{X→Y})`` for many sources ``X`` and
+  targets ``Y``;
+* :meth:`HumanModel.plan` — the optimal trajectories themselves;
+* :meth:`HumanModel.observe` — the point ``Q`` at a fraction of a planned
+  trajectory's arc length and the cost ``C(ξ_{S→Q})`` of the part walked.
+
+Costs are differentiable with respect to the batch's positions wherever the
+optimal trajectory's combinatorics (which obstacle corners it wraps) do not
+change. Unreachable targets have infinite cost and zero gradient.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+from torch import Tensor
+
+from legibml.scene import SceneBatch
+
+
+@dataclass(frozen=True)
+class Paths:
+    """Optimal trajectories for every (layout, source, target).
+
+    Attributes:
+        cost: ``(B, P, T)`` cost-to-go ``C(ξ*)``; ``inf`` where unreachable.
+        waypoints: ``(B, P, T, L, 2)`` the trajectories, metres, each from
+            its source to its target; shorter ones repeat their last point.
+    """
+
+    cost: Tensor
+    waypoints: Tensor
+
+    @property
+    def reachable(self) -> Tensor:
+        """``(B, P, T)`` whether the target is reachable."""
+        return self.cost.isfinite()
+
+
+@dataclass(frozen=True)
+class Observation:
+    """Partial trajectories: the first part of each planned path.
+
+    Attributes:
+        points: ``(B, P, T, F, 2)`` the point ``Q`` at each fraction, metres.
+        cost: ``(B, P, T, F)`` the cost ``C(ξ_{S→Q})`` of the part up to ``Q``.
+    """
+
+    points: Tensor
+    cost: Tensor
+
+
+class HumanModel(ABC):
+    """A cost over trajectories and its optimal trajectory generator.
+
+    Attributes:
+        name: Short name used on the command line and in reports.
+    """
+
+    name: str
+
+    @abstractmethod
+    def cost_to_go(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Tensor:
+        """Optimal costs from every source to every target.
+
+        Args:
+            scene: ``B`` layouts.
+            sources: ``(B, P, 2)`` start points, metres.
+            targets: ``(B, T, 2)`` goal points, metres.
+
+        Returns:
+            ``(B, P, T)`` costs ``C(ξ*_{source→target})``; ``inf`` where no
+            path exists.
+        """
+
+    @abstractmethod
+    def plan(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Paths:
+        """Optimal trajectories from every source to every target (shapes as :meth:`cost_to_go`)."""
+
+    @abstractmethod
+    def observe(self, scene: SceneBatch, paths: Paths, fractions: Tensor) -> Observation:
+        """The first part of each planned trajectory, up to each fraction of its arc length.
+
+        Args:
+            scene: The layouts the paths were planned in.
+            paths: From :meth:`plan`.
+            fractions: ``(F,)`` in ``(0, 1]``.
+        """

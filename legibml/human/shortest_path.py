@@ -1,0 +1,261 @@
+"""The shortest-path human model (the seed's G_H baseline), batched in torch.
+
+The optimal trajectory between two points is the shortest polyline that
+avoids every static and virtual obstacle, each inflated by a clearance, and
+stays inside the workspace; its cost is its length in metres. It is found on
+the visibility graph over the inflated obstacles' vertices:
+
+1. Nodes are the obstacles' vertices that lie inside the bounds and outside
+   every other obstacle.
+2. Two points see each other when the segment between them meets no edge of
+   any obstacle shrunk by ``eps`` (so a path may run along an inflated edge or
+   touch an inflated corner, but never pass through an interior).
+3. All-pairs shortest paths among the nodes come from Floyd–Warshall, run
+   without gradient; the costs are then recomputed along the chosen paths
+   from the vertex coordinates, so they are differentiable with respect to
+   the start, the items and the obstacles' poses wherever the path's
+   combinatorics do not change (DESIGN.md, idea 3: no differentiation through
+   the optimiser).
+
+Everything is a tensor operation over the batch; there is no Python loop
+over layouts, sources or targets (the loops run over graph nodes only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from legibml.geometry import (
+    distances,
+    points_at_arc_length,
+    points_in_polygons,
+    polygon_edges,
+    safe_norm,
+    segments_intersect,
+)
+from legibml.human.model import HumanModel, Observation, Paths
+from legibml.scene import SceneBatch
+
+#: Elements per chunk of the (pairs × edges) visibility test, bounding memory.
+_CHUNK = 1 << 22
+
+
+@dataclass(frozen=True)
+class _Graph:
+    """The visibility graph of a batch.
+
+    Attributes:
+        nodes: ``(B, N, 2)`` vertex positions (differentiable).
+        valid: ``(B, N)`` usable vertices.
+        edge_a, edge_b: ``(B, E, 2)`` blocking edges (obstacles shrunk by eps).
+        edge_mask: ``(B, E)`` real edges.
+        polygons: ``(B, O, V, 2)`` shrunk polygons and ``poly_mask`` ``(B, O, V)``,
+            for inside tests.
+        next_hop: ``(B, N, N)`` next node on the shortest path ``i → j``
+            (``-1`` where unreachable).
+        dist: ``(B, N, N)`` differentiable shortest-path lengths between nodes.
+    """
+
+    nodes: Tensor
+    valid: Tensor
+    edge_a: Tensor
+    edge_b: Tensor
+    edge_mask: Tensor
+    polygons: Tensor
+    poly_mask: Tensor
+    next_hop: Tensor
+    dist: Tensor
+
+
+class ShortestPathModel(HumanModel):
+    """Shortest paths around inflated obstacles; cost = length (metres).
+
+    Args:
+        clearance: Metres by which every obstacle is inflated (the hand's or
+            body's half-width and a margin).
+        eps: Metres by which obstacles shrink for the visibility test, so that
+            paths may graze inflated boundaries. Keep it far above the
+            floating-point resolution of the coordinates (the default suits
+            float64).
+    """
+
+    name = "shortest-path"
+
+    def __init__(self, clearance: float = 0.0, eps: float = 1e-7) -> None:
+        if clearance < 0:
+            raise ValueError(f"clearance must be >= 0 metres, got {clearance}")
+        self.clearance = float(clearance)
+        self.eps = float(eps)
+
+    def __repr__(self) -> str:
+        return f"ShortestPathModel(clearance={self.clearance})"
+
+    # ----------------------------------------------------------------- graph
+    def _graph(self, scene: SceneBatch) -> _Graph:
+        polys = scene.polygons(self.clearance)
+        b, o, v, _ = polys.vertices.shape
+        nodes = polys.vertices.reshape(b, o * v, 2)
+        shrunk = polys.offset(-self.eps)
+        a, e = polygon_edges(shrunk.vertices, shrunk.mask)
+        edge_a, edge_b = a.reshape(b, o * v, 2), e.reshape(b, o * v, 2)
+        edge_mask = shrunk.mask.reshape(b, o * v)
+        lo, hi = scene.bounds[:, :1, :], scene.bounds[:, 1:, :]
+        valid = polys.mask.reshape(b, o * v) & ((nodes >= lo) & (nodes <= hi)).all(-1)
+        if o:
+            inside = points_in_polygons(nodes.detach(), shrunk.vertices.detach(), shrunk.mask)  # (B, N, O)
+            valid = valid & ~inside.any(-1)
+        with torch.no_grad():
+            see = self._visible(nodes, nodes, edge_a, edge_b, edge_mask) & valid[:, :, None] & valid[:, None, :]
+            d = torch.where(see, distances(nodes, nodes), torch.full_like(see, float("inf"), dtype=nodes.dtype))
+            n = o * v
+            idx = torch.arange(n)
+            d[:, idx, idx] = torch.where(valid, 0.0, float("inf")).to(d.dtype)
+            hop = torch.where(d.isfinite(), idx.expand(b, n, n), -1)
+            for k in range(n):
+                alt = d[:, :, k : k + 1] + d[:, k : k + 1, :]
+                better = alt < d
+                d = torch.where(better, alt, d)
+                hop = torch.where(better, hop[:, :, k : k + 1].expand(b, n, n), hop)
+        dist = self._path_lengths(nodes, hop, d.isfinite())
+        return _Graph(nodes, valid, edge_a, edge_b, edge_mask, shrunk.vertices, shrunk.mask, hop, dist)
+
+    def _visible(self, p: Tensor, q: Tensor, a: Tensor, c: Tensor, mask: Tensor) -> Tensor:
+        """``(B, P, Q)``: segment ``p_i q_j`` meets no edge ``a_e c_e`` (chunked over ``P``)."""
+        b, np_, nq, ne = p.shape[0], p.shape[1], q.shape[1], a.shape[1]
+        if ne == 0:
+            return torch.ones((b, np_, nq), dtype=torch.bool)
+        rows = max(1, _CHUNK // max(1, b * nq * ne))
+        out = []
+        for s in range(0, np_, rows):
+            pp = p[:, s : s + rows, None, None, :].detach()
+            qq = q[:, None, :, None, :].detach()
+            hit = segments_intersect(pp, qq, a[:, None, None].detach(), c[:, None, None].detach())
+            out.append(~(hit & mask[:, None, None]).any(-1))
+        return torch.cat(out, 1)
+
+    @staticmethod
+    def _path_lengths(nodes: Tensor, hop: Tensor, reachable: Tensor) -> Tensor:
+        """Differentiable lengths of the node-to-node paths encoded by ``hop``, ``(B, N, N)``."""
+        b, n = hop.shape[:2]
+        target = torch.arange(n).expand(b, n, n)
+        cur = torch.arange(n)[:, None].expand(b, n, n).clone()
+        total = nodes.new_zeros((b, n, n))
+        flat = nodes.reshape(b, n, 2)
+        for _ in range(max(n - 1, 0)):
+            moving = reachable & (cur != target)
+            if not moving.any():
+                break
+            nxt = torch.gather(hop.reshape(b, n * n), 1, (cur * n + target).reshape(b, n * n)).reshape(b, n, n)
+            nxt = torch.where(moving, nxt, cur)
+            step = _gather_points(flat, cur) - _gather_points(flat, nxt)
+            total = total + torch.where(moving, safe_norm(step), torch.zeros_like(total))
+            cur = nxt
+        return torch.where(reachable, total, torch.full_like(total, float("inf")))
+
+    # ------------------------------------------------------------- interface
+    def cost_to_go(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Tensor:
+        return self._solve(scene, sources, targets, want_paths=False)[0]
+
+    def plan(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Paths:
+        cost, waypoints = self._solve(scene, sources, targets, want_paths=True)
+        return Paths(cost, waypoints)
+
+    def observe(self, scene: SceneBatch, paths: Paths, fractions: Tensor) -> Observation:
+        points, arc = points_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype))
+        return Observation(points, arc)
+
+    def _solve(self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool) -> tuple[Tensor, Tensor | None]:
+        g = self._graph(scene)
+        b, n = g.nodes.shape[:2]
+        inf = torch.tensor(float("inf"), dtype=g.nodes.dtype)
+        free_s = self._free(g, sources)
+        free_t = self._free(g, targets)
+        direct_ok = self._visible(sources, targets, g.edge_a, g.edge_b, g.edge_mask) & free_s[:, :, None] & free_t[:, None, :]
+        direct = torch.where(direct_ok, distances(sources, targets), inf)
+        if n == 0:
+            cost = direct
+            head = tail = None
+        else:
+            s_ok = self._visible(sources, g.nodes, g.edge_a, g.edge_b, g.edge_mask) & g.valid[:, None, :] & free_s[:, :, None]
+            t_ok = self._visible(g.nodes, targets, g.edge_a, g.edge_b, g.edge_mask) & g.valid[:, :, None] & free_t[:, None, :]
+            d_sv = torch.where(s_ok, distances(sources, g.nodes), inf)  # (B, P, N)
+            d_ut = torch.where(t_ok, distances(g.nodes, targets), inf)  # (B, N, T)
+            # Cost from each node v to each target through its last node u.
+            h_all = g.dist[:, :, :, None] + d_ut[:, None, :, :]  # (B, N(v), N(u), T)
+            h, tail = h_all.min(2)  # (B, N, T)
+            via_all = d_sv[:, :, :, None] + h[:, None, :, :]  # (B, P, N(v), T)
+            via, head = via_all.min(2)  # (B, P, T)
+            cost = torch.minimum(direct, via)
+            use_direct = direct <= via
+            # An infinite cost may still pick a finite source leg (finite + inf);
+            # cut it off so unreachable targets get a zero gradient.
+            cost = torch.where(cost.isfinite(), cost, inf)
+        if not want_paths:
+            return cost, None
+        p, t = sources.shape[1], targets.shape[1]
+        src = sources[:, :, None, None, :].expand(b, p, t, 1, 2)
+        dst = targets[:, None, :, None, :].expand(b, p, t, 1, 2)
+        if n == 0:
+            waypoints = torch.cat([src, dst], 3)
+        else:
+            last = _gather_tail(tail, head)
+            chain = self._node_chain(g.next_hop, head, last)  # (B, P, T, N) node ids or -1
+            chain = torch.where((use_direct | ~cost.isfinite())[..., None], -1, chain)
+            pts = _gather_points(g.nodes, chain.clamp(min=0).reshape(b, p * t * n)).reshape(b, p, t, n, 2)
+            pts = torch.where((chain >= 0)[..., None], pts, dst)
+            waypoints = torch.cat([src, pts, dst], 3)
+        waypoints = torch.where(cost.isfinite()[..., None, None], waypoints, src.expand_as(waypoints))
+        return cost, waypoints
+
+    def _free(self, g: _Graph, points: Tensor) -> Tensor:
+        """``(B, P)``: points outside every (shrunk) obstacle."""
+        if g.polygons.shape[1] == 0:
+            return torch.ones(points.shape[:2], dtype=torch.bool)
+        return ~points_in_polygons(points.detach(), g.polygons.detach(), g.poly_mask).any(-1)
+
+    @staticmethod
+    def _node_chain(hop: Tensor, first: Tensor, last: Tensor) -> Tensor:
+        """Node ids along the graph path ``first → last``, padded with ``-1``.
+
+        Args:
+            hop: ``(B, N, N)`` next-hop table.
+            first, last: ``(B, P, T)`` end nodes.
+
+        Returns:
+            ``(B, P, T, N)``.
+        """
+        b, n = hop.shape[:2]
+        shape = first.shape
+        flat_hop = hop.reshape(b, n * n)
+        cur = first.reshape(b, -1)
+        end = last.reshape(b, -1)
+        out = [cur]
+        done = cur == end
+        for _ in range(n - 1):
+            nxt = torch.gather(flat_hop, 1, cur.clamp(min=0) * n + end)
+            nxt = torch.where(done, torch.full_like(nxt, -1), nxt)
+            out.append(nxt)
+            done = done | (nxt == end) | (nxt < 0)
+            cur = torch.where(nxt < 0, cur, nxt)
+        return torch.stack(out, -1).reshape(*shape, n)
+
+
+def _gather_tail(tail: Tensor, head: Tensor) -> Tensor:
+    """``tail[b, head[b, p, t], t]``: the last graph node of each chosen path, ``(B, P, T)``."""
+    b, p, t = head.shape
+    n = tail.shape[1]
+    flat = tail.reshape(b, n * t)
+    index = head * t + torch.arange(t)
+    return torch.gather(flat, 1, index.reshape(b, p * t)).reshape(b, p, t)
+
+
+def _gather_points(nodes: Tensor, index: Tensor) -> Tensor:
+    """``nodes[b, index[b, ...]]`` for ``nodes`` of shape ``(B, N, 2)``."""
+    b = nodes.shape[0]
+    flat = index.reshape(b, -1)
+    out = torch.gather(nodes, 1, flat[..., None].expand(b, flat.shape[1], 2))
+    return out.reshape(*index.shape, 2)
+

@@ -1,0 +1,200 @@
+"""The task legibility objective (seed, eq. 4), by dynamic programming over task states.
+
+The seed's objective sums, over every precedence-valid ordering ``T'`` of the
+task and every step of it, the EnvLegibility of every valid goal at that
+step. EnvLegibility at a step depends only on where the human starts and on
+the set 𝒢 of valid goals, so the sum over orderings equals a sum over the
+distinct (start, 𝒢) pairs of the task's states, each weighted by the number
+of valid orderings passing through them (DESIGN.md, idea 1; counts from
+:meth:`legibml.task.Task.states`). For each valid true goal, ``Q`` lies at
+each configured fraction of ``ξ*_{S→G_true}`` by arc length, and the goal's
+score sums over the fractions.
+
+One call scores a whole :class:`~legibml.scene.SceneBatch`: the human model
+plans every (start, goal) path once, observes each at every fraction, and
+evaluates the cost-to-go from every observed point to every goal in two
+batched calls; the rest is tensor algebra over layouts × states × goals ×
+fractions × goals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from legibml.human import HumanModel
+from legibml.legibility.posterior import env_legibility, goal_posterior, smooth_env_legibility
+from legibml.scene import Scene, SceneBatch
+from legibml.task import StartMode, Task, mask_indices
+
+
+@dataclass(frozen=True)
+class StateGroup:
+    """Task states that share a start and a set of valid goals.
+
+    Attributes:
+        start: Subtask whose item the human starts from, or ``-1`` for the
+            workspace start.
+        valid: Indices of the valid subtasks 𝒢, ascending.
+        weight: Number of (ordering, step) pairs with this start and 𝒢.
+        done: The sets of completed subtasks (bitmasks) in the group.
+    """
+
+    start: int
+    valid: tuple[int, ...]
+    weight: int
+    done: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """The objective of a batch with its per-state breakdown.
+
+    Attributes:
+        objective: ``(B,)`` the task objective (seed, eq. 4).
+        groups: The ``K`` state groups, in the order of the breakdown axes.
+        posterior: ``(B, K, m, F, m)``: ``P(G' | ξ_{S→Q})`` for true subtask
+            ``g`` (axis 2) observed at fraction ``f`` (axis 3), over goals
+            ``G'`` (axis 4); zero outside the group's 𝒢.
+        legibility: ``(B, K, m, F)``: EnvLegibility (or its surrogate) of
+            each true goal at each fraction; zero for goals outside 𝒢.
+        paths_cost: ``(B, S, m)`` optimal cost from each start to each subtask's item.
+        reachable: ``(B,)`` whether every subtask's item is reachable from
+            every start used.
+    """
+
+    objective: Tensor
+    groups: tuple[StateGroup, ...]
+    posterior: Tensor
+    legibility: Tensor
+    paths_cost: Tensor
+    reachable: Tensor
+
+
+class TaskObjective:
+    """The legibility objective of a task, for batches of layouts.
+
+    Args:
+        task: The subtasks and their precedence.
+        goal_items: For each subtask, the index of its item in the scene's items.
+        beta: Rationality, per unit of cost.
+        penalty: The cost ``c`` of a wrong prediction.
+        fractions: Fractions of the path to the true goal where ``Q`` lies.
+        start_mode: Whether each subtask starts at the workspace start or at
+            the previous goal.
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        goal_items: list[int],
+        beta: float,
+        penalty: float,
+        fractions: list[float],
+        start_mode: StartMode | str = StartMode.FIXED,
+    ) -> None:
+        if len(goal_items) != task.size:
+            raise ValueError(f"goal_items has {len(goal_items)} entries for {task.size} subtasks")
+        if not fractions or any(not 0 < f <= 1 for f in fractions):
+            raise ValueError(f"fractions must be a non-empty list in (0, 1], got {fractions}")
+        self.task = task
+        self.goal_items = list(goal_items)
+        self.beta = float(beta)
+        self.penalty = float(penalty)
+        self.fractions = [float(f) for f in fractions]
+        self.start_mode = StartMode(start_mode)
+        merged: dict[tuple[int, tuple[int, ...]], list[int]] = {}
+        done_sets: dict[tuple[int, tuple[int, ...]], list[int]] = {}
+        for state in task.states(self.start_mode):
+            key = (state.last, tuple(mask_indices(state.valid)))
+            merged.setdefault(key, []).append(state.weight)
+            done_sets.setdefault(key, []).append(state.done)
+        self.groups: tuple[StateGroup, ...] = tuple(
+            StateGroup(start, valid, sum(w), tuple(done_sets[(start, valid)]))
+            for (start, valid), w in merged.items()
+        )
+        m = task.size
+        k = len(self.groups)
+        self._start_index = torch.tensor([g.start + 1 for g in self.groups])  # 0: workspace start
+        self._valid = torch.zeros((k, m), dtype=torch.bool)
+        for i, g in enumerate(self.groups):
+            self._valid[i, list(g.valid)] = True
+        self._weight = torch.tensor([float(g.weight) for g in self.groups], dtype=torch.float64)
+
+    @classmethod
+    def from_scene(cls, scene: Scene) -> TaskObjective:
+        """The objective configured by a scene file's ``[task]`` and ``[legibility]`` tables."""
+        leg = scene.spec.legibility
+        return cls(
+            scene.task,
+            scene.goal_indices(),
+            beta=leg.beta,
+            penalty=leg.penalty,
+            fractions=list(leg.fractions),
+            start_mode=scene.spec.task.start_mode,
+        )
+
+    @property
+    def uses_previous_goal(self) -> bool:
+        """Whether starts other than the workspace start occur."""
+        return self.start_mode is StartMode.PREVIOUS_GOAL
+
+    def __call__(self, batch: SceneBatch, model: HumanModel, temperature: float | None = None) -> Tensor:
+        """``(B,)`` the objective of every layout (see :meth:`evaluate`)."""
+        return self.evaluate(batch, model, temperature).objective
+
+    def evaluate(self, batch: SceneBatch, model: HumanModel, temperature: float | None = None) -> Evaluation:
+        """Score a batch of layouts.
+
+        Args:
+            batch: ``B`` layouts of the scene structure this objective was made for.
+            model: The human motion model (trajectory generator G_H).
+            temperature: ``None`` for the exact objective; a positive τ for
+                the smooth surrogate (:func:`smooth_env_legibility`) used for
+                gradients.
+
+        Returns:
+            The objective and its breakdown. Unreachable goals have
+            probability 0, and an unreachable true goal scores ``-penalty``.
+        """
+        b = batch.size
+        dtype = batch.dtype
+        goals = batch.items[:, self.goal_items]  # (B, m, 2)
+        m = goals.shape[1]
+        starts = batch.start[:, None]
+        if self.uses_previous_goal:
+            starts = torch.cat([starts, goals], 1)  # (B, 1 + m, 2)
+        s = starts.shape[1]
+        fractions = torch.tensor(self.fractions, dtype=dtype)
+        f = len(self.fractions)
+        paths = model.plan(batch, starts, goals)  # cost (B, S, m)
+        obs = model.observe(batch, paths, fractions)  # points (B, S, m, F, 2)
+        from_q = model.cost_to_go(batch, obs.points.reshape(b, s * m * f, 2), goals).reshape(b, s, m, f, m)
+        si = self._start_index
+        cost_s = paths.cost[:, si]  # (B, K, m) over G'
+        valid = self._valid  # (K, m)
+        # Axes: (B, K, g_true, F, G').
+        post = goal_posterior(
+            obs.cost[:, si],  # (B, K, m, F)
+            from_q[:, si],
+            cost_s[:, :, None, None, :].expand(b, len(self.groups), m, f, m),
+            valid[None, :, None, None, :].expand(b, -1, m, f, m),
+            self.beta,
+        )
+        true = torch.arange(m).view(1, 1, m, 1).expand(b, len(self.groups), m, f)
+        vmask = valid[None, :, None, None, :].expand_as(post)
+        if temperature is None:
+            leg = env_legibility(post, true, vmask, self.penalty)
+        else:
+            leg = smooth_env_legibility(post, true, vmask, self.penalty, temperature)
+        true_ok = paths.cost[:, si].isfinite()[..., None]  # (B, K, m, 1)
+        leg = torch.where(true_ok, leg, torch.full_like(leg, -self.penalty))
+        leg = torch.where(valid[None, :, :, None], leg, torch.zeros_like(leg))
+        per_group = leg.sum((2, 3))  # (B, K)
+        objective = (per_group * self._weight.to(dtype)).sum(-1)
+        used = torch.zeros(s, dtype=torch.bool)
+        used[si] = True
+        reachable = paths.cost[:, used].isfinite().all(-1).all(-1)
+        return Evaluation(objective, self.groups, post, leg, paths.cost, reachable)

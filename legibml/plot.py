@@ -1,0 +1,94 @@
+"""Figures of scenes: items, obstacles, virtual obstacles and the human's optimal paths."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.patches import Circle, Polygon as PolygonPatch  # noqa: E402
+
+from legibml.human import HumanModel  # noqa: E402
+from legibml.scene import Scene  # noqa: E402
+
+#: Colours of the AR barriers, as the seed's HoloLens interface shows them.
+BARRIER_FACE = "cyan"
+BARRIER_EDGE = "red"
+
+
+def draw_scene(ax: Axes, scene: Scene, model: HumanModel | None = None, title: str | None = None) -> None:
+    """Draw a scene, and the model's optimal paths from the start to every subtask's item.
+
+    Args:
+        ax: Matplotlib axes.
+        scene: The layout.
+        model: Human motion model whose paths are drawn; ``None`` draws none.
+        title: Axes title; defaults to the workspace name or the source.
+    """
+    (x0, y0), (x1, y1) = scene.bounds
+    ax.add_patch(PolygonPatch([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], closed=True, fill=False, lw=1.5, ec="k"))
+    if scene.spec.robot is not None:
+        ax.add_patch(
+            PolygonPatch(scene.spec.robot.area, closed=True, fc="none", ec="tab:purple", hatch="//", lw=1.0,
+                         label=scene.spec.robot.label or "robot area")
+        )
+    n_static = len(scene.spec.obstacles)
+    shapes = scene.obstacle_shapes(0.0)
+    for k, poly in enumerate(shapes):
+        xy = np.asarray(poly.exterior.coords)
+        if k < n_static:
+            ax.add_patch(PolygonPatch(xy, closed=True, fc="0.55", ec="0.3", lw=1.0))
+        else:
+            ax.add_patch(PolygonPatch(xy, closed=True, fc=BARRIER_FACE, ec=BARRIER_EDGE, lw=2.0, alpha=0.85))
+    if scene.clearance > 0:
+        for poly in scene.obstacle_shapes():
+            xy = np.asarray(poly.exterior.coords)
+            ax.plot(xy[:, 0], xy[:, 1], ls=":", lw=0.8, c="0.4")
+    for item in scene.spec.items:
+        colour = item.color or "tab:blue"
+        if item.shape == "circle":
+            patch = Circle(item.position, item.size[0] / 2, fc=colour, ec="k", lw=0.8)
+        else:
+            i = scene.item_ids.index(item.id)
+            patch = PolygonPatch(np.asarray(scene.item_footprint(i).exterior.coords), closed=True, fc=colour, ec="k", lw=0.8)
+        ax.add_patch(patch)
+        top = (item.position[0], item.position[1] + max(item.size) / 2)
+        ax.annotate(item.label or item.id, top, xytext=(0, 3), textcoords="offset points", ha="left", fontsize=7,
+                    rotation=25)
+    if model is not None:
+        batch = scene.to_batch()
+        goals = batch.items[:, scene.goal_indices()]
+        with torch.no_grad():
+            paths = model.plan(batch, batch.start[:, None], goals)
+        for g, item_index in enumerate(scene.goal_indices()):
+            if not bool(paths.reachable[0, 0, g]):
+                continue
+            wp = paths.waypoints[0, 0, g].numpy()
+            colour = scene.spec.items[item_index].color or "tab:blue"
+            ax.plot(wp[:, 0], wp[:, 1], c=colour, lw=1.2, alpha=0.9)
+    ax.plot(*scene.start, marker="*", ms=12, c="k", ls="none", label="start")
+    ax.set_xlim(x0 - 0.03 * (x1 - x0), x1 + 0.03 * (x1 - x0))
+    ax.set_ylim(y0 - 0.03 * (y1 - y0), y1 + 0.03 * (y1 - y0))
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or scene.spec.workspace.name or scene.source, fontsize=9)
+
+
+def plot_scene(scene: Scene, path: str | Path, model: HumanModel | None = None, title: str | None = None) -> Path:
+    """Write a PNG of a scene (see :func:`draw_scene`) and return its path."""
+    path = Path(path)
+    (x0, y0), (x1, y1) = scene.bounds
+    aspect = (y1 - y0) / (x1 - x0)
+    fig, ax = plt.subplots(figsize=(7, max(3.0, 7 * aspect)))
+    draw_scene(ax, scene, model, title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path

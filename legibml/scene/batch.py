@@ -1,0 +1,214 @@
+"""The tensor view of scenes: many layouts of one structure, batched and differentiable.
+
+A :class:`SceneBatch` holds ``B`` layouts that share their structure (the
+same items, the same number of static obstacles with the same vertex counts,
+the same number of virtual obstacles) as tensors, so one call scores a whole
+pyribs batch. Virtual obstacles that overlap merge into their convex hull
+(seed, end of Sec. 3.3); the merge decision is combinatorial (made in numpy,
+without gradient) while the hull's vertices are gathered from the
+rectangles' corners in torch, so gradients reach the barriers' centres and
+angles wherever the merge pattern does not change.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import shapely
+import torch
+from torch import Tensor
+
+from legibml.geometry import offset_polygons, rectangle_corners
+
+
+@dataclass(frozen=True)
+class Polygons:
+    """Padded obstacle polygons of a batch, counter-clockwise.
+
+    Attributes:
+        vertices: Shape ``(B, O, V, 2)``, metres.
+        mask: Shape ``(B, O, V)``; each row's valid vertices are a prefix,
+            and a polygon without vertices is absent (a merged barrier).
+    """
+
+    vertices: Tensor
+    mask: Tensor
+
+    def offset(self, distance: float) -> Polygons:
+        """The polygons grown (or, for negative ``distance``, shrunk) with mitre joins."""
+        return Polygons(offset_polygons(self.vertices, self.mask, distance), self.mask)
+
+    def to_numpy(self, b: int) -> list[np.ndarray]:
+        """The present polygons of layout ``b`` as ``(n, 2)`` arrays."""
+        out = []
+        for o in range(self.vertices.shape[1]):
+            n = int(self.mask[b, o].sum())
+            if n:
+                out.append(self.vertices[b, o, :n].detach().cpu().numpy().astype(float))
+        return out
+
+
+@dataclass(frozen=True)
+class SceneBatch:
+    """``B`` layouts of one scene structure.
+
+    Attributes:
+        bounds: ``(B, 2, 2)``: ``[[xmin, ymin], [xmax, ymax]]``, metres.
+        start: ``(B, 2)``: the human's start, metres.
+        items: ``(B, M, 2)``: item centres (the goal points), metres.
+        obstacles: ``(B, S, V, 2)``: static obstacle vertices, counter-clockwise, padded.
+        obstacle_mask: ``(S, V)``: valid static vertices (shared by the batch).
+        barrier_centers: ``(B, K, 2)``: virtual obstacle centres, metres.
+        barrier_sizes: ``(B, K, 2)``: virtual obstacle (length, thickness), metres.
+        barrier_angles: ``(B, K)``: virtual obstacle rotations, radians.
+    """
+
+    bounds: Tensor
+    start: Tensor
+    items: Tensor
+    obstacles: Tensor
+    obstacle_mask: Tensor
+    barrier_centers: Tensor
+    barrier_sizes: Tensor
+    barrier_angles: Tensor
+
+    @property
+    def size(self) -> int:
+        """Number of layouts ``B``."""
+        return self.start.shape[0]
+
+    @property
+    def dtype(self) -> torch.dtype:
+        """Floating dtype of the batch."""
+        return self.start.dtype
+
+    def replace(self, **fields: Tensor) -> SceneBatch:
+        """A copy with some tensors replaced (e.g. ``items=...`` requiring grad)."""
+        return replace(self, **fields)
+
+    def barrier_corners(self) -> Tensor:
+        """Corners of every virtual obstacle before merging, ``(B, K, 4, 2)``."""
+        return rectangle_corners(self.barrier_centers, self.barrier_sizes, self.barrier_angles)
+
+    def polygons(self, clearance: float = 0.0) -> Polygons:
+        """Static obstacles and merged virtual obstacles, inflated by ``clearance``.
+
+        Args:
+            clearance: Metres by which every obstacle grows (mitre joins).
+
+        Returns:
+            Polygons with ``O = S + K`` rows: the ``S`` static obstacles, then
+            one row per merge group of virtual obstacles (rows left empty
+            where barriers merged).
+        """
+        b, s, v = self.obstacles.shape[:3]
+        k = self.barrier_centers.shape[1]
+        corners = self.barrier_corners().reshape(b, 4 * k, 2)
+        index, bmask = _merge_index(corners.detach().cpu().numpy(), k)
+        vmax = max(v, 4 * k)
+        verts = self.obstacles.new_zeros((b, s + k, vmax, 2))
+        mask = torch.zeros((b, s + k, vmax), dtype=torch.bool)
+        if s:
+            verts[:, :s, :v] = self.obstacles
+            mask[:, :s, :v] = self.obstacle_mask
+        if k:
+            idx = torch.as_tensor(index)  # (B, K, 4K)
+            gathered = torch.gather(corners[:, None].expand(b, k, 4 * k, 2), 2, idx[..., None].expand(b, k, 4 * k, 2))
+            verts[:, s:, : 4 * k] = gathered
+            mask[:, s:, : 4 * k] = torch.as_tensor(bmask)
+        return Polygons(verts, mask).offset(clearance)
+
+
+def merge_barriers(corners: np.ndarray) -> list[tuple[list[int], np.ndarray]]:
+    """Merge overlapping (or touching) rectangles into convex hulls, repeatedly.
+
+    Args:
+        corners: Rectangle corners, shape ``(K, 4, 2)``, counter-clockwise.
+
+    Returns:
+        One ``(members, hull)`` pair per merged group: the indices of the
+        rectangles in it, and indices into ``corners.reshape(-1, 2)`` of the
+        group's convex hull, counter-clockwise. A group that is one
+        rectangle keeps its four corners.
+    """
+    flat = corners.reshape(-1, 2)
+    groups: list[list[int]] = [[i] for i in range(len(corners))]
+    hulls = [np.arange(4 * i, 4 * i + 4) for i in range(len(corners))]
+    merged = True
+    while merged:
+        merged = False
+        shapes = [shapely.Polygon(flat[h]) for h in hulls]
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                if shapes[i].intersects(shapes[j]):
+                    groups[i] = groups[i] + groups[j]
+                    del groups[j], hulls[j]
+                    members = np.concatenate([np.arange(4 * g, 4 * g + 4) for g in groups[i]])
+                    hulls[i] = members[convex_hull_indices(flat[members])]
+                    merged = True
+                    break
+            if merged:
+                break
+    return list(zip(groups, hulls))
+
+
+def _merge_index(corners: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gather indices and masks of merged barrier polygons for a batch.
+
+    Args:
+        corners: ``(B, 4K, 2)`` barrier corners.
+        k: Number of barriers ``K``.
+
+    Returns:
+        ``(index, mask)`` of shapes ``(B, K, 4K)``: row ``g`` of layout ``b``
+        lists the hull vertices of merge group ``g`` (padded with 0).
+    """
+    b = corners.shape[0]
+    index = np.zeros((b, k, 4 * k), dtype=np.int64)
+    mask = np.zeros((b, k, 4 * k), dtype=bool)
+    for g in range(k):
+        index[:, g, :4] = np.arange(4 * g, 4 * g + 4)
+        mask[:, g, :4] = True
+    if k < 2:
+        return index, mask
+    rects = shapely.polygons(corners.reshape(b, k, 4, 2))  # (B, K)
+    i, j = np.triu_indices(k, 1)
+    touching = shapely.intersects(rects[:, i], rects[:, j]).any(-1)
+    for row in np.flatnonzero(touching):
+        index[row] = 0
+        mask[row] = False
+        for g, (_, hull) in enumerate(merge_barriers(corners[row].reshape(k, 4, 2))):
+            index[row, g, : len(hull)] = hull
+            mask[row, g, : len(hull)] = True
+    return index, mask
+
+
+def convex_hull_indices(points: np.ndarray) -> np.ndarray:
+    """Indices of the convex hull of points, counter-clockwise (Andrew's monotone chain).
+
+    Collinear points on the hull's edges are dropped.
+
+    Args:
+        points: Shape ``(N, 2)``, ``N >= 3``.
+
+    Returns:
+        Integer array of hull vertex indices, counter-clockwise.
+    """
+    order = np.lexsort((points[:, 1], points[:, 0]))
+
+    def cross(o: int, a: int, b: int) -> float:
+        (ox, oy), (ax, ay), (bx, by) = points[o], points[a], points[b]
+        return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
+
+    lower: list[int] = []
+    for p in order:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
+            lower.pop()
+        lower.append(int(p))
+    upper: list[int] = []
+    for p in order[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
+            upper.pop()
+        upper.append(int(p))
+    return np.array(lower[:-1] + upper[:-1], dtype=np.int64)

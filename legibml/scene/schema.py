@@ -1,0 +1,139 @@
+"""The scene-and-task file format (TOML or JSON), validated with pydantic.
+
+A scene file describes one workspace: its bounds and the human's start, the
+items (goals), static obstacles, virtual (AR) obstacles, the task over the
+items and the legibility settings. ``legibml schema`` (or
+:func:`json_schema`) writes the JSON Schema published as
+``legibml/schemas/scene.schema.json``. Units: metres and degrees.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from legibml.task import StartMode
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Point = tuple[Finite, Finite]
+Size = tuple[Positive, Positive]
+
+
+class _Strict(BaseModel):
+    """Base model: unknown fields are errors (they are usually typos)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class WorkspaceSpec(_Strict):
+    """The workspace rectangle and the human's start."""
+
+    bounds: tuple[Point, Point] = Field(
+        description="[[xmin, ymin], [xmax, ymax]] in metres; paths stay inside it"
+    )
+    start: Point = Field(description="the human's start (hand rest, repository), metres")
+    name: str | None = Field(default=None, description="a name for plots and reports")
+
+    @field_validator("bounds")
+    @classmethod
+    def _ordered(cls, v: tuple[Point, Point]) -> tuple[Point, Point]:
+        (x0, y0), (x1, y1) = v
+        if not (x0 < x1 and y0 < y1):
+            raise ValueError(f"expected xmin < xmax and ymin < ymax, got {[list(v[0]), list(v[1])]}")
+        return v
+
+
+class ItemSpec(_Strict):
+    """An item: a goal the human reaches for or walks to."""
+
+    id: str = Field(min_length=1, description="unique id, used by the task")
+    position: Point = Field(description="centre, metres; the goal point of paths")
+    size: Size = Field(description="[width, height] in metres (a circle's diameter is width)")
+    movable: bool = Field(default=True, description="whether search may move it")
+    label: str | None = Field(default=None, description="text for plots")
+    color: str | None = Field(default=None, description="matplotlib colour for plots")
+    shape: Literal["square", "rectangle", "circle"] = Field(default="square", description="footprint shape")
+    angle: Finite = Field(default=0.0, description="rotation about the centre, degrees")
+
+
+class ObstacleSpec(_Strict):
+    """A static obstacle: a simple polygon the human's path avoids."""
+
+    polygon: list[Point] = Field(min_length=3, description="vertices in metres, either orientation")
+    label: str | None = Field(default=None, description="text for plots")
+
+
+class VirtualObstacleSpec(_Strict):
+    """A fixed-size AR barrier: a rotated rectangle the human's path avoids."""
+
+    center: Point = Field(description="centre, metres")
+    size: Size = Field(description="[length, thickness] in metres")
+    angle: Finite = Field(default=0.0, description="rotation about the centre, degrees")
+
+
+class TaskSpec(_Strict):
+    """Subtasks over the items and their precedence."""
+
+    subtasks: list[str] = Field(min_length=1, description="item ids; each subtask reaches one item")
+    precedence: list[list[str]] = Field(
+        default_factory=list, description="chains [a, b, ...]: a before b before ..."
+    )
+    start_mode: StartMode = Field(
+        default=StartMode.FIXED,
+        description="'fixed': every subtask starts at workspace.start; "
+        "'previous-goal': at the previously reached item",
+    )
+
+
+class LegibilitySpec(_Strict):
+    """Parameters of the legibility objective."""
+
+    beta: Positive = Field(default=10.0, description="rationality, per metre of cost")
+    penalty: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        default=1.0, description="the fixed cost c of a wrong prediction"
+    )
+    fractions: list[Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]] = Field(
+        default_factory=lambda: [0.2, 0.4, 0.6],
+        min_length=1,
+        description="where Q lies on the optimal path to the true goal, by arc length, in (0, 1]",
+    )
+
+
+class HumanSpec(_Strict):
+    """The human motion model's scene-level settings."""
+
+    model: str = Field(default="shortest-path", description="'shortest-path' or a path to a trained model")
+    clearance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        default=0.0, description="metres by which obstacles are inflated for the human's path"
+    )
+
+
+class RobotSpec(_Strict):
+    """The robot's working area (plotted; search keeps virtual obstacles out of it)."""
+
+    area: list[Point] = Field(min_length=3, description="polygon in metres")
+    label: str | None = Field(default=None, description="text for plots")
+
+
+class SceneSpec(_Strict):
+    """A whole scene file."""
+
+    workspace: WorkspaceSpec
+    items: list[ItemSpec] = Field(min_length=1)
+    obstacles: list[ObstacleSpec] = Field(default_factory=list)
+    virtual_obstacles: list[VirtualObstacleSpec] = Field(default_factory=list)
+    task: TaskSpec
+    legibility: LegibilitySpec = Field(default_factory=LegibilitySpec)
+    human: HumanSpec = Field(default_factory=HumanSpec)
+    robot: RobotSpec | None = None
+
+
+def json_schema() -> str:
+    """The JSON Schema of scene files, as indented JSON text."""
+    schema = SceneSpec.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "legibml scene"
+    return json.dumps(schema, indent=2) + "\n"

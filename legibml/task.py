@@ -1,0 +1,268 @@
+"""Tasks: subtasks with precedence constraints, and the states a task passes through.
+
+A task ``T`` has ``m`` subtasks ``t_1 … t_m``, each reaching one item, and
+precedence constraints ``t_i -> t_j`` (``t_i`` must be completed before ``t_j``
+begins). At every point of the task the *valid goals* 𝒢 are the subtasks not
+yet done whose predecessors are all done (seed, Sec. 3.2).
+
+The seed's objective (eq. 4) sums over every valid ordering of the task. This
+module never enumerates orderings for that: a *state* is the set of completed
+subtasks (a down-set of the precedence order, held as a bitmask), and every
+valid ordering passing through a state contributes the same term there. The
+number of orderings through a state is ``prefixes(done) × completions(done)``,
+both counted by dynamic programming over down-sets (DESIGN.md, idea 1). When
+the human starts each subtask from the previous goal, the state also carries
+the last completed subtask.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+from legibml.errors import ConfigError
+
+
+class StartMode(str, Enum):
+    """Where the human starts each subtask.
+
+    Attributes:
+        FIXED: Always from the workspace start (hand rest, repository).
+        PREVIOUS_GOAL: From the item reached by the previous subtask (the
+            workspace start for the first subtask).
+    """
+
+    FIXED = "fixed"
+    PREVIOUS_GOAL = "previous-goal"
+
+
+@dataclass(frozen=True)
+class TaskState:
+    """A state of the task, with the number of valid orderings through it.
+
+    Attributes:
+        done: Bitmask of completed subtasks (bit ``i`` set when subtask ``i``
+            is done).
+        last: Index of the subtask completed last, or ``-1`` for the start of
+            the task or when the start mode is fixed.
+        valid: Bitmask of the valid goals 𝒢 at this state (never empty).
+        weight: Number of valid orderings of the task that pass through this
+            state (with ``last`` completed last, when it is set).
+    """
+
+    done: int
+    last: int
+    valid: int
+    weight: int
+
+
+class Task:
+    """Subtasks with precedence constraints.
+
+    Args:
+        subtasks: Item ids, one per subtask, all distinct.
+        precedence: Chains ``[a, b, …]`` meaning ``a`` before ``b`` before
+            …; a pair is the usual constraint ``a -> b``.
+        source: The file the task came from, named in errors.
+        field: The field prefix of the task in that file, named in errors.
+
+    Raises:
+        ConfigError: A duplicate or unknown subtask, a chain of fewer than two
+            subtasks, or a precedence cycle (the cycle is named).
+    """
+
+    def __init__(
+        self,
+        subtasks: Sequence[str],
+        precedence: Sequence[Sequence[str]] = (),
+        *,
+        source: str = "<task>",
+        field: str = "task",
+    ) -> None:
+        self.subtasks: tuple[str, ...] = tuple(subtasks)
+        if not self.subtasks:
+            raise ConfigError(source, f"{field}.subtasks", "expected at least one subtask")
+        index: dict[str, int] = {}
+        for i, name in enumerate(self.subtasks):
+            if name in index:
+                raise ConfigError(
+                    source, f"{field}.subtasks[{i}]", f"duplicate subtask {name!r} (each item is reached once)"
+                )
+            index[name] = i
+        self.index = index
+        edges: set[tuple[int, int]] = set()
+        for k, chain in enumerate(precedence):
+            if len(chain) < 2:
+                raise ConfigError(
+                    source, f"{field}.precedence[{k}]", f"expected a chain of at least 2 subtasks, got {list(chain)!r}"
+                )
+            for j, name in enumerate(chain):
+                if name not in index:
+                    raise ConfigError(
+                        source,
+                        f"{field}.precedence[{k}][{j}]",
+                        f"unknown subtask {name!r} (expected one of: {', '.join(map(repr, self.subtasks))})",
+                    )
+            for a, b in zip(chain[:-1], chain[1:]):
+                if a == b:
+                    raise ConfigError(source, f"{field}.precedence[{k}]", f"subtask {a!r} cannot precede itself")
+                edges.add((index[a], index[b]))
+        self.edges: frozenset[tuple[int, int]] = frozenset(edges)
+        self.predecessors: tuple[int, ...] = tuple(
+            sum(1 << a for a, b2 in edges if b2 == b) for b in range(len(self.subtasks))
+        )
+        cycle = self._find_cycle()
+        if cycle:
+            names = " -> ".join(self.subtasks[i] for i in cycle + [cycle[0]])
+            raise ConfigError(source, f"{field}.precedence", f"precedence cycle {names} (expected an acyclic order)")
+        self._prefixes: dict[int, int] = {}
+        self._completions: dict[int, int] = {}
+
+    @property
+    def size(self) -> int:
+        """Number of subtasks ``m``."""
+        return len(self.subtasks)
+
+    @property
+    def full(self) -> int:
+        """Bitmask with every subtask done."""
+        return (1 << self.size) - 1
+
+    def valid_goals(self, done: int) -> int:
+        """Bitmask of the subtasks not in ``done`` whose predecessors are all in ``done``."""
+        return sum(
+            1 << i
+            for i, pred in enumerate(self.predecessors)
+            if not (done >> i) & 1 and pred & ~done == 0
+        )
+
+    def _find_cycle(self) -> list[int]:
+        """Return one precedence cycle as a list of subtask indices, or ``[]``."""
+        successors: dict[int, list[int]] = {i: [] for i in range(self.size)}
+        for a, b in sorted(self.edges):
+            successors[a].append(b)
+        colour = [0] * self.size  # 0 unseen, 1 on the stack, 2 finished
+        stack: list[int] = []
+
+        def visit(u: int) -> list[int]:
+            colour[u] = 1
+            stack.append(u)
+            for v in successors[u]:
+                if colour[v] == 1:
+                    return stack[stack.index(v):]
+                if colour[v] == 0:
+                    found = visit(v)
+                    if found:
+                        return found
+            stack.pop()
+            colour[u] = 2
+            return []
+
+        for u in range(self.size):
+            if colour[u] == 0:
+                found = visit(u)
+                if found:
+                    return list(found)
+        return []
+
+    def down_sets(self) -> list[int]:
+        """All reachable sets of completed subtasks, as bitmasks, in order of size."""
+        layer = {0}
+        out: list[int] = []
+        while layer:
+            out.extend(sorted(layer))
+            nxt: set[int] = set()
+            for done in layer:
+                valid = self.valid_goals(done)
+                for i in mask_indices(valid):
+                    nxt.add(done | (1 << i))
+            layer = nxt
+        return out
+
+    def prefixes(self, done: int) -> int:
+        """Number of valid orderings of the subtasks in the down-set ``done``."""
+        if done not in self._prefixes:
+            for mask in self.down_sets():
+                if mask == 0:
+                    self._prefixes[0] = 1
+                    continue
+                self._prefixes[mask] = sum(
+                    self._prefixes[mask & ~(1 << i)] for i in mask_indices(mask) if self._is_last_possible(mask, i)
+                )
+        return self._prefixes[done]
+
+    def completions(self, done: int) -> int:
+        """Number of valid orderings of the subtasks not in ``done``, given ``done``."""
+        if done not in self._completions:
+            for mask in reversed(self.down_sets()):
+                valid = self.valid_goals(mask)
+                self._completions[mask] = 1 if valid == 0 else sum(
+                    self._completions[mask | (1 << i)] for i in mask_indices(valid)
+                )
+        return self._completions[done]
+
+    def _is_last_possible(self, done: int, i: int) -> bool:
+        """Whether subtask ``i`` can be the last completed of ``done`` (no successor of it is done)."""
+        return all(not (done >> b) & 1 for a, b in self.edges if a == i)
+
+    def count_orderings(self) -> int:
+        """Number of valid orderings of the whole task."""
+        return self.completions(0)
+
+    def states(self, mode: StartMode | str = StartMode.FIXED) -> list[TaskState]:
+        """The states at which the human chooses a next subtask, with weights.
+
+        Args:
+            mode: Where each subtask starts; with ``previous-goal`` a state
+                also records the last completed subtask.
+
+        Returns:
+            One :class:`TaskState` per (down-set, last subtask) with at least
+            one valid goal. Summing ``weight × f(state)`` over them equals
+            summing ``f`` over every step of every valid ordering.
+        """
+        mode = StartMode(mode)
+        out: list[TaskState] = []
+        for done in self.down_sets():
+            valid = self.valid_goals(done)
+            if valid == 0:
+                continue
+            rest = self.completions(done)
+            if mode is StartMode.FIXED or done == 0:
+                out.append(TaskState(done, -1, valid, self.prefixes(done) * rest))
+                continue
+            for last in mask_indices(done):
+                if self._is_last_possible(done, last):
+                    before = self.prefixes(done & ~(1 << last))
+                    out.append(TaskState(done, last, valid, before * rest))
+        return out
+
+    def orderings(self) -> Iterator[tuple[int, ...]]:
+        """Every valid ordering, as tuples of subtask indices (exponential: for references and tests)."""
+
+        def extend(done: int, prefix: tuple[int, ...]) -> Iterator[tuple[int, ...]]:
+            valid = self.valid_goals(done)
+            if valid == 0:
+                yield prefix
+                return
+            for i in mask_indices(valid):
+                yield from extend(done | (1 << i), prefix + (i,))
+
+        yield from extend(0, ())
+
+    def __repr__(self) -> str:
+        pairs = ", ".join(f"{self.subtasks[a]}->{self.subtasks[b]}" for a, b in sorted(self.edges))
+        return f"Task({list(self.subtasks)!r}, [{pairs}])"
+
+
+def mask_indices(mask: int) -> list[int]:
+    """Indices of the set bits of a subtask bitmask, ascending."""
+    out = []
+    i = 0
+    while mask:
+        if mask & 1:
+            out.append(i)
+        mask >>= 1
+        i += 1
+    return out

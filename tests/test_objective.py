@@ -1,0 +1,151 @@
+"""The legibility objective: DP equals enumeration, posteriors, invariances, surrogate gradients."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from legibml.human import ShortestPathModel
+from legibml.legibility import (
+    TaskObjective,
+    enumerated_objective,
+    env_legibility,
+    goal_posterior,
+    margin,
+    smooth_env_legibility,
+)
+from legibml.scene import stack_scenes
+from tests.scenes import random_scene
+from tests.test_task import random_dag
+
+
+@pytest.mark.parametrize("mode", ["fixed", "previous-goal"])
+@pytest.mark.parametrize("m", range(1, 8))
+def test_dp_equals_enumeration(mode: str, m: int) -> None:
+    rng = np.random.default_rng(100 + m)
+    p = 0.6 if m >= 6 else float(rng.uniform(0, 0.7))  # keep the literal enumeration affordable
+    scene = random_scene(rng, m, barriers=int(rng.integers(0, 3)), precedence=random_dag(rng, m, p),
+                         start_mode=mode, clearance=float(rng.uniform(0, 0.02)))
+    model = ShortestPathModel(scene.clearance)
+    with torch.no_grad():
+        fast = float(TaskObjective.from_scene(scene)(scene.to_batch(), model)[0])
+    (slow,) = enumerated_objective([scene], model)
+    assert fast == pytest.approx(slow, abs=1e-9, rel=1e-12)
+
+
+def test_shipped_scenes_dp_equals_enumeration(tabletop_barriers, warehouse) -> None:
+    for scene in (tabletop_barriers, warehouse):
+        model = ShortestPathModel(scene.clearance)
+        with torch.no_grad():
+            fast = float(TaskObjective.from_scene(scene)(scene.to_batch(), model)[0])
+        assert fast == pytest.approx(enumerated_objective([scene], model)[0], abs=1e-9)
+
+
+def test_posteriors_sum_to_one(tabletop_barriers) -> None:
+    obj = TaskObjective.from_scene(tabletop_barriers)
+    with torch.no_grad():
+        ev = obj.evaluate(tabletop_barriers.to_batch(), ShortestPathModel(0.02))
+    for k, group in enumerate(ev.groups):
+        for g in group.valid:
+            sums = ev.posterior[0, k, g].sum(-1)
+            torch.testing.assert_close(sums, torch.ones_like(sums), rtol=0, atol=1e-12)
+            outside = [h for h in range(ev.posterior.shape[-1]) if h not in group.valid]
+            assert torch.all(ev.posterior[0, k, g][:, outside] == 0)
+
+
+def test_translation_invariance() -> None:
+    rng = np.random.default_rng(7)
+    scene = random_scene(rng, 5, barriers=2, precedence=[["t0", "t3"], ["t1", "t4"]])
+    moved = scene.translated([3.7, -2.1])
+    model = ShortestPathModel(scene.clearance)
+    with torch.no_grad():
+        a = TaskObjective.from_scene(scene)(scene.to_batch(), model)
+        b = TaskObjective.from_scene(moved)(moved.to_batch(), model)
+    assert float(a) == pytest.approx(float(b), abs=1e-9)
+
+
+def test_lone_valid_goal_scores_one_per_fraction() -> None:
+    rng = np.random.default_rng(3)
+    scene = random_scene(rng, 4, barriers=1, precedence=[["t0", "t1", "t2", "t3"]])
+    model = ShortestPathModel(scene.clearance)
+    with torch.no_grad():
+        value = float(TaskObjective.from_scene(scene)(scene.to_batch(), model)[0])
+    assert value == pytest.approx(4 * len(scene.spec.legibility.fractions), abs=1e-12)
+
+
+def test_batched_equals_single() -> None:
+    rng = np.random.default_rng(11)
+    base = random_scene(rng, 4, barriers=2, precedence=[["t0", "t2"]], start_mode="previous-goal")
+    layouts = [base]
+    while len(layouts) < 6:
+        try:
+            layouts.append(base.with_layout(item_positions=rng.uniform(0.05, 0.95, (4, 2)),
+                                            barrier_centers=rng.uniform(0.1, 0.9, (2, 2))))
+        except ValueError:
+            continue
+    model = ShortestPathModel(base.clearance)
+    obj = TaskObjective.from_scene(base)
+    with torch.no_grad():
+        batched = obj(stack_scenes(layouts), model)
+        single = torch.cat([obj(s.to_batch(), model) for s in layouts])
+    torch.testing.assert_close(batched, single, rtol=0, atol=1e-12)
+
+
+def test_posterior_by_hand() -> None:
+    # Two goals; at Q the excess costs are 0 (true) and 0.3; beta 2.
+    post = goal_posterior(torch.tensor(0.5, dtype=torch.float64), torch.tensor([0.5, 0.6], dtype=torch.float64),
+                          torch.tensor([1.0, 0.8], dtype=torch.float64), torch.tensor([True, True]), beta=2.0)
+    expected = torch.softmax(torch.tensor([0.0, -2.0 * 0.3], dtype=torch.float64), 0)
+    torch.testing.assert_close(post, expected)
+    valid = torch.tensor([True, True])
+    assert float(margin(post, valid)) == pytest.approx(float(expected[0] - expected[1]))
+    assert float(env_legibility(post, torch.tensor(0), valid, 1.5)) == pytest.approx(float(expected[0] - expected[1]))
+    assert float(env_legibility(post, torch.tensor(1), valid, 1.5)) == -1.5
+
+
+def test_tie_is_wrong_and_unreachable_goal_has_zero_probability() -> None:
+    p = goal_posterior(torch.tensor(0.0), torch.tensor([1.0, 1.0, float("inf")]), torch.tensor([1.0, 1.0, 2.0]),
+                       torch.tensor([True, True, True]), beta=5.0)
+    torch.testing.assert_close(p, torch.tensor([0.5, 0.5, 0.0]))
+    assert float(env_legibility(p, torch.tensor(0), torch.tensor([True, True, True]), 1.0)) == -1.0
+
+
+def test_smooth_surrogate_limits() -> None:
+    torch.manual_seed(0)
+    logits = torch.randn(200, 4, dtype=torch.float64) * 3
+    post = torch.softmax(logits, -1)
+    valid = torch.ones_like(post, dtype=torch.bool)
+    true = torch.randint(0, 4, (200,))
+    exact = env_legibility(post, true, valid, 0.7)
+    for tau in (1e-2, 1e-3, 1e-4):
+        smooth = smooth_env_legibility(post, true, valid, 0.7, tau)
+        assert torch.all(smooth >= -0.7 - 1e-12) and torch.all(smooth <= 1 + 1e-12)
+    p_true = post.gather(1, true[:, None])[:, 0]
+    rival = post.masked_fill(torch.nn.functional.one_hot(true, 4).bool(), 0).max(1).values
+    clear = (p_true - rival).abs() > 0.05
+    torch.testing.assert_close(smooth[clear], exact[clear], rtol=0, atol=1e-3)
+
+
+def test_smooth_objective_gradient_matches_finite_differences(tabletop_barriers) -> None:
+    scene = tabletop_barriers
+    obj = TaskObjective.from_scene(scene)
+    model = ShortestPathModel(scene.clearance)
+    batch = scene.to_batch()
+
+    def value(items: torch.Tensor, centers: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+        return obj(batch.replace(items=items, barrier_centers=centers, barrier_angles=angles), model, temperature=0.05)[0]
+
+    params = [batch.items.clone().requires_grad_(True), batch.barrier_centers.clone().requires_grad_(True),
+              batch.barrier_angles.clone().requires_grad_(True)]
+    grads = torch.autograd.grad(value(*params), params)
+    h = 1e-6
+    for which, (param, grad) in enumerate(zip(params, grads)):
+        flat = param.detach().reshape(-1)
+        for i in range(flat.numel()):
+            up, down = [p.detach().clone() for p in params], [p.detach().clone() for p in params]
+            up[which].view(-1)[i] += h
+            down[which].view(-1)[i] -= h
+            with torch.no_grad():
+                fd = (value(*up) - value(*down)) / (2 * h)
+            assert float(grad.reshape(-1)[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6), (which, i)

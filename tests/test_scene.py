@@ -1,0 +1,141 @@
+"""Scene files: loading, the schema, and a clear error for each kind of bad input."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from legibml.errors import ConfigError
+from legibml.scene import Scene, json_schema
+
+ROOT = Path(__file__).resolve().parents[1]
+
+BASE: dict[str, Any] = {
+    "workspace": {"bounds": [[0.0, 0.0], [1.2, 0.8]], "start": [0.6, 0.05]},
+    "items": [
+        {"id": "red-square", "position": [0.3, 0.5], "size": [0.05, 0.05]},
+        {"id": "blue-circle", "position": [0.6, 0.6], "size": [0.05, 0.05], "shape": "circle"},
+        {"id": "yellow-square", "position": [0.9, 0.5], "size": [0.05, 0.05]},
+    ],
+    "obstacles": [{"polygon": [[0.5, 0.3], [0.7, 0.3], [0.7, 0.35], [0.5, 0.35]]}],
+    "virtual_obstacles": [{"center": [0.45, 0.4], "size": [0.2, 0.02], "angle": 30.0}],
+    "task": {"subtasks": ["red-square", "blue-circle", "yellow-square"], "precedence": [["red-square", "yellow-square"]]},
+    "legibility": {"beta": 10.0, "penalty": 1.0, "fractions": [0.2, 0.4, 0.6]},
+}
+
+
+def write(tmp_path: Path, data: dict[str, Any], name: str = "scene.json") -> Path:
+    path = tmp_path / name
+    path.write_text(json.dumps(data))
+    return path
+
+
+def edited(**changes: Any) -> dict[str, Any]:
+    """BASE with dotted-path edits, e.g. ``edited(**{"items.0.position": [5, 5]})``."""
+    data = copy.deepcopy(BASE)
+    for dotted, value in changes.items():
+        *parts, last = dotted.split(".")
+        node: Any = data
+        for part in parts:
+            node = node[int(part)] if part.isdigit() else node[part]
+        if last.isdigit():
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return data
+
+
+def test_base_loads_from_json_and_toml(tmp_path: Path) -> None:
+    scene = Scene.from_file(write(tmp_path, BASE))
+    assert scene.item_ids == ("red-square", "blue-circle", "yellow-square")
+    scene.save(tmp_path / "again.toml")
+    again = Scene.from_file(tmp_path / "again.toml")
+    assert again.to_dict() == scene.to_dict()
+
+
+def test_shipped_scenes_load(tabletop, tabletop_barriers, warehouse) -> None:
+    assert tabletop.task.count_orderings() == 36
+    assert len(tabletop_barriers.spec.virtual_obstacles) == 2
+    assert warehouse.spec.robot is not None
+
+
+def test_published_schema_is_current() -> None:
+    published = (ROOT / "legibml" / "schemas" / "scene.schema.json").read_text()
+    assert published == json_schema(), "run `legibml schema -o legibml/schemas/scene.schema.json`"
+
+
+def test_overlapping_barriers_merge() -> None:
+    data = edited(virtual_obstacles=[{"center": [0.45, 0.4], "size": [0.2, 0.02], "angle": 30.0},
+                                     {"center": [0.5, 0.42], "size": [0.2, 0.02], "angle": -30.0},
+                                     {"center": [1.0, 0.2], "size": [0.2, 0.02]}])
+    scene = Scene.from_dict(data)
+    assert scene.barrier_groups() == [[0, 1], [2]]
+
+
+BAD = [
+    (edited(**{"task.subtasks": ["red-square", "green"]}), r"task.subtasks\[1\]: unknown item 'green' \(expected one of"),
+    (edited(**{"task.precedence": [["red-square", "purple"]]}), r"task.precedence\[0\]\[1\]: unknown item 'purple'"),
+    (edited(**{"task.precedence": [["red-square", "yellow-square"], ["yellow-square", "blue-circle"],
+                                   ["blue-circle", "red-square"]]}),
+     r"task.precedence: precedence cycle red-square -> yellow-square -> blue-circle -> red-square"),
+    (edited(**{"items.0.position": [1.19, 0.5]}), r"items\[0\]: item 'red-square' lies \(partly\) outside workspace.bounds"),
+    (edited(**{"items.1.position": [0.32, 0.51]}), r"items\[1\]: item 'blue-circle' overlaps item 'red-square'"),
+    (edited(**{"items.1.position": [0.6, 0.32]}), r"items\[1\]: item 'blue-circle' lies inside obstacles\[0\]"),
+    (edited(**{"items.1.position": [0.45, 0.4]}), r"items\[1\]: item 'blue-circle' lies under virtual_obstacles\[0\]"),
+    (edited(**{"items.0.position": [float("nan"), 0.5]}), r"items\[0\].position\[0\]: .*finite number"),
+    (edited(**{"legibility.beta": float("inf")}), r"legibility.beta: .*finite number"),
+    (edited(**{"workspace.start": [0.6, 0.325]}), r"workspace.start: \[0.6, 0.325\] lies inside obstacles\[0\]"),
+    (edited(**{"workspace.start": [2.0, 0.3]}), r"workspace.start: .* lies outside workspace.bounds"),
+    (edited(obstacles=[{"polygon": [[0.8, 0.4], [1.0, 0.4], [1.0, 0.6], [0.8, 0.6]]},
+                       {"polygon": [[0.84, 0.45], [0.96, 0.45], [0.96, 0.47], [0.84, 0.47]]}]),
+     r"items\[2\]: item 'yellow-square' lies inside obstacles\[0\]"),
+    (edited(obstacles=[{"polygon": [[0.8, 0.4], [1.0, 0.4], [1.0, 0.6], [0.8, 0.6], [0.8, 0.56], [0.96, 0.56],
+                                    [0.96, 0.44], [0.8, 0.44]]},
+                       {"polygon": [[0.76, 0.38], [0.8, 0.38], [0.8, 0.62], [0.76, 0.62]]}]),
+     r"items\[2\]: no path from workspace.start reaches item 'yellow-square': obstacles enclose it"),
+    (edited(**{"human": {"clearance": 0.06}}, obstacles=[{"polygon": [[0.8, 0.53], [1.0, 0.53], [1.0, 0.6], [0.8, 0.6]]}]),
+     r"items\[2\]: no path .* 'yellow-square': its centre lies inside obstacles\[0\] inflated by human.clearance"),
+    (edited(**{"legibility.fractions": [0.0, 0.5]}), r"legibility.fractions\[0\]: input should be greater than 0"),
+    (edited(**{"workspace.bounds": [[1.0, 0.0], [0.0, 1.0]]}), r"workspace.bounds: .*expected xmin < xmax"),
+    (edited(**{"items.0.size": [0.05, -0.05]}), r"items\[0\].size\[1\]: input should be greater than 0"),
+    (edited(**{"task.subtasks": ["red-square", "red-square", "yellow-square"]}), r"task.subtasks\[1\]: duplicate subtask 'red-square'"),
+    (edited(**{"items.1.id": "red-square"}), r"items\[1\].id: duplicate item id 'red-square'"),
+    (edited(**{"task.start_mode": "teleport"}), r"task.start_mode: input should be 'fixed' or 'previous-goal'"),
+    (edited(**{"items.0.colour": "red"}), r"items\[0\].colour: unknown field"),
+    (edited(obstacles=[{"polygon": [[0.8, 0.2], [1.0, 0.3], [1.0, 0.2], [0.8, 0.3]]}]), r"obstacles\[0\].polygon: expected a simple polygon"),
+]
+
+
+@pytest.mark.parametrize(("data", "pattern"), BAD)
+def test_bad_scene_names_file_field_and_expectation(tmp_path: Path, data: dict[str, Any], pattern: str) -> None:
+    path = write(tmp_path, data, "bad-scene.json")
+    with pytest.raises(ConfigError, match=r"bad-scene.json: " + pattern):
+        Scene.from_file(path)
+
+
+def test_missing_section_and_bad_syntax(tmp_path: Path) -> None:
+    data = copy.deepcopy(BASE)
+    del data["task"]
+    with pytest.raises(ConfigError, match=r"scene.json: task: missing"):
+        Scene.from_file(write(tmp_path, data))
+    bad = tmp_path / "broken.toml"
+    bad.write_text("[workspace\nbounds = 3")
+    with pytest.raises(ConfigError, match=r"broken.toml: not valid TOML"):
+        Scene.from_file(bad)
+    with pytest.raises(ConfigError, match=r"scene.yaml: unknown file type '.yaml'"):
+        (tmp_path / "scene.yaml").write_text("x: 1")
+        Scene.from_file(tmp_path / "scene.yaml")
+    with pytest.raises(ConfigError, match=r"nowhere.toml: cannot read the file"):
+        Scene.from_file(tmp_path / "nowhere.toml")
+
+
+def test_toml_nan_is_rejected(tmp_path: Path) -> None:
+    text = (ROOT / "search" / "scenes" / "tabletop.toml").read_text().replace("beta = 10.0", "beta = nan")
+    path = tmp_path / "nan.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"nan.toml: legibility.beta: .*finite number"):
+        Scene.from_file(path)

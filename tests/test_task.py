@@ -1,0 +1,84 @@
+"""Tasks: precedence validation, valid goals, and the state weights against enumeration."""
+
+from __future__ import annotations
+
+import itertools
+from math import factorial
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from legibml.errors import ConfigError
+from legibml.task import StartMode, Task, mask_indices
+
+
+def random_dag(rng: np.random.Generator, m: int, p: float) -> list[list[str]]:
+    """Edges of a random DAG over subtasks 't0'..'t{m-1}' (edges go forward in a random order)."""
+    order = rng.permutation(m)
+    return [[f"t{order[i]}", f"t{order[j]}"] for i in range(m) for j in range(i + 1, m) if rng.random() < p]
+
+
+def brute_orderings(task: Task) -> list[tuple[int, ...]]:
+    """Valid orderings by filtering all permutations (the seed's indicator read literally)."""
+    pos = lambda perm: {x: i for i, x in enumerate(perm)}  # noqa: E731
+    return [perm for perm in itertools.permutations(range(task.size))
+            if all(pos(perm)[a] < pos(perm)[b] for a, b in task.edges)]
+
+
+def test_three_chains_of_four_count() -> None:
+    names = [f"s{i}" for i in range(12)]
+    task = Task(names, [names[0:4], names[4:8], names[8:12]])
+    assert task.count_orderings() == factorial(12) // factorial(4) ** 3 == 34650
+    assert len(task.down_sets()) == 5 ** 3
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.integers(1, 7), st.floats(0.0, 0.6), st.integers(0, 2**31 - 1))
+def test_weights_equal_enumeration(m: int, p: float, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    task = Task([f"t{i}" for i in range(m)], random_dag(rng, m, p))
+    orderings = brute_orderings(task)
+    assert sorted(task.orderings()) == sorted(orderings)
+    assert task.count_orderings() == len(orderings)
+    for mode in StartMode:
+        counts: dict[tuple[int, int], int] = {}
+        for perm in orderings:
+            done, last = 0, -1
+            for x in perm:
+                key = (done, last if mode is StartMode.PREVIOUS_GOAL else -1)
+                counts[key] = counts.get(key, 0) + 1
+                done |= 1 << x
+                last = x
+        states = {(s.done, s.last): s for s in task.states(mode)}
+        assert {k: s.weight for k, s in states.items()} == counts
+        for s in states.values():
+            assert s.valid == task.valid_goals(s.done) != 0
+
+
+def test_valid_goals() -> None:
+    task = Task(["a", "b", "c"], [["a", "b", "c"]])
+    assert mask_indices(task.valid_goals(0)) == [0]
+    assert mask_indices(task.valid_goals(0b001)) == [1]
+    assert task.valid_goals(0b111) == 0
+
+
+def test_cycle_is_named() -> None:
+    with pytest.raises(ConfigError, match=r"scene.toml: task.precedence: precedence cycle a -> b -> c -> a"):
+        Task(["a", "b", "c"], [["a", "b"], ["b", "c"], ["c", "a"]], source="scene.toml")
+
+
+@pytest.mark.parametrize(
+    ("subtasks", "precedence", "pattern"),
+    [
+        (["a", "a"], [], r"task.subtasks\[1\]: duplicate subtask 'a'"),
+        (["a", "b"], [["a", "x"]], r"task.precedence\[0\]\[1\]: unknown subtask 'x' \(expected one of: 'a', 'b'\)"),
+        (["a", "b"], [["a"]], r"task.precedence\[0\]: expected a chain of at least 2"),
+        (["a", "b"], [["a", "a"]], r"cannot precede itself"),
+        ([], [], r"task.subtasks: expected at least one subtask"),
+    ],
+)
+def test_bad_tasks(subtasks: list[str], precedence: list[list[str]], pattern: str) -> None:
+    with pytest.raises(ConfigError, match=pattern):
+        Task(subtasks, precedence)
