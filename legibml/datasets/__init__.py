@@ -1,0 +1,26 @@
+"""Recorded human motion: loaders that turn recordings into one validated form.
+
+Every dataset becomes a `TrajectoryDataset` of `Trajectory` objects (times in
+seconds, positions in metres, a known goal, a group for splits), and can be
+written to and read from the canonical trajectory CSV.
+"""
+
+from legibml.datasets.canonical import read_canonical, write_canonical
+from legibml.datasets.kinect import load_kinect
+from legibml.datasets.registry import DATASET_NAMES, load_dataset, shared_datasets_dir, shipped_datasets_dir
+from legibml.datasets.thor_magni import load_thor_magni
+from legibml.datasets.trajectory import SPLITS, Trajectory, TrajectoryDataset
+
+__all__ = [
+    "DATASET_NAMES",
+    "SPLITS",
+    "Trajectory",
+    "TrajectoryDataset",
+    "load_dataset",
+    "load_kinect",
+    "load_thor_magni",
+    "read_canonical",
+    "shared_datasets_dir",
+    "shipped_datasets_dir",
+    "write_canonical",
+]

@@ -1,0 +1,90 @@
+"""The known datasets by name, and where their files are found.
+
+* ``"thor-magni"``: shipped with the repository in ``datasets/thor-magni/``.
+* ``"kinect"``: not shipped (no licence); read from
+  ``kinect-reaching/actor_a.csv`` in the shared datasets folder, or from an
+  explicit path.
+
+The shared datasets folder is the one named by the environment variable
+``LEGIBML_SHARED_DATASETS`` or, by default, ``shared/datasets`` beside the
+repository's folder.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from legibml.datasets.kinect import load_kinect
+from legibml.datasets.thor_magni import load_thor_magni
+from legibml.datasets.trajectory import TrajectoryDataset
+from legibml.errors import ConfigError
+
+DATASET_NAMES = ("thor-magni", "kinect")
+"""Names accepted by `load_dataset`."""
+
+SHARED_DATASETS_ENV = "LEGIBML_SHARED_DATASETS"
+"""Environment variable that overrides `shared_datasets_dir`."""
+
+REPOSITORY_ROOT = Path(__file__).resolve().parents[2]
+"""The repository (or source tree) holding this package."""
+
+KINECT_FILE = Path("kinect-reaching") / "actor_a.csv"
+"""The Kinect file inside the shared datasets folder."""
+
+
+def shared_datasets_dir() -> Path:
+    """The shared datasets folder (data that may not be shipped).
+
+    Returns:
+        ``$LEGIBML_SHARED_DATASETS`` if set, else ``shared/datasets`` beside
+        the repository's folder. The folder need not exist.
+    """
+    override = os.environ.get(SHARED_DATASETS_ENV)
+    return Path(override) if override else REPOSITORY_ROOT.parent / "shared" / "datasets"
+
+
+def shipped_datasets_dir() -> Path:
+    """The repository's ``datasets/`` folder (data shipped with legibml)."""
+    return REPOSITORY_ROOT / "datasets"
+
+
+def load_dataset(name: str, split: str | None = None, root: str | Path | None = None) -> TrajectoryDataset:
+    """Load a known dataset, or one split of it.
+
+    Splits are deterministic and disjoint by group: THÖR-MAGNI holds out the
+    helmets in `legibml.datasets.thor_magni.HELD_OUT_HELMETS`; Kinect holds
+    out its own ``valid`` split.
+
+    Args:
+        name: ``"thor-magni"`` or ``"kinect"``.
+        split: ``"train"``, ``"test"``, or ``"all"`` / None for everything.
+        root: Where the files are instead of the default place: for
+            ``"thor-magni"`` a folder holding ``Scenario_5.csv`` and
+            ``goals_positions.csv``; for ``"kinect"`` the ``actor_a.csv``
+            file or a folder holding it.
+
+    Returns:
+        The dataset, or its split.
+
+    Raises:
+        ConfigError: Unknown dataset or split name, or invalid data.
+        FileNotFoundError: The data are not where they are looked for.
+    """
+    if name == "thor-magni":
+        dataset = load_thor_magni(shipped_datasets_dir() / "thor-magni" if root is None else Path(root))
+    elif name == "kinect":
+        path = shared_datasets_dir() / KINECT_FILE if root is None else Path(root)
+        if path.is_dir():
+            path = path / KINECT_FILE.name
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"{path}: Kinect reaching data not found. They are not shipped with legibml (no licence): "
+                "see datasets/README.md for where to get them, then pass the path of actor_a.csv "
+                f"or set {SHARED_DATASETS_ENV} to the folder that holds {KINECT_FILE.as_posix()}"
+            )
+        dataset = load_kinect(path)
+    else:
+        expected = ", ".join(repr(n) for n in DATASET_NAMES)
+        raise ConfigError("<load_dataset>", "name", f"unknown dataset {name!r} (expected one of {expected})")
+    return dataset.split(split)
