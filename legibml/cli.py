@@ -122,6 +122,71 @@ def _cmd_score(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fractions(text: str) -> list[float]:
+    """Parse ``--fractions 0.1,0.2`` into floats in (0, 1]."""
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}") from None
+    if not values or any(not 0 < v <= 1 for v in values):
+        raise argparse.ArgumentTypeError(f"expected fractions in (0, 1], got {text!r}")
+    return values
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from legibml.datasets import load_dataset, load_recordings
+    from legibml.evaluation import evaluate_goal_prediction, results_to_json
+
+    if (args.dataset is None) == (args.trajectories is None):
+        raise ConfigError("<command line>", "--dataset/--trajectories", "expected exactly one of them")
+    if args.dataset is not None:
+        dataset = load_dataset(args.dataset, split=args.split, root=args.data)
+        origin = f"dataset {args.dataset}, split {args.split}"
+        goals_note = ""
+    else:
+        dataset, goals_note = load_recordings(args.trajectories, args.format, args.goals)
+        dataset = dataset.split(args.split)
+        origin = f"{args.trajectories} ({args.format}), split {args.split}"
+    scene_batch = None
+    if args.scene is not None:
+        scene = Scene.from_file(args.scene)
+        if dataset.dim != 2:
+            raise ConfigError(args.scene, "", f"a scene is planar but the trajectories are {dataset.dim}-D")
+        scene_batch = scene.to_batch()
+    curves = {}
+    for name in args.model or ["shortest-path"]:
+        model = load_model(name, args.clearance)
+        curves[name] = evaluate_goal_prediction(dataset, model, args.fractions, args.beta, scene_batch)
+    first = next(iter(curves.values()))
+    report: dict[str, Any] = {
+        "n": len(dataset),
+        "results": results_to_json(first),
+        "data": origin,
+        "goals": goals_note or f"goal positions of dataset {dataset.name}",
+        "beta": args.beta,
+        "models": [{"model": name, "results": results_to_json(res)} for name, res in curves.items()],
+    }
+    if args.plot:
+        from legibml.plot import plot_accuracy
+
+        report["plot"] = str(plot_accuracy(curves, args.plot, title=f"{origin}: {len(dataset)} trajectories"))
+    if args.json:
+        json.dump(report, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    print(f"data       {origin}: {len(dataset)} trajectories, {len(dataset.goal_ids)} goals, {dataset.dim}-D")
+    print(f"goals      {report['goals']}")
+    print(f"beta       {args.beta:g} per unit of cost")
+    for name, results in curves.items():
+        print(f"\nmodel {name}")
+        print("  fraction  accuracy  mean log P(true)   Brier")
+        for r in results:
+            print(f"  {r.fraction:8.2f}  {r.accuracy:8.3f}  {r.mean_log_prob:16.3f}  {r.brier:6.3f}")
+    if args.plot:
+        print(f"\npicture    {report['plot']}")
+    return 0
+
+
 def _cmd_schema(args: argparse.Namespace) -> int:
     text = json_schema()
     if args.output:
@@ -153,6 +218,35 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--plot", type=Path, default=None, metavar="PATH", help="write a PNG of the scene and its paths")
     score.set_defaults(func=_cmd_score)
 
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="goal prediction on recorded trajectories: accuracy, log-probability, Brier score",
+        description="Observe the first part of each recorded trajectory (a fraction f observes the first "
+        "floor(f*(n-1)+0.5)+1 of its n samples, at least 2) and predict its goal with Dragan's posterior under "
+        "a human model. Prints accuracy (true goal is the strict argmax), mean log-probability of the true goal "
+        "and the Brier score at each fraction.",
+    )
+    source = evaluate.add_argument_group("data (one of --dataset, --trajectories)")
+    source.add_argument("--dataset", choices=["thor-magni", "kinect"], help="a known dataset by name")
+    source.add_argument("--data", type=Path, default=None, help="where the named dataset's files are (Kinect: actor_a.csv)")
+    source.add_argument("--trajectories", type=Path, help="a recordings file")
+    source.add_argument("--goals", type=Path, help="its goals file (canonical: goal,x,y[,z])")
+    source.add_argument("--format", choices=["canonical", "thor-magni", "kinect"], default="canonical",
+                        help="format of --trajectories (default canonical)")
+    evaluate.add_argument("--split", choices=["all", "train", "test"], default="all",
+                          help="which split to evaluate (default all; held-out figures: test)")
+    evaluate.add_argument("--model", action="append", help="human model, repeatable (default shortest-path)")
+    evaluate.add_argument("--fractions", type=_fractions, default=[0.1, 0.2, 0.3, 0.4, 0.6, 0.8],
+                          help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
+    evaluate.add_argument("--beta", type=float, default=1.0, help="rationality per unit of cost (default 1)")
+    evaluate.add_argument("--scene", type=Path, default=None, help="a scene whose obstacles paths avoid (planar data)")
+    evaluate.add_argument("--clearance", type=float, default=0.0, help="obstacle inflation in metres with --scene")
+    evaluate.add_argument("--json", action="store_true",
+                          help='print {"n": N, "results": [{"fraction", "accuracy", "mean_log_prob", "brier"}, ...]}')
+    evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
+                          help="write a PNG of accuracy against fraction observed, one line per model")
+    evaluate.set_defaults(func=_cmd_evaluate)
+
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
     schema.add_argument("-o", "--output", type=Path, default=None, help="write it to this file")
     schema.set_defaults(func=_cmd_schema)
@@ -164,6 +258,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, ValueError) as exc:
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"legibml: error: {exc}", file=sys.stderr)
         return 2

@@ -1,7 +1,8 @@
-"""Figures of scenes: items, obstacles, virtual obstacles and the human's optimal paths."""
+"""Figures: scenes (items, obstacles, virtual obstacles, optimal paths) and goal-prediction curves."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import matplotlib
@@ -13,6 +14,7 @@ import torch  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Circle, Polygon as PolygonPatch  # noqa: E402
 
+from legibml.evaluation import FractionResult  # noqa: E402
 from legibml.human import HumanModel  # noqa: E402
 from legibml.scene import Scene  # noqa: E402
 
@@ -87,6 +89,32 @@ def plot_scene(scene: Scene, path: str | Path, model: HumanModel | None = None, 
     aspect = (y1 - y0) / (x1 - x0)
     fig, ax = plt.subplots(figsize=(7, max(3.0, 7 * aspect)))
     draw_scene(ax, scene, model, title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def plot_accuracy(curves: Mapping[str, Sequence[FractionResult]], path: str | Path, title: str = "") -> Path:
+    """Write a PNG of goal-prediction accuracy against fraction observed, one line per model.
+
+    Args:
+        curves: Model name to its results (from
+            :func:`legibml.evaluation.evaluate_goal_prediction`).
+        path: Where to write the PNG.
+        title: Figure title (e.g. the dataset and split).
+    """
+    path = Path(path)
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for name, results in curves.items():
+        ax.plot([r.fraction for r in results], [r.accuracy for r in results], marker="o", label=name)
+    ax.set_xlabel("fraction of the trajectory observed")
+    ax.set_ylabel("accuracy (true goal is the argmax)")
+    ax.set_ylim(0, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=130)

@@ -63,7 +63,7 @@ def read_canonical(
             two files differ in dimension.
     """
     trajectories_path = Path(trajectories_csv)
-    goals = _read_goals(Path(goals_csv))
+    goals = read_goals(Path(goals_csv))
     dim = next(iter(goals.values())).size
     columns = read_table(trajectories_path, TRAJECTORY_COLUMNS, ("z", "group"))
     has_z = "z" in columns
@@ -181,8 +181,9 @@ def write_canonical(dataset: TrajectoryDataset, trajectories_csv: str | Path, go
         frame.to_csv(path, index=False, lineterminator="\n")
 
 
-def _read_goals(path: Path) -> dict[str, np.ndarray]:
-    """Read a goals file: goal id to position, shape (d,), metres."""
+def read_goals(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a canonical goals file (``goal,x,y[,z]``): goal id to position, shape (d,), metres."""
+    path = Path(path)
     columns = read_table(path, GOAL_COLUMNS, ("z",))
     names = parse_labels(path, "goal", columns["goal"])
     axes = ("x", "y", "z") if "z" in columns else ("x", "y")

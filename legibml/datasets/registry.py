@@ -15,13 +15,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from legibml.datasets.canonical import read_canonical, read_goals
 from legibml.datasets.kinect import load_kinect
-from legibml.datasets.thor_magni import load_thor_magni
+from legibml.datasets.thor_magni import GOALS_DAY, load_thor_magni
 from legibml.datasets.trajectory import TrajectoryDataset
 from legibml.errors import ConfigError
 
 DATASET_NAMES = ("thor-magni", "kinect")
 """Names accepted by `load_dataset`."""
+
+FORMATS = ("canonical", "thor-magni", "kinect")
+"""Recording formats accepted by `load_recordings`."""
 
 SHARED_DATASETS_ENV = "LEGIBML_SHARED_DATASETS"
 """Environment variable that overrides `shared_datasets_dir`."""
@@ -88,3 +92,56 @@ def load_dataset(name: str, split: str | None = None, root: str | Path | None = 
         expected = ", ".join(repr(n) for n in DATASET_NAMES)
         raise ConfigError("<load_dataset>", "name", f"unknown dataset {name!r} (expected one of {expected})")
     return dataset.split(split)
+
+
+def load_recordings(
+    trajectories: str | Path, format: str = "canonical", goals: str | Path | None = None
+) -> tuple[TrajectoryDataset, str]:
+    """Read recordings in any supported format, with the loaders' conversions.
+
+    Another recording in the format of a shipped dataset (another actor's
+    Kinect file, another THÖR-MAGNI scenario) is read with the same units,
+    frame and segmentation as that dataset.
+
+    Args:
+        trajectories: The recordings file.
+        format: ``"canonical"`` (``trajectory_id,t,x,y[,z],goal``; needs
+            ``goals``), ``"thor-magni"`` (``Scenario_5.csv`` columns; goals
+            default to ``goals_positions.csv`` beside it) or ``"kinect"``
+            (``actor_a.csv`` columns; goals default to the mean end points of
+            its training reaches).
+        goals: A goals file: canonical ``goal,x,y[,z]`` for the canonical
+            and Kinect formats, ``goals_positions.csv`` format for THÖR-MAGNI.
+
+    Returns:
+        The dataset, and a sentence saying where its goal positions came from.
+
+    Raises:
+        ConfigError: Unknown format, a missing goals file for the canonical
+            format, goals that do not cover the trajectories, or invalid data.
+    """
+    path = Path(trajectories)
+    if format == "canonical":
+        if goals is None:
+            raise ConfigError(path, "goals", "the canonical format needs a goals file (goal,x,y[,z]); pass --goals")
+        return read_canonical(path, goals), f"goal positions from {goals}"
+    if format == "thor-magni":
+        dataset = load_thor_magni(path, goals)
+        where = goals if goals is not None else (path if path.is_dir() else path.parent) / "goals_positions.csv"
+        return dataset, f"goal positions from {where} (day {GOALS_DAY}, millimetres to metres)"
+    if format == "kinect":
+        dataset = load_kinect(path)
+        if goals is None:
+            return dataset, "goal positions derived from the data: the mean end point of each item's training reaches"
+        points = read_goals(goals)
+        missing = sorted(set(dataset.goal_ids) - set(points))
+        if missing:
+            raise ConfigError(goals, "goal", f"no position for goals {missing} (expected every Kinect item)")
+        try:
+            replaced = TrajectoryDataset(dataset.name, dataset.trajectories, {g: points[g] for g in dataset.goal_ids},
+                                         dataset.frame, dataset.source, dataset.test_groups)
+        except ValueError as exc:
+            raise ConfigError(goals, "", str(exc)) from None
+        return replaced, f"goal positions from {goals}"
+    expected = ", ".join(repr(f) for f in FORMATS)
+    raise ConfigError(path, "format", f"unknown format {format!r} (expected one of {expected})")

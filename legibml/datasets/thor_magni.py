@@ -86,7 +86,7 @@ def contiguous_pieces(t: np.ndarray, xy: np.ndarray) -> list[slice]:
     return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def load_thor_magni(directory: str | Path) -> TrajectoryDataset:
+def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> TrajectoryDataset:
     """Load the goal-directed walking segments of THÖR-MAGNI Scenario 5.
 
     Each tracklet is cut by `contiguous_pieces`; a piece of at least 2
@@ -94,8 +94,10 @@ def load_thor_magni(directory: str | Path) -> TrajectoryDataset:
     `GOAL_RADIUS_M` of a goal becomes one trajectory toward the nearest goal.
 
     Args:
-        directory: Folder holding ``Scenario_5.csv`` and
-            ``goals_positions.csv``.
+        path: A tracklets file in the format of ``Scenario_5.csv``, or a
+            folder holding ``Scenario_5.csv``.
+        goals: The goals file (``goals_positions.csv`` format); by default
+            ``goals_positions.csv`` beside the tracklets file.
 
     Returns:
         A 2-D dataset named ``"thor-magni"``: trajectory ids
@@ -111,11 +113,12 @@ def load_thor_magni(directory: str | Path) -> TrajectoryDataset:
             tracklet mixes helmets, or the goals file has no goal of day
             `GOALS_DAY`.
     """
-    folder = Path(directory)
-    goals = _read_goals(folder / GOALS_FILE)
-    goal_ids = list(goals)
-    goal_xy = np.stack(list(goals.values()))
-    path = folder / TRAJECTORY_FILE
+    path = Path(path)
+    if path.is_dir():
+        path = path / TRAJECTORY_FILE
+    goal_points = _read_goals(path.parent / GOALS_FILE if goals is None else Path(goals))
+    goal_ids = list(goal_points)
+    goal_xy = np.stack(list(goal_points.values()))
     columns = read_table(path, ("Time", "x", "y", "ag_id", "tracklet_id"), strict=False)
     t = parse_floats(path, "Time", columns["Time"])
     xy = np.stack([parse_floats(path, "x", columns["x"]), parse_floats(path, "y", columns["y"])], axis=1)
@@ -157,7 +160,7 @@ def load_thor_magni(directory: str | Path) -> TrajectoryDataset:
     return TrajectoryDataset(
         name="thor-magni",
         trajectories=tuple(trajectories),
-        goals=goals,
+        goals=goal_points,
         frame=FRAME,
         source=str(path),
         test_groups=HELD_OUT_HELMETS,

@@ -11,9 +11,14 @@ things of it, all batched over a :class:`~legibml.scene.SceneBatch`:
 * :meth:`HumanModel.observe` — the point ``Q`` at a fraction of a planned
   trajectory's arc length and the cost ``C(ξ_{S→Q})`` of the part walked.
 
+* :meth:`HumanModel.trajectory_cost` — ``C(ξ)`` of given (e.g. recorded)
+  trajectories, for goal prediction on data.
+
 Costs are differentiable with respect to the batch's positions wherever the
 optimal trajectory's combinatorics (which obstacle corners it wraps) do not
-change. Unreachable targets have infinite cost and zero gradient.
+change. Unreachable targets have infinite cost and zero gradient. A
+``scene`` of ``None`` means free space (no obstacles, no bounds), where
+points may have any dimension (3-D hand positions, for example).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ class Paths:
 
     Attributes:
         cost: ``(B, P, T)`` cost-to-go ``C(ξ*)``; ``inf`` where unreachable.
-        waypoints: ``(B, P, T, L, 2)`` the trajectories, metres, each from
+        waypoints: ``(B, P, T, L, D)`` the trajectories, metres, each from
             its source to its target; shorter ones repeat their last point.
     """
 
@@ -50,7 +55,7 @@ class Observation:
     """Partial trajectories: the first part of each planned path.
 
     Attributes:
-        points: ``(B, P, T, F, 2)`` the point ``Q`` at each fraction, metres.
+        points: ``(B, P, T, F, D)`` the point ``Q`` at each fraction, metres.
         cost: ``(B, P, T, F)`` the cost ``C(ξ_{S→Q})`` of the part up to ``Q``.
     """
 
@@ -68,13 +73,13 @@ class HumanModel(ABC):
     name: str
 
     @abstractmethod
-    def cost_to_go(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Tensor:
+    def cost_to_go(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
         """Optimal costs from every source to every target.
 
         Args:
-            scene: ``B`` layouts.
-            sources: ``(B, P, 2)`` start points, metres.
-            targets: ``(B, T, 2)`` goal points, metres.
+            scene: ``B`` layouts, or ``None`` for free space.
+            sources: ``(B, P, D)`` start points, metres (``D = 2`` in a scene).
+            targets: ``(B, T, D)`` goal points, metres.
 
         Returns:
             ``(B, P, T)`` costs ``C(ξ*_{source→target})``; ``inf`` where no
@@ -82,15 +87,28 @@ class HumanModel(ABC):
         """
 
     @abstractmethod
-    def plan(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Paths:
+    def plan(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Paths:
         """Optimal trajectories from every source to every target (shapes as :meth:`cost_to_go`)."""
 
     @abstractmethod
-    def observe(self, scene: SceneBatch, paths: Paths, fractions: Tensor) -> Observation:
+    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
         """The first part of each planned trajectory, up to each fraction of its arc length.
 
         Args:
             scene: The layouts the paths were planned in.
             paths: From :meth:`plan`.
             fractions: ``(F,)`` in ``(0, 1]``.
+        """
+
+    @abstractmethod
+    def trajectory_cost(self, scene: SceneBatch | None, waypoints: Tensor) -> Tensor:
+        """The cost of given trajectories.
+
+        Args:
+            scene: The layouts the trajectories move in, or ``None``.
+            waypoints: ``(B, P, L, D)`` trajectories, metres; repeated
+                trailing points pad shorter ones.
+
+        Returns:
+            ``(B, P)`` costs ``C(ξ)``.
         """

@@ -19,6 +19,8 @@ the visibility graph over the inflated obstacles' vertices:
 
 Everything is a tensor operation over the batch; there is no Python loop
 over layouts, sources or targets (the loops run over graph nodes only).
+Without a scene (free space), the optimal path is the straight segment, in
+any dimension: Dragan's straight-line model.
 """
 
 from __future__ import annotations
@@ -156,18 +158,30 @@ class ShortestPathModel(HumanModel):
         return torch.where(reachable, total, torch.full_like(total, float("inf")))
 
     # ------------------------------------------------------------- interface
-    def cost_to_go(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Tensor:
+    def cost_to_go(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
+        if scene is None:
+            return distances(sources, targets)
         return self._solve(scene, sources, targets, want_paths=False)[0]
 
-    def plan(self, scene: SceneBatch, sources: Tensor, targets: Tensor) -> Paths:
+    def plan(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Paths:
+        if scene is None:
+            b, p, t, d = *sources.shape[:2], targets.shape[1], sources.shape[2]
+            ends = [sources[:, :, None, None, :].expand(b, p, t, 1, d), targets[:, None, :, None, :].expand(b, p, t, 1, d)]
+            return Paths(distances(sources, targets), torch.cat(ends, 3))
         cost, waypoints = self._solve(scene, sources, targets, want_paths=True)
         return Paths(cost, waypoints)
 
-    def observe(self, scene: SceneBatch, paths: Paths, fractions: Tensor) -> Observation:
+    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
         points, arc = points_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype))
         return Observation(points, arc)
 
-    def _solve(self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool) -> tuple[Tensor, Tensor | None]:
+    def trajectory_cost(self, scene: SceneBatch | None, waypoints: Tensor) -> Tensor:
+        """Length of each trajectory, ``(B, P)`` metres (obstacles do not change it)."""
+        return safe_norm(waypoints[..., 1:, :] - waypoints[..., :-1, :]).sum(-1)
+
+    def _solve(
+        self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool
+    ) -> tuple[Tensor, Tensor | None]:
         g = self._graph(scene)
         b, n = g.nodes.shape[:2]
         inf = torch.tensor(float("inf"), dtype=g.nodes.dtype)

@@ -20,6 +20,26 @@ import torch
 from torch import Tensor
 
 
+def goal_log_posterior(
+    prefix_cost: Tensor, cost_from_q: Tensor, cost_from_s: Tensor, valid: Tensor, beta: float
+) -> Tensor:
+    """Log of Dragan's posterior over the valid goals (see :func:`goal_posterior`).
+
+    Returns:
+        ``(..., G)`` log-probabilities, ``-inf`` outside 𝒢 (and everywhere
+        when 𝒢 holds no reachable goal).
+    """
+    ok = valid & cost_from_q.isfinite() & cost_from_s.isfinite() & prefix_cost.isfinite().unsqueeze(-1)
+    zero = torch.zeros_like(cost_from_q)
+    excess = torch.where(ok, prefix_cost.unsqueeze(-1) + cost_from_q - cost_from_s, zero)
+    logits = torch.where(ok, -beta * excess, torch.full_like(zero, float("-inf")))
+    top = logits.max(-1, keepdim=True).values
+    top = torch.where(top.isfinite(), top, torch.zeros_like(top))
+    shifted = logits - top
+    log_total = torch.log(torch.where(ok, torch.exp(shifted), zero).sum(-1, keepdim=True))
+    return torch.where(ok, shifted - log_total, logits)
+
+
 def goal_posterior(prefix_cost: Tensor, cost_from_q: Tensor, cost_from_s: Tensor, valid: Tensor, beta: float) -> Tensor:
     """Dragan's posterior over the valid goals.
 
@@ -35,15 +55,7 @@ def goal_posterior(prefix_cost: Tensor, cost_from_q: Tensor, cost_from_s: Tensor
         ``(..., G)`` probabilities, zero outside 𝒢, summing to 1 wherever 𝒢
         holds a reachable goal (all zeros otherwise).
     """
-    ok = valid & cost_from_q.isfinite() & cost_from_s.isfinite() & prefix_cost.isfinite().unsqueeze(-1)
-    zero = torch.zeros_like(cost_from_q)
-    excess = torch.where(ok, prefix_cost.unsqueeze(-1) + cost_from_q - cost_from_s, zero)
-    logits = torch.where(ok, -beta * excess, torch.full_like(zero, float("-inf")))
-    top = logits.max(-1, keepdim=True).values
-    top = torch.where(top.isfinite(), top, torch.zeros_like(top))
-    weights = torch.where(ok, torch.exp(logits - top), zero)
-    total = weights.sum(-1, keepdim=True)
-    return weights / torch.where(total > 0, total, torch.ones_like(total))
+    return torch.exp(goal_log_posterior(prefix_cost, cost_from_q, cost_from_s, valid, beta))
 
 
 def _others_max(posterior: Tensor, true_goal: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
