@@ -1,0 +1,69 @@
+"""Scenes per second of the batched objective against the literal reference.
+
+The tabletop scene (6 cubes, 2 virtual obstacles, 36 valid orderings) with
+random valid layouts, the shortest-path human model. The batched objective
+(DP over task states, one tensor call per batch) is timed at batch 1, 64 and
+512; the reference (`enumerated_objective`: a Python loop over scenes, every
+valid ordering enumerated, the model called once per step) is timed on a few
+layouts in the same run. Prints medians of several runs and the ratios.
+
+    python benchmarks/objective_throughput.py [--reference-scenes 8] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from _common import machine, median_seconds, random_layouts
+from legibml.human import ShortestPathModel
+from legibml.legibility import TaskObjective, enumerated_objective
+from legibml.scene import Scene, stack_scenes
+
+SCENE = Path(__file__).resolve().parents[1] / "search" / "scenes" / "tabletop-barriers.toml"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reference-scenes", type=int, default=8)
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+
+    scene = Scene.from_file(SCENE)
+    model = ShortestPathModel(scene.clearance)
+    objective = TaskObjective.from_scene(scene)
+    rng = np.random.default_rng(0)
+    layouts = random_layouts(scene, 512, rng)
+    print(f"machine: {machine()}")
+    print(f"scene: {SCENE.name}: {len(scene.item_ids)} items, {len(scene.spec.virtual_obstacles)} virtual obstacles, "
+          f"{scene.task.count_orderings()} valid orderings, {len(objective.groups)} state groups")
+
+    ref_scenes = layouts[: args.reference_scenes]
+    t0 = time.perf_counter()
+    reference = enumerated_objective(ref_scenes, model)
+    ref_rate = len(ref_scenes) / (time.perf_counter() - t0)
+    print(f"reference (enumerate orderings, loop over scenes): {ref_rate:8.2f} scenes/s  ({len(ref_scenes)} scenes)")
+
+    with torch.no_grad():
+        check = objective(stack_scenes(ref_scenes), model).numpy()
+    print(f"max |batched - reference| on those scenes: {np.abs(check - np.array(reference)).max():.2e}")
+
+    for size in (1, 64, 512):
+        batch = stack_scenes(layouts[:size])
+
+        def run() -> None:
+            with torch.no_grad():
+                objective(batch, model)
+
+        seconds = median_seconds(run, repeats=args.repeats)
+        rate = size / seconds
+        print(f"batched, batch {size:4d}: {rate:10.1f} scenes/s  (median {seconds * 1e3:8.2f} ms)  "
+              f"{rate / ref_rate:8.1f}x reference")
+
+
+if __name__ == "__main__":
+    main()
