@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from _common import machine
 from legibml.datasets import load_dataset
-from legibml.evaluation import evaluate_goal_prediction, fit_beta
+from legibml.evaluation import evaluate_goal_prediction, fit_beta, goal_costs
 from legibml.human import ShortestPathModel
 
 FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.6, 0.8)
@@ -28,7 +28,7 @@ def main() -> None:
         except FileNotFoundError as exc:
             print(f"{name}: skipped ({exc})")
             continue
-        beta = fit_beta(train, model, FRACTIONS)
+        beta = fit_beta(goal_costs(train, model, FRACTIONS))
         results = evaluate_goal_prediction(test, model, FRACTIONS, beta)
         print(f"\n{name}: held-out split {len(test)} trajectories (train {len(train)}); beta fitted on train {beta:.3f}")
         print("| fraction | accuracy | mean log P(true) | Brier |")

@@ -176,7 +176,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return 0
     print(f"data       {origin}: {len(dataset)} trajectories, {len(dataset.goal_ids)} goals, {dataset.dim}-D")
     print(f"goals      {report['goals']}")
-    print(f"beta       {args.beta:g} per unit of cost")
+    beta_text = "each model's own" if args.beta is None else f"{args.beta:g}"
+    print(f"beta       {beta_text}, per unit of cost")
     for name, results in curves.items():
         print(f"\nmodel {name}")
         print("  fraction  accuracy  mean log P(true)   Brier")
@@ -238,7 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--model", action="append", help="human model, repeatable (default shortest-path)")
     evaluate.add_argument("--fractions", type=_fractions, default=[0.1, 0.2, 0.3, 0.4, 0.6, 0.8],
                           help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
-    evaluate.add_argument("--beta", type=float, default=1.0, help="rationality per unit of cost (default 1)")
+    evaluate.add_argument("--beta", type=float, default=None,
+                          help="rationality per unit of cost (default: the model's; 1 for shortest-path)")
     evaluate.add_argument("--scene", type=Path, default=None, help="a scene whose obstacles paths avoid (planar data)")
     evaluate.add_argument("--clearance", type=float, default=0.0, help="obstacle inflation in metres with --scene")
     evaluate.add_argument("--json", action="store_true",

@@ -55,11 +55,131 @@ class FractionResult:
     brier: float
 
 
+def data_scene(dataset: TrajectoryDataset, margin: float = 1.0) -> SceneBatch:
+    """The scene a dataset implies: its goals as items, its extent as bounds, no obstacles.
+
+    Args:
+        dataset: Recorded trajectories with goal positions.
+        margin: Metres added around the extent of the data.
+
+    Returns:
+        A batch of one layout; items are the goals' ``(x, y)`` in
+        ``dataset.goal_ids`` order (on the table, for 3-D reaching data).
+    """
+    goals = dataset.goal_positions()[:, :2]
+    points = np.concatenate([goals] + [t.positions[:, :2] for t in dataset])
+    lo, hi = points.min(0) - margin, points.max(0) + margin
+    return SceneBatch(
+        bounds=torch.tensor(np.stack([lo, hi]))[None],
+        start=torch.tensor(points[0])[None],
+        items=torch.tensor(goals)[None],
+        obstacles=torch.zeros((1, 0, 0, 2), dtype=torch.float64),
+        obstacle_mask=torch.zeros((0, 0), dtype=torch.bool),
+        barrier_centers=torch.zeros((1, 0, 2), dtype=torch.float64),
+        barrier_sizes=torch.zeros((1, 0, 2), dtype=torch.float64),
+        barrier_angles=torch.zeros((1, 0), dtype=torch.float64),
+    )
+
+
+def recorded_heading(t: np.ndarray, positions: np.ndarray, k: int, window: float, rest_speed: float) -> np.ndarray:
+    """Unit direction of recent motion at sample ``k - 1`` of a recording, or zeros when at rest.
+
+    Args:
+        t: ``(n,)`` sample times, seconds.
+        positions: ``(n, D)`` metres.
+        k: Number of samples observed.
+        window: Seconds of motion to average over (at least one step).
+        rest_speed: m/s; slower average motion counts as at rest.
+
+    Returns:
+        ``(D,)``.
+    """
+    last = k - 1
+    first = int(np.searchsorted(t, t[last] - window, side="left"))
+    first = min(max(first, 0), last - 1)
+    step = positions[last] - positions[first]
+    dist = float(np.linalg.norm(step))
+    if dist < rest_speed * max(t[last] - t[first], 1e-9):
+        return np.zeros_like(step)
+    return step / dist
+
+
+@dataclass(frozen=True)
+class GoalCosts:
+    """The costs Dragan's posterior needs, for every trajectory, fraction and goal.
+
+    Attributes:
+        prefix: ``(N, F)`` cost ``C(ξ_{S→Q})`` of each observed part.
+        from_q: ``(N, F, G)`` optimal cost-to-go from each ``Q`` to each goal.
+        from_s: ``(N, F, G)`` optimal cost from each start to each goal.
+        truth: ``(N,)`` index of each trajectory's true goal.
+    """
+
+    prefix: torch.Tensor
+    from_q: torch.Tensor
+    from_s: torch.Tensor
+    truth: torch.Tensor
+
+    def log_posterior(self, beta: float) -> torch.Tensor:
+        """``(N, F, G)`` log-posteriors at rationality ``beta``."""
+        valid = torch.ones_like(self.from_q, dtype=torch.bool)
+        return goal_log_posterior(self.prefix, self.from_q, self.from_s, valid, beta)
+
+
+def goal_costs(
+    dataset: TrajectoryDataset,
+    model: HumanModel,
+    fractions: Sequence[float],
+    scene: SceneBatch | None = None,
+) -> GoalCosts:
+    """The model's costs for every trajectory, fraction observed and goal.
+
+    The human is taken to be moving along the recent motion at the observed
+    point ``Q`` (when the model uses headings; at rest where slower than the
+    model's ``rest_speed``), and ``C(ξ*_{S→G})`` is the cost from the start
+    at rest, as in the legibility objective.
+
+    Args:
+        dataset: Trajectories with known goals (``N`` of them, ``G`` goals).
+        model: The human motion model.
+        fractions: ``F`` fractions observed, in (0, 1].
+        scene: The layout the trajectories move in; by default
+            :func:`data_scene` (the goals as items, no obstacles), which for
+            the shortest-path model is free space.
+    """
+    if len(dataset) == 0:
+        raise ValueError(f"dataset {dataset.name!r} holds no trajectories")
+    if any(not 0 < f <= 1 for f in fractions):
+        raise ValueError(f"fractions must lie in (0, 1], got {list(fractions)}")
+    scene = data_scene(dataset) if scene is None else scene
+    goals = torch.as_tensor(dataset.goal_positions(), dtype=torch.float64)[None]  # (1, G, D)
+    n, f, d = len(dataset), len(fractions), dataset.dim
+    longest = max(len(t) for t in dataset)
+    observed = np.zeros((n, f, longest, d))
+    heading = np.zeros((n, f, d))
+    for i, traj in enumerate(dataset):
+        for j, frac in enumerate(fractions):
+            k = observed_samples(len(traj), frac)
+            observed[i, j, :k] = traj.positions[:k]
+            observed[i, j, k:] = traj.positions[k - 1]  # pad by repeating Q
+            if model.heading_window is not None:
+                heading[i, j] = recorded_heading(traj.t, traj.positions, k, model.heading_window, model.rest_speed)
+    paths = torch.as_tensor(observed)
+    starts = paths[:, 0, 0][None]  # (1, N, D)
+    q = paths[:, :, -1].reshape(1, -1, d)  # (1, N·F, D)
+    with torch.no_grad():
+        prefix = model.trajectory_cost(scene, paths.reshape(1, -1, longest, d)).reshape(n, f)
+        from_q = model.cost_to_go(scene, q, goals, heading=torch.as_tensor(heading).reshape(1, -1, d)).reshape(n, f, -1)
+        from_s = model.cost_to_go(scene, starts, goals)[0]  # (N, G)
+    truth = torch.tensor([dataset.goal_ids.index(t.goal) for t in dataset])
+    return GoalCosts(prefix, from_q, from_s[:, None, :].expand_as(from_q), truth)
+
+
 def goal_log_posteriors(
     dataset: TrajectoryDataset,
     model: HumanModel,
     fractions: Sequence[float],
-    beta: float,
+    beta: float | None = None,
     scene: SceneBatch | None = None,
 ) -> torch.Tensor:
     """Log-posteriors over the dataset's goals for every trajectory and fraction.
@@ -68,60 +188,19 @@ def goal_log_posteriors(
         dataset: Trajectories with known goals (``N`` of them, ``G`` goals).
         model: The human motion model.
         fractions: ``F`` fractions observed, in (0, 1].
-        beta: Rationality, per unit of cost.
-        scene: A layout of one scene (planar data only) whose obstacles the
-            model's paths avoid; ``None`` for free space.
+        beta: Rationality, per unit of cost; ``None`` takes the model's.
+        scene: The layout (see :func:`goal_costs`).
 
     Returns:
         ``(N, F, G)`` log-probabilities, goals in ``dataset.goal_ids`` order.
     """
-    if len(dataset) == 0:
-        raise ValueError(f"dataset {dataset.name!r} holds no trajectories")
-    if any(not 0 < f <= 1 for f in fractions):
-        raise ValueError(f"fractions must lie in (0, 1], got {list(fractions)}")
-    goals = torch.as_tensor(dataset.goal_positions(), dtype=torch.float64)[None]  # (1, G, D)
-    f = len(fractions)
-    longest = max(len(t) for t in dataset)
-    observed = np.zeros((len(dataset), f, longest, dataset.dim))
-    for i, traj in enumerate(dataset):
-        for j, frac in enumerate(fractions):
-            k = observed_samples(len(traj), frac)
-            observed[i, j, :k] = traj.positions[:k]
-            observed[i, j, k:] = traj.positions[k - 1]  # pad by repeating Q
-    paths = torch.as_tensor(observed)
-    starts = paths[:, 0, 0][None]  # (1, N, D)
-    q = paths[:, :, -1].reshape(1, -1, dataset.dim)  # (1, N·F, D)
-    with torch.no_grad():
-        prefix = model.trajectory_cost(scene, paths.reshape(1, -1, longest, dataset.dim)).reshape(-1, f)
-        from_q = model.cost_to_go(scene, q, goals).reshape(len(dataset), f, -1)
-        from_s = model.cost_to_go(scene, starts, goals)[0]  # (N, G)
-    valid = torch.ones_like(from_q, dtype=torch.bool)
-    return goal_log_posterior(prefix, from_q, from_s[:, None, :].expand_as(from_q), valid, beta)
+    return goal_costs(dataset, model, fractions, scene).log_posterior(model.beta if beta is None else beta)
 
 
-def evaluate_goal_prediction(
-    dataset: TrajectoryDataset,
-    model: HumanModel,
-    fractions: Sequence[float] = DEFAULT_FRACTIONS,
-    beta: float = 1.0,
-    scene: SceneBatch | None = None,
-) -> list[FractionResult]:
-    """Accuracy, mean log-probability and Brier score at each fraction observed.
-
-    Args:
-        dataset: Trajectories with known goals.
-        model: The human motion model.
-        fractions: Fractions observed.
-        beta: Rationality, per unit of cost (irrelevant to accuracy for a
-            length cost in free space).
-        scene: Optional layout with obstacles (see :func:`goal_log_posteriors`).
-
-    Returns:
-        One :class:`FractionResult` per fraction, in order.
-    """
-    logp = goal_log_posteriors(dataset, model, fractions, beta, scene)  # (N, F, G)
-    truth = torch.tensor([dataset.goal_ids.index(t.goal) for t in dataset])
-    onehot = torch.nn.functional.one_hot(truth, logp.shape[-1]).to(logp.dtype)[:, None, :]
+def score_costs(costs: GoalCosts, fractions: Sequence[float], beta: float) -> list[FractionResult]:
+    """Accuracy, mean log-probability and Brier score of precomputed costs at rationality ``beta``."""
+    logp = costs.log_posterior(beta)  # (N, F, G)
+    onehot = torch.nn.functional.one_hot(costs.truth, logp.shape[-1]).to(logp.dtype)[:, None, :]
     true_logp = (logp.clamp(min=-1e300) * onehot).sum(-1)  # (N, F)
     rivals = logp.masked_fill(onehot.bool(), float("-inf")).max(-1).values
     correct = true_logp > rivals
@@ -137,36 +216,49 @@ def evaluate_goal_prediction(
     ]
 
 
-def fit_beta(
+def evaluate_goal_prediction(
     dataset: TrajectoryDataset,
     model: HumanModel,
     fractions: Sequence[float] = DEFAULT_FRACTIONS,
+    beta: float | None = None,
     scene: SceneBatch | None = None,
-    bounds: tuple[float, float] = (1e-2, 1e3),
-    iterations: int = 40,
-) -> float:
-    """The rationality β that maximises the mean log-probability of the true goals.
-
-    Golden-section search over ``log β`` (the mean log-likelihood of a
-    softmax in β is concave in β for fixed costs, so it has one maximum).
-    Fit it on a training split and evaluate on the held-out one.
+) -> list[FractionResult]:
+    """Accuracy, mean log-probability and Brier score at each fraction observed.
 
     Args:
-        dataset: Trajectories to fit on.
+        dataset: Trajectories with known goals.
         model: The human motion model.
-        fractions: Fractions observed, weighted equally.
-        scene: Optional layout with obstacles.
+        fractions: Fractions observed.
+        beta: Rationality, per unit of cost (irrelevant to accuracy for a
+            length cost in free space); ``None`` takes the model's.
+        scene: Optional layout with obstacles (see :func:`goal_log_posteriors`).
+
+    Returns:
+        One :class:`FractionResult` per fraction, in order.
+    """
+    costs = goal_costs(dataset, model, fractions, scene)
+    return score_costs(costs, fractions, model.beta if beta is None else beta)
+
+
+def fit_beta(costs: GoalCosts, bounds: tuple[float, float] = (1e-2, 1e4), iterations: int = 50) -> float:
+    """The rationality β that maximises the mean log-probability of the true goals.
+
+    Golden-section search over ``log β`` on precomputed costs (the mean
+    log-likelihood of a softmax is concave in β for fixed costs, so it has
+    one maximum). Fit it on a training split and evaluate on the held-out one.
+
+    Args:
+        costs: From :func:`goal_costs` on the training data.
         bounds: Search interval for β.
         iterations: Golden-section steps (each shrinks the interval by 0.618).
 
     Returns:
         β, per unit of cost.
     """
-    truth = torch.tensor([dataset.goal_ids.index(t.goal) for t in dataset])
+    index = costs.truth[:, None, None].expand(-1, costs.from_q.shape[1], 1)
 
     def score(log_beta: float) -> float:
-        logp = goal_log_posteriors(dataset, model, fractions, float(np.exp(log_beta)), scene)
-        return float(logp.gather(-1, truth[:, None, None].expand(-1, logp.shape[1], 1)).mean())
+        return float(costs.log_posterior(float(np.exp(log_beta))).gather(-1, index).mean())
 
     lo, hi = np.log(bounds[0]), np.log(bounds[1])
     ratio = (np.sqrt(5) - 1) / 2

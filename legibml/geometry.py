@@ -196,6 +196,25 @@ def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, 
     return points, target
 
 
+def tangent_at_arc_length(waypoints: Tensor, fractions: Tensor) -> Tensor:
+    """Unit tangents of polylines at fractions of their arc length.
+
+    Args:
+        waypoints: ``(..., L, D)`` (trailing repeats allowed).
+        fractions: ``(F,)`` in ``[0, 1]``.
+
+    Returns:
+        ``(..., F, D)`` unit vectors along the segment holding each point
+        (zero for a polyline of zero length).
+    """
+    eps = 1e-6
+    ahead, _ = points_at_arc_length(waypoints, (fractions + eps).clamp(max=1.0))
+    behind, _ = points_at_arc_length(waypoints, (fractions - eps).clamp(min=0.0))
+    step = ahead - behind
+    norm = safe_norm(step).unsqueeze(-1)
+    return torch.where(norm > 0, step / norm.clamp(min=1e-300), torch.zeros_like(step))
+
+
 def safe_norm(v: Tensor) -> Tensor:
     """Euclidean norm over the last axis, with zero (not NaN) gradient at the origin."""
     sq = (v * v).sum(-1)
@@ -215,3 +234,38 @@ def distances(a: Tensor, b: Tensor) -> Tensor:
     """
     return safe_norm(a.unsqueeze(-2) - b.unsqueeze(-3))
 
+
+
+def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor) -> Tensor:
+    """Distance from each point to the nearest of a set of segments.
+
+    Args:
+        points: ``(B, N, 2)``.
+        a: ``(B, E, 2)`` segment starts.
+        b: ``(B, E, 2)`` segment ends.
+        mask: ``(B, E)`` which segments exist.
+
+    Returns:
+        ``(B, N)`` distances in metres (``inf`` where no segment exists).
+    """
+    ab = (b - a)[:, None]  # (B, 1, E, 2)
+    ap = points[:, :, None] - a[:, None]  # (B, N, E, 2)
+    denom = (ab * ab).sum(-1).clamp(min=1e-18)
+    t = ((ap * ab).sum(-1) / denom).clamp(0.0, 1.0)
+    d = safe_norm(ap - t.unsqueeze(-1) * ab)
+    d = torch.where(mask[:, None], d, torch.full_like(d, float("inf")))
+    return d.min(-1).values
+
+
+def resample_polyline(waypoints: Tensor, count: int) -> Tensor:
+    """Resample polylines to ``count`` points equally spaced in arc length.
+
+    Args:
+        waypoints: ``(..., L, D)``.
+        count: Number of output points (``>= 2``), the ends included.
+
+    Returns:
+        ``(..., count, D)``.
+    """
+    fractions = torch.linspace(0.0, 1.0, count, dtype=waypoints.dtype)
+    return points_at_arc_length(waypoints, fractions)[0]

@@ -115,11 +115,11 @@ def test_cli_bad_fractions(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_fit_beta_maximises_log_likelihood() -> None:
-    from legibml.evaluation import fit_beta
+    from legibml.evaluation import fit_beta, goal_costs
 
     data = load_dataset("thor-magni", split="train")
     model = ShortestPathModel()
-    beta = fit_beta(data, model, [0.2, 0.5])
+    beta = fit_beta(goal_costs(data, model, [0.2, 0.5]))
 
     def mean_logp(b: float) -> float:
         return float(np.mean([r.mean_log_prob for r in evaluate_goal_prediction(data, model, [0.2, 0.5], b)]))

@@ -57,10 +57,12 @@ class Observation:
     Attributes:
         points: ``(B, P, T, F, D)`` the point ``Q`` at each fraction, metres.
         cost: ``(B, P, T, F)`` the cost ``C(ξ_{S→Q})`` of the part up to ``Q``.
+        heading: ``(B, P, T, F, D)`` unit tangent of the trajectory at ``Q``.
     """
 
     points: Tensor
     cost: Tensor
+    heading: Tensor
 
 
 class HumanModel(ABC):
@@ -68,18 +70,33 @@ class HumanModel(ABC):
 
     Attributes:
         name: Short name used on the command line and in reports.
+        beta: The rationality of goal posteriors made with this model, per
+            unit of its cost (a trained model carries the one fitted on its
+            training data).
+        heading_window: Seconds of recent motion from which a recorded
+            trajectory's current heading is estimated, or ``None`` when the
+            model ignores headings.
+        rest_speed: Speed (m/s) below which a recorded person counts as at rest.
     """
 
     name: str
+    beta: float = 1.0
+    heading_window: float | None = None
+    rest_speed: float = 0.2
 
     @abstractmethod
-    def cost_to_go(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
+    def cost_to_go(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+    ) -> Tensor:
         """Optimal costs from every source to every target.
 
         Args:
             scene: ``B`` layouts, or ``None`` for free space.
             sources: ``(B, P, D)`` start points, metres (``D = 2`` in a scene).
             targets: ``(B, T, D)`` goal points, metres.
+            heading: ``(B, P, D)`` unit direction in which the human is
+                already moving at each source (zero: at rest), or ``None``
+                (at rest). Models without dynamics ignore it.
 
         Returns:
             ``(B, P, T)`` costs ``C(ξ*_{source→target})``; ``inf`` where no
@@ -87,8 +104,10 @@ class HumanModel(ABC):
         """
 
     @abstractmethod
-    def plan(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Paths:
-        """Optimal trajectories from every source to every target (shapes as :meth:`cost_to_go`)."""
+    def plan(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+    ) -> Paths:
+        """Optimal trajectories from every source to every target (arguments as :meth:`cost_to_go`)."""
 
     @abstractmethod
     def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:

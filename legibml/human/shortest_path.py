@@ -20,7 +20,8 @@ the visibility graph over the inflated obstacles' vertices:
 Everything is a tensor operation over the batch; there is no Python loop
 over layouts, sources or targets (the loops run over graph nodes only).
 Without a scene (free space), the optimal path is the straight segment, in
-any dimension: Dragan's straight-line model.
+any dimension: Dragan's straight-line model. Obstacles are planar, so 3-D
+points (hand positions) always go straight.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from legibml.geometry import (
     points_at_arc_length,
     points_in_polygons,
     polygon_edges,
+    tangent_at_arc_length,
     safe_norm,
     segments_intersect,
 )
@@ -158,13 +160,19 @@ class ShortestPathModel(HumanModel):
         return torch.where(reachable, total, torch.full_like(total, float("inf")))
 
     # ------------------------------------------------------------- interface
-    def cost_to_go(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
-        if scene is None:
+    def cost_to_go(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+    ) -> Tensor:
+        """Shortest-path lengths; ``heading`` is ignored (no dynamics); 3-D points go straight."""
+        if scene is None or sources.shape[-1] != 2:
             return distances(sources, targets)
         return self._solve(scene, sources, targets, want_paths=False)[0]
 
-    def plan(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Paths:
-        if scene is None:
+    def plan(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+    ) -> Paths:
+        """Shortest paths; ``heading`` is ignored (no dynamics); 3-D points go straight."""
+        if scene is None or sources.shape[-1] != 2:
             b, p, t, d = *sources.shape[:2], targets.shape[1], sources.shape[2]
             ends = [sources[:, :, None, None, :].expand(b, p, t, 1, d), targets[:, None, :, None, :].expand(b, p, t, 1, d)]
             return Paths(distances(sources, targets), torch.cat(ends, 3))
@@ -173,7 +181,7 @@ class ShortestPathModel(HumanModel):
 
     def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
         points, arc = points_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype))
-        return Observation(points, arc)
+        return Observation(points, arc, tangent_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype)))
 
     def trajectory_cost(self, scene: SceneBatch | None, waypoints: Tensor) -> Tensor:
         """Length of each trajectory, ``(B, P)`` metres (obstacles do not change it)."""

@@ -12,8 +12,8 @@ score sums over the fractions.
 
 One call scores a whole :class:`~legibml.scene.SceneBatch`: the human model
 plans every (start, goal) path once, observes each at every fraction, and
-evaluates the cost-to-go from every observed point to every goal in two
-batched calls; the rest is tensor algebra over layouts × states × goals ×
+evaluates the cost-to-go from every observed point (moving along the path's
+tangent there; the human starts at rest) to every goal in two batched calls; the rest is tensor algebra over layouts × states × goals ×
 fractions × goals.
 """
 
@@ -171,7 +171,9 @@ class TaskObjective:
         f = len(self.fractions)
         paths = model.plan(batch, starts, goals)  # cost (B, S, m)
         obs = model.observe(batch, paths, fractions)  # points (B, S, m, F, 2)
-        from_q = model.cost_to_go(batch, obs.points.reshape(b, s * m * f, 2), goals).reshape(b, s, m, f, m)
+        from_q = model.cost_to_go(
+            batch, obs.points.reshape(b, s * m * f, 2), goals, heading=obs.heading.reshape(b, s * m * f, 2)
+        ).reshape(b, s, m, f, m)
         si = self._start_index
         cost_s = paths.cost[:, si]  # (B, K, m) over G'
         valid = self._valid  # (K, m)

@@ -46,7 +46,9 @@ def step_legibility(
         paths = model.plan(batch, src, goals)
         obs = model.observe(batch, paths, fractions)
         n, f = len(valid), len(leg.fractions)
-        from_q = model.cost_to_go(batch, obs.points.reshape(1, n * f, 2), goals).reshape(n, f, n)
+        from_q = model.cost_to_go(
+            batch, obs.points.reshape(1, n * f, 2), goals, heading=obs.heading.reshape(1, n * f, 2)
+        ).reshape(n, f, n)
     cost_s = paths.cost[0, 0].tolist()
     total = 0.0
     for g in range(n):
