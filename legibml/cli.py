@@ -19,8 +19,16 @@ from legibml.scene import Scene, json_schema
 
 
 def _model_for(scene: Scene, name: str | None, clearance: float | None) -> HumanModel:
-    """The human model named on the command line, else the scene's ``[human]`` one."""
-    return load_model(name or scene.spec.human.model, scene.clearance if clearance is None else clearance)
+    """The human model named on the command line, else the scene's ``[human]`` one.
+
+    A relative model path in a scene file is relative to the scene file.
+    """
+    if name is None:
+        name = scene.spec.human.model
+        beside = Path(scene.source).parent / name
+        if name.endswith(".pt") and not Path(name).is_absolute() and beside.exists():
+            name = str(beside)
+    return load_model(name, scene.clearance if clearance is None else clearance)
 
 
 def score_report(scene: Scene, model: HumanModel, evaluation: Evaluation, objective: TaskObjective) -> dict[str, Any]:
@@ -188,6 +196,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    from legibml.training import train
+
+    result = train(args.config, data=args.data, output=args.out, resume=args.resume, progress=not args.quiet)
+    ev = result.card["evaluation"]
+    print(f"model      {result.model_path}")
+    print(f"card       {result.card_path}")
+    print(f"held-out   {ev['trajectories']} trajectories; accuracy (learned / shortest-path):")
+    for mine, base in zip(ev["learned"], ev["shortest_path"]):
+        print(f"  f={mine['fraction']:.2f}: {mine['accuracy']:.3f} / {base['accuracy']:.3f}   "
+              f"mean log P {mine['mean_log_prob']:.3f} / {base['mean_log_prob']:.3f}")
+    return 0
+
+
 def _cmd_schema(args: argparse.Namespace) -> int:
     text = json_schema()
     if args.output:
@@ -242,12 +264,27 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--beta", type=float, default=None,
                           help="rationality per unit of cost (default: the model's; 1 for shortest-path)")
     evaluate.add_argument("--scene", type=Path, default=None, help="a scene whose obstacles paths avoid (planar data)")
-    evaluate.add_argument("--clearance", type=float, default=0.0, help="obstacle inflation in metres with --scene")
+    evaluate.add_argument("--clearance", type=float, default=None,
+                          help="obstacle inflation in metres with --scene (default: the model's own)")
     evaluate.add_argument("--json", action="store_true",
                           help='print {"n": N, "results": [{"fraction", "accuracy", "mean_log_prob", "brier"}, ...]}')
     evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
                           help="write a PNG of accuracy against fraction observed, one line per model")
     evaluate.set_defaults(func=_cmd_evaluate)
+
+    train = sub.add_parser(
+        "train",
+        help="learn a human cost function from recorded trajectories (inverse optimal control)",
+        description="Fit a learned human motion model by sample-based maximum-entropy IOC on the training split "
+        "of the data a config names; calibrate beta; report held-out goal prediction against the shortest-path "
+        "baseline; write MODEL.pt and its model card MODEL.json. Checkpoints after every IOC round.",
+    )
+    train.add_argument("config", type=Path, help="training config (e.g. training/walking.toml)")
+    train.add_argument("--data", type=Path, default=None, help="the data's path (overrides data.path)")
+    train.add_argument("--out", type=Path, default=None, help="output folder (overrides output)")
+    train.add_argument("--resume", action="store_true", help="continue from the checkpoint of an interrupted run")
+    train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.set_defaults(func=_cmd_train)
 
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
     schema.add_argument("-o", "--output", type=Path, default=None, help="write it to this file")

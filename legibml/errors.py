@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pydantic
+
 
 class ConfigError(ValueError):
     """A configuration or data file is invalid.
@@ -26,3 +28,23 @@ class ConfigError(ValueError):
         self.message = message
         where = f"{self.source}: {field}" if field else self.source
         super().__init__(f"{where}: {message}")
+
+
+def validation_error(source: str | Path, exc: pydantic.ValidationError) -> ConfigError:
+    """Turn pydantic's first validation error into a :class:`ConfigError` naming the field.
+
+    Args:
+        source: The file that was validated.
+        exc: The error pydantic raised.
+    """
+    err = exc.errors()[0]
+    field = ""
+    for part in err["loc"]:
+        field += f"[{part}]" if isinstance(part, int) else (f".{part}" if field else str(part))
+    msg = err["msg"]
+    if err["type"] == "missing":
+        return ConfigError(source, field, "missing (expected a value)")
+    if err["type"] == "extra_forbidden":
+        return ConfigError(source, field, "unknown field (check the spelling; see the scene schema)")
+    got = err.get("input")
+    return ConfigError(source, field, f"{msg[0].lower() + msg[1:]} (got {got!r})")

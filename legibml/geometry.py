@@ -236,7 +236,7 @@ def distances(a: Tensor, b: Tensor) -> Tensor:
 
 
 
-def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor) -> Tensor:
+def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor, softness: float = 0.0) -> Tensor:
     """Distance from each point to the nearest of a set of segments.
 
     Args:
@@ -244,6 +244,8 @@ def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor) -> 
         a: ``(B, E, 2)`` segment starts.
         b: ``(B, E, 2)`` segment ends.
         mask: ``(B, E)`` which segments exist.
+        softness: 0 for the exact minimum over segments; a positive
+            temperature (metres) for a smooth log-sum-exp minimum.
 
     Returns:
         ``(B, N)`` distances in metres (``inf`` where no segment exists).
@@ -254,6 +256,8 @@ def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor) -> 
     t = ((ap * ab).sum(-1) / denom).clamp(0.0, 1.0)
     d = safe_norm(ap - t.unsqueeze(-1) * ab)
     d = torch.where(mask[:, None], d, torch.full_like(d, float("inf")))
+    if softness > 0:
+        return -softness * torch.logsumexp(-d / softness, -1)
     return d.min(-1).values
 
 

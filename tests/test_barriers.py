@@ -15,7 +15,7 @@ from legibml.errors import ConfigError
 from legibml.scene import Scene, merge_barriers, stack_scenes
 from legibml.scene.batch import convex_hull_indices
 
-SETTINGS = settings(derandomize=True, deadline=None, max_examples=40)
+SETTINGS = settings(derandomize=True, database=None, deadline=None, max_examples=40)
 
 # An L of two overlapping bars (A horizontal, B vertical) and a small square C
 # in the L's notch: C touches neither bar but crosses the hull of A ∪ B.

@@ -34,7 +34,7 @@ def test_three_chains_of_four_count() -> None:
     assert len(task.down_sets()) == 5 ** 3
 
 
-@settings(max_examples=40, deadline=None, derandomize=True)
+@settings(max_examples=40, deadline=None, derandomize=True, database=None)
 @given(st.integers(1, 7), st.floats(0.0, 0.6), st.integers(0, 2**31 - 1))
 def test_weights_equal_enumeration(m: int, p: float, seed: int) -> None:
     rng = np.random.default_rng(seed)

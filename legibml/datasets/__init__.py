@@ -15,6 +15,7 @@ from legibml.datasets.registry import (
     shared_datasets_dir,
     shipped_datasets_dir,
 )
+from legibml.datasets.table_frame import TableFrame, fit_table_frame, to_table_frame
 from legibml.datasets.thor_magni import load_thor_magni
 from legibml.datasets.trajectory import SPLITS, Trajectory, TrajectoryDataset
 
@@ -22,8 +23,10 @@ __all__ = [
     "DATASET_NAMES",
     "FORMATS",
     "SPLITS",
+    "TableFrame",
     "Trajectory",
     "TrajectoryDataset",
+    "fit_table_frame",
     "load_dataset",
     "load_kinect",
     "load_recordings",
@@ -32,5 +35,6 @@ __all__ = [
     "read_goals",
     "shared_datasets_dir",
     "shipped_datasets_dir",
+    "to_table_frame",
     "write_canonical",
 ]

@@ -23,7 +23,7 @@ import torch
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon, box
 
-from legibml.errors import ConfigError
+from legibml.errors import ConfigError, validation_error
 from legibml.scene.batch import SceneBatch, merge_barriers
 from legibml.scene.schema import SceneSpec
 from legibml.task import Task
@@ -89,7 +89,7 @@ class Scene:
         try:
             spec = SceneSpec.model_validate(data)
         except pydantic.ValidationError as exc:
-            raise _config_error(source, exc) from None
+            raise validation_error(source, exc) from None
         return cls(spec, source)
 
     def to_dict(self) -> dict[str, Any]:
@@ -377,18 +377,3 @@ def stack_scenes(scenes: Iterable[Scene], dtype: torch.dtype = torch.float64) ->
         barrier_sizes=t(sizes),
         barrier_angles=t(angles),
     )
-
-
-def _config_error(source: str | Path, exc: pydantic.ValidationError) -> ConfigError:
-    """Turn pydantic's first error into a ConfigError naming the field."""
-    err = exc.errors()[0]
-    field = ""
-    for part in err["loc"]:
-        field += f"[{part}]" if isinstance(part, int) else (f".{part}" if field else str(part))
-    msg = err["msg"]
-    if err["type"] == "missing":
-        return ConfigError(source, field, "missing (expected a value)")
-    if err["type"] == "extra_forbidden":
-        return ConfigError(source, field, "unknown field (check the spelling; see the scene schema)")
-    got = err.get("input")
-    return ConfigError(source, field, f"{msg[0].lower() + msg[1:]} (got {got!r})")

@@ -1,0 +1,186 @@
+"""Interpretable features of trajectories, the terms of the learned human cost.
+
+A trajectory is ``L + 1`` waypoints ``x_0 … x_L`` (planar walking or 3-D hand
+positions in the table frame, metres) at equal steps of normalised time
+``τ = k / L``. Every feature is a scalar per trajectory and depends on the
+scene only through its geometry (obstacle polygons, item positions), so a
+cost learned in one room applies to any layout:
+
+========================  =====================================================
+``length``                ``Σ |Δx_k|`` (m)
+``velocity``              ``L Σ |Δx_k|²`` = ∫|dx/dτ|² dτ (m²): uneven speed costs
+``acceleration``          ``L³ Σ |Δ²x_k|²`` = ∫|d²x/dτ²|² dτ (m²): bending
+``jerk``                  ``L⁵ Σ |Δ³x_k|²`` = ∫|d³x/dτ³|² dτ (m²)
+``heading``               ``L³ |x_1 − 2x_0 + x_{−1}|²`` with the ghost point
+                          ``x_{−1} = x_0 − h |x_L − x_0| / L``: turning away from
+                          the incoming unit heading ``h`` (0 when at rest)
+``obstacle``              ``Σ ℓ_k exp(−d_k / σ_o)``: nearness of waypoints to
+                          obstacles and virtual obstacles (``d`` = distance to
+                          the nearest edge)
+``item``                  ``Σ ℓ_k exp(−|x_k − c|² / σ_i²)`` over non-goal items
+``progress``              ``Σ max(0, |x_{k+1} − g| − |x_k − g|)``: moving away
+                          from the goal ``g = x_L`` (m; the ramp is rounded
+                          over :data:`SMOOTHING`)
+``height``                ``Σ ℓ_k z_k`` (m², 3-D only): hand elevation above the
+                          table
+========================  =====================================================
+
+The *penetration* of waypoints into inflated obstacles, and leaving the
+workspace bounds, are not features but hard-constraint penalties
+(:data:`PENETRATION_WEIGHT`): a person does not walk or reach through a
+barrier they can see (DESIGN.md, idea 7).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from legibml.geometry import distance_to_segments, points_in_polygons, polygon_edges, safe_norm
+from legibml.scene import Polygons
+
+#: All feature names, in the order of the cost's weight vector.
+FEATURES: tuple[str, ...] = (
+    "length",
+    "velocity",
+    "acceleration",
+    "jerk",
+    "heading",
+    "obstacle",
+    "item",
+    "progress",
+    "height",
+)
+
+#: Features whose weight is known to be non-negative (a cost, never a reward).
+NONNEGATIVE: frozenset[str] = frozenset(FEATURES) - {"height"}
+
+#: Weight of the hard-constraint penalty, per metre of waypoint depth squared.
+PENETRATION_WEIGHT = 1e4
+
+#: Metres over which the kinks of ``progress`` (a ramp) and of the nearest
+#: obstacle edge (a minimum) are rounded, so the cost is smooth for the optimiser.
+SMOOTHING = 1e-3
+
+
+@dataclass(frozen=True)
+class Context:
+    """The scene geometry that trajectories of ``B`` layouts see.
+
+    Attributes:
+        polygons: Obstacles and merged virtual obstacles, already inflated by
+            the clearance, or ``None`` for free space.
+        bounds: ``(B, 2, 2)`` workspace bounds, or ``None`` for unbounded.
+        items: ``(B, M, D)`` item positions (``z = 0`` on the table for 3-D),
+            or ``None``.
+        obstacle_scale: ``σ_o`` of the ``obstacle`` feature, metres.
+        item_scale: ``σ_i`` of the ``item`` feature, metres.
+    """
+
+    polygons: Polygons | None = None
+    bounds: Tensor | None = None
+    items: Tensor | None = None
+    obstacle_scale: float = 0.1
+    item_scale: float = 0.05
+
+    def detach(self) -> Context:
+        """The same geometry without autograd history (for the optimiser's inner loop)."""
+        polygons = None if self.polygons is None else Polygons(self.polygons.vertices.detach(), self.polygons.mask)
+        bounds = None if self.bounds is None else self.bounds.detach()
+        items = None if self.items is None else self.items.detach()
+        return Context(polygons, bounds, items, self.obstacle_scale, self.item_scale)
+
+
+def trajectory_features(waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
+    """All features of trajectories.
+
+    Args:
+        waypoints: ``(B, R, L + 1, D)`` trajectories of ``B`` layouts, ``R``
+            each, metres; ``L >= 3``.
+        context: Scene geometry of the ``B`` layouts.
+        heading: ``(B, R, D)`` incoming unit headings at ``x_0`` (zero
+            vectors: at rest), or ``None``.
+
+    Returns:
+        ``(B, R, len(FEATURES))``.
+    """
+    x = waypoints
+    b, r, n, d = x.shape
+    segs = n - 1
+    dx = x[..., 1:, :] - x[..., :-1, :]
+    seg_len = safe_norm(dx)
+    length = seg_len.sum(-1)
+    velocity = segs * (dx * dx).sum((-1, -2))
+    d2 = dx[..., 1:, :] - dx[..., :-1, :]
+    acceleration = segs**3 * (d2 * d2).sum((-1, -2))
+    d3 = d2[..., 1:, :] - d2[..., :-1, :]
+    jerk = segs**5 * (d3 * d3).sum((-1, -2))
+    if heading is None:
+        turn = torch.zeros_like(length)
+    else:
+        chord = safe_norm(x[..., -1, :] - x[..., 0, :]) / segs
+        ghost = x[..., 0, :] - heading * chord.unsqueeze(-1)
+        kink = x[..., 1, :] - 2 * x[..., 0, :] + ghost
+        turn = segs**3 * (kink * kink).sum(-1)
+    mid_len = torch.cat([seg_len[..., :1], 0.5 * (seg_len[..., 1:] + seg_len[..., :-1]), seg_len[..., -1:]], -1)
+    obstacle = torch.zeros_like(length)
+    if context.polygons is not None and context.polygons.mask.any():
+        dist = _polygon_distance(x[..., :2], context.polygons)  # (B, R, L + 1)
+        obstacle = (mid_len * torch.exp(-dist / context.obstacle_scale)).sum(-1)
+    item = torch.zeros_like(length)
+    if context.items is not None and context.items.shape[1]:
+        centres = context.items[:, None, None]  # (B, 1, 1, M, D)
+        sq = ((x.unsqueeze(-2) - centres) ** 2).sum(-1)  # (B, R, L + 1, M)
+        ends = torch.stack([x[..., 0, :], x[..., -1, :]], -2)  # (B, R, 2, D)
+        end_sq = ((ends.unsqueeze(-2) - context.items[:, None, None]) ** 2).sum(-1).min(-2).values  # (B, R, M)
+        keep = end_sq > context.item_scale**2  # not the goal or the start
+        near = torch.exp(-sq / context.item_scale**2) * keep.unsqueeze(-2)
+        item = (mid_len.unsqueeze(-1) * near).sum((-1, -2))
+    to_goal = safe_norm(x - x[..., -1:, :])
+    away = to_goal[..., 1:] - to_goal[..., :-1]
+    progress = (0.5 * (away + torch.sqrt(away * away + SMOOTHING**2))).sum(-1)
+    height = (mid_len * x[..., 2]).sum(-1) if d == 3 else torch.zeros_like(length)
+    return torch.stack([length, velocity, acceleration, jerk, turn, obstacle, item, progress, height], -1)
+
+
+def penetration(waypoints: Tensor, context: Context) -> Tensor:
+    """Hard-constraint penalty: depth of waypoints inside obstacles or outside the bounds.
+
+    Args:
+        waypoints: ``(B, R, L + 1, D)``.
+        context: Scene geometry.
+
+    Returns:
+        ``(B, R)``: ``PENETRATION_WEIGHT × Σ_k depth_k²`` (zero when every
+        waypoint is in free space).
+    """
+    xy = waypoints[..., :2]
+    total = torch.zeros(waypoints.shape[:2], dtype=waypoints.dtype)
+    if context.bounds is not None:
+        lo = context.bounds[:, None, None, 0]
+        hi = context.bounds[:, None, None, 1]
+        out = torch.relu(lo - xy) + torch.relu(xy - hi)
+        total = total + (out * out).sum((-1, -2))
+    if context.polygons is not None and context.polygons.mask.any():
+        b, r, n, _ = xy.shape
+        flat = xy.reshape(b, r * n, 2)
+        inside = points_in_polygons(flat.detach(), context.polygons.vertices, context.polygons.mask).any(-1)
+        depth = torch.where(inside, _polygon_distance(xy, context.polygons).reshape(b, r * n), torch.zeros_like(flat[..., 0]))
+        total = total + (depth * depth).reshape(b, r, n).sum(-1)
+    return PENETRATION_WEIGHT * total
+
+
+def _polygon_distance(xy: Tensor, polygons: Polygons) -> Tensor:
+    """``(B, R, N)``: smoothed distance of planar points ``(B, R, N, 2)`` to the nearest obstacle edge.
+
+    A soft minimum over edges (log-sum-exp at temperature :data:`SMOOTHING`),
+    at most ``SMOOTHING · log(E)`` below the exact distance.
+    """
+    b, r, n, _ = xy.shape
+    a, e = polygon_edges(polygons.vertices, polygons.mask)
+    o, v = polygons.mask.shape[1:]
+    dist = distance_to_segments(xy.reshape(b, r * n, 2), a.reshape(b, o * v, 2), e.reshape(b, o * v, 2),
+                                polygons.mask.reshape(b, o * v), softness=SMOOTHING)
+    return dist.reshape(b, r, n)

@@ -1,0 +1,274 @@
+"""The learned human motion model: a cost fitted by inverse optimal control, and its optimiser.
+
+The cost of a trajectory of ``L + 1`` waypoints is a weighted sum of the
+interpretable features of :mod:`legibml.human.features` (each divided by a
+fixed scale taken from the training data, so the weights are comparable),
+plus the hard-constraint penalty for entering obstacles or leaving the
+workspace:
+
+    C(ξ) = Σ_i (w_i / s_i) f_i(ξ; scene) + penalty(ξ; scene)
+
+The trajectory generator G_H minimises ``C`` over the interior waypoints, in
+one batched tensor computation for many (layout, source, target) triples,
+starting from the shortest path (so obstacles are respected from the first
+step). The cost-to-go is ``C(ξ*)`` recomputed at the optimum with the
+optimiser detached: by the envelope theorem its gradient with respect to the
+scene's positions, the source and the target is the partial derivative
+``∂C/∂θ`` at ``ξ*`` (DESIGN.md, idea 3).
+
+Checkpoints are plain tensors plus JSON metadata (:meth:`LearnedModel.save`),
+loaded with ``torch.load(..., weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from legibml.errors import ConfigError
+from legibml.geometry import points_at_arc_length, resample_polyline, safe_norm, tangent_at_arc_length
+from legibml.human.features import FEATURES, NONNEGATIVE, Context, penetration, trajectory_features
+from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.optimiser import minimise
+from legibml.human.shortest_path import ShortestPathModel
+from legibml.scene import SceneBatch
+
+#: Version of the checkpoint layout written by :meth:`LearnedModel.save`.
+CHECKPOINT_FORMAT = 1
+
+
+class LearnedModel(HumanModel):
+    """A learned trajectory cost and its batched optimiser.
+
+    Args:
+        weights: ``(len(FEATURES),)`` feature weights (non-negative where the
+            sign is known, see :data:`~legibml.human.features.NONNEGATIVE`).
+        scales: ``(len(FEATURES),)`` positive feature scales.
+        dim: Spatial dimension of trajectories (2 for walking, 3 for reaching).
+        waypoints: Number of segments ``L`` of a trajectory.
+        clearance: Metres by which obstacles are inflated (hard constraint).
+        obstacle_scale: ``σ_o`` of the ``obstacle`` feature, metres.
+        item_scale: ``σ_i`` of the ``item`` feature, metres.
+        iterations: L-BFGS iterations of the generator.
+        beta: Rationality of the goal posterior, per unit of this cost.
+        heading_window: Seconds of recent motion from which a recorded
+            trajectory's current heading is taken.
+        rest_speed: Below this speed (m/s) a person counts as at rest (no heading).
+        metadata: Free-form JSON-compatible facts (data source, training time…).
+        name: Short name used in reports.
+    """
+
+    def __init__(
+        self,
+        weights: Tensor,
+        scales: Tensor,
+        dim: int = 2,
+        waypoints: int = 16,
+        clearance: float = 0.0,
+        obstacle_scale: float = 0.1,
+        item_scale: float = 0.05,
+        iterations: int = 100,
+        beta: float = 1.0,
+        heading_window: float = 0.4,
+        rest_speed: float = 0.2,
+        metadata: dict[str, Any] | None = None,
+        name: str = "learned",
+    ) -> None:
+        if weights.shape != (len(FEATURES),) or scales.shape != (len(FEATURES),):
+            raise ValueError(f"weights and scales must have shape ({len(FEATURES)},)")
+        if dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {dim}")
+        if waypoints < 3:
+            raise ValueError(f"waypoints must be >= 3, got {waypoints}")
+        self.weights = weights.detach().to(torch.float64)
+        self.scales = scales.detach().to(torch.float64)
+        self.dim = dim
+        self.waypoints = int(waypoints)
+        self.clearance = float(clearance)
+        self.obstacle_scale = float(obstacle_scale)
+        self.item_scale = float(item_scale)
+        self.iterations = int(iterations)
+        self.beta = float(beta)
+        self.heading_window = float(heading_window)
+        self.rest_speed = float(rest_speed)
+        self.metadata = dict(metadata or {})
+        self.name = name
+
+    def __repr__(self) -> str:
+        w = ", ".join(f"{n}={float(v):.3g}" for n, v in zip(FEATURES, self.weights) if float(v) != 0)
+        return f"LearnedModel({self.name!r}, dim={self.dim}, {w})"
+
+    # -------------------------------------------------------------------- cost
+    def context(self, scene: SceneBatch | None) -> Context:
+        """The geometry a batch of layouts presents to the cost (free space for ``None``)."""
+        if scene is None:
+            return Context(obstacle_scale=self.obstacle_scale, item_scale=self.item_scale)
+        items = scene.items
+        if self.dim == 3:
+            items = torch.cat([items, torch.zeros_like(items[..., :1])], -1)
+        return Context(scene.polygons(self.clearance), scene.bounds, items, self.obstacle_scale, self.item_scale)
+
+    def cost(self, waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
+        """``(B, R)`` cost of trajectories ``(B, R, L + 1, D)`` (any ``L``), hard penalty included."""
+        feats = trajectory_features(waypoints, context, heading)
+        return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context)
+
+    # --------------------------------------------------------------- generator
+    def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
+        """Minimise the cost over the interior waypoints.
+
+        Batched L-BFGS (:func:`legibml.human.optimiser.minimise`) over the
+        interior waypoints measured in units of each trajectory's chord, so
+        that walking across a room and reaching across a table are equally
+        well conditioned.
+
+        Args:
+            init: ``(B, R, L + 1, D)`` initial trajectories; the ends stay fixed.
+            context: Scene geometry.
+            heading: ``(B, R, D)`` or ``None``.
+
+        Returns:
+            ``(B, R, L + 1, D)`` optimised trajectories (detached).
+        """
+        init = init.detach()
+        context = context.detach()
+        heading = None if heading is None else heading.detach()
+        b, r, n, d = init.shape
+        scale = safe_norm(init[..., -1, :] - init[..., 0, :]).clamp(min=1e-3)[..., None, None]
+        first, last = init[..., :1, :], init[..., -1:, :]
+
+        def path_of(z: Tensor) -> Tensor:
+            inner = init[..., 1:-1, :] + z.reshape(b, r, n - 2, d) * scale
+            return torch.cat([first, inner, last], -2)
+
+        def objective(z: Tensor) -> Tensor:
+            return self.cost(path_of(z), context, heading).reshape(-1)
+
+        z = minimise(objective, torch.zeros((b * r, (n - 2) * d), dtype=init.dtype), self.iterations)
+        return path_of(z)
+
+    def _initial(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
+        """``(B, P, T, L + 1, D)``: shortest paths (straight lines in free space) resampled."""
+        with torch.no_grad():
+            if scene is None or self.dim == 3:
+                frac = torch.linspace(0.0, 1.0, self.waypoints + 1, dtype=sources.dtype)
+                s = sources[:, :, None, None, :]
+                t = targets[:, None, :, None, :]
+                return s + frac[:, None] * (t - s)
+            paths = ShortestPathModel(self.clearance).plan(scene, sources, targets)
+            return resample_polyline(paths.waypoints, self.waypoints + 1)
+
+    def plan(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+    ) -> Paths:
+        """Optimal trajectories; cost differentiable w.r.t. sources, targets and the scene."""
+        b, p, t = sources.shape[0], sources.shape[1], targets.shape[1]
+        context = self.context(scene)
+        init = self._initial(scene, sources, targets)
+        head = None if heading is None else heading[:, :, None, :].expand(b, p, t, sources.shape[-1]).reshape(b, p * t, -1)
+        shape = (b, p * t, self.waypoints + 1, sources.shape[-1])
+        best = self.optimise(init.reshape(shape), context, head)
+        # Envelope theorem: re-attach the fixed ends to the graph, keep the optimum's interior.
+        src = sources[:, :, None, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
+        dst = targets[:, None, :, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
+        path = torch.cat([src, best[..., 1:-1, :], dst], -2)
+        cost = self.cost(path, context, head).reshape(b, p, t)
+        if scene is not None and self.dim == 2:
+            reachable = ShortestPathModel(self.clearance).cost_to_go(scene, sources.detach(), targets.detach()).isfinite()
+            cost = torch.where(reachable, cost, torch.full_like(cost, math.inf))
+        return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, -1))
+
+    def cost_to_go(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+    ) -> Tensor:
+        return self.plan(scene, sources, targets, heading).cost
+
+    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
+        """Points at fractions of arc length; the prefix cost is that of the sub-trajectory up to ``Q``."""
+        fractions = fractions.to(paths.waypoints.dtype)
+        points, _ = points_at_arc_length(paths.waypoints, fractions)  # (B, P, T, F, D)
+        heading = tangent_at_arc_length(paths.waypoints, fractions)
+        b, p, t, n, d = paths.waypoints.shape
+        f = fractions.shape[0]
+        # The prefix up to each fraction, resampled to L + 1 waypoints by arc length.
+        frac = torch.linspace(0.0, 1.0, n, dtype=fractions.dtype)
+        sub = (frac[None, :] * fractions[:, None]).reshape(-1)  # (F·(L+1),)
+        prefix, _ = points_at_arc_length(paths.waypoints, sub)
+        prefix = prefix.reshape(b, p * t * f, n, d)
+        cost = self.cost(prefix, self.context(scene)).reshape(b, p, t, f)
+        return Observation(points, cost, heading)
+
+    def trajectory_cost(self, scene: SceneBatch | None, waypoints: Tensor) -> Tensor:
+        """Cost of given trajectories ``(B, P, L', D)``, resampled to ``L + 1`` waypoints by arc length."""
+        b, p = waypoints.shape[:2]
+        resampled = resample_polyline(waypoints, self.waypoints + 1)
+        return self.cost(resampled, self.context(scene)).reshape(b, p)
+
+    # ------------------------------------------------------------- checkpoint
+    def config(self) -> dict[str, Any]:
+        """The model's settings (everything but the tensors), JSON-compatible."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "name": self.name,
+            "features": list(FEATURES),
+            "dim": self.dim,
+            "waypoints": self.waypoints,
+            "clearance": self.clearance,
+            "obstacle_scale": self.obstacle_scale,
+            "item_scale": self.item_scale,
+            "iterations": self.iterations,
+            "beta": self.beta,
+            "heading_window": self.heading_window,
+            "rest_speed": self.rest_speed,
+            "metadata": self.metadata,
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write a checkpoint (tensors and a JSON string only), atomically."""
+        path = Path(path)
+        state = {"weights": self.weights, "scales": self.scales, "config": json.dumps(self.config())}
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(state, tmp)
+        tmp.replace(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> LearnedModel:
+        """Read a checkpoint written by :meth:`save`, never unpickling code.
+
+        Raises:
+            ConfigError: The file is missing, corrupt, or not a legibml model.
+        """
+        path = Path(path)
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except FileNotFoundError:
+            raise ConfigError(path, "", "no such model file") from None
+        except Exception as exc:  # torch raises several kinds for corrupt or unsafe files
+            raise ConfigError(path, "", f"not a loadable legibml checkpoint ({type(exc).__name__}: {exc})") from None
+        if not isinstance(state, dict) or not {"weights", "scales", "config"} <= set(state):
+            raise ConfigError(path, "", "not a legibml model checkpoint (expected weights, scales and config)")
+        try:
+            config = json.loads(state["config"])
+        except (TypeError, json.JSONDecodeError) as exc:
+            raise ConfigError(path, "config", f"not valid JSON ({exc})") from None
+        if config.get("format") != CHECKPOINT_FORMAT:
+            raise ConfigError(path, "config.format", f"checkpoint format {config.get('format')!r} "
+                              f"(expected {CHECKPOINT_FORMAT})")
+        if config.get("features") != list(FEATURES):
+            raise ConfigError(path, "config.features", f"features {config.get('features')} do not match this "
+                              f"version of legibml (expected {list(FEATURES)})")
+        weights, scales = state["weights"], state["scales"]
+        if not (isinstance(weights, Tensor) and isinstance(scales, Tensor)) or weights.shape != (len(FEATURES),) \
+                or scales.shape != (len(FEATURES),) or not torch.isfinite(weights).all() or not (scales > 0).all():
+            raise ConfigError(path, "weights", f"expected finite weights and positive scales of shape ({len(FEATURES)},)")
+        negative = [n for n, w in zip(FEATURES, weights) if n in NONNEGATIVE and float(w) < 0]
+        if negative:
+            raise ConfigError(path, "weights", f"negative weights for cost features {negative}")
+        kwargs = {k: config[k] for k in ("dim", "waypoints", "clearance", "obstacle_scale", "item_scale",
+                                         "iterations", "beta", "heading_window", "rest_speed", "metadata", "name")}
+        return cls(weights, scales, **kwargs)

@@ -1,0 +1,107 @@
+"""A batched L-BFGS for many independent small problems at once.
+
+Trajectory optimisation in legibml solves thousands of independent problems
+of a few dozen variables each (one per layout × source × target). This
+minimiser runs L-BFGS on all of them in lock-step: every row keeps its own
+curvature history and step length, and rows that have converged stop moving.
+The line search is a vectorised Armijo backtracking.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+from torch import Tensor
+
+
+def minimise(
+    fn: Callable[[Tensor], Tensor],
+    x0: Tensor,
+    iterations: int = 100,
+    memory: int = 8,
+    tolerance: float = 1e-9,
+    armijo: float = 1e-4,
+    backtracks: int = 12,
+) -> Tensor:
+    """Minimise ``fn`` independently for each row of ``x0``.
+
+    Args:
+        fn: Maps ``(R, n)`` points to ``(R,)`` values; row ``r`` of the output
+            may depend on row ``r`` of the input only.
+        x0: ``(R, n)`` starting points.
+        iterations: Maximum L-BFGS iterations.
+        memory: Curvature pairs kept per row.
+        tolerance: A row stops when its gradient's max-norm falls below this.
+        armijo: Sufficient-decrease constant of the line search.
+        backtracks: Maximum step halvings per iteration.
+
+    Returns:
+        ``(R, n)`` minimisers (detached).
+    """
+
+    def value_and_grad(x: Tensor) -> tuple[Tensor, Tensor]:
+        with torch.enable_grad():
+            x = x.detach().requires_grad_(True)
+            value = fn(x)
+            (grad,) = torch.autograd.grad(value.sum(), x)
+        return value.detach(), grad
+
+    x = x0.detach().clone()
+    value, grad = value_and_grad(x)
+    pairs: list[tuple[Tensor, Tensor, Tensor]] = []
+    active = grad.abs().amax(-1) > tolerance
+    for _ in range(iterations):
+        if not active.any():
+            break
+        # Two-loop recursion, per row.
+        q = grad.clone()
+        alphas = []
+        for s, y, rho in reversed(pairs):
+            a = rho * (s * q).sum(-1, keepdim=True)
+            q = q - a * y
+            alphas.append(a)
+        if pairs:
+            s, y, _ = pairs[-1]
+            yy = (y * y).sum(-1, keepdim=True)
+            gamma = torch.where(yy > 0, (s * y).sum(-1, keepdim=True) / yy.clamp(min=1e-300), torch.ones_like(yy))
+        else:
+            gamma = 1.0 / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12).clamp(min=1.0)
+        r = gamma * q
+        for (s, y, rho), a in zip(pairs, reversed(alphas)):
+            b = rho * (y * r).sum(-1, keepdim=True)
+            r = r + s * (a - b)
+        direction = -r
+        slope = (direction * grad).sum(-1)
+        bad = slope >= 0
+        direction = torch.where(bad[:, None], -grad, direction)
+        slope = torch.where(bad, -(grad * grad).sum(-1), slope)
+        direction = torch.where(active[:, None], direction, torch.zeros_like(direction))
+        # Vectorised Armijo backtracking.
+        step = torch.ones_like(value)
+        accepted = ~active
+        trial_value = value.clone()
+        with torch.no_grad():
+            for _ in range(backtracks):
+                candidate = fn(x + step[:, None] * direction)
+                ok = (candidate <= value + armijo * step * slope) & ~accepted
+                trial_value = torch.where(ok, candidate, trial_value)
+                accepted = accepted | ok
+                if accepted.all():
+                    break
+                step = torch.where(accepted, step, 0.5 * step)
+        step = torch.where(accepted, step, torch.zeros_like(step))
+        x_new = x + step[:, None] * direction
+        new_value, new_grad = value_and_grad(x_new)
+        s_vec, y_vec = x_new - x, new_grad - grad
+        sy = (s_vec * y_vec).sum(-1, keepdim=True)
+        rho = torch.where(sy > 1e-12, 1.0 / sy.clamp(min=1e-300), torch.zeros_like(sy))
+        pairs.append((s_vec, y_vec, rho))
+        if len(pairs) > memory:
+            pairs.pop(0)
+        moved = step > 0
+        x = torch.where(moved[:, None], x_new, x)
+        value = torch.where(moved, new_value, value)
+        grad = torch.where(moved[:, None], new_grad, grad)
+        active = active & moved & (grad.abs().amax(-1) > tolerance)
+    return x.detach()

@@ -1,0 +1,117 @@
+"""Training job configs (TOML), validated with pydantic.
+
+A config names the data, the model's settings, the prior weights (held for
+features the data cannot identify), the IOC settings and where the model
+goes. ``training/walking.toml`` and ``training/reaching.toml`` are the
+shipped ones. Errors name the file, the field and what was expected.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+from legibml.errors import ConfigError, validation_error
+from legibml.human.features import FEATURES
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DataSpec(_Strict):
+    """Where the demonstrations come from."""
+
+    dataset: Literal["thor-magni", "kinect"] | None = Field(
+        default=None, description="a known dataset by name (or give path and format)"
+    )
+    path: str | None = Field(default=None, description="the recordings file (or the named dataset's files)")
+    format: Literal["canonical", "thor-magni", "kinect"] | None = Field(default=None, description="format of path")
+    goals: str | None = Field(default=None, description="goals file for path")
+    table_frame: bool = Field(default=False, description="map 3-D camera-frame data to the table frame first")
+    test_groups: list[str] | None = Field(
+        default=None, description="groups held out for the card's figures (default: the dataset's own split)"
+    )
+
+
+class ModelSpec(_Strict):
+    """Settings of the learned model."""
+
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="file name stem in models/")
+    waypoints: Annotated[int, Field(ge=3, le=64)] = 16
+    clearance: NonNegative = Field(default=0.0, description="obstacle inflation, metres (hard constraint)")
+    obstacle_scale: Positive = Field(default=0.1, description="sigma of the obstacle feature, metres")
+    item_scale: Positive = Field(default=0.05, description="sigma of the item feature, metres")
+    iterations: Annotated[int, Field(ge=1, le=5000)] = 100
+    heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
+    rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
+
+
+class IOCSpec(_Strict):
+    """Settings of the sample-based max-ent IOC."""
+
+    samples: Annotated[int, Field(ge=1, le=1000)] = 32
+    amplitude: tuple[Positive, Positive] = (0.01, 0.3)
+    rounds: Annotated[int, Field(ge=1, le=50)] = 3
+    l2: NonNegative = 1e-3
+    seed: int = 0
+
+
+class EvaluationSpec(_Strict):
+    """Held-out goal-prediction figures written to the model card."""
+
+    fractions: list[Fraction] = Field(default_factory=lambda: [0.1, 0.2, 0.3, 0.4, 0.6, 0.8], min_length=1)
+
+
+class TrainingConfig(_Strict):
+    """A whole training config file."""
+
+    data: DataSpec
+    model: ModelSpec
+    prior: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(
+        default_factory=dict, description="prior weight per feature name (unlisted: 0)"
+    )
+    ioc: IOCSpec = Field(default_factory=IOCSpec)
+    evaluation: EvaluationSpec = Field(default_factory=EvaluationSpec)
+    output: str = Field(default="models", description="folder for <name>.pt and <name>.json")
+
+
+def load_training_config(path: str | Path) -> TrainingConfig:
+    """Read and validate a training config.
+
+    Raises:
+        ConfigError: Unreadable file, bad TOML, a wrong or missing field, an
+            unknown feature in ``[prior]``, or neither ``data.dataset`` nor
+            ``data.path``.
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read the file ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
+    try:
+        config = TrainingConfig.model_validate(data)
+    except pydantic.ValidationError as exc:
+        raise validation_error(path, exc) from None
+    for name in config.prior:
+        if name not in FEATURES:
+            raise ConfigError(path, f"prior.{name}", f"unknown feature (expected one of: {', '.join(FEATURES)})")
+    if config.data.dataset is None and config.data.path is None:
+        raise ConfigError(path, "data", "expected data.dataset (a known dataset) or data.path with data.format")
+    if config.data.dataset is None and config.data.format is None:
+        raise ConfigError(path, "data.format", "expected the format of data.path (canonical, thor-magni or kinect)")
+    return config

@@ -1,0 +1,202 @@
+"""Sample-based maximum-entropy inverse optimal control (Kalakrishnan et al. 2013; Mainprice et al. 2015/16).
+
+Each demonstration ``ξ_d`` is compared with alternatives between the same
+end points: smooth perturbations of it (sums of low-frequency sine bumps that
+vanish at the ends) and the current model's own optimal trajectory. Under
+the maximum-entropy model ``P(ξ) ∝ exp(−C(ξ))`` with ``C = Σ_i w_i f_i / s_i``
+the log-likelihood of the demonstrations against their alternatives is
+
+    Σ_d [ −C(ξ_d) − log Σ_{ξ ∈ {ξ_d} ∪ samples(d)} exp(−C(ξ)) ],
+
+concave in the weights, maximised here with L-BFGS and an L2 penalty.
+Weights whose sign is known stay non-negative (a softplus
+parameterisation). Features that do not vary across a demonstration's
+alternatives cannot be identified from the data: their weights are held at
+a documented prior value (DESIGN.md, idea 7) and reported as such.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from legibml.human.features import FEATURES, NONNEGATIVE
+
+
+@dataclass(frozen=True)
+class IOCProblem:
+    """Features of demonstrations and of their alternatives.
+
+    Attributes:
+        demos: ``(N, F)`` features of the demonstrations.
+        samples: ``(N, K, F)`` features of ``K`` alternatives per demonstration.
+    """
+
+    demos: Tensor
+    samples: Tensor
+
+    def extended(self, more: Tensor) -> IOCProblem:
+        """The problem with more alternatives ``(N, K', F)`` appended."""
+        return IOCProblem(self.demos, torch.cat([self.samples, more], 1))
+
+
+@dataclass
+class IOCFit:
+    """Result of one weight fit.
+
+    Attributes:
+        weights: ``(F,)`` fitted weights (per unit of scaled feature).
+        identifiable: ``(F,)`` which features the data could identify.
+        log_likelihood: Mean log-likelihood of the demonstrations.
+        history: Mean log-likelihood after each outer round.
+    """
+
+    weights: Tensor
+    identifiable: Tensor
+    log_likelihood: float
+    history: list[float] = field(default_factory=list)
+
+
+def smooth_perturbations(
+    demos: Tensor, count: int, amplitude: tuple[float, float], generator: torch.Generator, modes: int = 4
+) -> Tensor:
+    """Smooth random perturbations of trajectories, keeping their end points.
+
+    Each perturbation adds ``Σ_j a_j sin(jπτ)`` (``j = 1 … modes``, random
+    vectors ``a_j`` with spread decaying as ``1/j``) scaled by the chord
+    length times an amplitude drawn log-uniformly from ``amplitude``.
+
+    Args:
+        demos: ``(N, L + 1, D)`` trajectories.
+        count: Perturbations per trajectory ``K``.
+        amplitude: ``(low, high)`` relative amplitudes.
+        generator: Seeded torch generator.
+        modes: Number of sine modes.
+
+    Returns:
+        ``(N, K, L + 1, D)``.
+    """
+    n, points, d = demos.shape
+    tau = torch.linspace(0.0, 1.0, points, dtype=demos.dtype)
+    j = torch.arange(1, modes + 1, dtype=demos.dtype)
+    basis = torch.sin(np.pi * j[:, None] * tau[None, :])  # (J, L + 1)
+    coef = torch.randn((n, count, modes, d), generator=generator, dtype=demos.dtype) / j[:, None]
+    lo, hi = np.log(amplitude[0]), np.log(amplitude[1])
+    amp = torch.exp(lo + (hi - lo) * torch.rand((n, count, 1, 1), generator=generator, dtype=demos.dtype))
+    chord = (demos[:, -1] - demos[:, 0]).norm(dim=-1).clamp(min=1e-3)[:, None, None, None]
+    bump = torch.einsum("nkjd,jp->nkpd", coef, basis)
+    return demos[:, None] + amp * chord * bump
+
+
+def fit_weights(
+    problem: IOCProblem,
+    prior: Tensor,
+    start: Tensor | None = None,
+    l2: float = 1e-3,
+    iterations: int = 200,
+    tolerance: float = 1e-9,
+) -> IOCFit:
+    """Maximise the max-ent log-likelihood of the demonstrations over the weights.
+
+    Args:
+        problem: Scaled features of demonstrations and alternatives.
+        prior: ``(F,)`` weights for features the data cannot identify.
+        start: ``(F,)`` starting weights of the others (default: the prior).
+        l2: L2 penalty on the weights.
+        iterations: L-BFGS iterations.
+        tolerance: Spread below which a feature counts as unidentifiable.
+
+    Returns:
+        The fit.
+    """
+    demos, samples = problem.demos, problem.samples
+    spread = (samples - demos[:, None]).abs().amax((0, 1))
+    identifiable = spread > tolerance
+    nonneg = torch.tensor([name in NONNEGATIVE for name in FEATURES])
+    start = (prior if start is None else start).clone().to(demos.dtype)
+    raw0 = torch.where(nonneg, torch.log(torch.expm1(start.clamp(min=1e-6))), start)
+    raw = raw0.clone().requires_grad_(True)
+
+    def weights_of(r: Tensor) -> Tensor:
+        w = torch.where(nonneg, torch.nn.functional.softplus(r), r)
+        return torch.where(identifiable, w, prior.to(w.dtype))
+
+    def loss() -> Tensor:
+        w = weights_of(raw)
+        cost_d = demos @ w  # (N,)
+        cost_all = torch.cat([cost_d[:, None], samples @ w], 1)  # (N, 1 + K)
+        nll = cost_d + torch.logsumexp(-cost_all, 1)
+        return nll.mean() + l2 * (w * w).sum()
+
+    opt = torch.optim.LBFGS([raw], max_iter=iterations, tolerance_grad=1e-10, tolerance_change=1e-12,
+                            line_search_fn="strong_wolfe")
+
+    def closure() -> Tensor:
+        opt.zero_grad()
+        value = loss()
+        value.backward()
+        return value
+
+    opt.step(closure)
+    w = weights_of(raw).detach()
+    cost_d = demos @ w
+    ll = float((-cost_d - torch.logsumexp(-torch.cat([cost_d[:, None], samples @ w], 1), 1)).mean())
+    return IOCFit(w, identifiable, ll)
+
+
+def fit_ioc(
+    demos: Tensor,
+    featurise: Callable[[Tensor], Tensor],
+    optimise: Callable[[Tensor, Tensor], Tensor],
+    prior: Tensor,
+    samples: int = 32,
+    amplitude: tuple[float, float] = (0.01, 0.3),
+    rounds: int = 3,
+    l2: float = 1e-3,
+    seed: int = 0,
+    on_round: Callable[[int, IOCFit], None] | None = None,
+    completed: list[Tensor] | None = None,
+) -> IOCFit:
+    """Fit weights by sample-based max-ent IOC, adding the model's optima each round.
+
+    Args:
+        demos: ``(N, L + 1, D)`` demonstrations.
+        featurise: Scaled features of trajectories ``(N, K, L + 1, D) -> (N, K, F)``.
+        optimise: ``(weights, demos) -> (N, L + 1, D)``: the model's optimal
+            trajectories between each demonstration's end points.
+        prior: ``(F,)`` prior weights (held for unidentifiable features).
+        samples: Smooth perturbations per demonstration.
+        amplitude: Their relative amplitude range.
+        rounds: Outer rounds; each refits the weights and appends the
+            current model's optima as alternatives.
+        l2: L2 penalty.
+        seed: Seed of the perturbations.
+        on_round: Called after each round with its index and fit (for
+            progress and checkpoints).
+        completed: Weights after each round already done (to resume); the
+            rounds are replayed deterministically, not refitted.
+
+    Returns:
+        The final fit, with the log-likelihood history.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    pert = smooth_perturbations(demos, samples, amplitude, gen)
+    problem = IOCProblem(featurise(demos[:, None])[:, 0], featurise(pert))
+    completed = list(completed or [])
+    for weights in completed:
+        problem = problem.extended(featurise(optimise(weights, demos)[:, None]))
+    history: list[float] = []
+    fit = IOCFit(completed[-1] if completed else prior, torch.ones(len(FEATURES), dtype=torch.bool), float("nan"))
+    for r in range(len(completed), rounds):
+        fit = fit_weights(problem, prior, start=fit.weights, l2=l2)
+        history.append(fit.log_likelihood)
+        fit.history = list(history)
+        if on_round is not None:
+            on_round(r, fit)
+        if r < rounds - 1:
+            problem = problem.extended(featurise(optimise(fit.weights, demos)[:, None]))
+    return fit

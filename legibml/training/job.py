@@ -1,0 +1,305 @@
+"""The training job behind ``legibml train CONFIG``: data, IOC, calibration, held-out figures, model card.
+
+1. Load the demonstrations the config names and split them (training part
+   only for fitting; the held-out part only for the model card's figures).
+2. Resample each demonstration to ``L + 1`` waypoints at equal times.
+3. Fit the cost's weights by sample-based max-ent IOC
+   (:func:`legibml.training.ioc.fit_ioc`), checkpointing atomically after
+   every round so that ``--resume`` continues to the same result.
+4. Fit the goal posterior's β on the training part, then evaluate goal
+   prediction on the held-out part against the shortest-path baseline (its
+   β fitted on the same training part).
+5. Write ``<output>/<name>.pt`` (tensors and JSON only) and
+   ``<output>/<name>.json``, the model card.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from legibml import __version__
+from legibml.datasets import TrajectoryDataset, load_dataset, load_recordings
+from legibml.errors import ConfigError
+from legibml.evaluation import data_scene, fit_beta, goal_costs, recorded_heading, results_to_json, score_costs
+from legibml.human import ShortestPathModel
+from legibml.human.features import FEATURES, trajectory_features
+from legibml.human.learned import LearnedModel
+from legibml.training.config import TrainingConfig, load_training_config
+from legibml.training.ioc import IOCFit, fit_ioc, smooth_perturbations
+
+#: Version of the resumable training checkpoint.
+CHECKPOINT_FORMAT = 1
+
+
+@dataclass(frozen=True)
+class TrainingResult:
+    """What a training job produced.
+
+    Attributes:
+        model: The trained model.
+        card: The model card (also written as JSON).
+        model_path: Where the checkpoint was written.
+        card_path: Where the card was written.
+    """
+
+    model: LearnedModel
+    card: dict[str, Any]
+    model_path: Path
+    card_path: Path
+
+
+def load_training_data(config: TrainingConfig, source: Path, data: str | Path | None = None) -> tuple[TrajectoryDataset, list[Path]]:
+    """The dataset a config names, and the files it was read from.
+
+    Args:
+        config: The training config.
+        source: The config file (relative paths in it are relative to it).
+        data: Overrides ``data.path`` (the command line's ``--data``).
+    """
+    spec = config.data
+    path = Path(data) if data is not None else (None if spec.path is None else _relative(source, spec.path))
+    if spec.dataset is not None:
+        dataset = load_dataset(spec.dataset, root=path)
+        files = [Path(dataset.source)]
+    else:
+        goals = None if spec.goals is None else _relative(source, spec.goals)
+        dataset, _ = load_recordings(path, spec.format, goals)
+        files = [path] + ([goals] if goals is not None else [])
+    if spec.test_groups is not None:
+        unknown = sorted(set(spec.test_groups) - {t.group for t in dataset})
+        if unknown:
+            raise ConfigError(source, "data.test_groups", f"groups {unknown} are not in the data")
+        dataset = TrajectoryDataset(dataset.name, dataset.trajectories, dataset.goals, dataset.frame,
+                                    dataset.source, frozenset(spec.test_groups))
+    if spec.table_frame:
+        if dataset.dim != 3:
+            raise ConfigError(source, "data.table_frame", f"needs 3-D data, got {dataset.dim}-D")
+        from legibml.datasets.table_frame import to_table_frame
+
+        dataset = to_table_frame(dataset)
+    return dataset, files
+
+
+def _relative(source: Path, value: str) -> Path:
+    path = Path(value)
+    return path if path.is_absolute() else source.parent / path
+
+
+def resample_in_time(positions: np.ndarray, t: np.ndarray, segments: int) -> np.ndarray:
+    """``(segments + 1, D)`` positions at equal times from ``t[0]`` to ``t[-1]`` (linear interpolation)."""
+    times = np.linspace(t[0], t[-1], segments + 1)
+    return np.stack([np.interp(times, t, positions[:, d]) for d in range(positions.shape[1])], 1)
+
+
+def demonstrations(dataset: TrajectoryDataset, model: LearnedModel) -> tuple[torch.Tensor, torch.Tensor]:
+    """Demonstrations as waypoints and their incoming headings.
+
+    Returns:
+        ``(N, L + 1, D)`` waypoints at equal times and ``(N, D)`` unit
+        headings at the start (zero where the person starts at rest).
+    """
+    demos = np.stack([resample_in_time(t.positions, t.t, model.waypoints) for t in dataset])
+    heads = np.stack([recorded_heading(t.t, t.positions, 2, model.heading_window, model.rest_speed) for t in dataset])
+    return torch.as_tensor(demos), torch.as_tensor(heads)
+
+
+def _file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _config_digest(config: TrainingConfig) -> str:
+    return hashlib.sha256(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+
+
+def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(path)
+
+
+def _load_checkpoint(path: Path, digest: str) -> list[torch.Tensor]:
+    """Weights of the rounds a checkpoint completed (``[]`` when there is none)."""
+    if not path.exists():
+        return []
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt or unsafe files raise several kinds
+        raise ConfigError(path, "", f"cannot resume: unreadable training checkpoint ({exc})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError(path, "format", f"cannot resume: not a legibml training checkpoint (format {CHECKPOINT_FORMAT})")
+    if state.get("config_digest") != digest:
+        raise ConfigError(path, "config_digest", "cannot resume: the checkpoint was made with another config "
+                          "(delete it or train without --resume)")
+    return list(state["completed"])
+
+
+def train(
+    config_path: str | Path,
+    data: str | Path | None = None,
+    output: str | Path | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> TrainingResult:
+    """Run a training job.
+
+    Args:
+        config_path: The TOML config.
+        data: Overrides the config's ``data.path``.
+        output: Overrides the config's ``output`` folder.
+        resume: Continue from ``<output>/<name>.ckpt`` if it exists.
+        progress: Show a progress bar.
+        log: Where stage messages go.
+
+    Returns:
+        The model, its card and where both were written.
+    """
+    started = time.perf_counter()
+    config_path = Path(config_path)
+    config = load_training_config(config_path)
+    dataset, files = load_training_data(config, config_path, data)
+    train_set, test_set = dataset.split("train"), dataset.split("test")
+    if len(train_set) == 0 or len(test_set) == 0:
+        raise ConfigError(config_path, "data", f"expected both a training and a held-out split, got "
+                          f"{len(train_set)} and {len(test_set)} trajectories")
+    out = Path(output) if output is not None else _relative(config_path, config.output)
+    out.mkdir(parents=True, exist_ok=True)
+    spec = config.model
+    prior = torch.tensor([float(config.prior.get(name, 0.0)) for name in FEATURES], dtype=torch.float64)
+    template = LearnedModel(prior, torch.ones(len(FEATURES), dtype=torch.float64), dim=dataset.dim,
+                            waypoints=spec.waypoints, clearance=spec.clearance, obstacle_scale=spec.obstacle_scale,
+                            item_scale=spec.item_scale, iterations=spec.iterations,
+                            heading_window=spec.heading_window, rest_speed=spec.rest_speed, name=spec.name)
+    scene = data_scene(dataset)
+    context = template.context(scene)
+    demos, heads = demonstrations(train_set, template)
+    n = demos.shape[0]
+    log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D")
+
+    def raw_features(paths: torch.Tensor) -> torch.Tensor:
+        k = paths.shape[1]
+        head = heads[:, None].expand(n, k, dataset.dim).reshape(1, n * k, dataset.dim)
+        return trajectory_features(paths.reshape(1, n * k, *paths.shape[2:]), context, head).reshape(n, k, -1)
+
+    ioc = config.ioc
+    probe = smooth_perturbations(demos, ioc.samples, ioc.amplitude, torch.Generator().manual_seed(ioc.seed))
+    spread = raw_features(probe).reshape(-1, len(FEATURES)).std(0)
+    scales = torch.where(spread > 1e-9, spread, torch.ones_like(spread))
+
+    def optimise(weights: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+        model = _with_weights(template, weights, scales)
+        frac = torch.linspace(0.0, 1.0, spec.waypoints + 1, dtype=ends.dtype)[None, :, None]
+        init = ends[:, :1] + frac * (ends[:, -1:] - ends[:, :1])
+        return model.optimise(init[None], context, heads[None])[0]
+
+    ckpt = out / f"{spec.name}.ckpt"
+    digest = _config_digest(config)
+    completed = _load_checkpoint(ckpt, digest) if resume else []
+    if completed:
+        log(f"resuming from {ckpt} after round {len(completed)} of {ioc.rounds}")
+    bar = tqdm(total=ioc.rounds, initial=len(completed), desc=f"IOC {spec.name}", unit="round", disable=not progress)
+    history: list[float] = []
+
+    def on_round(r: int, fit: IOCFit) -> None:
+        completed.append(fit.weights.clone())
+        history.append(fit.log_likelihood)
+        _save_checkpoint(ckpt, {"format": CHECKPOINT_FORMAT, "config_digest": digest, "completed": list(completed)})
+        bar.set_postfix(log_likelihood=f"{fit.log_likelihood:.3f}")
+        bar.update(1)
+
+    fit = fit_ioc(demos, lambda p: raw_features(p) / scales, optimise, prior, samples=ioc.samples,
+                  amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, on_round=on_round,
+                  completed=list(completed))
+    bar.close()
+    model = _with_weights(template, fit.weights, scales)
+    fit_seconds = time.perf_counter() - started
+
+    log("calibrating beta on the training split and evaluating the held-out split")
+    fractions = list(config.evaluation.fractions)
+    model.beta = fit_beta(goal_costs(train_set, model, fractions))
+    baseline = ShortestPathModel()
+    baseline.beta = fit_beta(goal_costs(train_set, baseline, fractions))
+    learned_results = score_costs(goal_costs(test_set, model, fractions), fractions, model.beta)
+    baseline_results = score_costs(goal_costs(test_set, baseline, fractions), fractions, baseline.beta)
+    seconds = time.perf_counter() - started
+
+    sources = [{"path": str(p), "sha256": _file_digest(p)} for p in files]
+    model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
+                      "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    identifiable = fit.identifiable.tolist()
+    card = {
+        "name": spec.name,
+        "legibml_version": __version__,
+        "created": model.metadata["trained"],
+        "data": {
+            "dataset": dataset.name,
+            "files": sources,
+            "frame": dataset.frame,
+            "train_trajectories": len(train_set),
+            "test_trajectories": len(test_set),
+            "test_groups": sorted(dataset.test_groups),
+        },
+        "features": [
+            {
+                "name": name,
+                "weight": float(w),
+                "scale": float(sc),
+                "weight_per_unit": float(w / sc),
+                "identified": bool(ok),
+                "prior": float(p),
+                "note": "fitted by IOC" if ok else "not identifiable from these data: held at the prior",
+            }
+            for name, w, sc, ok, p in zip(FEATURES, fit.weights, scales, identifiable, prior)
+        ],
+        "beta": model.beta,
+        "training": {
+            "ioc_seconds": fit_seconds,
+            "total_seconds": seconds,
+            "rounds": ioc.rounds,
+            "samples_per_demonstration": ioc.samples,
+            "log_likelihood": history,
+            "resumed_after_round": len(completed) - len(history),
+        },
+        "evaluation": {
+            "split": "test",
+            "trajectories": len(test_set),
+            "learned": results_to_json(learned_results),
+            "shortest_path": results_to_json(baseline_results),
+            "shortest_path_beta": baseline.beta,
+            "note": "beta of each model fitted on the training split by maximum likelihood",
+        },
+        "config": config.model_dump(mode="json"),
+    }
+    model_path = out / f"{spec.name}.pt"
+    card_path = out / f"{spec.name}.json"
+    model.save(model_path)
+    tmp = card_path.with_name(card_path.name + ".tmp")
+    tmp.write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(card_path)
+    ckpt.unlink(missing_ok=True)
+    log(f"wrote {model_path} and {card_path} in {seconds:.1f} s")
+    return TrainingResult(model, card, model_path, card_path)
+
+
+def _with_weights(template: LearnedModel, weights: torch.Tensor, scales: torch.Tensor) -> LearnedModel:
+    """A copy of ``template`` with new weights and scales."""
+    cfg = template.config()
+    return LearnedModel(weights, scales, dim=cfg["dim"], waypoints=cfg["waypoints"], clearance=cfg["clearance"],
+                        obstacle_scale=cfg["obstacle_scale"], item_scale=cfg["item_scale"],
+                        iterations=cfg["iterations"], beta=cfg["beta"], heading_window=cfg["heading_window"],
+                        rest_speed=cfg["rest_speed"], name=cfg["name"])

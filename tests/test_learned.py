@@ -1,0 +1,235 @@
+"""The learned human model: IOC recovery, optimality, obstacles, gradients, checkpoints, training jobs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+import torch
+
+from legibml.errors import ConfigError
+from legibml.human import FEATURES, LearnedModel, load_model
+from legibml.human.features import Context, trajectory_features
+from legibml.scene import Scene
+from legibml.training import fit_ioc, load_training_config, smooth_perturbations, train
+
+ROOT = Path(__file__).resolve().parents[1]
+W = {name: i for i, name in enumerate(FEATURES)}
+
+
+def weights(**values: float) -> torch.Tensor:
+    w = torch.zeros(len(FEATURES), dtype=torch.float64)
+    for name, value in values.items():
+        w[W[name]] = value
+    return w
+
+
+def free_context(items: torch.Tensor | None = None) -> Context:
+    return Context(items=items, item_scale=0.3)
+
+
+TRUTH = weights(length=1.0, acceleration=1.0, jerk=0.3, heading=1.0, item=0.5)
+
+
+def test_ioc_recovers_known_weights() -> None:
+    gen = torch.Generator().manual_seed(0)
+    n, segs = 40, 12
+    starts = torch.rand((n, 2), generator=gen, dtype=torch.float64) * 4
+    ends = starts + torch.randn((n, 2), generator=gen, dtype=torch.float64) * 2 + 1.0
+    angle = torch.rand(n, generator=gen, dtype=torch.float64) * 2 * np.pi
+    heads = torch.stack([torch.cos(angle), torch.sin(angle)], -1)
+    items = torch.tensor([[[2.0, 2.0], [3.0, 1.0], [1.0, 3.5]]], dtype=torch.float64)
+    ctx = free_context(items)
+    ones = torch.ones(len(FEATURES), dtype=torch.float64)
+    frac = torch.linspace(0, 1, segs + 1, dtype=torch.float64)[None, :, None]
+    line = starts[:, None] + frac * (ends - starts)[:, None]
+
+    def raw(paths: torch.Tensor) -> torch.Tensor:
+        k = paths.shape[1]
+        h = heads[:, None].expand(n, k, 2).reshape(1, n * k, 2)
+        return trajectory_features(paths.reshape(1, n * k, segs + 1, 2), ctx, h).reshape(n, k, -1)
+
+    probe = smooth_perturbations(line, 16, (0.01, 0.3), torch.Generator().manual_seed(1))
+    spread = raw(probe).reshape(-1, len(FEATURES)).std(0)
+    scales = torch.where(spread > 1e-9, spread, ones)
+    truth = TRUTH  # per unit of scaled feature
+
+    def optimise(w: torch.Tensor, demo: torch.Tensor) -> torch.Tensor:
+        model = LearnedModel(w, scales, waypoints=segs, item_scale=0.3, iterations=200)
+        init = demo[:, :1] + frac * (demo[:, -1:] - demo[:, :1])
+        return model.optimise(init[None], ctx, heads[None])[0]
+
+    demos = optimise(truth, line)
+    prior = weights(length=1.0, velocity=0.1, acceleration=0.1, jerk=0.1, heading=0.1, item=0.1, progress=0.1,
+                    obstacle=1.0)
+    fit = fit_ioc(demos, lambda p: raw(p) / scales, optimise, prior, samples=24, rounds=2, l2=1e-4)
+    keep = fit.identifiable & (torch.tensor([f not in ("obstacle", "height") for f in FEATURES]))
+    a, b = fit.weights[keep], truth[keep]
+    cosine = float(a @ b / (a.norm() * b.norm()))
+    assert cosine >= 0.95, (cosine, dict(zip(FEATURES, fit.weights.tolist())), truth.tolist())
+
+
+@pytest.fixture(scope="module")
+def walker() -> LearnedModel:
+    """A learned model with hand-set weights in the tabletop's units."""
+    w = weights(length=1.0, velocity=0.05, acceleration=0.5, jerk=0.05, obstacle=0.5, item=0.3, progress=0.1)
+    scales = torch.tensor([0.5, 5.0, 50.0, 5000.0, 50.0, 1.0, 0.1, 0.1, 1.0], dtype=torch.float64)
+    return LearnedModel(w, scales, waypoints=16, clearance=0.02, obstacle_scale=0.05, item_scale=0.05,
+                        iterations=300, heading_window=0.4)
+
+
+def test_optimum_beats_perturbations_and_respects_obstacles(walker: LearnedModel, tabletop_barriers: Scene) -> None:
+    scene = tabletop_barriers
+    batch = scene.to_batch()
+    with torch.no_grad():
+        paths = walker.plan(batch, batch.start[:, None], batch.items)
+        best = paths.waypoints[0, 0]  # (M, L + 1, 2)
+        ctx = walker.context(batch)
+        noisy = smooth_perturbations(best, 20, (0.003, 0.1), torch.Generator().manual_seed(2))  # (M, 20, L + 1, 2)
+        c_best = walker.cost(best[None], ctx)[0]
+        c_noisy = walker.cost(noisy.reshape(1, -1, *best.shape[1:]), ctx).reshape(best.shape[0], -1)
+    assert torch.all(c_best[:, None] <= c_noisy + 1e-12)
+    raw = shapely.union_all([shapely.Polygon(p) for p in batch.polygons(0.0).to_numpy(0)])
+    for path in best.numpy():
+        line = shapely.LineString(path)
+        assert line.intersection(raw).length < 1e-6
+        assert np.allclose(path[0], scene.start) and np.isfinite(path).all()
+
+
+def test_cost_to_go_gradient_matches_finite_differences(walker: LearnedModel) -> None:
+    data = {
+        "workspace": {"bounds": [[0.0, 0.0], [1.2, 0.8]], "start": [0.6, 0.05]},
+        "items": [{"id": "goal", "position": [0.35, 0.6], "size": [0.04, 0.04]},
+                  {"id": "other", "position": [0.52, 0.36], "size": [0.04, 0.04]}],
+        "virtual_obstacles": [{"center": [0.38, 0.3], "size": [0.12, 0.02], "angle": 60.0}],
+        "task": {"subtasks": ["goal", "other"]},
+    }
+    batch = Scene.from_dict(data).to_batch()
+    walker = LearnedModel(walker.weights, walker.scales, waypoints=12, clearance=0.02, obstacle_scale=0.05,
+                          item_scale=0.05, iterations=600)
+
+    def value(start: torch.Tensor, items: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+        b = batch.replace(start=start, items=items, barrier_centers=centres)
+        return walker.cost_to_go(b, start[:, None], items[:, :1])[0, 0, 0]
+
+    params = [batch.start.clone(), batch.items.clone(), batch.barrier_centers.clone()]
+    for p in params:
+        p.requires_grad_(True)
+    grads = torch.autograd.grad(value(*params), params)
+    h = 1e-5
+    for which, (param, grad) in enumerate(zip(params, grads)):
+        for i in range(param.numel()):
+            up = [p.detach().clone() for p in params]
+            down = [p.detach().clone() for p in params]
+            up[which].view(-1)[i] += h
+            down[which].view(-1)[i] -= h
+            with torch.no_grad():
+                fd = (value(*up) - value(*down)) / (2 * h)
+            assert float(grad.reshape(-1)[i]) == pytest.approx(float(fd), rel=2e-3, abs=2e-4), (which, i)
+
+
+def test_checkpoint_round_trip_and_bad_files(walker: LearnedModel, tmp_path: Path) -> None:
+    path = tmp_path / "m.pt"
+    walker.save(path)
+    again = load_model(path)
+    assert isinstance(again, LearnedModel)
+    torch.testing.assert_close(again.weights, walker.weights)
+    assert again.config() == walker.config()
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(path.read_bytes()[:50])
+    with pytest.raises(ConfigError, match=r"corrupt.pt: not a loadable legibml checkpoint"):
+        LearnedModel.load(corrupt)
+    unsafe = tmp_path / "unsafe.pt"
+    torch.save({"weights": walker.weights, "scales": walker.scales, "config": Path("x")}, unsafe)
+    with pytest.raises(ConfigError, match=r"unsafe.pt: not a loadable legibml checkpoint"):
+        LearnedModel.load(unsafe)
+    state = torch.load(path, weights_only=True)
+    cfg = json.loads(state["config"])
+    cfg["features"] = ["length"]
+    torch.save({**state, "config": json.dumps(cfg)}, tmp_path / "old.pt")
+    with pytest.raises(ConfigError, match=r"old.pt: config.features: features \['length'\] do not match"):
+        LearnedModel.load(tmp_path / "old.pt")
+    with pytest.raises(ConfigError, match=r"missing.pt: no such model file"):
+        LearnedModel.load(tmp_path / "missing.pt")
+
+
+def small_config(tmp_path: Path, rounds: int = 2) -> Path:
+    text = f"""
+[data]
+dataset = "thor-magni"
+
+[model]
+name = "tiny"
+waypoints = 8
+iterations = 30
+obstacle_scale = 0.5
+item_scale = 0.5
+
+[prior]
+length = 1.0
+acceleration = 0.1
+heading = 0.1
+
+[ioc]
+samples = 6
+rounds = {rounds}
+seed = 3
+
+[evaluation]
+fractions = [0.2]
+"""
+    path = tmp_path / "tiny.toml"
+    path.write_text(text)
+    return path
+
+
+def test_training_writes_model_and_card_and_resume_equals_uninterrupted(tmp_path: Path, monkeypatch) -> None:
+    config = small_config(tmp_path)
+    full = train(config, output=tmp_path / "full", progress=False, log=lambda _: None)
+    card = json.loads(full.card_path.read_text())
+    assert card["data"]["dataset"] == "thor-magni" and len(card["data"]["files"][0]["sha256"]) == 64
+    assert {f["name"] for f in card["features"]} == set(FEATURES)
+    assert card["evaluation"]["trajectories"] == 32
+    loaded = LearnedModel.load(full.model_path)
+    torch.testing.assert_close(loaded.weights, full.model.weights)
+
+    import legibml.training.ioc as ioc
+
+    calls = {"n": 0}
+    real = ioc.fit_weights
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ioc, "fit_weights", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, output=tmp_path / "resumed", progress=False, log=lambda _: None)
+    assert (tmp_path / "resumed" / "tiny.ckpt").exists()
+    monkeypatch.setattr(ioc, "fit_weights", real)
+    resumed = train(config, output=tmp_path / "resumed", resume=True, progress=False, log=lambda _: None)
+    torch.testing.assert_close(resumed.model.weights, full.model.weights, rtol=0, atol=1e-10)
+    assert resumed.card["training"]["resumed_after_round"] == 1
+    assert not (tmp_path / "resumed" / "tiny.ckpt").exists()
+
+
+@pytest.mark.parametrize(
+    ("edit", "pattern"),
+    [
+        (("[prior]\nlength = 1.0", "[prior]\nlenght = 1.0"), r"prior.lenght: unknown feature"),
+        (('dataset = "thor-magni"', 'dataset = "mars"'), r"data.dataset: input should be 'thor-magni' or 'kinect'"),
+        (("waypoints = 8", "waypoints = 2"), r"model.waypoints: input should be greater than or equal to 3"),
+        (("samples = 6", 'samples = "many"'), r"ioc.samples: input should be a valid integer"),
+        (('dataset = "thor-magni"', ""), r"data: expected data.dataset"),
+    ],
+)
+def test_bad_training_configs(tmp_path: Path, edit: tuple[str, str], pattern: str) -> None:
+    path = small_config(tmp_path)
+    path.write_text(path.read_text().replace(*edit))
+    with pytest.raises(ConfigError, match=r"tiny.toml: " + pattern):
+        load_training_config(path)
