@@ -58,6 +58,9 @@ class FractionResult:
 def data_scene(dataset: TrajectoryDataset, margin: float = 1.0) -> SceneBatch:
     """The scene a dataset implies: its goals as items, its extent as bounds, no obstacles.
 
+    The start is the mean start point of the trajectories (the hand rest,
+    for reaching data).
+
     Args:
         dataset: Recorded trajectories with goal positions.
         margin: Metres added around the extent of the data.
@@ -69,9 +72,10 @@ def data_scene(dataset: TrajectoryDataset, margin: float = 1.0) -> SceneBatch:
     goals = dataset.goal_positions()[:, :2]
     points = np.concatenate([goals] + [t.positions[:, :2] for t in dataset])
     lo, hi = points.min(0) - margin, points.max(0) + margin
+    rest = np.mean([t.positions[0, :2] for t in dataset], axis=0)
     return SceneBatch(
         bounds=torch.tensor(np.stack([lo, hi]))[None],
-        start=torch.tensor(points[0])[None],
+        start=torch.tensor(rest)[None],
         items=torch.tensor(goals)[None],
         obstacles=torch.zeros((1, 0, 0, 2), dtype=torch.float64),
         obstacle_mask=torch.zeros((0, 0), dtype=torch.bool),

@@ -53,3 +53,52 @@ def test_schema(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["schema"]) == 0
     schema = json.loads(capsys.readouterr().out)
     assert {"workspace", "items", "task"} <= set(schema["required"])
+
+
+MODELS = ROOT / "models"
+
+
+def test_evaluate_with_shipped_walking_model(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["evaluate", "--dataset", "thor-magni", "--split", "test", "--model", str(MODELS / "walking.pt"),
+            "--model", "shortest-path", "--fractions", "0.2", "--json"]
+    assert main(argv) == 0
+    report = json.loads(capsys.readouterr().out)
+    names = [m["model"] for m in report["models"]]
+    assert names == [str(MODELS / "walking.pt"), "shortest-path"]
+    assert 0.0 <= report["results"][0]["accuracy"] <= 1.0
+
+
+def test_score_with_a_trained_model_named_in_the_scene(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scene = tmp_path / "small.toml"
+    scene.write_text(f"""
+[workspace]
+bounds = [[0.0, 0.0], [6.0, 4.0]]
+start = [3.0, 0.5]
+
+[[items]]
+id = "a"
+position = [1.0, 3.0]
+size = [0.4, 0.4]
+
+[[items]]
+id = "b"
+position = [5.0, 3.0]
+size = [0.4, 0.4]
+
+[[virtual_obstacles]]
+center = [3.0, 2.0]
+size = [1.0, 0.1]
+
+[task]
+subtasks = ["a", "b"]
+
+[human]
+model = "{(MODELS / 'walking.pt').as_posix()}"
+clearance = 0.2
+""")
+    assert main(["score", str(scene), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert "LearnedModel('walking'" in report["model"] and report["reachable"]
+    # 2 orderings x (2 + 1 valid goals over the two steps) x 3 fractions x EnvLegibility in [-1, 1]
+    assert -18.0 <= report["objective"] <= 18.0
+    assert report["states"][0]["valid"] == ["a", "b"]

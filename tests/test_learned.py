@@ -76,7 +76,7 @@ def test_ioc_recovers_known_weights() -> None:
 def walker() -> LearnedModel:
     """A learned model with hand-set weights in the tabletop's units."""
     w = weights(length=1.0, velocity=0.05, acceleration=0.5, jerk=0.05, obstacle=0.5, item=0.3, progress=0.1)
-    scales = torch.tensor([0.5, 5.0, 50.0, 5000.0, 50.0, 1.0, 0.1, 0.1, 1.0], dtype=torch.float64)
+    scales = torch.tensor([0.5, 5.0, 50.0, 5000.0, 50.0, 1.0, 0.1, 0.1, 1.0, 1.0, 1.0, 1.0], dtype=torch.float64)
     return LearnedModel(w, scales, waypoints=16, clearance=0.02, obstacle_scale=0.05, item_scale=0.05,
                         iterations=300, heading_window=0.4)
 

@@ -23,7 +23,21 @@ cost learned in one room applies to any layout:
                           over :data:`SMOOTHING`)
 ``height``                ``Σ ℓ_k z_k`` (m², 3-D only): hand elevation above the
                           table
+``elbow-height``          ``Σ ℓ_k (e_z,k − s_z)`` (m², 3-D only): elbow height
+                          relative to the shoulder ``s``
+``arm-motion``            ``L Σ_k (|Δe_k|² + a² Δθ_k²)`` (m², 3-D only): joint-space
+                          effort of the shoulder (elbow travel) and the elbow
+                          (flexion ``θ`` times the upper-arm length ``a``)
+``elbow-extension``       ``Σ ℓ_k exp(−θ_k / θ_0)`` (m, 3-D only): reaching with a
+                          nearly straight arm, close to the elbow's joint limit
 ========================  =====================================================
+
+For reaching, the elbow ``e`` and the flexion ``θ`` of a human arm (the chain
+of :class:`legibml.human.ArmChain`: shoulder 3 DoF, elbow 1, wrist 3) that
+holds the hand at each waypoint come from closed-form inverse kinematics
+with the elbow at the lowest point of its swivel circle ("elbow down"), the
+posture :meth:`ArmChain.inverse` returns; being closed-form, they are
+differentiable in the hand's position.
 
 The *penetration* of waypoints into inflated obstacles, and leaving the
 workspace bounds, are not features but hard-constraint penalties
@@ -52,10 +66,16 @@ FEATURES: tuple[str, ...] = (
     "item",
     "progress",
     "height",
+    "elbow-height",
+    "arm-motion",
+    "elbow-extension",
 )
 
 #: Features whose weight is known to be non-negative (a cost, never a reward).
-NONNEGATIVE: frozenset[str] = frozenset(FEATURES) - {"height"}
+NONNEGATIVE: frozenset[str] = frozenset(FEATURES) - {"height", "elbow-height"}
+
+#: Flexion scale ``θ_0`` of the ``elbow-extension`` feature, radians.
+EXTENSION_SCALE = 0.35
 
 #: Weight of the hard-constraint penalty, per metre of waypoint depth squared.
 PENETRATION_WEIGHT = 1e4
@@ -77,6 +97,10 @@ class Context:
             or ``None``.
         obstacle_scale: ``σ_o`` of the ``obstacle`` feature, metres.
         item_scale: ``σ_i`` of the ``item`` feature, metres.
+        shoulder: ``(B, 3)`` the reaching arm's shoulder in the table frame,
+            or ``None`` (no arm features).
+        upper_arm: Upper-arm length ``a``, metres.
+        forearm: Forearm length, metres.
     """
 
     polygons: Polygons | None = None
@@ -84,16 +108,23 @@ class Context:
     items: Tensor | None = None
     obstacle_scale: float = 0.1
     item_scale: float = 0.05
+    shoulder: Tensor | None = None
+    upper_arm: float = 0.3255
+    forearm: float = 0.2555
 
     def detach(self) -> Context:
         """The same geometry without autograd history (for the optimiser's inner loop)."""
         polygons = None if self.polygons is None else Polygons(self.polygons.vertices.detach(), self.polygons.mask)
         bounds = None if self.bounds is None else self.bounds.detach()
         items = None if self.items is None else self.items.detach()
-        return Context(polygons, bounds, items, self.obstacle_scale, self.item_scale)
+        shoulder = None if self.shoulder is None else self.shoulder.detach()
+        return Context(polygons, bounds, items, self.obstacle_scale, self.item_scale, shoulder, self.upper_arm,
+                       self.forearm)
 
 
-def trajectory_features(waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
+def trajectory_features(
+    waypoints: Tensor, context: Context, heading: Tensor | None = None, distance: Tensor | None = None
+) -> Tensor:
     """All features of trajectories.
 
     Args:
@@ -102,6 +133,8 @@ def trajectory_features(waypoints: Tensor, context: Context, heading: Tensor | N
         context: Scene geometry of the ``B`` layouts.
         heading: ``(B, R, D)`` incoming unit headings at ``x_0`` (zero
             vectors: at rest), or ``None``.
+        distance: ``(B, R, L + 1)`` waypoint distances to the obstacles
+            (:func:`obstacle_distance`), if already computed.
 
     Returns:
         ``(B, R, len(FEATURES))``.
@@ -127,7 +160,7 @@ def trajectory_features(waypoints: Tensor, context: Context, heading: Tensor | N
     mid_len = torch.cat([seg_len[..., :1], 0.5 * (seg_len[..., 1:] + seg_len[..., :-1]), seg_len[..., -1:]], -1)
     obstacle = torch.zeros_like(length)
     if context.polygons is not None and context.polygons.mask.any():
-        dist = _polygon_distance(x[..., :2], context.polygons)  # (B, R, L + 1)
+        dist = obstacle_distance(x, context) if distance is None else distance
         obstacle = (mid_len * torch.exp(-dist / context.obstacle_scale)).sum(-1)
     item = torch.zeros_like(length)
     if context.items is not None and context.items.shape[1]:
@@ -142,15 +175,61 @@ def trajectory_features(waypoints: Tensor, context: Context, heading: Tensor | N
     away = to_goal[..., 1:] - to_goal[..., :-1]
     progress = (0.5 * (away + torch.sqrt(away * away + SMOOTHING**2))).sum(-1)
     height = (mid_len * x[..., 2]).sum(-1) if d == 3 else torch.zeros_like(length)
-    return torch.stack([length, velocity, acceleration, jerk, turn, obstacle, item, progress, height], -1)
+    elbow_height = arm_motion = extension = torch.zeros_like(length)
+    if d == 3 and context.shoulder is not None:
+        shoulder = context.shoulder[:, None, None, :]
+        elbow, flexion = elbow_posture(x, shoulder, context.upper_arm, context.forearm)
+        elbow_height = (mid_len * (elbow[..., 2] - shoulder[..., 2])).sum(-1)
+        de = elbow[..., 1:, :] - elbow[..., :-1, :]
+        dtheta = flexion[..., 1:] - flexion[..., :-1]
+        arm_motion = segs * ((de * de).sum(-1) + (context.upper_arm * dtheta) ** 2).sum(-1)
+        extension = (mid_len * torch.exp(-flexion / EXTENSION_SCALE)).sum(-1)
+    return torch.stack([length, velocity, acceleration, jerk, turn, obstacle, item, progress, height,
+                        elbow_height, arm_motion, extension], -1)
 
 
-def penetration(waypoints: Tensor, context: Context) -> Tensor:
+def elbow_posture(hand: Tensor, shoulder: Tensor, upper_arm: float, forearm: float) -> tuple[Tensor, Tensor]:
+    """Elbow position and flexion of an arm holding the hand at given points, elbow down.
+
+    Closed-form inverse kinematics of the shoulder–elbow–wrist triangle: the
+    elbow lies on the circle of points at ``upper_arm`` from the shoulder and
+    ``forearm`` from the hand, at its lowest point. Out-of-reach points are
+    pulled in to 0.999 of the reach.
+
+    Args:
+        hand: ``(..., 3)`` hand (wrist) positions, metres.
+        shoulder: ``(..., 3)`` shoulder positions (broadcast), metres.
+        upper_arm: Upper-arm length, metres.
+        forearm: Forearm length, metres.
+
+    Returns:
+        ``(elbow (..., 3), flexion (...))``; flexion 0 is a straight arm, radians.
+    """
+    a, b = upper_arm, forearm
+    v = hand - shoulder
+    dist = safe_norm(v)
+    lo, hi = abs(a - b) * 1.001 + 1e-6, (a + b) * 0.999
+    d = lo + torch.nn.functional.softplus(dist - lo, beta=200.0)
+    d = hi - torch.nn.functional.softplus(hi - d, beta=200.0)
+    n = v / dist.clamp(min=1e-9).unsqueeze(-1)
+    along = (d * d + a * a - b * b) / (2 * d)
+    radius = torch.sqrt((a * a - along * along).clamp(min=1e-12))
+    down = torch.zeros_like(n)
+    down[..., 2] = -1.0
+    u = down - (down * n).sum(-1, keepdim=True) * n
+    u = u / safe_norm(u).clamp(min=1e-9).unsqueeze(-1)
+    elbow = shoulder + along.unsqueeze(-1) * n + radius.unsqueeze(-1) * u
+    cos_inner = ((a * a + b * b - d * d) / (2 * a * b)).clamp(-1 + 1e-9, 1 - 1e-9)
+    return elbow, torch.pi - torch.acos(cos_inner)
+
+
+def penetration(waypoints: Tensor, context: Context, distance: Tensor | None = None) -> Tensor:
     """Hard-constraint penalty: depth of waypoints inside obstacles or outside the bounds.
 
     Args:
         waypoints: ``(B, R, L + 1, D)``.
         context: Scene geometry.
+        distance: As for :func:`trajectory_features`.
 
     Returns:
         ``(B, R)``: ``PENETRATION_WEIGHT × Σ_k depth_k²`` (zero when every
@@ -167,17 +246,20 @@ def penetration(waypoints: Tensor, context: Context) -> Tensor:
         b, r, n, _ = xy.shape
         flat = xy.reshape(b, r * n, 2)
         inside = points_in_polygons(flat.detach(), context.polygons.vertices, context.polygons.mask).any(-1)
-        depth = torch.where(inside, _polygon_distance(xy, context.polygons).reshape(b, r * n), torch.zeros_like(flat[..., 0]))
+        dist = obstacle_distance(waypoints, context) if distance is None else distance
+        depth = torch.where(inside, dist.reshape(b, r * n), torch.zeros_like(flat[..., 0]))
         total = total + (depth * depth).reshape(b, r, n).sum(-1)
     return PENETRATION_WEIGHT * total
 
 
-def _polygon_distance(xy: Tensor, polygons: Polygons) -> Tensor:
-    """``(B, R, N)``: smoothed distance of planar points ``(B, R, N, 2)`` to the nearest obstacle edge.
+def obstacle_distance(waypoints: Tensor, context: Context) -> Tensor:
+    """``(B, R, L + 1)``: smoothed distance of waypoints (their ``x, y``) to the nearest obstacle edge.
 
     A soft minimum over edges (log-sum-exp at temperature :data:`SMOOTHING`),
     at most ``SMOOTHING · log(E)`` below the exact distance.
     """
+    polygons = context.polygons
+    xy = waypoints[..., :2]
     b, r, n, _ = xy.shape
     a, e = polygon_edges(polygons.vertices, polygons.mask)
     o, v = polygons.mask.shape[1:]

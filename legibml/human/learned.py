@@ -32,7 +32,8 @@ from torch import Tensor
 
 from legibml.errors import ConfigError
 from legibml.geometry import points_at_arc_length, resample_polyline, safe_norm, tangent_at_arc_length
-from legibml.human.features import FEATURES, NONNEGATIVE, Context, penetration, trajectory_features
+from legibml.human.arm import DEFAULT_SHOULDER, FOREARM_LENGTH, UPPER_ARM_LENGTH
+from legibml.human.features import FEATURES, NONNEGATIVE, Context, obstacle_distance, penetration, trajectory_features
 from legibml.human.model import HumanModel, Observation, Paths
 from legibml.human.optimiser import minimise
 from legibml.human.shortest_path import ShortestPathModel
@@ -59,6 +60,8 @@ class LearnedModel(HumanModel):
         heading_window: Seconds of recent motion from which a recorded
             trajectory's current heading is taken.
         rest_speed: Below this speed (m/s) a person counts as at rest (no heading).
+        shoulder_offset: For reaching: the shoulder relative to the
+            workspace start (the hand rest, on the table), metres.
         metadata: Free-form JSON-compatible facts (data source, training time…).
         name: Short name used in reports.
     """
@@ -76,6 +79,7 @@ class LearnedModel(HumanModel):
         beta: float = 1.0,
         heading_window: float = 0.4,
         rest_speed: float = 0.2,
+        shoulder_offset: tuple[float, float, float] = DEFAULT_SHOULDER,
         metadata: dict[str, Any] | None = None,
         name: str = "learned",
     ) -> None:
@@ -96,6 +100,7 @@ class LearnedModel(HumanModel):
         self.beta = float(beta)
         self.heading_window = float(heading_window)
         self.rest_speed = float(rest_speed)
+        self.shoulder_offset = tuple(float(v) for v in shoulder_offset)
         self.metadata = dict(metadata or {})
         self.name = name
 
@@ -109,14 +114,21 @@ class LearnedModel(HumanModel):
         if scene is None:
             return Context(obstacle_scale=self.obstacle_scale, item_scale=self.item_scale)
         items = scene.items
+        shoulder = None
         if self.dim == 3:
             items = torch.cat([items, torch.zeros_like(items[..., :1])], -1)
-        return Context(scene.polygons(self.clearance), scene.bounds, items, self.obstacle_scale, self.item_scale)
+            rest = torch.cat([scene.start, torch.zeros_like(scene.start[..., :1])], -1)
+            shoulder = rest + torch.tensor(self.shoulder_offset, dtype=rest.dtype)
+        return Context(scene.polygons(self.clearance), scene.bounds, items, self.obstacle_scale, self.item_scale,
+                       shoulder, UPPER_ARM_LENGTH, FOREARM_LENGTH)
 
     def cost(self, waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
         """``(B, R)`` cost of trajectories ``(B, R, L + 1, D)`` (any ``L``), hard penalty included."""
-        feats = trajectory_features(waypoints, context, heading)
-        return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context)
+        distance = None
+        if context.polygons is not None and context.polygons.mask.any():
+            distance = obstacle_distance(waypoints, context)
+        feats = trajectory_features(waypoints, context, heading, distance)
+        return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context, distance)
 
     # --------------------------------------------------------------- generator
     def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
@@ -155,18 +167,30 @@ class LearnedModel(HumanModel):
     def _initial(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
         """``(B, P, T, L + 1, D)``: shortest paths (straight lines in free space) resampled."""
         with torch.no_grad():
-            if scene is None or self.dim == 3:
-                frac = torch.linspace(0.0, 1.0, self.waypoints + 1, dtype=sources.dtype)
-                s = sources[:, :, None, None, :]
-                t = targets[:, None, :, None, :]
-                return s + frac[:, None] * (t - s)
-            paths = ShortestPathModel(self.clearance).plan(scene, sources, targets)
-            return resample_polyline(paths.waypoints, self.waypoints + 1)
+            frac = torch.linspace(0.0, 1.0, self.waypoints + 1, dtype=sources.dtype)
+            s = sources[:, :, None, None, :]
+            t = targets[:, None, :, None, :]
+            line = s + frac[:, None] * (t - s)
+            if scene is None or not scene.polygons(self.clearance).mask.any():
+                return line
+            paths = ShortestPathModel(self.clearance).plan(scene, sources[..., :2], targets[..., :2])
+            planar = resample_polyline(paths.waypoints, self.waypoints + 1)
+            if self.dim == 2:
+                return planar
+            # Reaching around barriers: the planar detour, with heights interpolated along it.
+            return torch.cat([planar, line[..., 2:]], -1)
 
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
     ) -> Paths:
-        """Optimal trajectories; cost differentiable w.r.t. sources, targets and the scene."""
+        """Optimal trajectories; cost differentiable w.r.t. sources, targets and the scene.
+
+        A reaching (3-D) model lifts planar sources and targets onto the
+        table (``z = 0``), so it plans in planar scenes as they are.
+        """
+        sources, targets = self._lift(sources), self._lift(targets)
+        if heading is not None:
+            heading = self._lift(heading)
         b, p, t = sources.shape[0], sources.shape[1], targets.shape[1]
         context = self.context(scene)
         init = self._initial(scene, sources, targets)
@@ -178,8 +202,9 @@ class LearnedModel(HumanModel):
         dst = targets[:, None, :, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
         path = torch.cat([src, best[..., 1:-1, :], dst], -2)
         cost = self.cost(path, context, head).reshape(b, p, t)
-        if scene is not None and self.dim == 2:
-            reachable = ShortestPathModel(self.clearance).cost_to_go(scene, sources.detach(), targets.detach()).isfinite()
+        if scene is not None:
+            planar = ShortestPathModel(self.clearance)
+            reachable = planar.cost_to_go(scene, sources[..., :2].detach(), targets[..., :2].detach()).isfinite()
             cost = torch.where(reachable, cost, torch.full_like(cost, math.inf))
         return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, -1))
 
@@ -187,6 +212,14 @@ class LearnedModel(HumanModel):
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
     ) -> Tensor:
         return self.plan(scene, sources, targets, heading).cost
+
+    def _lift(self, points: Tensor) -> Tensor:
+        """Planar points (or headings) on the table, ``z = 0``, for a 3-D model; others unchanged."""
+        if self.dim == 3 and points.shape[-1] == 2:
+            return torch.cat([points, torch.zeros_like(points[..., :1])], -1)
+        if points.shape[-1] != self.dim:
+            raise ValueError(f"a {self.dim}-D model got {points.shape[-1]}-D points")
+        return points
 
     def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
         """Points at fractions of arc length; the prefix cost is that of the sub-trajectory up to ``Q``."""
@@ -225,6 +258,7 @@ class LearnedModel(HumanModel):
             "beta": self.beta,
             "heading_window": self.heading_window,
             "rest_speed": self.rest_speed,
+            "shoulder_offset": list(self.shoulder_offset),
             "metadata": self.metadata,
         }
 
@@ -270,5 +304,6 @@ class LearnedModel(HumanModel):
         if negative:
             raise ConfigError(path, "weights", f"negative weights for cost features {negative}")
         kwargs = {k: config[k] for k in ("dim", "waypoints", "clearance", "obstacle_scale", "item_scale",
-                                         "iterations", "beta", "heading_window", "rest_speed", "metadata", "name")}
+                                         "iterations", "beta", "heading_window", "rest_speed", "shoulder_offset",
+                                         "metadata", "name")}
         return cls(weights, scales, **kwargs)

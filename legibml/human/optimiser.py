@@ -77,19 +77,21 @@ def minimise(
         direction = torch.where(bad[:, None], -grad, direction)
         slope = torch.where(bad, -(grad * grad).sum(-1), slope)
         direction = torch.where(active[:, None], direction, torch.zeros_like(direction))
-        # Vectorised Armijo backtracking.
+        # Vectorised Armijo backtracking; a rejected step shrinks to the minimum of
+        # the quadratic through f(0), f'(0) and f(step), kept within [0.1, 0.5] of it.
         step = torch.ones_like(value)
         accepted = ~active
-        trial_value = value.clone()
         with torch.no_grad():
             for _ in range(backtracks):
                 candidate = fn(x + step[:, None] * direction)
                 ok = (candidate <= value + armijo * step * slope) & ~accepted
-                trial_value = torch.where(ok, candidate, trial_value)
                 accepted = accepted | ok
                 if accepted.all():
                     break
-                step = torch.where(accepted, step, 0.5 * step)
+                curvature = (candidate - value - slope * step).clamp(min=1e-300)
+                shrunk = (-slope * step * step / (2 * curvature)).nan_to_num(0.0, 0.0, 0.0)
+                shrunk = torch.minimum(torch.maximum(shrunk, 0.1 * step), 0.5 * step)
+                step = torch.where(accepted, step, shrunk)
         step = torch.where(accepted, step, torch.zeros_like(step))
         x_new = x + step[:, None] * direction
         new_value, new_grad = value_and_grad(x_new)

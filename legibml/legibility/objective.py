@@ -171,8 +171,9 @@ class TaskObjective:
         f = len(self.fractions)
         paths = model.plan(batch, starts, goals)  # cost (B, S, m)
         obs = model.observe(batch, paths, fractions)  # points (B, S, m, F, 2)
+        d = obs.points.shape[-1]  # 3 for a reaching model, which plans above the table
         from_q = model.cost_to_go(
-            batch, obs.points.reshape(b, s * m * f, 2), goals, heading=obs.heading.reshape(b, s * m * f, 2)
+            batch, obs.points.reshape(b, s * m * f, d), goals, heading=obs.heading.reshape(b, s * m * f, d)
         ).reshape(b, s, m, f, m)
         si = self._start_index
         cost_s = paths.cost[:, si]  # (B, K, m) over G'

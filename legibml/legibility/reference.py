@@ -46,8 +46,9 @@ def step_legibility(
         paths = model.plan(batch, src, goals)
         obs = model.observe(batch, paths, fractions)
         n, f = len(valid), len(leg.fractions)
+        d = obs.points.shape[-1]
         from_q = model.cost_to_go(
-            batch, obs.points.reshape(1, n * f, 2), goals, heading=obs.heading.reshape(1, n * f, 2)
+            batch, obs.points.reshape(1, n * f, d), goals, heading=obs.heading.reshape(1, n * f, d)
         ).reshape(n, f, n)
     cost_s = paths.cost[0, 0].tolist()
     total = 0.0

@@ -15,6 +15,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
 from legibml.errors import ConfigError, validation_error
+from legibml.human.arm import DEFAULT_SHOULDER
 from legibml.human.features import FEATURES
 
 try:
@@ -57,6 +58,11 @@ class ModelSpec(_Strict):
     iterations: Annotated[int, Field(ge=1, le=5000)] = 100
     heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
     rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
+    shoulder_offset: tuple[
+        Annotated[float, Field(allow_inf_nan=False)],
+        Annotated[float, Field(allow_inf_nan=False)],
+        Annotated[float, Field(allow_inf_nan=False)],
+    ] = Field(default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
 
 
 class IOCSpec(_Strict):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -92,8 +93,9 @@ def load_training_data(config: TrainingConfig, source: Path, data: str | Path | 
 
 
 def _relative(source: Path, value: str) -> Path:
+    """``value`` as a path, relative to the config file's folder unless absolute."""
     path = Path(value)
-    return path if path.is_absolute() else source.parent / path
+    return path if path.is_absolute() else Path(os.path.normpath(source.parent / path))
 
 
 def resample_in_time(positions: np.ndarray, t: np.ndarray, segments: int) -> np.ndarray:
@@ -155,6 +157,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    dataset: TrajectoryDataset | None = None,
 ) -> TrainingResult:
     """Run a training job.
 
@@ -162,6 +165,9 @@ def train(
         config_path: The TOML config.
         data: Overrides the config's ``data.path``.
         output: Overrides the config's ``output`` folder.
+        dataset: Use these trajectories instead of loading the config's data
+            (for experiments such as holding out a goal); the card then
+            names no data files.
         resume: Continue from ``<output>/<name>.ckpt`` if it exists.
         progress: Show a progress bar.
         log: Where stage messages go.
@@ -172,7 +178,10 @@ def train(
     started = time.perf_counter()
     config_path = Path(config_path)
     config = load_training_config(config_path)
-    dataset, files = load_training_data(config, config_path, data)
+    if dataset is None:
+        dataset, files = load_training_data(config, config_path, data)
+    else:
+        files = []
     train_set, test_set = dataset.split("train"), dataset.split("test")
     if len(train_set) == 0 or len(test_set) == 0:
         raise ConfigError(config_path, "data", f"expected both a training and a held-out split, got "
@@ -184,7 +193,8 @@ def train(
     template = LearnedModel(prior, torch.ones(len(FEATURES), dtype=torch.float64), dim=dataset.dim,
                             waypoints=spec.waypoints, clearance=spec.clearance, obstacle_scale=spec.obstacle_scale,
                             item_scale=spec.item_scale, iterations=spec.iterations,
-                            heading_window=spec.heading_window, rest_speed=spec.rest_speed, name=spec.name)
+                            heading_window=spec.heading_window, rest_speed=spec.rest_speed,
+                            shoulder_offset=spec.shoulder_offset, name=spec.name)
     scene = data_scene(dataset)
     context = template.context(scene)
     demos, heads = demonstrations(train_set, template)
@@ -302,4 +312,4 @@ def _with_weights(template: LearnedModel, weights: torch.Tensor, scales: torch.T
     return LearnedModel(weights, scales, dim=cfg["dim"], waypoints=cfg["waypoints"], clearance=cfg["clearance"],
                         obstacle_scale=cfg["obstacle_scale"], item_scale=cfg["item_scale"],
                         iterations=cfg["iterations"], beta=cfg["beta"], heading_window=cfg["heading_window"],
-                        rest_speed=cfg["rest_speed"], name=cfg["name"])
+                        rest_speed=cfg["rest_speed"], shoulder_offset=cfg["shoulder_offset"], name=cfg["name"])
