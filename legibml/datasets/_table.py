@@ -162,3 +162,28 @@ def parse_labels(path: Path, column: str, values: np.ndarray) -> np.ndarray:
     if empty.size:
         raise ConfigError(path, cell(int(empty[0]), column), "missing value (expected an identifier)")
     return stripped
+
+
+def require_constant(path: Path, rows: Sequence[int], label: str, values: Sequence[object], kind: str, name: str) -> None:
+    """Check that a column holds one value over the rows of one trajectory.
+
+    Args:
+        path: The file, for error messages.
+        rows: 0-based data rows of the trajectory, in file order.
+        label: The column name.
+        values: The column's values, indexed by row.
+        kind: What the rows make up (``"trajectory"``, ``"segment"``).
+        name: Its id.
+
+    Raises:
+        ConfigError: A row's value differs from the first row's, naming that row.
+    """
+    first = rows[0]
+    changed = [r for r in rows if values[r] != values[first]]
+    if changed:
+        raise ConfigError(
+            path,
+            cell(changed[0], label),
+            f"{label} {values[changed[0]]!r} of {kind} {name!r} differs from {values[first]!r} "
+            f"in row {first + FIRST_DATA_ROW} (a {kind} has one {label})",
+        )

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from legibml.datasets._table import FIRST_DATA_ROW, cell, parse_floats, parse_labels, read_table
+from legibml.datasets._table import FIRST_DATA_ROW, cell, parse_floats, parse_labels, read_table, require_constant
 from legibml.datasets.trajectory import Trajectory, TrajectoryDataset
 from legibml.errors import ConfigError
 
@@ -96,14 +96,7 @@ def read_canonical(
                 f"unknown goal {goal_of_row[first]!r} (goals in {Path(goals_csv).name}: {known})",
             )
         for label, values in (("goal", goal_of_row), ("group", groups)):
-            changed = [r for r in rows if values[r] != values[first]]
-            if changed:
-                raise ConfigError(
-                    trajectories_path,
-                    cell(changed[0], label),
-                    f"{label} {values[changed[0]]!r} of trajectory {trajectory_id!r} differs from "
-                    f"{values[first]!r} in row {first + FIRST_DATA_ROW} (a trajectory has one {label})",
-                )
+            require_constant(trajectories_path, rows, label, values, "trajectory", trajectory_id)
         if len(rows) < 2:
             raise ConfigError(
                 trajectories_path,

@@ -14,7 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from legibml.datasets._table import FIRST_DATA_ROW, cell, parse_floats, parse_ints, parse_labels, read_table
+from legibml.datasets._table import (
+    cell,
+    parse_floats,
+    parse_ints,
+    parse_labels,
+    read_table,
+    require_constant,
+)
 from legibml.datasets.trajectory import Trajectory, TrajectoryDataset
 from legibml.errors import ConfigError
 
@@ -104,14 +111,7 @@ def load_kinect(path: str | Path) -> TrajectoryDataset:
     for segment, rows in rows_of.items():
         first = rows[0]
         for label, values in per_segment:
-            changed = [r for r in rows if values[r] != values[first]]
-            if changed:
-                raise ConfigError(
-                    source,
-                    cell(changed[0], label),
-                    f"{label} {values[changed[0]]!r} of segment {segment!r} differs from {values[first]!r} "
-                    f"in row {first + FIRST_DATA_ROW} (a segment has one {label})",
-                )
+            require_constant(source, rows, label, values, "segment", segment)
         if len(rows) < 2:
             raise ConfigError(source, cell(first, "segment"), f"segment {segment!r} has 1 sample (at least 2 needed)")
         steps = np.flatnonzero(np.diff(samples[rows]) <= 0)
