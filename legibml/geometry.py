@@ -250,11 +250,17 @@ def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor, sof
     Returns:
         ``(B, N)`` distances in metres (``inf`` where no segment exists).
     """
-    ab = (b - a)[:, None]  # (B, 1, E, 2)
-    ap = points[:, :, None] - a[:, None]  # (B, N, E, 2)
-    denom = (ab * ab).sum(-1).clamp(min=1e-18)
-    t = ((ap * ab).sum(-1) / denom).clamp(0.0, 1.0)
-    d = safe_norm(ap - t.unsqueeze(-1) * ab)
+    # Component arithmetic: reductions over a trailing axis of 2 are slow.
+    px, py = points[..., 0:1], points[..., 1:2]  # (B, N, 1)
+    ax, ay = a[:, None, :, 0], a[:, None, :, 1]  # (B, 1, E)
+    abx, aby = (b[..., 0] - a[..., 0])[:, None], (b[..., 1] - a[..., 1])[:, None]
+    apx, apy = px - ax, py - ay  # (B, N, E)
+    denom = (abx * abx + aby * aby).clamp(min=1e-18)
+    t = ((apx * abx + apy * aby) / denom).clamp(0.0, 1.0)
+    dx, dy = apx - t * abx, apy - t * aby
+    sq = dx * dx + dy * dy
+    positive = sq > 0
+    d = torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
     d = torch.where(mask[:, None], d, torch.full_like(d, float("inf")))
     if softness > 0:
         return -softness * torch.logsumexp(-d / softness, -1)

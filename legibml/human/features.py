@@ -263,6 +263,10 @@ def obstacle_distance(waypoints: Tensor, context: Context) -> Tensor:
     b, r, n, _ = xy.shape
     a, e = polygon_edges(polygons.vertices, polygons.mask)
     o, v = polygons.mask.shape[1:]
-    dist = distance_to_segments(xy.reshape(b, r * n, 2), a.reshape(b, o * v, 2), e.reshape(b, o * v, 2),
-                                polygons.mask.reshape(b, o * v), softness=SMOOTHING)
+    a, e, mask = a.reshape(b, o * v, 2), e.reshape(b, o * v, 2), polygons.mask.reshape(b, o * v)
+    # Padding edges (merged barriers, short polygons) out: the batch keeps only as many as its fullest layout.
+    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, : int(mask.sum(1).max())]
+    a, e, mask = (torch.gather(a, 1, order[..., None].expand(-1, -1, 2)),
+                  torch.gather(e, 1, order[..., None].expand(-1, -1, 2)), torch.gather(mask, 1, order))
+    dist = distance_to_segments(xy.reshape(b, r * n, 2), a, e, mask, softness=SMOOTHING)
     return dist.reshape(b, r, n)

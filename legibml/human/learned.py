@@ -164,21 +164,26 @@ class LearnedModel(HumanModel):
         z = minimise(objective, torch.zeros((b * r, (n - 2) * d), dtype=init.dtype), self.iterations)
         return path_of(z)
 
-    def _initial(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
-        """``(B, P, T, L + 1, D)``: shortest paths (straight lines in free space) resampled."""
+    def _initial(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> tuple[Tensor, Tensor | None]:
+        """Shortest paths (straight lines in free space) resampled to ``(B, P, T, L + 1, D)``.
+
+        Returns:
+            The initial trajectories, and ``(B, P, T)`` whether each target is
+            reachable at all (``None`` when the scene has no obstacles).
+        """
         with torch.no_grad():
             frac = torch.linspace(0.0, 1.0, self.waypoints + 1, dtype=sources.dtype)
             s = sources[:, :, None, None, :]
             t = targets[:, None, :, None, :]
             line = s + frac[:, None] * (t - s)
             if scene is None or not scene.polygons(self.clearance).mask.any():
-                return line
+                return line, None
             paths = ShortestPathModel(self.clearance).plan(scene, sources[..., :2], targets[..., :2])
             planar = resample_polyline(paths.waypoints, self.waypoints + 1)
             if self.dim == 2:
-                return planar
+                return planar, paths.reachable
             # Reaching around barriers: the planar detour, with heights interpolated along it.
-            return torch.cat([planar, line[..., 2:]], -1)
+            return torch.cat([planar, line[..., 2:]], -1), paths.reachable
 
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
@@ -193,7 +198,7 @@ class LearnedModel(HumanModel):
             heading = self._lift(heading)
         b, p, t = sources.shape[0], sources.shape[1], targets.shape[1]
         context = self.context(scene)
-        init = self._initial(scene, sources, targets)
+        init, reachable = self._initial(scene, sources, targets)
         head = None if heading is None else heading[:, :, None, :].expand(b, p, t, sources.shape[-1]).reshape(b, p * t, -1)
         shape = (b, p * t, self.waypoints + 1, sources.shape[-1])
         best = self.optimise(init.reshape(shape), context, head)
@@ -202,9 +207,7 @@ class LearnedModel(HumanModel):
         dst = targets[:, None, :, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
         path = torch.cat([src, best[..., 1:-1, :], dst], -2)
         cost = self.cost(path, context, head).reshape(b, p, t)
-        if scene is not None:
-            planar = ShortestPathModel(self.clearance)
-            reachable = planar.cost_to_go(scene, sources[..., :2].detach(), targets[..., :2].detach()).isfinite()
+        if reachable is not None:
             cost = torch.where(reachable, cost, torch.full_like(cost, math.inf))
         return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, -1))
 

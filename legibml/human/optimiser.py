@@ -4,7 +4,7 @@ Trajectory optimisation in legibml solves thousands of independent problems
 of a few dozen variables each (one per layout × source × target). This
 minimiser runs L-BFGS on all of them in lock-step: every row keeps its own
 curvature history and step length, and rows that have converged stop moving.
-The line search is a vectorised Armijo backtracking.
+The line search is a vectorised Armijo backtracking with a short budget.
 """
 
 from __future__ import annotations
@@ -22,7 +22,8 @@ def minimise(
     memory: int = 8,
     tolerance: float = 1e-9,
     armijo: float = 1e-4,
-    backtracks: int = 12,
+    backtracks: int = 4,
+    initial_step: float = 0.01,
 ) -> Tensor:
     """Minimise ``fn`` independently for each row of ``x0``.
 
@@ -34,7 +35,13 @@ def minimise(
         memory: Curvature pairs kept per row.
         tolerance: A row stops when its gradient's max-norm falls below this.
         armijo: Sufficient-decrease constant of the line search.
-        backtracks: Maximum step halvings per iteration.
+        backtracks: Maximum step reductions per iteration. A row whose line
+            search fails forgets its curvature pairs and retries along the
+            steepest descent with a 20 times shorter first step; it stops
+            after failing four times in a row. So one hard row does not make
+            every row pay for a long line search.
+        initial_step: Length of the first (steepest-descent) step, in the
+            units of ``x``.
 
     Returns:
         ``(R, n)`` minimisers (detached).
@@ -51,6 +58,8 @@ def minimise(
     value, grad = value_and_grad(x)
     pairs: list[tuple[Tensor, Tensor, Tensor]] = []
     active = grad.abs().amax(-1) > tolerance
+    failures = torch.zeros_like(value, dtype=torch.int64)
+    first_step = torch.full_like(value, initial_step)
     for _ in range(iterations):
         if not active.any():
             break
@@ -61,12 +70,15 @@ def minimise(
             a = rho * (s * q).sum(-1, keepdim=True)
             q = q - a * y
             alphas.append(a)
+        # Without curvature pairs (at the start, or after a failed step) the step is a
+        # steepest-descent move of length `first_step`, which shrinks after each failure.
+        fresh = first_step[:, None] / grad.norm(dim=-1, keepdim=True).clamp(min=1e-300)
         if pairs:
             s, y, _ = pairs[-1]
             yy = (y * y).sum(-1, keepdim=True)
-            gamma = torch.where(yy > 0, (s * y).sum(-1, keepdim=True) / yy.clamp(min=1e-300), torch.ones_like(yy))
+            gamma = torch.where(yy > 0, (s * y).sum(-1, keepdim=True) / yy.clamp(min=1e-300), fresh)
         else:
-            gamma = 1.0 / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12).clamp(min=1.0)
+            gamma = fresh
         r = gamma * q
         for (s, y, rho), a in zip(pairs, reversed(alphas)):
             b = rho * (y * r).sum(-1, keepdim=True)
@@ -102,8 +114,14 @@ def minimise(
         if len(pairs) > memory:
             pairs.pop(0)
         moved = step > 0
+        stuck = active & ~moved
+        if stuck.any():  # forget the curvature of rows whose step failed
+            keep = (~stuck)[:, None].to(x.dtype)
+            pairs = [(s * keep, y * keep, r * keep) for s, y, r in pairs]
+        failures = torch.where(moved, torch.zeros_like(failures), failures + stuck.to(failures.dtype))
+        first_step = torch.where(stuck, 0.05 * first_step, first_step)
         x = torch.where(moved[:, None], x_new, x)
         value = torch.where(moved, new_value, value)
         grad = torch.where(moved[:, None], new_grad, grad)
-        active = active & moved & (grad.abs().amax(-1) > tolerance)
+        active = active & (failures < 4) & (grad.abs().amax(-1) > tolerance)
     return x.detach()
