@@ -210,6 +210,38 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_search(report: dict[str, Any], out: Path) -> None:
+    print(f"algorithm  {report['algorithm']} with {report['model']}")
+    print(f"archive    {report['elites']} elites, coverage {report['coverage']:.3f}, QD score {report['qd_score']:.1f}")
+    best = report["best_objective"]
+    print(f"objective  best {best if best is None else format(best, '.3f')}, "
+          f"baseline {report['baseline_objective']:.3f}")
+    print(f"evaluated  {report['evaluations']} layouts in {report['wall_seconds']:.1f} s")
+    print(f"outputs    {out}: best.toml, best.png, heatmap.png, archive.csv, elites/, report.json")
+
+
+def _cmd_search(args: argparse.Namespace) -> int:
+    from legibml.search import run_search
+
+    result = run_search(args.config, output=args.out, progress=not args.quiet, log=lambda _: None)
+    _print_search(result.report, result.output)
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from legibml.search import load_search_config, run_search
+
+    root = Path(__file__).resolve().parents[1]
+    path = root / "search" / "tabletop.toml"
+    config = load_search_config(path)
+    config = config.model_copy(update={"budget": config.budget.model_copy(update={"iterations": args.iterations})})
+    out = args.out or Path("out") / "demo"
+    result = run_search(path, output=out, progress=not args.quiet, config=config, log=lambda _: None)
+    _print_search(result.report, result.output)
+    print(f"look at    {result.output / 'best.png'} and {result.output / 'heatmap.png'}")
+    return 0
+
+
 def _cmd_schema(args: argparse.Namespace) -> int:
     text = json_schema()
     if args.output:
@@ -285,6 +317,24 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", action="store_true", help="continue from the checkpoint of an interrupted run")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
     train.set_defaults(func=_cmd_train)
+
+    search = sub.add_parser(
+        "search",
+        help="search layouts and AR barriers for legibility (MAP-Elites family, pyribs)",
+        description="Run a quality-diversity search over a scene's layouts (movable items, virtual obstacles) "
+        "with the algorithm a config names; write the archive, the best scene and each cell's elite as scene "
+        "files, a heatmap, a picture of the best layout and report.json.",
+    )
+    search.add_argument("config", type=Path, help="search config (e.g. search/tabletop.toml)")
+    search.add_argument("--out", type=Path, default=None, help="output folder (overrides output)")
+    search.add_argument("--quiet", action="store_true", help="no progress bar")
+    search.set_defaults(func=_cmd_search)
+
+    demo = sub.add_parser("demo", help="a short tabletop search on the shipped defaults; prints where its pictures are")
+    demo.add_argument("--iterations", type=int, default=40, help="search iterations (default 40)")
+    demo.add_argument("--out", type=Path, default=None, help="output folder (default out/demo)")
+    demo.add_argument("--quiet", action="store_true", help="no progress bar")
+    demo.set_defaults(func=_cmd_demo)
 
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
     schema.add_argument("-o", "--output", type=Path, default=None, help="write it to this file")

@@ -62,6 +62,8 @@ class SceneBatch:
         barrier_centers: ``(B, K, 2)``: virtual obstacle centres, metres.
         barrier_sizes: ``(B, K, 2)``: virtual obstacle (length, thickness), metres.
         barrier_angles: ``(B, K)``: virtual obstacle rotations, radians.
+        barrier_active: ``(B, K)`` boolean: which virtual obstacles are shown
+            (``None``: all). Search switches barriers on and off with it.
     """
 
     bounds: Tensor
@@ -72,6 +74,7 @@ class SceneBatch:
     barrier_centers: Tensor
     barrier_sizes: Tensor
     barrier_angles: Tensor
+    barrier_active: Tensor | None = None
 
     @property
     def size(self) -> int:
@@ -105,7 +108,8 @@ class SceneBatch:
         b, s, v = self.obstacles.shape[:3]
         k = self.barrier_centers.shape[1]
         corners = self.barrier_corners().reshape(b, 4 * k, 2)
-        index, bmask = _merge_index(corners.detach().cpu().numpy(), k)
+        active = None if self.barrier_active is None else self.barrier_active.detach().cpu().numpy().astype(bool)
+        index, bmask = _merge_index(corners.detach().cpu().numpy(), k, active)
         vmax = max(v, 4 * k)
         verts = self.obstacles.new_zeros((b, s + k, vmax, 2))
         mask = torch.zeros((b, s + k, vmax), dtype=torch.bool)
@@ -153,33 +157,39 @@ def merge_barriers(corners: np.ndarray) -> list[tuple[list[int], np.ndarray]]:
     return list(zip(groups, hulls))
 
 
-def _merge_index(corners: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Gather indices and masks of merged barrier polygons for a batch.
 
     Args:
         corners: ``(B, 4K, 2)`` barrier corners.
         k: Number of barriers ``K``.
+        active: ``(B, K)`` which barriers exist (``None``: all).
 
     Returns:
         ``(index, mask)`` of shapes ``(B, K, 4K)``: row ``g`` of layout ``b``
-        lists the hull vertices of merge group ``g`` (padded with 0).
+        lists the hull vertices of merge group ``g`` (padded with 0); rows of
+        inactive or merged-away barriers are empty.
     """
     b = corners.shape[0]
     index = np.zeros((b, k, 4 * k), dtype=np.int64)
     mask = np.zeros((b, k, 4 * k), dtype=bool)
+    on = np.ones((b, k), dtype=bool) if active is None else active
     for g in range(k):
         index[:, g, :4] = np.arange(4 * g, 4 * g + 4)
-        mask[:, g, :4] = True
+        mask[:, g, :4] = on[:, g, None]
     if k < 2:
         return index, mask
     rects = shapely.polygons(corners.reshape(b, k, 4, 2))  # (B, K)
     i, j = np.triu_indices(k, 1)
-    touching = shapely.intersects(rects[:, i], rects[:, j]).any(-1)
+    touching = (shapely.intersects(rects[:, i], rects[:, j]) & on[:, i] & on[:, j]).any(-1)
     for row in np.flatnonzero(touching):
         index[row] = 0
         mask[row] = False
-        for g, (_, hull) in enumerate(merge_barriers(corners[row].reshape(k, 4, 2))):
-            index[row, g, : len(hull)] = hull
+        present = np.flatnonzero(on[row])
+        local = corners[row].reshape(k, 4, 2)[present]
+        flat_of = np.concatenate([np.arange(4 * p, 4 * p + 4) for p in present])
+        for g, (_, hull) in enumerate(merge_barriers(local)):
+            index[row, g, : len(hull)] = flat_of[hull]
             mask[row, g, : len(hull)] = True
     return index, mask
 

@@ -1,0 +1,156 @@
+"""The search algorithms, each one ``step()`` = one batch of evaluations.
+
+* ``cma-mega`` / ``cma-maega``: pyribs' gradient-arborescence emitters
+  (Differentiable Quality Diversity) with the smooth objective's and
+  measures' Jacobians; CMA-MAEGA anneals the archive threshold
+  (``learning_rate`` α) and keeps a separate result archive.
+* ``cma-me``: pyribs' CMA-ES emitters with improvement ranking.
+* ``map-elites``: pyribs' Gaussian emitters (isotropic mutation of elites).
+* ``random``: random layouts.
+* ``seed``: the seed's Algorithm 1 with Algorithm 2: random initial layouts,
+  then from a random elite, greedy hill climbing over perturbations — a
+  Gaussian move of each movable item, switching each virtual obstacle on
+  (at a random place) or off — until no perturbation improves, and the
+  result goes into the archive.
+
+Every archive refuses layouts that break a constraint: they score below the
+threshold (:class:`~legibml.search.problem.LayoutProblem`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ribs.archives import GridArchive
+from ribs.emitters import EvolutionStrategyEmitter, GaussianEmitter, GradientArborescenceEmitter
+from ribs.schedulers import Scheduler
+
+from legibml.search.config import AlgorithmSpec
+from legibml.search.problem import LayoutProblem
+
+#: Spread of random layouts in the (unbounded) solution space.
+RANDOM_SPREAD = 1.5
+
+
+class Searcher:
+    """One algorithm over one archive.
+
+    Args:
+        spec: The algorithm's settings.
+        problem: Objective and measures.
+        archive: Where elites go (the archive reported on).
+        x0: The starting solution (the scene's own layout).
+        seed: Random seed.
+        train_archive: CMA-MAEGA's annealed archive (``None`` otherwise).
+    """
+
+    def __init__(
+        self,
+        spec: AlgorithmSpec,
+        problem: LayoutProblem,
+        archive: GridArchive,
+        x0: np.ndarray,
+        seed: int,
+        train_archive: GridArchive | None = None,
+    ) -> None:
+        self.spec = spec
+        self.problem = problem
+        self.archive = archive
+        self.x0 = np.asarray(x0, dtype=np.float64)
+        self.rng = np.random.default_rng(seed)
+        self.scheduler: Scheduler | None = None
+        self.pending: list[np.ndarray] = []
+        name = spec.name
+        seeds = self.rng.integers(0, 2**31 - 1, spec.emitters)
+        if name in ("cma-mega", "cma-maega"):
+            main = train_archive if name == "cma-maega" else archive
+            emitters = [
+                GradientArborescenceEmitter(
+                    main, x0=self.x0, sigma0=spec.sigma0, lr=spec.lr, grad_opt="gradient_ascent",
+                    ranker="imp" if name == "cma-maega" else "2imp", selection_rule="mu",
+                    restart_rule="basic" if name == "cma-maega" else "no_improvement",
+                    batch_size=spec.batch_size, seed=int(s),
+                )
+                for s in seeds
+            ]
+            self.scheduler = Scheduler(main, emitters, result_archive=archive if name == "cma-maega" else None)
+        elif name == "cma-me":
+            emitters = [
+                EvolutionStrategyEmitter(archive, x0=self.x0, sigma0=spec.sigma0, ranker="2imp",
+                                         batch_size=spec.batch_size, seed=int(s))
+                for s in seeds
+            ]
+            self.scheduler = Scheduler(archive, emitters)
+        elif name == "map-elites":
+            initial = self._random(spec.initial)
+            emitters = [
+                GaussianEmitter(archive, sigma=spec.sigma0, initial_solutions=initial, batch_size=spec.batch_size,
+                                seed=int(s))
+                for s in seeds
+            ]
+            self.scheduler = Scheduler(archive, emitters)
+
+    def _random(self, count: int) -> np.ndarray:
+        return self.problem.encoding.sample(count, self.rng)
+
+    def _add(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        objective, measures, _ = self.problem.values(solutions)
+        self.archive.add(solutions, objective, measures)
+        return objective, measures
+
+    def step(self) -> None:
+        """One iteration of the algorithm."""
+        name = self.spec.name
+        if self.scheduler is not None:
+            if name in ("cma-mega", "cma-maega"):
+                sols = self.scheduler.ask_dqd()
+                obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
+                self.scheduler.tell_dqd(obj, meas, jac)
+            sols = self.scheduler.ask()
+            obj, meas, _ = self.problem.values(sols)
+            self.scheduler.tell(obj, meas)
+        elif name == "random":
+            self._add(self._random(self.spec.batch_size * self.spec.emitters))
+        else:
+            self._seed_step()
+
+    # ------------------------------------------------------ the seed's algorithm
+    def _seed_step(self) -> None:
+        """Algorithm 1: fill with random layouts, then hill-climb from random elites (Algorithm 2)."""
+        if self.archive.empty or self.problem.evaluations < self.spec.initial:
+            self._add(self._random(self.spec.batch_size))
+            return
+        start = self.archive.sample_elites(1)
+        current = np.asarray(start["solution"][0], dtype=np.float64)
+        best = float(start["objective"][0])
+        while True:
+            candidates = self._perturbations(current)
+            objective, _, _ = self.problem.values(candidates)
+            k = int(np.argmax(objective))
+            if objective[k] <= best:
+                break
+            current, best = candidates[k], float(objective[k])
+        self._add(current[None])
+
+    def _perturbations(self, solution: np.ndarray) -> np.ndarray:
+        """The seed's perturbations of one layout: move each item, toggle each barrier."""
+        enc = self.problem.encoding
+        out = []
+        extent = float(np.max(enc.scene.bounds[1] - enc.scene.bounds[0]))
+        # A Gaussian move of `move_sigma` metres at the workspace's centre, in sigmoid coordinates.
+        sigma_u = self.spec.move_sigma / (0.25 * extent)
+        names = enc.names
+        for i, name in enumerate(names):
+            if name.endswith(".x") and not name.startswith("barrier"):
+                trial = solution.copy()
+                trial[i : i + 2] += self.rng.normal(0.0, sigma_u, 2)
+                out.append(trial)
+        for i, name in enumerate(names):
+            if name.startswith("barrier") and name.endswith(".on"):
+                trial = solution.copy()
+                trial[i] = -solution[i] if solution[i] != 0 else 1.0
+                if trial[i] > 0:  # switched on: a random place and angle
+                    for j, other in enumerate(names):
+                        if other.startswith(name[: -len(".on")] + ".") and not other.endswith(".on"):
+                            trial[j] = self.rng.normal(0.0, RANDOM_SPREAD)  # sigmoid(N(0, 1.5)): anywhere
+                out.append(trial)
+        return np.stack(out)

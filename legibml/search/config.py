@@ -1,0 +1,125 @@
+"""Search job configs (TOML), validated with pydantic.
+
+A search config names the scene, the human model, the layout variables
+(movable items, up to K virtual obstacles), the measures and archive, the
+algorithm, the budget, the seed and the output folder; ``search/tabletop.toml``
+and ``search/warehouse.toml`` are the shipped ones. Relative paths are
+relative to the config file. Errors name the file, the field and what was
+expected.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field
+
+from legibml.errors import ConfigError, validation_error
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+#: The algorithms a config may name.
+ALGORITHMS = ("cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class LayoutSpec(_Strict):
+    """What search may change."""
+
+    barriers: Annotated[int, Field(ge=0, le=16)] = Field(default=2, description="virtual obstacle slots K")
+    barrier_size: tuple[Positive, Positive] = Field(default=(0.2, 0.02), description="[length, thickness], metres")
+    move_items: bool = Field(default=True, description="whether movable items move")
+
+
+class ArchiveSpec(_Strict):
+    """The measures and the grid archive over them."""
+
+    measures: list[str] = Field(min_length=1, max_length=3, description="measure names (legibml.search.measures)")
+    dims: list[Annotated[int, Field(ge=1, le=200)]] = Field(description="cells per measure")
+    ranges: list[tuple[Finite, Finite]] | None = Field(default=None, description="[lo, hi] per measure")
+
+
+class AlgorithmSpec(_Strict):
+    """The QD algorithm and its settings."""
+
+    name: Literal["cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed"] = "cma-mega"
+    emitters: Annotated[int, Field(ge=1, le=64)] = 2
+    batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
+    sigma0: Positive = Field(default=0.5, description="initial step size in the solution space")
+    lr: Positive = Field(default=0.1, description="gradient step (cma-mega, cma-maega)")
+    archive_learning_rate: Annotated[float, Field(gt=0, le=1)] = Field(default=0.02, description="cma-maega's alpha")
+    temperature: Positive = Field(default=0.05, description="smooth EnvLegibility surrogate for gradients")
+    constraint_weight: Positive = Field(default=100.0, description="weight of the constraint penalty in gradients")
+    initial: Annotated[int, Field(ge=1, le=100000)] = Field(default=32, description="random initial layouts (seed, map-elites)")
+    move_sigma: Positive = Field(default=0.07, description="seed's perturbation: item move std, metres")
+
+
+class BudgetSpec(_Strict):
+    """When to stop (the first limit reached)."""
+
+    iterations: Annotated[int, Field(ge=1)] | None = 50
+    evaluations: Annotated[int, Field(ge=1)] | None = None
+    seconds: Positive | None = None
+
+
+class SearchConfig(_Strict):
+    """A whole search config file."""
+
+    scene: str = Field(description="scene file, relative to this config")
+    model: str = Field(default="shortest-path", description="'shortest-path' or a trained model's .pt path")
+    seed: int = 0
+    output: str = Field(default="../out/search", description="output folder, relative to this config")
+    layout: LayoutSpec = Field(default_factory=LayoutSpec)
+    archive: ArchiveSpec
+    algorithm: AlgorithmSpec = Field(default_factory=AlgorithmSpec)
+    budget: BudgetSpec = Field(default_factory=BudgetSpec)
+
+
+def load_search_config(path: str | Path) -> SearchConfig:
+    """Read and validate a search config.
+
+    Raises:
+        ConfigError: Unreadable file, bad TOML, a wrong or missing field, an
+            unknown measure, or dims/ranges that do not match the measures.
+    """
+    from legibml.search.measures import MEASURES
+
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot read the file ({exc.strerror})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
+    try:
+        config = SearchConfig.model_validate(data)
+    except pydantic.ValidationError as exc:
+        raise validation_error(path, exc) from None
+    archive = config.archive
+    for i, name in enumerate(archive.measures):
+        if name not in MEASURES:
+            raise ConfigError(path, f"archive.measures[{i}]", f"unknown measure {name!r} "
+                              f"(expected one of: {', '.join(sorted(MEASURES))})")
+    if len(archive.dims) != len(archive.measures):
+        raise ConfigError(path, "archive.dims", f"expected {len(archive.measures)} entries, one per measure")
+    if archive.ranges is not None:
+        if len(archive.ranges) != len(archive.measures):
+            raise ConfigError(path, "archive.ranges", f"expected {len(archive.measures)} [lo, hi] pairs")
+        for i, (lo, hi) in enumerate(archive.ranges):
+            if not lo < hi:
+                raise ConfigError(path, f"archive.ranges[{i}]", f"expected lo < hi, got [{lo}, {hi}]")
+    budget = config.budget
+    if budget.iterations is None and budget.evaluations is None and budget.seconds is None:
+        raise ConfigError(path, "budget", "expected at least one of iterations, evaluations, seconds")
+    return config

@@ -1,0 +1,204 @@
+"""The search job behind ``legibml search CONFIG``: run, report, write scenes and pictures.
+
+Outputs in the output folder:
+
+* ``archive.csv`` — every elite: cell index, objective, measures, solution;
+* ``best.toml`` and ``elites/cell-<index>.toml`` — scene files that
+  ``legibml score`` reads;
+* ``heatmap.png`` — the archive (``ribs.visualize``);
+* ``best.png`` — the best layout, its virtual obstacles and the model's paths;
+* ``report.json`` — ``qd_score``, ``coverage``, ``best_objective``,
+  ``baseline_objective`` (the scene's own layout under the same model),
+  ``evaluations``, ``wall_seconds`` and the settings.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import torch
+from ribs.archives import GridArchive
+from tqdm import tqdm
+
+from legibml.errors import ConfigError
+from legibml.human import load_model
+from legibml.scene import Scene
+from legibml.search.algorithms import Searcher
+from legibml.search.config import SearchConfig, load_search_config
+from legibml.search.encoding import LayoutEncoding
+from legibml.search.measures import MEASURES
+from legibml.search.problem import LayoutProblem
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """What a search produced.
+
+    Attributes:
+        report: The contents of ``report.json``.
+        archive: The result archive.
+        output: The output folder.
+    """
+
+    report: dict[str, Any]
+    archive: GridArchive
+    output: Path
+
+
+def _relative(source: Path, value: str) -> Path:
+    path = Path(value)
+    return path if path.is_absolute() else Path(os.path.normpath(source.parent / path))
+
+
+def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learning_rate: float,
+             seed: int) -> GridArchive:
+    spec = config.archive
+    ranges = spec.ranges or [MEASURES[name].range_for(encoding) for name in spec.measures]
+    return GridArchive(solution_dim=encoding.solution_dim, dims=list(spec.dims), ranges=[tuple(r) for r in ranges],
+                       learning_rate=learning_rate, threshold_min=floor, qd_score_offset=floor, seed=seed)
+
+
+def run_search(
+    config_path: str | Path,
+    output: str | Path | None = None,
+    progress: bool = True,
+    config: SearchConfig | None = None,
+    log: Callable[[str], None] = print,
+) -> SearchResult:
+    """Run a search job and write its outputs.
+
+    Args:
+        config_path: The TOML config (relative paths in it are relative to it).
+        output: Overrides the config's output folder.
+        progress: Show a progress bar.
+        config: An already loaded config (e.g. with a changed budget).
+        log: Where stage messages go.
+    """
+    started = time.perf_counter()
+    config_path = Path(config_path)
+    config = load_search_config(config_path) if config is None else config
+    scene = Scene.from_file(_relative(config_path, config.scene))
+    model_name = config.model
+    if model_name.endswith(".pt"):
+        model_name = str(_relative(config_path, model_name))
+    try:
+        model = load_model(model_name, scene.clearance)
+    except ValueError as exc:
+        raise ConfigError(config_path, "model", str(exc)) from None
+    out = Path(output) if output is not None else _relative(config_path, config.output)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(config.seed)
+    layout = config.layout
+    encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=tuple(layout.barrier_size),
+                              move_items=layout.move_items)
+    alg = config.algorithm
+    problem = LayoutProblem(scene, model, encoding, list(config.archive.measures), alg.temperature,
+                            alg.constraint_weight)
+    archive = _archive(config, encoding, problem.floor, 1.0, config.seed)
+    train_archive = None
+    if alg.name == "cma-maega":
+        train_archive = _archive(config, encoding, problem.floor, alg.archive_learning_rate, config.seed)
+    x0 = encoding.encode(scene)
+    with torch.no_grad():
+        baseline = float(problem.objective(scene.to_batch(), model)[0])
+    searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
+    budget = config.budget
+    bar = tqdm(total=budget.iterations, desc=f"search {alg.name}", unit="it", disable=not progress)
+    iteration = 0
+    while True:
+        elapsed = time.perf_counter() - started
+        if budget.iterations is not None and iteration >= budget.iterations:
+            break
+        if budget.evaluations is not None and problem.evaluations >= budget.evaluations:
+            break
+        if budget.seconds is not None and elapsed >= budget.seconds:
+            break
+        searcher.step()
+        iteration += 1
+        stats = archive.stats
+        bar.set_postfix(evals=problem.evaluations, qd=f"{float(stats.qd_score):.1f}",
+                        coverage=f"{float(stats.coverage):.3f}",
+                        best=f"{float(stats.obj_max):.2f}" if stats.obj_max is not None else "-")
+        bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - started
+    report = _write_outputs(config, config_path, scene, model, encoding, archive, out, baseline, iteration,
+                            problem.evaluations, wall)
+    log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
+        f"baseline {report['baseline_objective']:.3f})")
+    return SearchResult(report, archive, out)
+
+
+def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model, encoding: LayoutEncoding,
+                   archive: GridArchive, out: Path, baseline: float, iterations: int, evaluations: int,
+                   wall: float) -> dict[str, Any]:
+    data = archive.data()
+    stats = archive.stats
+    names = list(config.archive.measures)
+    frame = pd.DataFrame({"index": data["index"], "objective": data["objective"]})
+    for j, name in enumerate(names):
+        frame[name] = data["measures"][:, j]
+    for j, name in enumerate(encoding.names):
+        frame[name] = data["solution"][:, j]
+    frame.sort_values("objective", ascending=False).to_csv(out / "archive.csv", index=False)
+    elites = out / "elites"
+    elites.mkdir(exist_ok=True)
+    best_objective = None
+    if len(frame):
+        for idx, sol in zip(data["index"], data["solution"]):
+            encoding.to_scene(sol).save(elites / f"cell-{int(idx)}.toml")
+        best = archive.best_elite
+        best_objective = float(best["objective"])
+        best_scene = encoding.to_scene(best["solution"])
+        best_scene.save(out / "best.toml")
+        from legibml.plot import plot_scene
+
+        plot_scene(best_scene, out / "best.png", model,
+                   title=f"best layout: objective {best_objective:.3f} (baseline {baseline:.3f}, {model.name})")
+        _heatmap(archive, names, out / "heatmap.png")
+    report = {
+        "qd_score": float(stats.qd_score),
+        "coverage": float(stats.coverage),
+        "best_objective": best_objective,
+        "baseline_objective": baseline,
+        "elites": int(stats.num_elites),
+        "evaluations": int(evaluations),
+        "iterations": int(iterations),
+        "wall_seconds": wall,
+        "qd_score_offset": float(archive.qd_score_offset),
+        "algorithm": config.algorithm.name,
+        "model": repr(model),
+        "scene": scene.source,
+        "config": str(config_path),
+        "settings": config.model_dump(mode="json"),
+    }
+    tmp = out / "report.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(out / "report.json")
+    return report
+
+
+def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ribs.visualize import grid_archive_heatmap
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    grid_archive_heatmap(archive, ax=ax)
+    ax.set_xlabel(names[0])
+    if len(names) > 1:
+        ax.set_ylabel(names[1])
+    ax.set_title("archive: objective of the elite in each cell", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

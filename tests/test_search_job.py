@@ -1,0 +1,111 @@
+"""Search jobs: every algorithm runs and stores only feasible elites; DQD Jacobians; configs; repeatability."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from legibml.errors import ConfigError
+from legibml.human import ShortestPathModel
+from legibml.scene import Scene
+from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, load_search_config, run_search
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny_config(tmp_path: Path, algorithm: str, iterations: int = 2) -> Path:
+    text = f"""
+scene = "{(ROOT / 'search' / 'scenes' / 'tabletop.toml').as_posix()}"
+seed = 1
+output = "out"
+
+[layout]
+barriers = 2
+
+[archive]
+measures = ["min_item_distance", "active_barriers"]
+dims = [6, 3]
+ranges = [[0.05, 0.35], [-0.5, 2.5]]
+
+[algorithm]
+name = "{algorithm}"
+emitters = 1
+batch_size = 4
+initial = 4
+
+[budget]
+iterations = {iterations}
+"""
+    path = tmp_path / f"{algorithm}.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_every_algorithm_stores_only_feasible_elites(tmp_path: Path, algorithm: str) -> None:
+    result = run_search(tiny_config(tmp_path, algorithm), progress=False, log=lambda _: None)
+    report = json.loads((result.output / "report.json").read_text())
+    assert {"qd_score", "coverage", "best_objective", "baseline_objective", "evaluations", "wall_seconds"} <= set(report)
+    data = result.archive.data()
+    assert len(data["solution"]) > 0
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
+    encoding = LayoutEncoding(scene, barriers=2)
+    assert encoding.feasible(np.asarray(data["solution"])).all()
+    best = Scene.from_file(result.output / "best.toml")  # a scene file legibml score reads
+    assert best.item_ids == scene.item_ids
+    assert (result.output / "heatmap.png").exists() and (result.output / "best.png").exists()
+    assert len(list((result.output / "elites").glob("cell-*.toml"))) == len(data["solution"])
+
+
+def test_same_seed_same_archive(tmp_path: Path) -> None:
+    a = run_search(tiny_config(tmp_path, "cma-me"), output=tmp_path / "a", progress=False, log=lambda _: None)
+    b = run_search(tiny_config(tmp_path, "cma-me"), output=tmp_path / "b", progress=False, log=lambda _: None)
+    da, db = a.archive.data(), b.archive.data()
+    order_a, order_b = np.argsort(da["index"]), np.argsort(db["index"])
+    np.testing.assert_array_equal(da["index"][order_a], db["index"][order_b])
+    np.testing.assert_allclose(da["objective"][order_a], db["objective"][order_b])
+
+
+def test_dqd_jacobians_match_finite_differences(tabletop_barriers: Scene) -> None:
+    encoding = LayoutEncoding(tabletop_barriers, barriers=2)
+    problem = LayoutProblem(tabletop_barriers, ShortestPathModel(tabletop_barriers.clearance), encoding,
+                            ["min_item_distance", "mean_pairwise_distance", "active_barriers"])
+    x0 = encoding.encode(tabletop_barriers)[None]
+    _, _, jac, feasible = problem.values_and_jacobians(x0)
+    assert feasible.all()
+    h = 1e-6
+    for i in range(x0.shape[1]):
+        up, down = x0.copy(), x0.copy()
+        up[0, i] += h
+        down[0, i] -= h
+        with torch.no_grad():
+            fd = (problem.smooth_values(torch.as_tensor(up)) - problem.smooth_values(torch.as_tensor(down))) / (2 * h)
+        np.testing.assert_allclose(jac[0, :, i], fd[0].numpy(), rtol=1e-4, atol=1e-5, err_msg=encoding.names[i])
+
+
+@pytest.mark.parametrize(
+    ("edit", "pattern"),
+    [
+        (('measures = ["min_item_distance", "active_barriers"]', 'measures = ["min_item_distance", "beauty"]'),
+         r"archive.measures\[1\]: unknown measure 'beauty'"),
+        (("dims = [6, 3]", "dims = [6]"), r"archive.dims: expected 2 entries"),
+        (('name = "cma-me"', 'name = "cma-xx"'), r"algorithm.name: input should be 'cma-mega'"),
+        (("ranges = [[0.05, 0.35], [-0.5, 2.5]]", "ranges = [[0.35, 0.05], [-0.5, 2.5]]"),
+         r"archive.ranges\[0\]: expected lo < hi"),
+        (("iterations = 2", "iterations = 0"), r"budget.iterations: input should be greater than or equal to 1"),
+    ],
+)
+def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str) -> None:
+    path = tiny_config(tmp_path, "cma-me")
+    path.write_text(path.read_text().replace(*edit))
+    with pytest.raises(ConfigError, match=r"cma-me.toml: " + pattern):
+        load_search_config(path)
+
+
+def test_shipped_search_configs_load() -> None:
+    for name in ("tabletop", "warehouse"):
+        load_search_config(ROOT / "search" / f"{name}.toml")
