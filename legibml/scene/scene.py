@@ -17,21 +17,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pydantic
 import shapely
 import torch
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon, box
 
-from legibml.errors import ConfigError, validation_error
+from legibml.configfile import read_config_file, validate
+from legibml.errors import ConfigError
 from legibml.scene.batch import SceneBatch, merge_barriers
 from legibml.scene.schema import SceneSpec
 from legibml.task import Task
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 
 
 class Scene:
@@ -66,31 +62,12 @@ class Scene:
     @classmethod
     def from_file(cls, path: str | Path) -> Scene:
         """Read a scene from a ``.toml`` or ``.json`` file."""
-        path = Path(path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(path, "", f"cannot read the file ({exc.strerror})") from exc
-        suffix = path.suffix.lower()
-        try:
-            if suffix == ".json":
-                data = json.loads(text)
-            elif suffix == ".toml":
-                data = tomllib.loads(text)
-            else:
-                raise ConfigError(path, "", f"unknown file type {suffix!r} (expected .toml or .json)")
-        except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(path, "", f"not valid {suffix[1:].upper()}: {exc}") from exc
-        return cls.from_dict(data, source=path)
+        return cls.from_dict(read_config_file(path), source=Path(path))
 
     @classmethod
     def from_dict(cls, data: Any, source: str | Path = "<dict>") -> Scene:
         """Build a scene from the parsed contents of a scene file."""
-        try:
-            spec = SceneSpec.model_validate(data)
-        except pydantic.ValidationError as exc:
-            raise validation_error(source, exc) from None
-        return cls(spec, source)
+        return cls(validate(SceneSpec, data, source), source)
 
     def to_dict(self) -> dict[str, Any]:
         """The scene as the contents of a scene file (JSON-compatible)."""

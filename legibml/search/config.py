@@ -13,15 +13,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
-from legibml.errors import ConfigError, validation_error
+from legibml.configfile import load_config
+from legibml.errors import ConfigError
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
@@ -96,16 +92,7 @@ def load_search_config(path: str | Path) -> SearchConfig:
     from legibml.search.measures import MEASURES
 
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(path, "", f"cannot read the file ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
-    try:
-        config = SearchConfig.model_validate(data)
-    except pydantic.ValidationError as exc:
-        raise validation_error(path, exc) from None
+    config = load_config(SearchConfig, path)
     archive = config.archive
     for i, name in enumerate(archive.measures):
         if name not in MEASURES:

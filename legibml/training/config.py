@@ -11,17 +11,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
-from legibml.errors import ConfigError, validation_error
+from legibml.configfile import load_config
+from legibml.errors import ConfigError
 from legibml.human.arm import DEFAULT_SHOULDER
 from legibml.human.features import FEATURES
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10
-    import tomli as tomllib  # type: ignore[no-redef]
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -103,16 +99,7 @@ def load_training_config(path: str | Path) -> TrainingConfig:
             ``data.path``.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(path, "", f"cannot read the file ({exc.strerror})") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(path, "", f"not valid TOML: {exc}") from None
-    try:
-        config = TrainingConfig.model_validate(data)
-    except pydantic.ValidationError as exc:
-        raise validation_error(path, exc) from None
+    config = load_config(TrainingConfig, path)
     for name in config.prior:
         if name not in FEATURES:
             raise ConfigError(path, f"prior.{name}", f"unknown feature (expected one of: {', '.join(FEATURES)})")
