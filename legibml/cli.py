@@ -223,7 +223,11 @@ def _print_search(report: dict[str, Any], out: Path) -> None:
 def _cmd_search(args: argparse.Namespace) -> int:
     from legibml.search import run_search
 
-    result = run_search(args.config, output=args.out, progress=not args.quiet, log=lambda _: None)
+    try:
+        result = run_search(args.config, output=args.out, progress=not args.quiet, log=print, resume=args.resume)
+    except KeyboardInterrupt as exc:
+        print(f"legibml: {exc}", file=sys.stderr)
+        return 130
     _print_search(result.report, result.output)
     return 0
 
@@ -327,6 +331,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     search.add_argument("config", type=Path, help="search config (e.g. search/tabletop.toml)")
     search.add_argument("--out", type=Path, default=None, help="output folder (overrides output)")
+    search.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt (written every checkpoint_every iterations and on SIGINT)")
     search.add_argument("--quiet", action="store_true", help="no progress bar")
     search.set_defaults(func=_cmd_search)
 

@@ -109,3 +109,28 @@ def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str)
 def test_shipped_search_configs_load() -> None:
     for name in ("tabletop", "warehouse"):
         load_search_config(ROOT / "search" / f"{name}.toml")
+
+
+@pytest.mark.parametrize("algorithm", ["cma-mega", "seed"])
+def test_resume_equals_uninterrupted(tmp_path: Path, algorithm: str) -> None:
+    config = tiny_config(tmp_path, algorithm, iterations=4)
+    full = run_search(config, output=tmp_path / "full", progress=False, log=lambda _: None)
+    with pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=2)
+    assert (tmp_path / "cut" / "checkpoint.pt").exists()
+    resumed = run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+    a, b = full.archive.data(), resumed.archive.data()
+    oa, ob = np.argsort(a["index"]), np.argsort(b["index"])
+    np.testing.assert_array_equal(a["index"][oa], b["index"][ob])
+    np.testing.assert_array_equal(a["solution"][oa], b["solution"][ob])
+    assert full.report["evaluations"] == resumed.report["evaluations"]
+    assert not (tmp_path / "cut" / "checkpoint.pt").exists()
+
+
+def test_resume_refuses_another_config(tmp_path: Path) -> None:
+    config = tiny_config(tmp_path, "cma-me", iterations=3)
+    with pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=1)
+    config.write_text(config.read_text().replace("seed = 1", "seed = 2"))
+    with pytest.raises(ConfigError, match=r"checkpoint.pt: config_digest: cannot resume"):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)

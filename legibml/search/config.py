@@ -76,6 +76,9 @@ class SearchConfig(_Strict):
     model: str = Field(default="shortest-path", description="'shortest-path' or a trained model's .pt path")
     seed: int = 0
     output: str = Field(default="../out/search", description="output folder, relative to this config")
+    checkpoint_every: Annotated[int, Field(ge=1)] = Field(
+        default=10, description="iterations between checkpoints (also written on SIGINT / SIGTERM)"
+    )
     layout: LayoutSpec = Field(default_factory=LayoutSpec)
     archive: ArchiveSpec
     algorithm: AlgorithmSpec = Field(default_factory=AlgorithmSpec)

@@ -10,12 +10,22 @@ Outputs in the output folder:
 * ``report.json`` — ``qd_score``, ``coverage``, ``best_objective``,
   ``baseline_objective`` (the scene's own layout under the same model),
   ``evaluations``, ``wall_seconds`` and the settings.
+
+While it runs, the job writes ``checkpoint.pt`` atomically every
+``checkpoint_every`` iterations and when it receives SIGINT or SIGTERM: the
+record of every evaluation so far (tensors only, loaded with
+``weights_only=True``). ``--resume`` replays that record through the same
+seeded algorithm, which asks for the same layouts again and is told the
+recorded results without evaluating them, so the resumed search reaches
+exactly the state, and then the result, of an uninterrupted one.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -65,12 +75,63 @@ def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learn
                        learning_rate=learning_rate, threshold_min=floor, qd_score_offset=floor, seed=seed)
 
 
+#: Version of the search checkpoint layout.
+CHECKPOINT_FORMAT = 1
+
+
+def _load_checkpoint(path: Path, digest: str) -> dict[str, Any] | None:
+    if not path.exists():
+        return None
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # corrupt or unsafe files raise several kinds
+        raise ConfigError(path, "", f"cannot resume: unreadable search checkpoint ({exc})") from None
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError(path, "format", f"cannot resume: not a legibml search checkpoint (format {CHECKPOINT_FORMAT})")
+    if state.get("config_digest") != digest:
+        raise ConfigError(path, "config_digest", "cannot resume: the checkpoint was made with another config "
+                          "(delete it or search without --resume)")
+    return state
+
+
+def _save_checkpoint(path: Path, digest: str, iterations: int, seconds: float, calls: list) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": CHECKPOINT_FORMAT, "config_digest": digest, "iterations": iterations,
+                "seconds": seconds, "calls": calls}, tmp)
+    tmp.replace(path)
+
+
+class _Stop:
+    """Turns SIGINT / SIGTERM into a request to checkpoint and stop after the current iteration."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> _Stop:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread: no handlers
+                pass
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.requested = True
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
 def run_search(
     config_path: str | Path,
     output: str | Path | None = None,
     progress: bool = True,
     config: SearchConfig | None = None,
     log: Callable[[str], None] = print,
+    resume: bool = False,
+    stop_after: int | None = None,
 ) -> SearchResult:
     """Run a search job and write its outputs.
 
@@ -80,6 +141,13 @@ def run_search(
         progress: Show a progress bar.
         config: An already loaded config (e.g. with a changed budget).
         log: Where stage messages go.
+        resume: Continue from ``<output>/checkpoint.pt`` if it exists.
+        stop_after: Checkpoint and raise ``KeyboardInterrupt`` after this
+            many iterations, as a SIGINT would (for tests of ``resume``).
+
+    Raises:
+        KeyboardInterrupt: After SIGINT / SIGTERM (or ``stop_after``),
+            once the checkpoint is written.
     """
     started = time.perf_counter()
     config_path = Path(config_path)
@@ -109,28 +177,47 @@ def run_search(
     with torch.no_grad():
         baseline = float(problem.objective(scene.to_batch(), model)[0])
     searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
+    ckpt = out / "checkpoint.pt"
+    digest = hashlib.sha256(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+    state = _load_checkpoint(ckpt, digest) if resume else None
+    before = 0.0
+    replayed = 0
+    if state is not None:
+        problem.replay = list(state["calls"])
+        replayed, before = int(state["iterations"]), float(state["seconds"])
+        log(f"resuming from {ckpt} after {replayed} iterations")
     budget = config.budget
     bar = tqdm(total=budget.iterations, desc=f"search {alg.name}", unit="it", disable=not progress)
     iteration = 0
-    while True:
-        elapsed = time.perf_counter() - started
-        if budget.iterations is not None and iteration >= budget.iterations:
-            break
-        if budget.evaluations is not None and problem.evaluations >= budget.evaluations:
-            break
-        if budget.seconds is not None and elapsed >= budget.seconds:
-            break
-        searcher.step()
-        iteration += 1
-        stats = archive.stats
-        bar.set_postfix(evals=problem.evaluations, qd=f"{float(stats.qd_score):.1f}",
-                        coverage=f"{float(stats.coverage):.3f}",
-                        best=f"{float(stats.obj_max):.2f}" if stats.obj_max is not None else "-")
-        bar.update(1)
+    with _Stop() as stop:
+        while True:
+            elapsed = before + time.perf_counter() - started
+            if budget.iterations is not None and iteration >= budget.iterations:
+                break
+            if budget.evaluations is not None and problem.evaluations >= budget.evaluations:
+                break
+            if budget.seconds is not None and elapsed >= budget.seconds and iteration >= replayed:
+                break
+            searcher.step()
+            iteration += 1
+            stats = archive.stats
+            bar.set_postfix(evals=problem.evaluations, qd=f"{float(stats.qd_score):.1f}",
+                            coverage=f"{float(stats.coverage):.3f}",
+                            best=f"{float(stats.obj_max):.2f}" if stats.obj_max is not None else "-")
+            bar.update(1)
+            interrupted = stop.requested or (stop_after is not None and iteration >= stop_after)
+            if interrupted or iteration % config.checkpoint_every == 0:
+                _save_checkpoint(ckpt, digest, iteration, before + time.perf_counter() - started, problem.log)
+            if interrupted:
+                bar.close()
+                raise KeyboardInterrupt(f"search stopped after {iteration} iterations; resume with --resume")
     bar.close()
-    wall = time.perf_counter() - started
+    if problem.replay:
+        raise ConfigError(ckpt, "calls", "cannot resume: the checkpoint holds more evaluations than this budget")
+    wall = before + time.perf_counter() - started
     report = _write_outputs(config, config_path, scene, model, encoding, archive, out, baseline, iteration,
                             problem.evaluations, wall)
+    ckpt.unlink(missing_ok=True)
     log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
         f"baseline {report['baseline_objective']:.3f})")
     return SearchResult(report, archive, out)

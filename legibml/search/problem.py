@@ -36,6 +36,10 @@ class LayoutProblem:
         floor: A value below every feasible objective; infeasible layouts
             score ``floor - 1`` and the archive's threshold is ``floor``.
         evaluations: Number of layouts evaluated so far.
+        log: Every call's solutions and results, in order (what a
+            checkpoint stores).
+        replay: Recorded calls still to be served instead of evaluated
+            (a resumed search replays its checkpoint through them).
     """
 
     def __init__(
@@ -57,10 +61,38 @@ class LayoutProblem:
         worst = sum(g.weight * len(g.valid) for g in self.objective.groups) * len(self.objective.fractions)
         self.floor = -self.objective.penalty * worst - 1.0
         self.evaluations = 0
+        self.log: list[dict[str, torch.Tensor]] = []
+        self.replay: list[dict[str, torch.Tensor]] = []
+
+    def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
+        """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
+        if not self.replay:
+            return None
+        call = self.replay.pop(0)
+        recorded = call["solutions"].numpy()
+        if recorded.shape != solutions.shape or not np.allclose(recorded, solutions, rtol=0, atol=1e-12) or \
+                (jacobian != ("jacobian" in call)):
+            raise RuntimeError("the checkpoint does not match this search (another config, seed or version)")
+        return call
+
+    def _record(self, solutions: np.ndarray, **results: np.ndarray | torch.Tensor) -> None:
+        self.evaluations += len(solutions)
+        # Copies: pyribs normalises Jacobians in place, and the record must hold what was computed.
+        entry = {"solutions": torch.as_tensor(np.asarray(solutions, dtype=np.float64)).clone()}
+        entry.update({k: torch.as_tensor(v).clone() for k, v in results.items()})
+        self.log.append(entry)
 
     def values(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact objective ``(B,)``, measures ``(B, m)`` and feasibility ``(B,)`` of solutions ``(B, n)``."""
-        self.evaluations += len(solutions)
+        call = self._replayed(np.asarray(solutions, dtype=np.float64), jacobian=False)
+        if call is not None:
+            self._record(solutions, objective=call["objective"], measures=call["measures"], feasible=call["feasible"])
+            return call["objective"].numpy().copy(), call["measures"].numpy().copy(), call["feasible"].numpy().copy()
+        objective, measures, feasible = self._evaluate(solutions)
+        self._record(solutions, objective=objective, measures=measures, feasible=feasible)
+        return objective, measures, feasible
+
+    def _evaluate(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x = torch.as_tensor(solutions, dtype=torch.float64)
         feasible = self.encoding.feasible(np.asarray(solutions, dtype=np.float64))
         with torch.no_grad():
@@ -84,7 +116,12 @@ class LayoutProblem:
 
     def values_and_jacobians(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """As :meth:`values`, plus ``(B, 1 + m, n)`` Jacobians of :meth:`smooth_values`."""
-        objective, measures, feasible = self.values(solutions)
+        call = self._replayed(np.asarray(solutions, dtype=np.float64), jacobian=True)
+        if call is not None:
+            self._record(solutions, **{k: v for k, v in call.items() if k != "solutions"})
+            return (call["objective"].numpy().copy(), call["measures"].numpy().copy(),
+                    call["jacobian"].numpy().copy(), call["feasible"].numpy().copy())
+        objective, measures, feasible = self._evaluate(solutions)
         x = torch.as_tensor(solutions, dtype=torch.float64).clone().requires_grad_(True)
         rows = self.smooth_values(x).unbind(-1)
         jac = []
@@ -92,5 +129,6 @@ class LayoutProblem:
             safe = torch.where(torch.isfinite(row), row, torch.zeros_like(row))
             (grad,) = torch.autograd.grad(safe.sum(), x, retain_graph=k < len(rows) - 1, allow_unused=True)
             jac.append(torch.zeros_like(x) if grad is None else grad)
-        jacobian = torch.stack(jac, 1).detach().numpy()
-        return objective, measures, np.nan_to_num(jacobian), feasible
+        jacobian = np.nan_to_num(torch.stack(jac, 1).detach().numpy())
+        self._record(solutions, objective=objective, measures=measures, feasible=feasible, jacobian=jacobian)
+        return objective, measures, jacobian, feasible
