@@ -19,6 +19,8 @@ threshold (:class:`~legibml.search.problem.LayoutProblem`).
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from ribs.archives import GridArchive
 from ribs.emitters import EvolutionStrategyEmitter, GaussianEmitter, GradientArborescenceEmitter
@@ -97,8 +99,13 @@ class Searcher:
         self.archive.add(solutions, objective, measures)
         return objective, measures
 
-    def step(self) -> None:
-        """One iteration of the algorithm."""
+    def step(self, deadline: float | None = None) -> None:
+        """One iteration of the algorithm.
+
+        Args:
+            deadline: ``time.perf_counter()`` value after which the seed's
+                hill climbing stops early (the other algorithms do one batch).
+        """
         name = self.spec.name
         if self.scheduler is not None:
             if name in ("cma-mega", "cma-maega"):
@@ -111,10 +118,10 @@ class Searcher:
         elif name == "random":
             self._add(self._random(self.spec.batch_size * self.spec.emitters))
         else:
-            self._seed_step()
+            self._seed_step(deadline)
 
     # ------------------------------------------------------ the seed's algorithm
-    def _seed_step(self) -> None:
+    def _seed_step(self, deadline: float | None = None) -> None:
         """Algorithm 1: fill with random layouts, then hill-climb from random elites (Algorithm 2)."""
         if self.archive.empty or self.problem.evaluations < self.spec.initial:
             self._add(self._random(self.spec.batch_size))
@@ -122,7 +129,7 @@ class Searcher:
         start = self.archive.sample_elites(1)
         current = np.asarray(start["solution"][0], dtype=np.float64)
         best = float(start["objective"][0])
-        while True:
+        while deadline is None or time.perf_counter() < deadline:
             candidates = self._perturbations(current)
             objective, _, _ = self.problem.values(candidates)
             k = int(np.argmax(objective))

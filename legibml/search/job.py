@@ -198,7 +198,8 @@ def run_search(
                 break
             if budget.seconds is not None and elapsed >= budget.seconds and iteration >= replayed:
                 break
-            searcher.step()
+            deadline = None if budget.seconds is None else started + budget.seconds - before
+            searcher.step(deadline)
             iteration += 1
             stats = archive.stats
             bar.set_postfix(evals=problem.evaluations, qd=f"{float(stats.qd_score):.1f}",

@@ -1,0 +1,71 @@
+"""QD score, coverage and best objective of each search algorithm under the same wall-clock budget.
+
+The tabletop job (`search/tabletop.toml`: six cubes, up to two AR barriers,
+archive over min item distance × active barriers) with a human model
+(default: the learned reaching model), each algorithm given the same
+seconds, over several seeds. Prints medians over seeds and ratios to the
+seed's algorithm (Tung et al. 2023, Algorithms 1 and 2).
+
+    python benchmarks/search_algorithms.py [--model models/reaching.pt] [--seconds 30] [--seeds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+from pathlib import Path
+
+from _common import machine
+from legibml.search import ALGORITHMS, load_search_config, run_search
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", default=str(ROOT / "models" / "reaching.pt"))
+    parser.add_argument("--seconds", type=float, default=30.0)
+    parser.add_argument("--seeds", type=int, default=3)
+    args = parser.parse_args()
+    path = ROOT / "search" / "tabletop.toml"
+    base = load_search_config(path)
+    print(f"machine: {machine()}")
+    print(f"job: {path.name}, model {Path(args.model).name}, {args.seconds:g} s per run, {args.seeds} seeds")
+    rows = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        # Warm-up, untimed: pyribs compiles parts of its emitters on first use (numba); no run should pay it.
+        for name in ALGORITHMS:
+            warm = base.model_copy(update={"algorithm": base.algorithm.model_copy(update={"name": name}),
+                                           "budget": base.budget.model_copy(update={"iterations": 1})})
+            run_search(path, output=Path(tmp) / f"warm-{name}", progress=False, config=warm, log=lambda _: None)
+        for name in ALGORITHMS:
+            runs = []
+            for seed in range(args.seeds):
+                config = base.model_copy(update={
+                    "model": args.model,
+                    "seed": seed,
+                    "algorithm": base.algorithm.model_copy(update={"name": name}),
+                    "budget": base.budget.model_copy(update={"iterations": None, "seconds": args.seconds}),
+                })
+                result = run_search(path, output=Path(tmp) / f"{name}-{seed}", progress=False, config=config,
+                                    log=lambda _: None)
+                runs.append(result.report)
+            rows[name] = {
+                key: statistics.median(float(r[key]) if r[key] is not None else float("nan") for r in runs)
+                for key in ("qd_score", "coverage", "best_objective", "evaluations", "wall_seconds")
+            }
+            rows[name]["baseline"] = runs[0]["baseline_objective"]
+            print(f"  {name}: done", flush=True)
+    ref = rows["seed"]
+    print(f"\nbaseline (colour-grouped layout) objective: {ref['baseline']:.3f}")
+    print("| algorithm | QD score | × seed's | coverage | best objective | evaluations | wall s |")
+    print("|---|---|---|---|---|---|---|")
+    for name, row in rows.items():
+        ratio = row["qd_score"] / ref["qd_score"] if ref["qd_score"] else float("nan")
+        print(f"| {name} | {row['qd_score']:.1f} | {ratio:.2f} | {row['coverage']:.3f} | {row['best_objective']:.3f} | "
+              f"{row['evaluations']:.0f} | {row['wall_seconds']:.0f} |")
+
+
+if __name__ == "__main__":
+    main()
