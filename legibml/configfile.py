@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -49,3 +50,9 @@ def validate(model: type[Model], data: Any, source: str | Path) -> Model:
 def load_config(model: type[Model], path: str | Path) -> Model:
     """Read a config file and validate it as ``model``."""
     return validate(model, read_config_file(path), path)
+
+
+def relative_to(config_path: str | Path, value: str | Path) -> Path:
+    """``value`` as a path: relative to the config file's folder unless absolute."""
+    path = Path(value)
+    return path if path.is_absolute() else Path(os.path.normpath(Path(config_path).parent / path))

@@ -30,6 +30,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from legibml.checkpoint import save_tensors
 from legibml.errors import ConfigError
 from legibml.geometry import points_at_arc_length, resample_polyline, safe_norm, tangent_at_arc_length
 from legibml.human.arm import DEFAULT_SHOULDER, FOREARM_LENGTH, UPPER_ARM_LENGTH
@@ -164,7 +165,9 @@ class LearnedModel(HumanModel):
         z = minimise(objective, torch.zeros((b * r, (n - 2) * d), dtype=init.dtype), self.iterations)
         return path_of(z)
 
-    def _initial(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> tuple[Tensor, Tensor | None]:
+    def _initial(
+        self, scene: SceneBatch | None, context: Context, sources: Tensor, targets: Tensor
+    ) -> tuple[Tensor, Tensor | None]:
         """Shortest paths (straight lines in free space) resampled to ``(B, P, T, L + 1, D)``.
 
         Returns:
@@ -176,7 +179,7 @@ class LearnedModel(HumanModel):
             s = sources[:, :, None, None, :]
             t = targets[:, None, :, None, :]
             line = s + frac[:, None] * (t - s)
-            if scene is None or not scene.polygons(self.clearance).mask.any():
+            if scene is None or context.polygons is None or not context.polygons.mask.any():
                 return line, None
             paths = ShortestPathModel(self.clearance).plan(scene, sources[..., :2], targets[..., :2])
             planar = resample_polyline(paths.waypoints, self.waypoints + 1)
@@ -198,7 +201,7 @@ class LearnedModel(HumanModel):
             heading = self._lift(heading)
         b, p, t = sources.shape[0], sources.shape[1], targets.shape[1]
         context = self.context(scene)
-        init, reachable = self._initial(scene, sources, targets)
+        init, reachable = self._initial(scene, context, sources, targets)
         head = None if heading is None else heading[:, :, None, :].expand(b, p, t, sources.shape[-1]).reshape(b, p * t, -1)
         shape = (b, p * t, self.waypoints + 1, sources.shape[-1])
         best = self.optimise(init.reshape(shape), context, head)
@@ -267,11 +270,7 @@ class LearnedModel(HumanModel):
 
     def save(self, path: str | Path) -> None:
         """Write a checkpoint (tensors and a JSON string only), atomically."""
-        path = Path(path)
-        state = {"weights": self.weights, "scales": self.scales, "config": json.dumps(self.config())}
-        tmp = path.with_name(path.name + ".tmp")
-        torch.save(state, tmp)
-        tmp.replace(path)
+        save_tensors(path, {"weights": self.weights, "scales": self.scales, "config": json.dumps(self.config())})
 
     @classmethod
     def load(cls, path: str | Path) -> LearnedModel:

@@ -22,9 +22,7 @@ exactly the state, and then the result, of an uninterrupted one.
 
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import signal
 import time
 from collections.abc import Callable
@@ -37,6 +35,8 @@ import torch
 from ribs.archives import GridArchive
 from tqdm import tqdm
 
+from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
+from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.human import load_model
 from legibml.scene import Scene
@@ -62,11 +62,6 @@ class SearchResult:
     output: Path
 
 
-def _relative(source: Path, value: str) -> Path:
-    path = Path(value)
-    return path if path.is_absolute() else Path(os.path.normpath(source.parent / path))
-
-
 def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learning_rate: float,
              seed: int) -> GridArchive:
     spec = config.archive
@@ -77,28 +72,6 @@ def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learn
 
 #: Version of the search checkpoint layout.
 CHECKPOINT_FORMAT = 1
-
-
-def _load_checkpoint(path: Path, digest: str) -> dict[str, Any] | None:
-    if not path.exists():
-        return None
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # corrupt or unsafe files raise several kinds
-        raise ConfigError(path, "", f"cannot resume: unreadable search checkpoint ({exc})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ConfigError(path, "format", f"cannot resume: not a legibml search checkpoint (format {CHECKPOINT_FORMAT})")
-    if state.get("config_digest") != digest:
-        raise ConfigError(path, "config_digest", "cannot resume: the checkpoint was made with another config "
-                          "(delete it or search without --resume)")
-    return state
-
-
-def _save_checkpoint(path: Path, digest: str, iterations: int, seconds: float, calls: list) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, "config_digest": digest, "iterations": iterations,
-                "seconds": seconds, "calls": calls}, tmp)
-    tmp.replace(path)
 
 
 class _Stop:
@@ -152,15 +125,15 @@ def run_search(
     started = time.perf_counter()
     config_path = Path(config_path)
     config = load_search_config(config_path) if config is None else config
-    scene = Scene.from_file(_relative(config_path, config.scene))
+    scene = Scene.from_file(relative_to(config_path, config.scene))
     model_name = config.model
     if model_name.endswith(".pt"):
-        model_name = str(_relative(config_path, model_name))
+        model_name = str(relative_to(config_path, model_name))
     try:
         model = load_model(model_name, scene.clearance)
     except ValueError as exc:
         raise ConfigError(config_path, "model", str(exc)) from None
-    out = Path(output) if output is not None else _relative(config_path, config.output)
+    out = Path(output) if output is not None else relative_to(config_path, config.output)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     layout = config.layout
@@ -178,8 +151,8 @@ def run_search(
         baseline = float(problem.objective(scene.to_batch(), model)[0])
     searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
     ckpt = out / "checkpoint.pt"
-    digest = hashlib.sha256(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
-    state = _load_checkpoint(ckpt, digest) if resume else None
+    digest = config_digest(config)
+    state = load_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, "search") if resume else None
     before = 0.0
     replayed = 0
     if state is not None:
@@ -208,7 +181,8 @@ def run_search(
             bar.update(1)
             interrupted = stop.requested or (stop_after is not None and iteration >= stop_after)
             if interrupted or iteration % config.checkpoint_every == 0:
-                _save_checkpoint(ckpt, digest, iteration, before + time.perf_counter() - started, problem.log)
+                save_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, iterations=iteration,
+                                seconds=before + time.perf_counter() - started, calls=problem.log)
             if interrupted:
                 bar.close()
                 raise KeyboardInterrupt(f"search stopped after {iteration} iterations; resume with --resume")

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,6 +30,8 @@ from tqdm import tqdm
 
 from legibml import __version__
 from legibml.datasets import TrajectoryDataset, load_dataset, load_recordings
+from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
+from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.evaluation import data_scene, fit_beta, goal_costs, recorded_heading, results_to_json, score_costs
 from legibml.human import ShortestPathModel
@@ -69,12 +70,12 @@ def load_training_data(config: TrainingConfig, source: Path, data: str | Path | 
         data: Overrides ``data.path`` (the command line's ``--data``).
     """
     spec = config.data
-    path = Path(data) if data is not None else (None if spec.path is None else _relative(source, spec.path))
+    path = Path(data) if data is not None else (None if spec.path is None else relative_to(source, spec.path))
     if spec.dataset is not None:
         dataset = load_dataset(spec.dataset, root=path)
         files = [Path(dataset.source)]
     else:
-        goals = None if spec.goals is None else _relative(source, spec.goals)
+        goals = None if spec.goals is None else relative_to(source, spec.goals)
         dataset, _ = load_recordings(path, spec.format, goals)
         files = [path] + ([goals] if goals is not None else [])
     if spec.test_groups is not None:
@@ -90,12 +91,6 @@ def load_training_data(config: TrainingConfig, source: Path, data: str | Path | 
 
         dataset = to_table_frame(dataset)
     return dataset, files
-
-
-def _relative(source: Path, value: str) -> Path:
-    """``value`` as a path, relative to the config file's folder unless absolute."""
-    path = Path(value)
-    return path if path.is_absolute() else Path(os.path.normpath(source.parent / path))
 
 
 def resample_in_time(positions: np.ndarray, t: np.ndarray, segments: int) -> np.ndarray:
@@ -122,32 +117,6 @@ def _file_digest(path: Path) -> str:
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
-
-
-def _config_digest(config: TrainingConfig) -> str:
-    return hashlib.sha256(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
-
-
-def _save_checkpoint(path: Path, state: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
-
-
-def _load_checkpoint(path: Path, digest: str) -> list[torch.Tensor]:
-    """Weights of the rounds a checkpoint completed (``[]`` when there is none)."""
-    if not path.exists():
-        return []
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # corrupt or unsafe files raise several kinds
-        raise ConfigError(path, "", f"cannot resume: unreadable training checkpoint ({exc})") from None
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ConfigError(path, "format", f"cannot resume: not a legibml training checkpoint (format {CHECKPOINT_FORMAT})")
-    if state.get("config_digest") != digest:
-        raise ConfigError(path, "config_digest", "cannot resume: the checkpoint was made with another config "
-                          "(delete it or train without --resume)")
-    return list(state["completed"])
 
 
 def train(
@@ -186,7 +155,7 @@ def train(
     if len(train_set) == 0 or len(test_set) == 0:
         raise ConfigError(config_path, "data", f"expected both a training and a held-out split, got "
                           f"{len(train_set)} and {len(test_set)} trajectories")
-    out = Path(output) if output is not None else _relative(config_path, config.output)
+    out = Path(output) if output is not None else relative_to(config_path, config.output)
     out.mkdir(parents=True, exist_ok=True)
     spec = config.model
     prior = torch.tensor([float(config.prior.get(name, 0.0)) for name in FEATURES], dtype=torch.float64)
@@ -218,8 +187,9 @@ def train(
         return model.optimise(init[None], context, heads[None])[0]
 
     ckpt = out / f"{spec.name}.ckpt"
-    digest = _config_digest(config)
-    completed = _load_checkpoint(ckpt, digest) if resume else []
+    digest = config_digest(config)
+    state = load_checkpoint(ckpt, "training", CHECKPOINT_FORMAT, digest, "train") if resume else None
+    completed = [] if state is None else list(state["completed"])
     if completed:
         log(f"resuming from {ckpt} after round {len(completed)} of {ioc.rounds}")
     bar = tqdm(total=ioc.rounds, initial=len(completed), desc=f"IOC {spec.name}", unit="round", disable=not progress)
@@ -228,7 +198,7 @@ def train(
     def on_round(r: int, fit: IOCFit) -> None:
         completed.append(fit.weights.clone())
         history.append(fit.log_likelihood)
-        _save_checkpoint(ckpt, {"format": CHECKPOINT_FORMAT, "config_digest": digest, "completed": list(completed)})
+        save_checkpoint(ckpt, "training", CHECKPOINT_FORMAT, digest, completed=list(completed))
         bar.set_postfix(log_likelihood=f"{fit.log_likelihood:.3f}")
         bar.update(1)
 
