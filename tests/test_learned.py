@@ -12,7 +12,7 @@ import torch
 
 from legibml.errors import ConfigError
 from legibml.human import FEATURES, LearnedModel, load_model
-from legibml.human.features import Context, trajectory_features
+from legibml.human.features import Context, obstacle_distance, trajectory_features
 from legibml.scene import Scene
 from legibml.training import fit_ioc, load_training_config, smooth_perturbations, train
 
@@ -97,6 +97,22 @@ def test_optimum_beats_perturbations_and_respects_obstacles(walker: LearnedModel
         line = shapely.LineString(path)
         assert line.intersection(raw).length < 1e-6
         assert np.allclose(path[0], scene.start) and np.isfinite(path).all()
+
+
+def test_obstacle_distance_matches_shapely(walker: LearnedModel, tabletop_barriers: Scene) -> None:
+    batch = tabletop_barriers.to_batch()
+    ctx = walker.context(batch)
+    lo, hi = tabletop_barriers.bounds
+    points = torch.as_tensor(np.random.default_rng(3).uniform(lo, hi, (1, 4, 60, 2)))
+    distance, inside = obstacle_distance(points, ctx)
+    shapes = [shapely.Polygon(p) for p in ctx.polygons.to_numpy(0)]
+    union = shapely.union_all(shapes)
+    boundary = shapely.union_all([s.exterior for s in shapes])
+    for (x, y), d, i in zip(points.reshape(-1, 2).numpy(), distance.reshape(-1), inside.reshape(-1)):
+        point = shapely.Point(x, y)
+        assert bool(i) == union.contains(point)
+        exact = point.distance(boundary)
+        assert exact - 0.003 <= float(d) <= exact + 1e-12  # the soft minimum lies just below
 
 
 def test_cost_to_go_gradient_matches_finite_differences(walker: LearnedModel) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from legibml.human import FEATURES, ArmChain, LearnedModel
-from legibml.human.features import elbow_posture
+from legibml.human.features import TABLE_TOLERANCE, elbow_posture
 from legibml.legibility import TaskObjective
 
 
@@ -36,3 +36,21 @@ def test_reaching_model_plans_above_a_planar_scene(tabletop_barriers) -> None:
     assert paths.waypoints.shape[-1] == 3
     torch.testing.assert_close(paths.waypoints[0, 0, :, -1, :2], batch.items[0])
     assert torch.isfinite(paths.cost).all() and torch.isfinite(value).all()
+
+
+def test_reaches_stay_above_the_table_and_within_reach(tabletop_barriers) -> None:
+    # A cost that rewards a low hand and a high elbow: without the table and the arm's reach as hard
+    # constraints its minimum lies under the table or far out of reach, at a cost without bound below.
+    w = torch.zeros(len(FEATURES), dtype=torch.float64)
+    for name, value in {"height": 0.5, "elbow-height": -2.0, "arm-motion": 0.1, "acceleration": 0.01}.items():
+        w[FEATURES.index(name)] = value
+    model = LearnedModel(w, torch.ones(len(FEATURES), dtype=torch.float64), dim=3, waypoints=12, iterations=60)
+    batch = tabletop_barriers.to_batch()
+    context = model.context(batch)
+    with torch.no_grad():
+        paths = model.plan(batch, batch.start[:, None], batch.items)
+    assert float(paths.waypoints[..., 2].min()) > -TABLE_TOLERANCE - 0.005
+    reach = (paths.waypoints - context.shoulder[:, None, None, None]).norm(dim=-1)
+    limit = reach[..., [0, -1]].amax(-1).clamp(min=context.upper_arm + context.forearm)  # far items: by leaning
+    assert float((reach - limit[..., None]).max()) < 0.005
+    assert torch.isfinite(paths.cost).all() and float(paths.cost.min()) > -10.0

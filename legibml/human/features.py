@@ -39,10 +39,14 @@ with the elbow at the lowest point of its swivel circle ("elbow down"), the
 posture :meth:`ArmChain.inverse` returns; being closed-form, they are
 differentiable in the hand's position.
 
-The *penetration* of waypoints into inflated obstacles, and leaving the
-workspace bounds, are not features but hard-constraint penalties
-(:data:`PENETRATION_WEIGHT`): a person does not walk or reach through a
-barrier they can see (DESIGN.md, idea 7).
+The *penetration* of waypoints into inflated obstacles, leaving the
+workspace bounds, and for reaching, a hand below the table surface (by more
+than :data:`TABLE_TOLERANCE`) or beyond the arm's reach (:func:`penetration`), are not features
+but hard-constraint penalties (:data:`PENETRATION_WEIGHT`): a person does
+not walk or reach through a barrier they can see (DESIGN.md, idea 7), nor
+through the table. Without the last two a cost that rewards a feature
+(``height`` and ``elbow-height`` may have either sign) could be lowered
+without end by a path under the table or out of reach.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from legibml.geometry import distance_to_segments, points_in_polygons, polygon_edges, safe_norm
+from legibml.geometry import distance_to_segments, polygon_edges, safe_norm
 from legibml.scene import Polygons
 
 #: All feature names, in the order of the cost's weight vector.
@@ -79,6 +83,10 @@ EXTENSION_SCALE = 0.35
 
 #: Weight of the hard-constraint penalty, per metre of waypoint depth squared.
 PENETRATION_WEIGHT = 1e4
+
+#: Metres a hand may dip below the table plane unpenalised: the depth of the
+#: Kinect recordings' noise about the fitted plane (their lowest sample is 2 cm below).
+TABLE_TOLERANCE = 0.025
 
 #: Metres over which the kinks of ``progress`` (a ramp) and of the nearest
 #: obstacle edge (a minimum) are rounded, so the cost is smooth for the optimiser.
@@ -121,6 +129,16 @@ class Context:
         return Context(polygons, bounds, items, self.obstacle_scale, self.item_scale, shoulder, self.upper_arm,
                        self.forearm)
 
+    def select(self, layouts: Tensor) -> Context:
+        """The geometry of the given layouts ``(K,)`` (indices, repeats allowed), as a batch of ``K``."""
+        polygons = None if self.polygons is None else Polygons(self.polygons.vertices[layouts],
+                                                               self.polygons.mask[layouts])
+        bounds = None if self.bounds is None else self.bounds[layouts]
+        items = None if self.items is None else self.items[layouts]
+        shoulder = None if self.shoulder is None else self.shoulder[layouts]
+        return Context(polygons, bounds, items, self.obstacle_scale, self.item_scale, shoulder, self.upper_arm,
+                       self.forearm)
+
 
 def trajectory_features(
     waypoints: Tensor, context: Context, heading: Tensor | None = None, distance: Tensor | None = None
@@ -134,7 +152,7 @@ def trajectory_features(
         heading: ``(B, R, D)`` incoming unit headings at ``x_0`` (zero
             vectors: at rest), or ``None``.
         distance: ``(B, R, L + 1)`` waypoint distances to the obstacles
-            (:func:`obstacle_distance`), if already computed.
+            (the first of :func:`obstacle_distance`), if already computed.
 
     Returns:
         ``(B, R, len(FEATURES))``.
@@ -160,7 +178,7 @@ def trajectory_features(
     mid_len = torch.cat([seg_len[..., :1], 0.5 * (seg_len[..., 1:] + seg_len[..., :-1]), seg_len[..., -1:]], -1)
     obstacle = torch.zeros_like(length)
     if context.polygons is not None and context.polygons.mask.any():
-        dist = obstacle_distance(x, context) if distance is None else distance
+        dist = obstacle_distance(x, context)[0] if distance is None else distance
         obstacle = (mid_len * torch.exp(-dist / context.obstacle_scale)).sum(-1)
     item = torch.zeros_like(length)
     if context.items is not None and context.items.shape[1]:
@@ -223,40 +241,57 @@ def elbow_posture(hand: Tensor, shoulder: Tensor, upper_arm: float, forearm: flo
     return elbow, torch.pi - torch.acos(cos_inner)
 
 
-def penetration(waypoints: Tensor, context: Context, distance: Tensor | None = None) -> Tensor:
+def penetration(waypoints: Tensor, context: Context, nearness: tuple[Tensor, Tensor] | None = None) -> Tensor:
     """Hard-constraint penalty: depth of waypoints inside obstacles or outside the bounds.
 
     Args:
         waypoints: ``(B, R, L + 1, D)``.
         context: Scene geometry.
-        distance: As for :func:`trajectory_features`.
+        nearness: ``(distance, inside)`` from :func:`obstacle_distance`, if
+            already computed.
 
     Returns:
         ``(B, R)``: ``PENETRATION_WEIGHT × Σ_k depth_k²`` (zero when every
-        waypoint is in free space).
+        waypoint is in free space); for 3-D waypoints the depth also counts
+        below ``z = −TABLE_TOLERANCE`` and, with a shoulder in the context,
+        beyond the arm's reach: farther from the shoulder than the arm's
+        length ``upper_arm + forearm`` or, for an end beyond it (reached by
+        leaning), than the farther end.
     """
     xy = waypoints[..., :2]
     total = torch.zeros(waypoints.shape[:2], dtype=waypoints.dtype)
+    if waypoints.shape[-1] == 3:
+        below = torch.relu(-TABLE_TOLERANCE - waypoints[..., 2])
+        total = total + (below * below).sum(-1)
+        if context.shoulder is not None:
+            reach = safe_norm(waypoints - context.shoulder[:, None, None, :])  # (B, R, L + 1)
+            # An item beyond the arm's length is reached by leaning, but never by a detour farther out.
+            limit = torch.maximum(reach[..., [0, -1]].amax(-1), torch.full_like(reach[..., 0],
+                                  context.upper_arm + context.forearm)).detach()
+            beyond = torch.relu(reach - limit[..., None])
+            total = total + (beyond * beyond).sum(-1)
     if context.bounds is not None:
         lo = context.bounds[:, None, None, 0]
         hi = context.bounds[:, None, None, 1]
         out = torch.relu(lo - xy) + torch.relu(xy - hi)
         total = total + (out * out).sum((-1, -2))
     if context.polygons is not None and context.polygons.mask.any():
-        b, r, n, _ = xy.shape
-        flat = xy.reshape(b, r * n, 2)
-        inside = points_in_polygons(flat.detach(), context.polygons.vertices, context.polygons.mask).any(-1)
-        dist = obstacle_distance(waypoints, context) if distance is None else distance
-        depth = torch.where(inside, dist.reshape(b, r * n), torch.zeros_like(flat[..., 0]))
-        total = total + (depth * depth).reshape(b, r, n).sum(-1)
+        dist, inside = obstacle_distance(waypoints, context) if nearness is None else nearness
+        depth = torch.where(inside, dist, torch.zeros_like(dist))
+        total = total + (depth * depth).sum(-1)
     return PENETRATION_WEIGHT * total
 
 
-def obstacle_distance(waypoints: Tensor, context: Context) -> Tensor:
-    """``(B, R, L + 1)``: smoothed distance of waypoints (their ``x, y``) to the nearest obstacle edge.
+def obstacle_distance(waypoints: Tensor, context: Context) -> tuple[Tensor, Tensor]:
+    """Smoothed distance of waypoints (their ``x, y``) to the nearest obstacle edge, and whether they are inside.
 
-    A soft minimum over edges (log-sum-exp at temperature :data:`SMOOTHING`),
-    at most ``SMOOTHING · log(E)`` below the exact distance.
+    The distance is a soft minimum over edges (log-sum-exp at temperature
+    :data:`SMOOTHING`), at most ``SMOOTHING · log(E)`` below the exact
+    distance. The inside test is the even–odd rule on the same edges, counted
+    per polygon.
+
+    Returns:
+        ``(distance, inside)``, each ``(B, R, L + 1)``.
     """
     polygons = context.polygons
     xy = waypoints[..., :2]
@@ -268,5 +303,15 @@ def obstacle_distance(waypoints: Tensor, context: Context) -> Tensor:
     order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, : int(mask.sum(1).max())]
     a, e, mask = (torch.gather(a, 1, order[..., None].expand(-1, -1, 2)),
                   torch.gather(e, 1, order[..., None].expand(-1, -1, 2)), torch.gather(mask, 1, order))
-    dist = distance_to_segments(xy.reshape(b, r * n, 2), a, e, mask, softness=SMOOTHING)
-    return dist.reshape(b, r, n)
+    points = xy.reshape(b, r * n, 2)
+    dist = distance_to_segments(points, a, e, mask, softness=SMOOTHING)
+    with torch.no_grad():
+        px, py = points[..., 0:1], points[..., 1:2]  # (B, N, 1)
+        ax, ay, ex, ey = a[:, None, :, 0], a[:, None, :, 1], e[:, None, :, 0], e[:, None, :, 1]  # (B, 1, E)
+        spans = (ay > py) != (ey > py)
+        t = (py - ay) / torch.where(ey == ay, torch.ones_like(ey), ey - ay)
+        hits = spans & (px < ax + t * (ex - ax)) & mask[:, None]  # (B, N, E)
+        owner = torch.nn.functional.one_hot(torch.div(order, v, rounding_mode="floor"), o).to(points.dtype)
+        crossings = hits.to(points.dtype) @ owner  # (B, N, O): edges of each polygon crossed by the ray
+        inside = (torch.remainder(crossings, 2) > 0.5).any(-1)
+    return dist.reshape(b, r, n), inside.reshape(b, r, n)

@@ -76,7 +76,7 @@ class LearnedModel(HumanModel):
         clearance: float = 0.0,
         obstacle_scale: float = 0.1,
         item_scale: float = 0.05,
-        iterations: int = 100,
+        iterations: int = 40,
         beta: float = 1.0,
         heading_window: float = 0.4,
         rest_speed: float = 0.2,
@@ -125,20 +125,24 @@ class LearnedModel(HumanModel):
 
     def cost(self, waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
         """``(B, R)`` cost of trajectories ``(B, R, L + 1, D)`` (any ``L``), hard penalty included."""
-        distance = None
+        nearness = None
         if context.polygons is not None and context.polygons.mask.any():
-            distance = obstacle_distance(waypoints, context)
-        feats = trajectory_features(waypoints, context, heading, distance)
-        return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context, distance)
+            nearness = obstacle_distance(waypoints, context)
+        feats = trajectory_features(waypoints, context, heading, None if nearness is None else nearness[0])
+        return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context, nearness)
 
     # --------------------------------------------------------------- generator
     def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
         """Minimise the cost over the interior waypoints.
 
         Batched L-BFGS (:func:`legibml.human.optimiser.minimise`) over the
-        interior waypoints measured in units of each trajectory's chord, so
-        that walking across a room and reaching across a table are equally
-        well conditioned.
+        interior waypoints, preconditioned by the cost's smoothness terms
+        (:meth:`metric`): the variables are ``y = Uᵀ z`` with ``A = U Uᵀ``
+        the Cholesky factor of the metric and ``z`` the waypoints' offsets in
+        units of each trajectory's chord. The cost's quadratic part is then
+        ``|y|²``, so walking across a room and reaching across a table are
+        equally well conditioned, and a unit gradient step is the right
+        first step.
 
         Args:
             init: ``(B, R, L + 1, D)`` initial trajectories; the ends stay fixed.
@@ -152,18 +156,67 @@ class LearnedModel(HumanModel):
         context = context.detach()
         heading = None if heading is None else heading.detach()
         b, r, n, d = init.shape
-        scale = safe_norm(init[..., -1, :] - init[..., 0, :]).clamp(min=1e-3)[..., None, None]
-        first, last = init[..., :1, :], init[..., -1:, :]
+        chord = safe_norm(init[..., -1, :] - init[..., 0, :]).clamp(min=1e-3).reshape(-1)  # (B·R,)
+        factor = torch.linalg.cholesky(self.metric(chord, n - 1, heading is not None))
+        eye = torch.eye(n - 2, dtype=init.dtype).expand_as(factor)
+        # z = U⁻ᵀ y, in metres: (B·R, L − 1, L − 1).
+        unscale = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye, upper=True) * chord[:, None, None]
+        flat = init.reshape(b * r, n, d)
+        flat_heading = None if heading is None else heading.reshape(b * r, 1, d)
 
-        def path_of(z: Tensor) -> Tensor:
-            inner = init[..., 1:-1, :] + z.reshape(b, r, n - 2, d) * scale
-            return torch.cat([first, inner, last], -2)
+        def path_of(y: Tensor, rows: Tensor) -> Tensor:
+            # An elementwise product and sum, not a batched matmul: each row's result must not
+            # depend on which other rows are evaluated with it.
+            inner = flat[rows, 1:-1] + (unscale[rows, :, :, None] * y.reshape(-1, 1, n - 2, d)).sum(-2)
+            return torch.cat([flat[rows, :1], inner, flat[rows, -1:]], -2)
 
-        def objective(z: Tensor) -> Tensor:
-            return self.cost(path_of(z), context, heading).reshape(-1)
+        def objective(y: Tensor, rows: Tensor) -> Tensor:
+            sub = context.select(torch.div(rows, r, rounding_mode="floor"))
+            head = None if flat_heading is None else flat_heading[rows]
+            return self.cost(path_of(y, rows)[:, None], sub, head).reshape(-1)
 
-        z = minimise(objective, torch.zeros((b * r, (n - 2) * d), dtype=init.dtype), self.iterations)
-        return path_of(z)
+        every = torch.arange(b * r)
+        y = minimise(objective, torch.zeros((b * r, (n - 2) * d), dtype=init.dtype), self.iterations,
+                     tolerance=1e-7, relative_tolerance=1e-10, initial_step=None)
+        return path_of(y, every).reshape(b, r, n, d)
+
+    def metric(self, chord: Tensor, segments: int, heading: bool) -> Tensor:
+        """``(R, L − 1, L − 1)``: the Hessian of the cost's smoothness terms in chord units.
+
+        With the interior waypoints ``x_k = x⁰_k + c z_k`` (``c`` the chord,
+        ``k = 1 … L − 1``), the velocity, acceleration and jerk features are
+        quadratic in ``z`` with Hessians ``2 L^(2j−1) c² D_jᵀ D_j`` (``D_j``
+        the ``j``-th difference operator restricted to the interior), the
+        heading feature adds ``2 L³ c²`` on the first waypoint, the length
+        bends like ``L c D_1ᵀ D_1`` about a straight line, and the arm's
+        joint-space effort moves with the hand like the velocity. A small
+        ridge keeps the metric positive definite whatever the weights.
+
+        Args:
+            chord: ``(R,)`` chord lengths ``c``, metres.
+            segments: ``L``.
+            heading: Whether the heading feature is on.
+        """
+        w = dict(zip(FEATURES, (self.weights / self.scales).tolist()))
+        n = segments + 1
+        dtype = chord.dtype
+        diff = torch.eye(n, dtype=dtype)
+        grams = []
+        for _ in range(3):
+            diff = diff[1:] - diff[:-1]
+            inner = diff[:, 1:-1]
+            grams.append(inner.T @ inner)
+        c2 = chord[:, None, None] ** 2
+        big = segments
+        metric = (w["length"] * big * chord[:, None, None] + 2 * (w["velocity"] + w["arm-motion"]) * big * c2) * grams[0]
+        metric = metric + 2 * w["acceleration"] * big**3 * c2 * grams[1] + 2 * w["jerk"] * big**5 * c2 * grams[2]
+        if heading:
+            first = torch.zeros((n - 2, n - 2), dtype=dtype)
+            first[0, 0] = 1.0
+            metric = metric + 2 * w["heading"] * big**3 * c2 * first
+        size = metric.diagonal(dim1=-2, dim2=-1).mean(-1)[:, None, None]
+        eye = torch.eye(n - 2, dtype=dtype)
+        return torch.where(size > 0, metric + 1e-6 * size * eye, eye.expand_as(metric))
 
     def _initial(
         self, scene: SceneBatch | None, context: Context, sources: Tensor, targets: Tensor

@@ -51,7 +51,7 @@ class ModelSpec(_Strict):
     clearance: NonNegative = Field(default=0.0, description="obstacle inflation, metres (hard constraint)")
     obstacle_scale: Positive = Field(default=0.1, description="sigma of the obstacle feature, metres")
     item_scale: Positive = Field(default=0.05, description="sigma of the item feature, metres")
-    iterations: Annotated[int, Field(ge=1, le=5000)] = 100
+    iterations: Annotated[int, Field(ge=1, le=5000)] = 40
     heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
     rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
     shoulder_offset: tuple[
