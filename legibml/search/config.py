@@ -2,10 +2,11 @@
 
 A search config names the scene, the human model, the layout variables
 (movable items, up to K virtual obstacles), the measures and archive, the
-algorithm, the budget, the seed and the output folder; ``search/tabletop.toml``
-and ``search/warehouse.toml`` are the shipped ones. Relative paths are
-relative to the config file. Errors name the file, the field and what was
-expected.
+algorithm, the budget, the seed, the output folder and where batches are
+evaluated (``[distributed]``: in the search's process, or on Dask);
+``search/tabletop.toml`` and ``search/warehouse.toml`` are the shipped ones.
+Relative paths are relative to the config file. Errors name the file, the
+field and what was expected.
 """
 
 from __future__ import annotations
@@ -69,6 +70,27 @@ class BudgetSpec(_Strict):
     seconds: Positive | None = None
 
 
+class DistributedSpec(_Strict):
+    """Where each batch is evaluated: in the search's process (the default, fastest on one machine) or on Dask."""
+
+    enabled: bool = Field(default=False, description="evaluate batches on a Dask cluster")
+    scheduler_address: Annotated[str, Field(min_length=1)] | None = Field(
+        default=None, description="join this cluster's scheduler (e.g. 'tcp://10.0.0.5:8786'); implies enabled"
+    )
+    workers: Annotated[int, Field(ge=1, le=1024)] = Field(
+        default=2, description="worker processes of the LocalCluster started without scheduler_address"
+    )
+    chunks: Annotated[int, Field(ge=1, le=4096)] | None = Field(
+        default=None, description="chunks per batch (default: one per worker thread)"
+    )
+    connect_timeout: Positive = Field(default=10.0, description="seconds to wait for scheduler_address")
+
+    @property
+    def active(self) -> bool:
+        """Whether batches go to Dask: ``enabled``, or a ``scheduler_address`` given."""
+        return self.enabled or self.scheduler_address is not None
+
+
 class SearchConfig(_Strict):
     """A whole search config file."""
 
@@ -83,6 +105,7 @@ class SearchConfig(_Strict):
     archive: ArchiveSpec
     algorithm: AlgorithmSpec = Field(default_factory=AlgorithmSpec)
     budget: BudgetSpec = Field(default_factory=BudgetSpec)
+    distributed: DistributedSpec = Field(default_factory=DistributedSpec)
 
 
 def load_search_config(path: str | Path) -> SearchConfig:

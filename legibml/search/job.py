@@ -9,7 +9,8 @@ Outputs in the output folder:
 * ``best.png`` — the best layout, its virtual obstacles and the model's paths;
 * ``report.json`` — ``qd_score``, ``coverage``, ``best_objective``,
   ``baseline_objective`` (the scene's own layout under the same model),
-  ``evaluations``, ``wall_seconds`` and the settings.
+  ``evaluations``, ``search_seconds`` (the budgeted search loop), ``wall_seconds``
+  (the whole job) and the settings.
 
 While it runs, the job writes ``checkpoint.pt`` atomically every
 ``checkpoint_every`` iterations and when it receives SIGINT or SIGTERM: the
@@ -18,6 +19,10 @@ record of every evaluation so far (tensors only, loaded with
 seeded algorithm, which asks for the same layouts again and is told the
 recorded results without evaluating them, so the resumed search reaches
 exactly the state, and then the result, of an uninterrupted one.
+
+With ``[distributed]`` enabled, each batch is evaluated on a Dask cluster
+(:mod:`legibml.search.distributed`), which the job closes when it ends, is
+interrupted or fails; replayed batches never reach the cluster.
 """
 
 from __future__ import annotations
@@ -26,9 +31,10 @@ import json
 import signal
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 import torch
@@ -41,10 +47,13 @@ from legibml.errors import ConfigError
 from legibml.human import load_model
 from legibml.scene import Scene
 from legibml.search.algorithms import Searcher
-from legibml.search.config import SearchConfig, load_search_config
+from legibml.search.config import DistributedSpec, SearchConfig, load_search_config
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import MEASURES
 from legibml.search.problem import LayoutProblem
+
+if TYPE_CHECKING:
+    from legibml.search.distributed import DaskEvaluator
 
 
 @dataclass(frozen=True)
@@ -95,6 +104,25 @@ class _Stop:
     def __exit__(self, *exc: object) -> None:
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
+
+
+def _evaluator(config: SearchConfig, config_path: Path,
+               problem: LayoutProblem) -> AbstractContextManager[DaskEvaluator | None]:
+    """The config's Dask evaluator for ``problem`` (closed on exit), or ``None`` to evaluate in process.
+
+    Raises:
+        ConfigError: ``distributed.scheduler_address`` cannot be reached.
+    """
+    spec = config.distributed
+    if not spec.active:
+        return nullcontext(None)
+    # Imported here: `distributed` takes a while to import, and only these searches need it.
+    from legibml.search.distributed import DaskEvaluator
+
+    try:
+        return DaskEvaluator(problem, spec.workers, spec.chunks, spec.scheduler_address, spec.connect_timeout)
+    except ConnectionError as exc:
+        raise ConfigError(config_path, "distributed.scheduler_address", str(exc)) from None
 
 
 def run_search(
@@ -151,7 +179,8 @@ def run_search(
         baseline = float(problem.objective(scene.to_batch(), model)[0])
     searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
     ckpt = out / "checkpoint.pt"
-    digest = config_digest(config)
+    # Where batches are evaluated does not change the search: a checkpoint resumes on or off a cluster.
+    digest = config_digest(config.model_copy(update={"distributed": DistributedSpec()}))
     state = load_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, "search") if resume else None
     before = 0.0
     replayed = 0
@@ -162,16 +191,19 @@ def run_search(
     budget = config.budget
     bar = tqdm(total=budget.iterations, desc=f"search {alg.name}", unit="it", disable=not progress)
     iteration = 0
-    with _Stop() as stop:
+    with _evaluator(config, config_path, problem) as evaluator, _Stop() as stop:
+        problem.evaluator = evaluator
+        # The time budget is the search's: loading, the baseline's score and a cluster's start are outside it.
+        clock = time.perf_counter()
         while True:
-            elapsed = before + time.perf_counter() - started
+            elapsed = before + time.perf_counter() - clock
             if budget.iterations is not None and iteration >= budget.iterations:
                 break
             if budget.evaluations is not None and problem.evaluations >= budget.evaluations:
                 break
             if budget.seconds is not None and elapsed >= budget.seconds and iteration >= replayed:
                 break
-            deadline = None if budget.seconds is None else started + budget.seconds - before
+            deadline = None if budget.seconds is None else clock + budget.seconds - before
             searcher.step(deadline)
             iteration += 1
             stats = archive.stats
@@ -182,16 +214,16 @@ def run_search(
             interrupted = stop.requested or (stop_after is not None and iteration >= stop_after)
             if interrupted or iteration % config.checkpoint_every == 0:
                 save_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, iterations=iteration,
-                                seconds=before + time.perf_counter() - started, calls=problem.log)
+                                seconds=before + time.perf_counter() - clock, calls=problem.log)
             if interrupted:
                 bar.close()
                 raise KeyboardInterrupt(f"search stopped after {iteration} iterations; resume with --resume")
     bar.close()
     if problem.replay:
         raise ConfigError(ckpt, "calls", "cannot resume: the checkpoint holds more evaluations than this budget")
-    wall = before + time.perf_counter() - started
+    searched = before + time.perf_counter() - clock
     report = _write_outputs(config, config_path, scene, model, encoding, archive, out, baseline, iteration,
-                            problem.evaluations, wall)
+                            problem.evaluations, searched, time.perf_counter() - started)
     ckpt.unlink(missing_ok=True)
     log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
         f"baseline {report['baseline_objective']:.3f})")
@@ -200,7 +232,7 @@ def run_search(
 
 def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model, encoding: LayoutEncoding,
                    archive: GridArchive, out: Path, baseline: float, iterations: int, evaluations: int,
-                   wall: float) -> dict[str, Any]:
+                   searched: float, wall: float) -> dict[str, Any]:
     data = archive.data()
     stats = archive.stats
     names = list(config.archive.measures)
@@ -233,6 +265,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model,
         "elites": int(stats.num_elites),
         "evaluations": int(evaluations),
         "iterations": int(iterations),
+        "search_seconds": searched,
         "wall_seconds": wall,
         "qd_score_offset": float(archive.qd_score_offset),
         "algorithm": config.algorithm.name,

@@ -11,6 +11,8 @@ never stored (DESIGN.md, idea 5).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
@@ -40,6 +42,11 @@ class LayoutProblem:
             checkpoint stores).
         replay: Recorded calls still to be served instead of evaluated
             (a resumed search replays its checkpoint through them).
+        evaluator: Evaluates the calls that are not replayed instead of
+            this process: ``evaluator(solutions, jacobian)`` returns what
+            :meth:`compute` does (e.g. a
+            :class:`~legibml.search.distributed.DaskEvaluator`); ``None``
+            evaluates here, as one batched tensor computation.
     """
 
     def __init__(
@@ -63,6 +70,12 @@ class LayoutProblem:
         self.evaluations = 0
         self.log: list[dict[str, torch.Tensor]] = []
         self.replay: list[dict[str, torch.Tensor]] = []
+        self.evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None
+
+    def definition(self) -> LayoutProblem:
+        """A new problem with this one's definition and no record, replay or evaluator (what Dask workers get)."""
+        return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
+                             self.constraint_weight)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
@@ -75,32 +88,62 @@ class LayoutProblem:
             raise RuntimeError("the checkpoint does not match this search (another config, seed or version)")
         return call
 
-    def _record(self, solutions: np.ndarray, **results: np.ndarray | torch.Tensor) -> None:
+    def _record(self, solutions: np.ndarray, results: dict[str, np.ndarray]) -> None:
         self.evaluations += len(solutions)
         # Copies: pyribs normalises Jacobians in place, and the record must hold what was computed.
-        entry = {"solutions": torch.as_tensor(np.asarray(solutions, dtype=np.float64)).clone()}
+        entry = {"solutions": torch.as_tensor(solutions).clone()}
         entry.update({k: torch.as_tensor(v).clone() for k, v in results.items()})
         self.log.append(entry)
 
+    def _call(self, solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
+        """Results of a call: replayed from the record, else from the evaluator or this process; recorded."""
+        solutions = np.asarray(solutions, dtype=np.float64)
+        call = self._replayed(solutions, jacobian)
+        if call is not None:
+            results = {k: v.numpy().copy() for k, v in call.items() if k != "solutions"}
+        elif self.evaluator is not None:
+            results = self.evaluator(solutions, jacobian)
+        else:
+            results = self.compute(solutions, jacobian)
+        self._record(solutions, results)
+        return results
+
     def values(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact objective ``(B,)``, measures ``(B, m)`` and feasibility ``(B,)`` of solutions ``(B, n)``."""
-        call = self._replayed(np.asarray(solutions, dtype=np.float64), jacobian=False)
-        if call is not None:
-            self._record(solutions, objective=call["objective"], measures=call["measures"], feasible=call["feasible"])
-            return call["objective"].numpy().copy(), call["measures"].numpy().copy(), call["feasible"].numpy().copy()
-        objective, measures, feasible = self._evaluate(solutions)
-        self._record(solutions, objective=objective, measures=measures, feasible=feasible)
-        return objective, measures, feasible
+        r = self._call(solutions, jacobian=False)
+        return r["objective"], r["measures"], r["feasible"]
 
-    def _evaluate(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def values_and_jacobians(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`values`, plus ``(B, 1 + m, n)`` Jacobians of :meth:`smooth_values`."""
+        r = self._call(solutions, jacobian=True)
+        return r["objective"], r["measures"], r["jacobian"], r["feasible"]
+
+    def compute(self, solutions: np.ndarray, jacobian: bool = False) -> dict[str, np.ndarray]:
+        """Evaluate solutions in this process, without replaying or recording.
+
+        Every row's results depend on that row alone (up to the last bit of
+        torch's vectorised transcendental functions, see
+        :mod:`legibml.search.distributed`), so a batch may be split.
+
+        Args:
+            solutions: ``(B, n)`` solution vectors.
+            jacobian: Also compute the Jacobians of :meth:`smooth_values`.
+
+        Returns:
+            ``objective`` ``(B,)``, ``measures`` ``(B, m)``, ``feasible``
+            ``(B,)`` and, with ``jacobian``, ``jacobian`` ``(B, 1 + m, n)``.
+        """
         x = torch.as_tensor(solutions, dtype=torch.float64)
-        feasible = self.encoding.feasible(np.asarray(solutions, dtype=np.float64))
+        feasible = self.encoding.feasible(x.numpy())
         with torch.no_grad():
             batch = self.encoding.decode(x)
             objective = self.objective(batch, self.model).numpy()
             measures = measure_values(self.measures, batch, x, smooth=False).numpy()
         objective = np.where(feasible & np.isfinite(objective), objective, self.floor - 1.0)
-        return objective, measures, feasible
+        results = {"objective": objective, "measures": measures, "feasible": feasible}
+        if jacobian:
+            results["jacobian"] = self._jacobian(x)
+        return results
 
     def smooth_values(self, solutions: torch.Tensor) -> torch.Tensor:
         """``(B, 1 + m)``: the smooth objective minus the constraint penalty, and the smooth measures.
@@ -114,21 +157,13 @@ class LayoutProblem:
         measures = measure_values(self.measures, batch, solutions, smooth=True)
         return torch.cat([smooth[:, None], measures], 1)
 
-    def values_and_jacobians(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """As :meth:`values`, plus ``(B, 1 + m, n)`` Jacobians of :meth:`smooth_values`."""
-        call = self._replayed(np.asarray(solutions, dtype=np.float64), jacobian=True)
-        if call is not None:
-            self._record(solutions, **{k: v for k, v in call.items() if k != "solutions"})
-            return (call["objective"].numpy().copy(), call["measures"].numpy().copy(),
-                    call["jacobian"].numpy().copy(), call["feasible"].numpy().copy())
-        objective, measures, feasible = self._evaluate(solutions)
-        x = torch.as_tensor(solutions, dtype=torch.float64).clone().requires_grad_(True)
+    def _jacobian(self, solutions: torch.Tensor) -> np.ndarray:
+        """``(B, 1 + m, n)`` Jacobians of :meth:`smooth_values` (zero where a value is not finite)."""
+        x = solutions.clone().requires_grad_(True)
         rows = self.smooth_values(x).unbind(-1)
         jac = []
         for k, row in enumerate(rows):
             safe = torch.where(torch.isfinite(row), row, torch.zeros_like(row))
             (grad,) = torch.autograd.grad(safe.sum(), x, retain_graph=k < len(rows) - 1, allow_unused=True)
             jac.append(torch.zeros_like(x) if grad is None else grad)
-        jacobian = np.nan_to_num(torch.stack(jac, 1).detach().numpy())
-        self._record(solutions, objective=objective, measures=measures, feasible=feasible, jacobian=jacobian)
-        return objective, measures, jacobian, feasible
+        return np.nan_to_num(torch.stack(jac, 1).detach().numpy())

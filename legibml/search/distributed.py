@@ -1,0 +1,130 @@
+"""Evaluating a search's batches on a Dask cluster.
+
+A :class:`DaskEvaluator` splits each batch of solutions into contiguous
+chunks, evaluates them on the workers of a ``distributed`` cluster — a
+:class:`~distributed.LocalCluster` it starts, or an existing cluster it joins
+by its scheduler's address — and concatenates the results in order. The
+workers receive the problem's definition once (scene, model, encoding,
+measures); replaying a checkpoint's record stays in the search's process.
+
+Every row's results depend on that row alone, so the archive is the one a
+serial search builds, with one caveat: torch computes ``exp``, ``sigmoid``
+and other transcendental functions with SIMD kernels on the bulk of a tensor
+and with scalar code on its last few elements, and the two may differ in the
+last bit. Which rows fall into that remainder depends on the batch's size,
+so a chunk's values and Jacobians can differ from the whole batch's by about
+one unit in the last place (1e-17 on the tabletop). On one machine the
+batched tensor evaluation of :class:`~legibml.search.problem.LayoutProblem`
+is faster: a cluster pays for transport and scheduling, and pays off when its
+workers are on several machines or the model is slow (the learned models).
+"""
+
+from __future__ import annotations
+
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
+from threading import current_thread, main_thread
+
+import numpy as np
+import torch
+from distributed import Client, LocalCluster
+
+from legibml.search.problem import LayoutProblem
+
+
+def _evaluate_chunk(problem: LayoutProblem, solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
+    """Runs on a worker: :meth:`LayoutProblem.compute` of one chunk ``(b, n)``, on one torch thread."""
+    if torch.get_num_threads() != 1:
+        torch.set_num_threads(1)  # the cluster's workers are the parallelism; torch's threads would oversubscribe
+    return problem.compute(solutions, jacobian)
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while worker processes start, so that they inherit it and a Ctrl-C reaches the search alone.
+
+    The search turns SIGINT into a checkpoint and a stop after the current
+    batch (:func:`legibml.search.run_search`); a terminal sends it to the
+    workers too, which would otherwise die mid-batch.
+    """
+    if current_thread() is not main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class DaskEvaluator:
+    """Evaluates a :class:`LayoutProblem`'s batches on a Dask cluster; set it as the problem's ``evaluator``.
+
+    Args:
+        problem: The problem; its definition goes to every worker once.
+        workers: Worker processes of the :class:`~distributed.LocalCluster`
+            started when ``scheduler_address`` is ``None`` (one thread each).
+        chunks: Chunks per batch; ``None``: one per worker thread of the
+            cluster.
+        scheduler_address: An existing cluster's scheduler, e.g.
+            ``"tcp://10.0.0.5:8786"``, to join instead of starting one;
+            closing the evaluator leaves that cluster running.
+        connect_timeout: Seconds to wait for that scheduler.
+
+    Attributes:
+        client: The ``distributed`` client.
+        chunks: Chunks per batch.
+
+    Raises:
+        ConnectionError: The scheduler cannot be reached in time.
+    """
+
+    def __init__(
+        self,
+        problem: LayoutProblem,
+        workers: int = 2,
+        chunks: int | None = None,
+        scheduler_address: str | None = None,
+        connect_timeout: float = 10.0,
+    ) -> None:
+        self._cluster: LocalCluster | None = None
+        if scheduler_address is None:
+            with _sigint_ignored():
+                # No dashboard; its HTTP server (health checks) on a free local port.
+                self._cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                             dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False})
+            self.client = Client(self._cluster, set_as_default=False)
+        else:
+            try:
+                self.client = Client(scheduler_address, timeout=connect_timeout, set_as_default=False)
+            except (OSError, ValueError, TypeError) as exc:
+                raise ConnectionError(f"cannot reach a Dask scheduler at {scheduler_address!r} within "
+                                      f"{connect_timeout:g} s ({exc})") from None
+        try:
+            self.chunks = chunks if chunks is not None else max(1, sum(self.client.nthreads().values()))
+            self._problem = self.client.scatter(problem.definition(), broadcast=True, hash=False)
+        except BaseException:
+            self.close()
+            raise
+
+    def __call__(self, solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
+        """What :meth:`LayoutProblem.compute` returns for ``solutions`` ``(B, n)``, computed chunk by chunk."""
+        solutions = np.asarray(solutions, dtype=np.float64)
+        parts = np.array_split(solutions, max(1, min(self.chunks, len(solutions))))
+        futures = [self.client.submit(_evaluate_chunk, self._problem, part, jacobian, pure=False) for part in parts]
+        results = self.client.gather(futures)
+        return {key: np.concatenate([r[key] for r in results]) for key in results[0]}
+
+    def close(self) -> None:
+        """Disconnect, and shut down the cluster if this evaluator started it."""
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+            self._cluster = None
+
+    def __enter__(self) -> DaskEvaluator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,131 @@
+"""Dask evaluation: the same results and archives as serial evaluation; replay stays local; config errors."""
+
+from __future__ import annotations
+
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_search_job import tiny_config
+
+from legibml.errors import ConfigError
+from legibml.human import ShortestPathModel
+from legibml.scene import Scene
+from legibml.search import LayoutEncoding, LayoutProblem, load_search_config, run_search
+from legibml.search.distributed import DaskEvaluator
+
+MEASURES = ["min_item_distance", "active_barriers"]
+
+
+def tabletop_problem(tabletop: Scene) -> LayoutProblem:
+    return LayoutProblem(tabletop, ShortestPathModel(tabletop.clearance), LayoutEncoding(tabletop, barriers=2),
+                         MEASURES)
+
+
+def layouts(problem: LayoutProblem, count: int) -> np.ndarray:
+    """Half near the scene's own layout (mostly feasible), half random (mostly not)."""
+    rng = np.random.default_rng(3)
+    x = problem.encoding.sample(count, rng)
+    x[: count // 2] = problem.encoding.encode(problem.scene) + rng.normal(0.0, 0.3, (count // 2, x.shape[1]))
+    return x
+
+
+@pytest.fixture(scope="module")
+def cluster(tabletop: Scene) -> Iterator[DaskEvaluator]:
+    """A 2-worker LocalCluster started by an evaluator, shared by the tests (startup takes seconds)."""
+    with DaskEvaluator(tabletop_problem(tabletop), workers=2) as evaluator:
+        yield evaluator
+
+
+def test_chunked_dask_evaluation_equals_serial(tabletop: Scene, cluster: DaskEvaluator) -> None:
+    problem = tabletop_problem(tabletop)
+    x = layouts(problem, 24)
+    assert cluster.chunks == 2
+    address = cluster.client.scheduler.address
+    for jacobian in (False, True):
+        serial = problem.compute(x, jacobian)
+        assert serial["feasible"].any() and not serial["feasible"].all()
+        for chunks in (2, 5):
+            with DaskEvaluator(problem, chunks=chunks, scheduler_address=address) as joined:
+                dask = joined(x, jacobian)
+            assert dask.keys() == serial.keys()
+            np.testing.assert_array_equal(dask["feasible"], serial["feasible"])
+            for key in serial:  # up to the last bit of torch's SIMD transcendentals (legibml.search.distributed)
+                np.testing.assert_allclose(dask[key], serial[key], rtol=0, atol=1e-12, err_msg=key)
+
+
+def test_problem_uses_evaluator_and_replays_locally(tabletop: Scene, cluster: DaskEvaluator) -> None:
+    problem = tabletop_problem(tabletop)
+    x = layouts(problem, 6)
+    serial = problem.compute(x, jacobian=True)
+    problem.evaluator = cluster  # the fixture's problem has the same definition
+    objective, measures, jacobian, feasible = problem.values_and_jacobians(x)
+    np.testing.assert_allclose(objective, serial["objective"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jacobian, serial["jacobian"], rtol=0, atol=1e-12)
+    assert problem.evaluations == 6 and len(problem.log) == 1
+
+    def unreachable(solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
+        raise AssertionError("a replayed call reached the evaluator")
+
+    resumed = tabletop_problem(tabletop)
+    resumed.replay, resumed.evaluator = list(problem.log), unreachable
+    replayed = resumed.values_and_jacobians(x)
+    for got, want in zip(replayed, (objective, measures, jacobian, feasible)):
+        np.testing.assert_array_equal(got, want)
+
+
+def distributed_config(path: Path, address: str) -> Path:
+    text = path.read_text() + f'\n[distributed]\nscheduler_address = "{address}"\n'
+    out = path.with_name(path.stem + "-dask.toml")
+    out.write_text(text)
+    return out
+
+
+@pytest.mark.parametrize("algorithm", ["cma-mega", "cma-me"])
+def test_search_on_dask_equals_serial(tmp_path: Path, algorithm: str, cluster: DaskEvaluator) -> None:
+    config = tiny_config(tmp_path, algorithm, iterations=3)
+    serial = run_search(config, output=tmp_path / "serial", progress=False, log=lambda _: None)
+    dask_config = distributed_config(config, cluster.client.scheduler.address)
+    assert load_search_config(dask_config).distributed.active
+    dask = run_search(dask_config, output=tmp_path / "dask", progress=False, log=lambda _: None)
+    a, b = serial.archive.data(), dask.archive.data()
+    oa, ob = np.argsort(a["index"]), np.argsort(b["index"])
+    assert len(oa) > 0
+    np.testing.assert_array_equal(a["index"][oa], b["index"][ob])
+    for key in ("objective", "measures", "solution"):
+        np.testing.assert_allclose(a[key][oa], b[key][ob], rtol=0, atol=1e-12, err_msg=key)
+    assert serial.report["evaluations"] == dask.report["evaluations"]
+    assert cluster.client.submit(sum, [1, 2]).result() == 3  # the joined cluster outlives the search
+
+
+def test_unreachable_scheduler_names_the_field(tmp_path: Path) -> None:
+    with socket.socket() as s:  # a local port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), f"tcp://127.0.0.1:{port}")
+    config.write_text(config.read_text() + "connect_timeout = 1\n")
+    with pytest.raises(ConfigError, match=r"cma-me-dask.toml: distributed.scheduler_address: cannot reach a Dask "
+                                          rf"scheduler at 'tcp://127.0.0.1:{port}' within 1 s"):
+        run_search(config, output=tmp_path / "out", progress=False, log=lambda _: None)
+
+
+@pytest.mark.parametrize(
+    ("table", "pattern"),
+    [
+        ("workers = 0", r"distributed.workers: input should be greater than or equal to 1"),
+        ("workers = -2", r"distributed.workers: input should be greater than or equal to 1"),
+        ("chunks = 0", r"distributed.chunks: input should be greater than or equal to 1"),
+        ("worker = 2", r"distributed.worker: unknown field"),
+        ("enabled = 3", r"distributed.enabled: input should be a valid boolean"),
+        ("scheduler_address = 8786", r"distributed.scheduler_address: input should be a valid string"),
+        ('scheduler_address = ""', r"distributed.scheduler_address: string should have at least 1 character"),
+        ("connect_timeout = -1", r"distributed.connect_timeout: input should be greater than 0"),
+    ],
+)
+def test_bad_distributed_configs(tmp_path: Path, table: str, pattern: str) -> None:
+    path = tiny_config(tmp_path, "cma-me")
+    path.write_text(path.read_text() + f"\n[distributed]\n{table}\n")
+    with pytest.raises(ConfigError, match=r"cma-me.toml: " + pattern):
+        load_search_config(path)
