@@ -110,6 +110,21 @@ def polygon_edges(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     return vertices, gather_vertices(vertices, nxt)
 
 
+def compact_index(mask: Tensor) -> Tensor:
+    """Indices that gather each row's ``True`` entries first, as many columns as the fullest row has.
+
+    Args:
+        mask: ``(B, N)`` which entries exist (padding is ``False``).
+
+    Returns:
+        ``(B, K)`` indices into ``N``, ``K = max_b Σ mask[b]``: row ``b``'s
+        existing entries in their order, then padding entries. Gathering
+        with them drops the columns that are padding in every row.
+    """
+    keep = int(mask.sum(1).max()) if mask.numel() else 0
+    return torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :keep]
+
+
 def _cross(o: Tensor, a: Tensor, b: Tensor) -> Tensor:
     """z of ``(a - o) × (b - o)``, broadcast over leading dimensions."""
     return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from legibml.geometry import distance_to_segments, polygon_edges, safe_norm
+from legibml.geometry import compact_index, distance_to_segments, polygon_edges, safe_norm
 from legibml.scene import Polygons
 
 #: All feature names, in the order of the cost's weight vector.
@@ -300,7 +300,7 @@ def obstacle_distance(waypoints: Tensor, context: Context) -> tuple[Tensor, Tens
     o, v = polygons.mask.shape[1:]
     a, e, mask = a.reshape(b, o * v, 2), e.reshape(b, o * v, 2), polygons.mask.reshape(b, o * v)
     # Padding edges (merged barriers, short polygons) out: the batch keeps only as many as its fullest layout.
-    order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, : int(mask.sum(1).max())]
+    order = compact_index(mask)
     a, e, mask = (torch.gather(a, 1, order[..., None].expand(-1, -1, 2)),
                   torch.gather(e, 1, order[..., None].expand(-1, -1, 2)), torch.gather(mask, 1, order))
     points = xy.reshape(b, r * n, 2)

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 
 from legibml.geometry import (
+    compact_index,
     distances,
     points_at_arc_length,
     points_in_polygons,
@@ -111,10 +112,17 @@ class ShortestPathModel(HumanModel):
         if o:
             inside = points_in_polygons(nodes.detach(), shrunk.vertices.detach(), shrunk.mask)  # (B, N, O)
             valid = valid & ~inside.any(-1)
+        # Only as many nodes and edges as the fullest layout has: padding (merged barriers, short
+        # polygons, corners inside other obstacles) would cost visibility tests and relaxations.
+        keep = compact_index(valid)
+        nodes, valid = torch.gather(nodes, 1, keep[..., None].expand(-1, -1, 2)), torch.gather(valid, 1, keep)
+        keep = compact_index(edge_mask)
+        edge_a, edge_b = (torch.gather(x, 1, keep[..., None].expand(-1, -1, 2)) for x in (edge_a, edge_b))
+        edge_mask = torch.gather(edge_mask, 1, keep)
         with torch.no_grad():
             see = self._visible(nodes, nodes, edge_a, edge_b, edge_mask) & valid[:, :, None] & valid[:, None, :]
             d = torch.where(see, distances(nodes, nodes), torch.full_like(see, float("inf"), dtype=nodes.dtype))
-            n = o * v
+            n = nodes.shape[1]
             idx = torch.arange(n)
             d[:, idx, idx] = torch.where(valid, 0.0, float("inf")).to(d.dtype)
             hop = torch.where(d.isfinite(), idx.expand(b, n, n), -1)
