@@ -16,7 +16,7 @@ import statistics
 import tempfile
 from pathlib import Path
 
-from _common import machine
+from _common import machine, model_argument, timed_config, warm_up
 from legibml.search import ALGORITHMS, load_search_config, run_search
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,20 +34,11 @@ def main() -> None:
     print(f"job: {path.name}, model {Path(args.model).name}, {args.seconds:g} s per run, {args.seeds} seeds")
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        # Warm-up, untimed: pyribs compiles parts of its emitters on first use (numba); no run should pay it.
-        for name in ALGORITHMS:
-            warm = base.model_copy(update={"algorithm": base.algorithm.model_copy(update={"name": name}),
-                                           "budget": base.budget.model_copy(update={"iterations": 1})})
-            run_search(path, output=Path(tmp) / f"warm-{name}", progress=False, config=warm, log=lambda _: None)
+        warm_up(path, base, Path(tmp), ALGORITHMS)
         for name in ALGORITHMS:
             runs = []
             for seed in range(args.seeds):
-                config = base.model_copy(update={
-                    "model": args.model,
-                    "seed": seed,
-                    "algorithm": base.algorithm.model_copy(update={"name": name}),
-                    "budget": base.budget.model_copy(update={"iterations": None, "seconds": args.seconds}),
-                })
+                config = timed_config(base, args.seconds, model=model_argument(args.model), seed=seed, algorithm=name)
                 result = run_search(path, output=Path(tmp) / f"{name}-{seed}", progress=False, config=config,
                                     log=lambda _: None)
                 runs.append(result.report)

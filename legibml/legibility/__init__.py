@@ -1,18 +1,40 @@
-"""The legibility metric and the task objective (seed, Sec. 3.1–3.2)."""
+"""The legibility metric, the task objective (seed, Sec. 3.1–3.2) and goal-prediction accuracy."""
 
+from legibml.legibility.accuracy import (
+    PredictionAccuracy,
+    densify,
+    leaves_free_space,
+    noisy_paths,
+    prediction_accuracy,
+    sampled_prediction_accuracy,
+    true_goal_weights,
+)
 from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
-from legibml.legibility.posterior import env_legibility, goal_log_posterior, goal_posterior, margin, smooth_env_legibility
+from legibml.legibility.posterior import (
+    env_legibility,
+    goal_log_posterior,
+    goal_posterior,
+    margin,
+    smooth_env_legibility,
+)
 from legibml.legibility.reference import enumerated_objective, step_legibility
 
 __all__ = [
     "Evaluation",
+    "PredictionAccuracy",
     "StateGroup",
     "TaskObjective",
+    "densify",
     "enumerated_objective",
     "env_legibility",
     "goal_log_posterior",
     "goal_posterior",
+    "leaves_free_space",
     "margin",
+    "noisy_paths",
+    "prediction_accuracy",
+    "sampled_prediction_accuracy",
     "smooth_env_legibility",
     "step_legibility",
+    "true_goal_weights",
 ]

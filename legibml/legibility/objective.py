@@ -19,13 +19,18 @@ fractions × goals.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
-from legibml.human import HumanModel
-from legibml.legibility.posterior import env_legibility, goal_posterior, smooth_env_legibility
+from legibml.human import HumanModel, Paths
+from legibml.legibility.posterior import (
+    env_legibility,
+    goal_posterior,
+    smooth_env_legibility,
+)
 from legibml.scene import Scene, SceneBatch
 from legibml.task import StartMode, Task, mask_indices
 
@@ -145,7 +150,13 @@ class TaskObjective:
         """``(B,)`` the objective of every layout (see :meth:`evaluate`)."""
         return self.evaluate(batch, model, temperature).objective
 
-    def evaluate(self, batch: SceneBatch, model: HumanModel, temperature: float | None = None) -> Evaluation:
+    def evaluate(
+        self,
+        batch: SceneBatch,
+        model: HumanModel,
+        temperature: float | None = None,
+        observed: Callable[[Paths], Paths] | None = None,
+    ) -> Evaluation:
         """Score a batch of layouts.
 
         Args:
@@ -154,6 +165,12 @@ class TaskObjective:
             temperature: ``None`` for the exact objective; a positive τ for
                 the smooth surrogate (:func:`smooth_env_legibility`) used for
                 gradients.
+            observed: Maps the planned optima ``ξ*`` to the trajectories the
+                observer watches (``Q``, its heading and ``C(ξ_{S→Q})`` come
+                from them; any number of waypoints), e.g. noisy human reaches
+                (:func:`~legibml.legibility.sampled_prediction_accuracy`).
+                ``C(ξ*_{S→G})`` and reachability stay the optima's. ``None``:
+                the optima themselves.
 
         Returns:
             The objective and its breakdown. Unreachable goals have
@@ -170,7 +187,8 @@ class TaskObjective:
         fractions = torch.tensor(self.fractions, dtype=dtype)
         f = len(self.fractions)
         paths = model.plan(batch, starts, goals)  # cost (B, S, m)
-        obs = model.observe(batch, paths, fractions)  # points (B, S, m, F, 2)
+        watched = paths if observed is None else observed(paths)
+        obs = model.observe(batch, watched, fractions)  # points (B, S, m, F, 2)
         d = obs.points.shape[-1]  # 3 for a reaching model, which plans above the table
         from_q = model.cost_to_go(
             batch, obs.points.reshape(b, s * m * f, d), goals, heading=obs.heading.reshape(b, s * m * f, d)

@@ -90,6 +90,18 @@ class SceneBatch:
         """A copy with some tensors replaced (e.g. ``items=...`` requiring grad)."""
         return replace(self, **fields)
 
+    def repeat(self, count: int) -> SceneBatch:
+        """The batch repeated ``count`` times, copy-major: layout ``i·B + b`` is layout ``b``."""
+        def rep(x: Tensor) -> Tensor:
+            return x.repeat(count, *([1] * (x.dim() - 1)))
+
+        return SceneBatch(
+            bounds=rep(self.bounds), start=rep(self.start), items=rep(self.items), obstacles=rep(self.obstacles),
+            obstacle_mask=self.obstacle_mask, barrier_centers=rep(self.barrier_centers),
+            barrier_sizes=rep(self.barrier_sizes), barrier_angles=rep(self.barrier_angles),
+            barrier_active=None if self.barrier_active is None else rep(self.barrier_active),
+        )
+
     def barrier_corners(self) -> Tensor:
         """Corners of every virtual obstacle before merging, ``(B, K, 4, 2)``."""
         return rectangle_corners(self.barrier_centers, self.barrier_sizes, self.barrier_angles)
