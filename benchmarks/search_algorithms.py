@@ -44,18 +44,18 @@ def main() -> None:
                 runs.append(result.report)
             rows[name] = {
                 key: statistics.median(float(r[key]) if r[key] is not None else float("nan") for r in runs)
-                for key in ("qd_score", "coverage", "best_objective", "evaluations", "wall_seconds")
+                for key in ("qd_score", "coverage", "best_objective", "evaluations", "search_seconds")
             }
             rows[name]["baseline"] = runs[0]["baseline_objective"]
             print(f"  {name}: done", flush=True)
     ref = rows["seed"]
     print(f"\nbaseline (colour-grouped layout) objective: {ref['baseline']:.3f}")
-    print("| algorithm | QD score | × seed's | coverage | best objective | evaluations | wall s |")
+    print("| algorithm | QD score | × seed's | coverage | best objective | evaluations | search s |")
     print("|---|---|---|---|---|---|---|")
     for name, row in rows.items():
         ratio = row["qd_score"] / ref["qd_score"] if ref["qd_score"] else float("nan")
         print(f"| {name} | {row['qd_score']:.1f} | {ratio:.2f} | {row['coverage']:.3f} | {row['best_objective']:.3f} | "
-              f"{row['evaluations']:.0f} | {row['wall_seconds']:.0f} |")
+              f"{row['evaluations']:.0f} | {row['search_seconds']:.0f} |")
 
 
 if __name__ == "__main__":
