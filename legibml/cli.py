@@ -238,7 +238,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     root = Path(__file__).resolve().parents[1]
     path = root / "search" / "tabletop.toml"
     config = load_search_config(path)
-    config = config.model_copy(update={"budget": config.budget.model_copy(update={"iterations": args.iterations})})
+    if args.iterations is not None:
+        config = config.model_copy(update={"budget": config.budget.model_copy(update={"iterations": args.iterations})})
     out = args.out or Path("out") / "demo"
     result = run_search(path, output=out, progress=not args.quiet, config=config, log=lambda _: None)
     _print_search(result.report, result.output)
@@ -337,7 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     search.set_defaults(func=_cmd_search)
 
     demo = sub.add_parser("demo", help="a short tabletop search on the shipped defaults; prints where its pictures are")
-    demo.add_argument("--iterations", type=int, default=40, help="search iterations (default 40)")
+    demo.add_argument("--iterations", type=int, default=None,
+                      help="search iterations (default: search/tabletop.toml's budget)")
     demo.add_argument("--out", type=Path, default=None, help="output folder (default out/demo)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
