@@ -11,12 +11,13 @@ import pytest
 from test_search_job import tiny_config
 
 from legibml.errors import ConfigError
-from legibml.human import ShortestPathModel
+from legibml.human import ShortestPathModel, load_model
 from legibml.scene import Scene
 from legibml.search import LayoutEncoding, LayoutProblem, load_search_config, run_search
 from legibml.search.distributed import DaskEvaluator
 
 MEASURES = ["min_item_distance", "active_barriers"]
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def tabletop_problem(tabletop: Scene) -> LayoutProblem:
@@ -42,18 +43,36 @@ def cluster(tabletop: Scene) -> Iterator[DaskEvaluator]:
 def test_chunked_dask_evaluation_equals_serial(tabletop: Scene, cluster: DaskEvaluator) -> None:
     problem = tabletop_problem(tabletop)
     x = layouts(problem, 24)
-    assert cluster.chunks == 2
+    assert cluster.threads == 2 and cluster.chunk_size is None
     address = cluster.client.scheduler.address
     for jacobian in (False, True):
         serial = problem.compute(x, jacobian)
         assert serial["feasible"].any() and not serial["feasible"].all()
-        for chunks in (2, 5):
-            with DaskEvaluator(problem, chunks=chunks, scheduler_address=address) as joined:
-                dask = joined(x, jacobian)
-            assert dask.keys() == serial.keys()
-            np.testing.assert_array_equal(dask["feasible"], serial["feasible"])
-            for key in serial:  # up to the last bit of torch's SIMD transcendentals (legibml.search.distributed)
-                np.testing.assert_allclose(dask[key], serial[key], rtol=0, atol=1e-12, err_msg=key)
+        dask = cluster(x, jacobian)  # two even pieces against the whole batch
+        assert dask.keys() == serial.keys()
+        np.testing.assert_array_equal(dask["feasible"], serial["feasible"])
+        for key in serial:  # up to the last bit (legibml.search.distributed)
+            np.testing.assert_allclose(dask[key], serial[key], rtol=0, atol=1e-12, err_msg=key)
+        pieces = tabletop_problem(tabletop)
+        pieces.chunk_size = 5
+        with DaskEvaluator(pieces, scheduler_address=address) as joined:
+            dask = joined(x, jacobian)
+        chunked = pieces.compute(x, jacobian)
+        for key in serial:  # the same pieces: bit for bit
+            np.testing.assert_array_equal(dask[key], chunked[key], err_msg=key)
+            np.testing.assert_allclose(chunked[key], serial[key], rtol=0, atol=1e-12, err_msg=key)
+
+
+def test_learned_model_on_dask_equals_serial_in_the_same_pieces(tabletop: Scene, cluster: DaskEvaluator) -> None:
+    model = load_model(str(ROOT / "models" / "reaching.pt"), tabletop.clearance)
+    problem = LayoutProblem(tabletop, model, LayoutEncoding(tabletop, barriers=2), MEASURES, chunk_size=2)
+    x = layouts(problem, 4)
+    with DaskEvaluator(problem, scheduler_address=cluster.client.scheduler.address) as joined:
+        dask = joined(x, False)
+    serial = problem.compute(x, False)
+    assert np.isfinite(serial["objective"]).all()
+    for key in serial:
+        np.testing.assert_array_equal(dask[key], serial[key], err_msg=key)
 
 
 def test_problem_uses_evaluator_and_replays_locally(tabletop: Scene, cluster: DaskEvaluator) -> None:
@@ -116,7 +135,7 @@ def test_unreachable_scheduler_names_the_field(tmp_path: Path) -> None:
     [
         ("workers = 0", r"distributed.workers: input should be greater than or equal to 1"),
         ("workers = -2", r"distributed.workers: input should be greater than or equal to 1"),
-        ("chunks = 0", r"distributed.chunks: input should be greater than or equal to 1"),
+        ("chunk_size = 0", r"distributed.chunk_size: input should be greater than or equal to 1"),
         ("worker = 2", r"distributed.worker: unknown field"),
         ("enabled = 3", r"distributed.enabled: input should be a valid boolean"),
         ("scheduler_address = 8786", r"distributed.scheduler_address: input should be a valid string"),

@@ -71,7 +71,12 @@ class BudgetSpec(_Strict):
 
 
 class DistributedSpec(_Strict):
-    """Where each batch is evaluated: in the search's process (the default, fastest on one machine) or on Dask."""
+    """Where and in what pieces each batch is evaluated: in the search's process (the default) or on Dask.
+
+    A learned model's results depend on the batch a layout is evaluated
+    with (see :mod:`legibml.search.distributed`): give ``chunk_size`` to
+    make a Dask search equal a serial one.
+    """
 
     enabled: bool = Field(default=False, description="evaluate batches on a Dask cluster")
     scheduler_address: Annotated[str, Field(min_length=1)] | None = Field(
@@ -80,8 +85,9 @@ class DistributedSpec(_Strict):
     workers: Annotated[int, Field(ge=1, le=1024)] = Field(
         default=2, description="worker processes of the LocalCluster started without scheduler_address"
     )
-    chunks: Annotated[int, Field(ge=1, le=4096)] | None = Field(
-        default=None, description="chunks per batch (default: one per worker thread)"
+    chunk_size: Annotated[int, Field(ge=1, le=4096)] | None = Field(
+        default=None, description="layouts per evaluation call, in process and on the cluster alike (default: "
+        "the whole batch in process, one even piece per worker thread on the cluster)"
     )
     connect_timeout: Positive = Field(default=10.0, description="seconds to wait for scheduler_address")
 

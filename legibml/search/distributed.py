@@ -1,22 +1,26 @@
 """Evaluating a search's batches on a Dask cluster.
 
 A :class:`DaskEvaluator` splits each batch of solutions into contiguous
-chunks, evaluates them on the workers of a ``distributed`` cluster — a
+pieces, evaluates them on the workers of a ``distributed`` cluster — a
 :class:`~distributed.LocalCluster` it starts, or an existing cluster it joins
 by its scheduler's address — and concatenates the results in order. The
 workers receive the problem's definition once (scene, model, encoding,
 measures); replaying a checkpoint's record stays in the search's process.
 
-Every row's results depend on that row alone, so the archive is the one a
-serial search builds, with one caveat: torch computes ``exp``, ``sigmoid``
-and other transcendental functions with SIMD kernels on the bulk of a tensor
-and with scalar code on its last few elements, and the two may differ in the
-last bit. Which rows fall into that remainder depends on the batch's size,
-so a chunk's values and Jacobians can differ from the whole batch's by about
-one unit in the last place (1e-17 on the tabletop). On one machine the
-batched tensor evaluation of :class:`~legibml.search.problem.LayoutProblem`
-is faster: a cluster pays for transport and scheduling, and pays off when its
-workers are on several machines or the model is slow (the learned models).
+A layout's results depend on the layouts it is computed with, at the last
+bit: the batch pads node and edge lists to its fullest layout, and torch's
+reductions and SIMD kernels (``exp``, ``sigmoid`` on a tensor's remainder)
+round differently for other lengths. For the shortest-path model that stays
+within 1e-12 (1e-17 on the tabletop) and the archive is the serial one. A
+learned model's trajectory optimiser can carry such a bit to another local
+optimum of a reach (measured: an objective 98 apart for one layout of 32
+on the tabletop), so for it the pieces must be the same as the serial
+search's: with :attr:`LayoutProblem.chunk_size` set (``[distributed]
+chunk_size``), the evaluator sends exactly the pieces that
+:meth:`LayoutProblem.compute` computes in process, and the archive is the
+serial one bit for bit. On one machine the in-process batched evaluation
+is the fast path: a cluster pays for transport and scheduling, and pays
+off when its workers are on several machines.
 """
 
 from __future__ import annotations
@@ -65,8 +69,6 @@ class DaskEvaluator:
         problem: The problem; its definition goes to every worker once.
         workers: Worker processes of the :class:`~distributed.LocalCluster`
             started when ``scheduler_address`` is ``None`` (one thread each).
-        chunks: Chunks per batch; ``None``: one per worker thread of the
-            cluster.
         scheduler_address: An existing cluster's scheduler, e.g.
             ``"tcp://10.0.0.5:8786"``, to join instead of starting one;
             closing the evaluator leaves that cluster running.
@@ -74,7 +76,9 @@ class DaskEvaluator:
 
     Attributes:
         client: The ``distributed`` client.
-        chunks: Chunks per batch.
+        chunk_size: Layouts per task: the problem's ``chunk_size``.
+        threads: Worker threads of the cluster; without a ``chunk_size``
+            a batch is split into this many even pieces.
 
     Raises:
         ConnectionError: The scheduler cannot be reached in time.
@@ -84,7 +88,6 @@ class DaskEvaluator:
         self,
         problem: LayoutProblem,
         workers: int = 2,
-        chunks: int | None = None,
         scheduler_address: str | None = None,
         connect_timeout: float = 10.0,
     ) -> None:
@@ -102,7 +105,8 @@ class DaskEvaluator:
                 raise ConnectionError(f"cannot reach a Dask scheduler at {scheduler_address!r} within "
                                       f"{connect_timeout:g} s ({exc})") from None
         try:
-            self.chunks = chunks if chunks is not None else max(1, sum(self.client.nthreads().values()))
+            self.chunk_size = problem.chunk_size
+            self.threads = max(1, sum(self.client.nthreads().values()))
             self._problem = self.client.scatter(problem.definition(), broadcast=True, hash=False)
         except BaseException:
             self.close()
@@ -111,7 +115,10 @@ class DaskEvaluator:
     def __call__(self, solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
         """What :meth:`LayoutProblem.compute` returns for ``solutions`` ``(B, n)``, computed chunk by chunk."""
         solutions = np.asarray(solutions, dtype=np.float64)
-        parts = np.array_split(solutions, max(1, min(self.chunks, len(solutions))))
+        if self.chunk_size is None:
+            parts = np.array_split(solutions, max(1, min(self.threads, len(solutions))))
+        else:
+            parts = [solutions[i:i + self.chunk_size] for i in range(0, len(solutions), self.chunk_size)]
         futures = [self.client.submit(_evaluate_chunk, self._problem, part, jacobian, pure=False) for part in parts]
         results = self.client.gather(futures)
         return {key: np.concatenate([r[key] for r in results]) for key in results[0]}

@@ -120,7 +120,7 @@ def _evaluator(config: SearchConfig, config_path: Path,
     from legibml.search.distributed import DaskEvaluator
 
     try:
-        return DaskEvaluator(problem, spec.workers, spec.chunks, spec.scheduler_address, spec.connect_timeout)
+        return DaskEvaluator(problem, spec.workers, spec.scheduler_address, spec.connect_timeout)
     except ConnectionError as exc:
         raise ConfigError(config_path, "distributed.scheduler_address", str(exc)) from None
 
@@ -169,7 +169,7 @@ def run_search(
                               move_items=layout.move_items)
     alg = config.algorithm
     problem = LayoutProblem(scene, model, encoding, list(config.archive.measures), alg.temperature,
-                            alg.constraint_weight)
+                            alg.constraint_weight, config.distributed.chunk_size)
     archive = _archive(config, encoding, problem.floor, 1.0, config.seed)
     train_archive = None
     if alg.name == "cma-maega":

@@ -33,6 +33,8 @@ class LayoutProblem:
         measures: Measure names.
         temperature: τ of the smooth EnvLegibility used for gradients.
         constraint_weight: Weight of the constraint penalty in gradients.
+        chunk_size: Layouts per tensor computation (``None``: a whole batch
+            at once); what a Dask evaluator sends to each task.
 
     Attributes:
         floor: A value below every feasible objective; infeasible layouts
@@ -57,6 +59,7 @@ class LayoutProblem:
         measures: list[str],
         temperature: float = 0.05,
         constraint_weight: float = 100.0,
+        chunk_size: int | None = None,
     ) -> None:
         self.scene = scene
         self.model = model
@@ -65,6 +68,9 @@ class LayoutProblem:
         self.objective = TaskObjective.from_scene(scene)
         self.temperature = float(temperature)
         self.constraint_weight = float(constraint_weight)
+        if chunk_size is not None and chunk_size < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        self.chunk_size = chunk_size
         worst = sum(g.weight * len(g.valid) for g in self.objective.groups) * len(self.objective.fractions)
         self.floor = -self.objective.penalty * worst - 1.0
         self.evaluations = 0
@@ -75,7 +81,7 @@ class LayoutProblem:
     def definition(self) -> LayoutProblem:
         """A new problem with this one's definition and no record, replay or evaluator (what Dask workers get)."""
         return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
-                             self.constraint_weight)
+                             self.constraint_weight, self.chunk_size)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
@@ -121,9 +127,13 @@ class LayoutProblem:
     def compute(self, solutions: np.ndarray, jacobian: bool = False) -> dict[str, np.ndarray]:
         """Evaluate solutions in this process, without replaying or recording.
 
-        Every row's results depend on that row alone (up to the last bit of
-        torch's vectorised transcendental functions, see
-        :mod:`legibml.search.distributed`), so a batch may be split.
+        The batch is computed in pieces of :attr:`chunk_size` layouts (all
+        at once when it is ``None``). A layout's results depend on the
+        piece it is computed with only through batch-wide padding (node
+        and edge counts), at the last bit; the shortest-path model's results
+        stay within 1e-12, but a learned model's optimiser can carry such a
+        bit to another local optimum, so equal pieces give equal results
+        (:mod:`legibml.search.distributed`).
 
         Args:
             solutions: ``(B, n)`` solution vectors.
@@ -133,6 +143,15 @@ class LayoutProblem:
             ``objective`` ``(B,)``, ``measures`` ``(B, m)``, ``feasible``
             ``(B,)`` and, with ``jacobian``, ``jacobian`` ``(B, 1 + m, n)``.
         """
+        solutions = np.asarray(solutions, dtype=np.float64)
+        size = self.chunk_size
+        if size is None or len(solutions) <= size:
+            return self._compute(solutions, jacobian)
+        parts = [self._compute(solutions[i:i + size], jacobian) for i in range(0, len(solutions), size)]
+        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+    def _compute(self, solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
+        """:meth:`compute` of one piece, as one tensor computation."""
         x = torch.as_tensor(solutions, dtype=torch.float64)
         feasible = self.encoding.feasible(x.numpy())
         with torch.no_grad():
