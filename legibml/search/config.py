@@ -19,7 +19,6 @@ from pydantic import BaseModel, ConfigDict, Field
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
 
-
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
