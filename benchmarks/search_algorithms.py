@@ -6,7 +6,7 @@ archive over min item distance × active barriers) with a human model
 seconds, over several seeds. Prints medians over seeds and ratios to the
 seed's algorithm (Tung et al. 2023, Algorithms 1 and 2).
 
-    python benchmarks/search_algorithms.py [--model models/reaching.pt] [--seconds 30] [--seeds 3]
+    python benchmarks/search_algorithms.py [--model models/reaching.pt] [--seconds 30] [--seeds 3] [--algorithms ...]
 """
 
 from __future__ import annotations
@@ -27,6 +27,8 @@ def main() -> None:
     parser.add_argument("--model", default=str(ROOT / "models" / "reaching.pt"))
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS),
+                        help="algorithms to run (ratios need 'seed')")
     args = parser.parse_args()
     path = ROOT / "search" / "tabletop.toml"
     base = load_search_config(path)
@@ -34,8 +36,8 @@ def main() -> None:
     print(f"job: {path.name}, model {Path(args.model).name}, {args.seconds:g} s per run, {args.seeds} seeds")
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        warm_up(path, base, Path(tmp), ALGORITHMS)
-        for name in ALGORITHMS:
+        warm_up(path, base, Path(tmp), args.algorithms)
+        for name in args.algorithms:
             runs = []
             for seed in range(args.seeds):
                 config = timed_config(base, args.seconds, model=model_argument(args.model), seed=seed, algorithm=name)
@@ -48,12 +50,12 @@ def main() -> None:
             }
             rows[name]["baseline"] = runs[0]["baseline_objective"]
             print(f"  {name}: done", flush=True)
-    ref = rows["seed"]
-    print(f"\nbaseline (colour-grouped layout) objective: {ref['baseline']:.3f}")
+    ref = rows.get("seed")
+    print(f"\nbaseline (colour-grouped layout) objective: {next(iter(rows.values()))['baseline']:.3f}")
     print("| algorithm | QD score | × seed's | coverage | best objective | evaluations | search s |")
     print("|---|---|---|---|---|---|---|")
     for name, row in rows.items():
-        ratio = row["qd_score"] / ref["qd_score"] if ref["qd_score"] else float("nan")
+        ratio = row["qd_score"] / ref["qd_score"] if ref and ref["qd_score"] else float("nan")
         print(f"| {name} | {row['qd_score']:.1f} | {ratio:.2f} | {row['coverage']:.3f} | {row['best_objective']:.3f} | "
               f"{row['evaluations']:.0f} | {row['search_seconds']:.0f} |")
 
