@@ -106,6 +106,7 @@ class DaskEvaluator:
                                       f"{connect_timeout:g} s ({exc})") from None
         try:
             self.chunk_size = problem.chunk_size
+            self._pieces = problem.pieces
             self.threads = max(1, sum(self.client.nthreads().values()))
             self._problem = self.client.scatter(problem.definition(), broadcast=True, hash=False)
         except BaseException:
@@ -117,8 +118,8 @@ class DaskEvaluator:
         solutions = np.asarray(solutions, dtype=np.float64)
         if self.chunk_size is None:
             parts = np.array_split(solutions, max(1, min(self.threads, len(solutions))))
-        else:
-            parts = [solutions[i:i + self.chunk_size] for i in range(0, len(solutions), self.chunk_size)]
+        else:  # the problem's own pieces: what a serial search computes
+            parts = self._pieces(solutions)
         futures = [self.client.submit(_evaluate_chunk, self._problem, part, jacobian, pure=False) for part in parts]
         results = self.client.gather(futures)
         return {key: np.concatenate([r[key] for r in results]) for key in results[0]}

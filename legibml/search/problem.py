@@ -143,12 +143,25 @@ class LayoutProblem:
             ``objective`` ``(B,)``, ``measures`` ``(B, m)``, ``feasible``
             ``(B,)`` and, with ``jacobian``, ``jacobian`` ``(B, 1 + m, n)``.
         """
+        parts = [self._compute(piece, jacobian) for piece in self.pieces(solutions)]
+        if len(parts) == 1:
+            return parts[0]
+        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+
+    def pieces(self, solutions: np.ndarray) -> list[np.ndarray]:
+        """The contiguous pieces of :attr:`chunk_size` rows that :meth:`compute` computes one at a time.
+
+        Args:
+            solutions: ``(B, n)`` solution vectors.
+
+        Returns:
+            The whole batch as one piece when ``chunk_size`` is ``None``.
+        """
         solutions = np.asarray(solutions, dtype=np.float64)
         size = self.chunk_size
         if size is None or len(solutions) <= size:
-            return self._compute(solutions, jacobian)
-        parts = [self._compute(solutions[i:i + size], jacobian) for i in range(0, len(solutions), size)]
-        return {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+            return [solutions]
+        return [solutions[i:i + size] for i in range(0, len(solutions), size)]
 
     def _compute(self, solutions: np.ndarray, jacobian: bool) -> dict[str, np.ndarray]:
         """:meth:`compute` of one piece, as one tensor computation."""
