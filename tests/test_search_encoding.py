@@ -13,6 +13,7 @@ from shapely.geometry import Point, Polygon
 from legibml.errors import ConfigError
 from legibml.scene import Scene
 from legibml.search.encoding import LayoutEncoding
+from tests.differences import central_differences
 
 
 @pytest.fixture(scope="module")
@@ -191,13 +192,7 @@ def test_violation_gradient_matches_finite_differences(table_enc: LayoutEncoding
         rows = np.flatnonzero(v > 0)[:6]
         x = torch.as_tensor(x[rows]).requires_grad_(True)
         (grad,) = torch.autograd.grad(enc.violation(enc.decode(x)).sum(), x)
-        h = 1e-6
-        num = torch.zeros_like(x)
-        with torch.no_grad():
-            for j in range(x.shape[1]):
-                e = torch.zeros_like(x)
-                e[:, j] = h
-                num[:, j] = (enc.violation(enc.decode(x + e)) - enc.violation(enc.decode(x - e))) / (2 * h)
+        num = central_differences(lambda z: enc.violation(enc.decode(z)), x)
         scale = num.abs().max().item()
         assert scale > 0
         torch.testing.assert_close(grad, num, atol=1e-6 * scale + 1e-9, rtol=1e-4)

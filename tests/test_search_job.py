@@ -13,6 +13,7 @@ from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
 from legibml.scene import Scene
 from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, load_search_config, run_search
+from tests.differences import central_differences
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,14 +78,9 @@ def test_dqd_jacobians_match_finite_differences(tabletop_barriers: Scene) -> Non
     x0 = encoding.encode(tabletop_barriers)[None]
     _, _, jac, feasible = problem.values_and_jacobians(x0)
     assert feasible.all()
-    h = 1e-6
+    fd = central_differences(problem.smooth_values, torch.as_tensor(x0)).numpy()
     for i in range(x0.shape[1]):
-        up, down = x0.copy(), x0.copy()
-        up[0, i] += h
-        down[0, i] -= h
-        with torch.no_grad():
-            fd = (problem.smooth_values(torch.as_tensor(up)) - problem.smooth_values(torch.as_tensor(down))) / (2 * h)
-        np.testing.assert_allclose(jac[0, :, i], fd[0].numpy(), rtol=1e-4, atol=1e-5, err_msg=encoding.names[i])
+        np.testing.assert_allclose(jac[0, :, i], fd[0, :, i], rtol=1e-4, atol=1e-5, err_msg=encoding.names[i])
 
 
 @pytest.mark.parametrize(

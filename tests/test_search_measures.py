@@ -12,6 +12,7 @@ import torch
 from legibml.scene import Scene
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import MEASURES, measure_values
+from tests.differences import central_differences
 
 
 @pytest.fixture(scope="module")
@@ -104,13 +105,7 @@ def test_smooth_gradients_match_finite_differences(name: str, enc: LayoutEncodin
         return m(enc.decode(z), z, smooth=True)
 
     (grad,) = torch.autograd.grad(f(x).sum(), x)
-    h = 1e-6
-    num = torch.zeros_like(x)
-    with torch.no_grad():
-        for j in range(x.shape[1]):
-            e = torch.zeros_like(x)
-            e[:, j] = h
-            num[:, j] = (f(x + e) - f(x - e)) / (2 * h)
+    num = central_differences(f, x)
     assert num.abs().max() > 0
     torch.testing.assert_close(grad, num, atol=1e-6 * num.abs().max().item(), rtol=1e-4)
 
