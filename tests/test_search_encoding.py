@@ -192,7 +192,7 @@ def test_violation_gradient_matches_finite_differences(table_enc: LayoutEncoding
         rows = np.flatnonzero(v > 0)[:6]
         x = torch.as_tensor(x[rows]).requires_grad_(True)
         (grad,) = torch.autograd.grad(enc.violation(enc.decode(x)).sum(), x)
-        num = central_differences(lambda z: enc.violation(enc.decode(z)), x)
+        num = central_differences(lambda z, e=enc: e.violation(e.decode(z)), x)
         scale = num.abs().max().item()
         assert scale > 0
         torch.testing.assert_close(grad, num, atol=1e-6 * scale + 1e-9, rtol=1e-4)
