@@ -13,29 +13,28 @@ import torch
 
 from legibml import __version__
 from legibml.errors import ConfigError
-from legibml.human import HumanModel, load_model
+from legibml.human import HumanSetup, load_model, resolve_human
 from legibml.legibility import Evaluation, TaskObjective, margin
 from legibml.scene import Scene, json_schema
 
 
-def _model_for(scene: Scene, name: str | None, clearance: float | None) -> HumanModel:
-    """The human model named on the command line, else the scene's ``[human]`` one.
-
-    A relative model path in a scene file is relative to the scene file.
-    """
-    if name is None:
-        name = scene.spec.human.model
-        beside = Path(scene.source).parent / name
-        if name.endswith(".pt") and not Path(name).is_absolute() and beside.exists():
-            name = str(beside)
-    return load_model(name, scene.clearance if clearance is None else clearance)
+def _warn(message: str) -> None:
+    print(f"legibml: warning: {message}", file=sys.stderr)
 
 
-def score_report(scene: Scene, model: HumanModel, evaluation: Evaluation, objective: TaskObjective) -> dict[str, Any]:
+def _domain_warning(share: float, what: str) -> None:
+    if share > 0:
+        _warn(f"{100 * share:.0f} % of {what} lie outside the model's training domain (see its model card)")
+
+
+def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, objective: TaskObjective,
+                 outside: float) -> dict[str, Any]:
     """The ``score`` result as a JSON-compatible dict (the ``--json`` output).
 
     Keys: ``objective`` (the task objective, seed eq. 4), ``orderings``,
-    ``reachable``, ``model``, ``settings`` and ``states``: one entry per
+    ``reachable``, ``model``, ``settings`` (β and the clearance with where
+    each came from), ``out_of_domain`` (the share of planned reaches outside
+    the model's training domain) and ``states``: one entry per
     group of task states sharing a start and valid goals, with its weight
     (the number of ordering steps it stands for) and, for each valid true
     goal and fraction, the posterior over the valid goals, the margin and
@@ -73,9 +72,13 @@ def score_report(scene: Scene, model: HumanModel, evaluation: Evaluation, object
         "objective": float(evaluation.objective[0]),
         "orderings": scene.task.count_orderings(),
         "reachable": bool(evaluation.reachable[0]),
-        "model": repr(model),
+        "model": repr(setup.model),
+        "out_of_domain": outside,
         "settings": {
-            "beta": leg.beta,
+            "beta": setup.beta,
+            "beta_from": setup.origin["beta"],
+            "clearance": setup.clearance,
+            "clearance_from": setup.origin["clearance"],
             "penalty": leg.penalty,
             "fractions": list(leg.fractions),
             "start_mode": objective.start_mode.value,
@@ -88,7 +91,8 @@ def _print_report(report: dict[str, Any]) -> None:
     s = report["settings"]
     print(f"scene      {report['scene']}")
     print(f"model      {report['model']}")
-    print(f"settings   beta {s['beta']:g}, penalty {s['penalty']:g}, fractions {s['fractions']}, start {s['start_mode']}")
+    print(f"settings   beta {s['beta']:g} ({s['beta_from']}), clearance {s['clearance']:g} m ({s['clearance_from']}), "
+          f"penalty {s['penalty']:g}, fractions {s['fractions']}, start {s['start_mode']}")
     print(f"task       {report['orderings']} valid orderings, {len(report['states'])} distinct (start, valid goals) states")
     print()
     for k, st in enumerate(report["states"]):
@@ -109,11 +113,15 @@ def _print_report(report: dict[str, Any]) -> None:
 
 def _cmd_score(args: argparse.Namespace) -> int:
     scene = Scene.from_file(args.scene)
-    model = _model_for(scene, args.model, args.clearance)
-    objective = TaskObjective.from_scene(scene)
+    setup = resolve_human(scene, args.model, args.beta, args.clearance)
+    model = setup.model
+    objective = TaskObjective.from_scene(scene, setup.beta)
+    batch = scene.to_batch()
     with torch.no_grad():
-        evaluation = objective.evaluate(scene.to_batch(), model)
-    report = score_report(scene, model, evaluation, objective)
+        evaluation = objective.evaluate(batch, model)
+    outside = float(objective.outside_domain(batch, model)[0])
+    _domain_warning(outside, "the planned reaches")
+    report = score_report(scene, setup, evaluation, objective, outside)
     if args.plot:
         from legibml.plot import plot_scene
 
@@ -141,9 +149,31 @@ def _fractions(text: str) -> list[float]:
     return values
 
 
+def _positive(text: str) -> float:
+    """Parse a positive finite number."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    """Parse a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from legibml.datasets import load_dataset, load_recordings
-    from legibml.evaluation import evaluate_goal_prediction, results_to_json
+    from legibml.evaluation import evaluate_goal_prediction, outside_domain, results_to_json
 
     if (args.dataset is None) == (args.trajectories is None):
         raise ConfigError("<command line>", "--dataset/--trajectories", "expected exactly one of them")
@@ -162,9 +192,25 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             raise ConfigError(args.scene, "", f"a scene is planar but the trajectories are {dataset.dim}-D")
         scene_batch = scene.to_batch()
     curves = {}
+    notes: dict[str, dict[str, Any]] = {}
     for name in args.model or ["shortest-path"]:
         model = load_model(name, args.clearance)
-        curves[name] = evaluate_goal_prediction(dataset, model, args.fractions, args.beta, scene_batch)
+        data = dataset
+        if model.frame is not None and not args.in_model_frame:
+            data = model.frame.map(dataset, "--dataset" if args.dataset is not None else str(args.trajectories))
+        model_dim = getattr(model, "dim", data.dim)
+        if data.dim != model_dim:
+            raise ConfigError(name, "dim", f"a {model_dim}-D model cannot predict {data.dim}-D trajectories")
+        outside = outside_domain(data, model)
+        if outside.any():
+            _warn(f"{name}: {int(outside.sum())} of {len(data)} trajectories lie outside the model's training domain")
+        curves[name] = evaluate_goal_prediction(data, model, args.fractions, args.beta, scene_batch)
+        moved = sum(r.moved for r in curves[name])
+        if moved:
+            _warn(f"{name}: {moved} observed points broke a hard constraint of the model (sensor noise) "
+                  f"and were moved into its admissible region")
+        notes[name] = {"beta": model.beta if args.beta is None else args.beta,
+                       "outside_domain": int(outside.sum())}
     first = next(iter(curves.values()))
     report: dict[str, Any] = {
         "n": len(dataset),
@@ -172,7 +218,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "data": origin,
         "goals": goals_note or f"goal positions of dataset {dataset.name}",
         "beta": args.beta,
-        "models": [{"model": name, "results": results_to_json(res)} for name, res in curves.items()],
+        "models": [{"model": name, **notes[name], "results": results_to_json(res)} for name, res in curves.items()],
     }
     if args.plot:
         from legibml.plot import plot_accuracy
@@ -187,10 +233,12 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     beta_text = "each model's own" if args.beta is None else f"{args.beta:g}"
     print(f"beta       {beta_text}, per unit of cost")
     for name, results in curves.items():
-        print(f"\nmodel {name}")
-        print("  fraction  accuracy  mean log P(true)   Brier")
+        print(f"\nmodel {name} (beta {notes[name]['beta']:g})")
+        print("  fraction  accuracy  mean log P(true)   Brier     ECE")
         for r in results:
-            print(f"  {r.fraction:8.2f}  {r.accuracy:8.3f}  {r.mean_log_prob:16.3f}  {r.brier:6.3f}")
+            impossible = f"  ({r.impossible} impossible)" if r.impossible else ""
+            print(f"  {r.fraction:8.2f}  {r.accuracy:8.3f}  {r.mean_log_prob:16.3f}  {r.brier:6.3f}  {r.ece:6.3f}"
+                  f"{impossible}")
     if args.plot:
         print(f"\npicture    {report['plot']}")
     return 0
@@ -212,6 +260,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def _print_search(report: dict[str, Any], out: Path) -> None:
     print(f"algorithm  {report['algorithm']} with {report['model']}")
+    print(f"settings   beta {report['beta']:g} ({report['beta_from']}), clearance {report['clearance']:g} m "
+          f"({report['clearance_from']})")
+    for which, share in report["out_of_domain"].items():
+        _domain_warning(share, f"the {which} layout's planned reaches")
     print(f"archive    {report['elites']} elites, coverage {report['coverage']:.3f}, QD score {report['qd_score']:.1f}")
     best = report["best_objective"]
     print(f"objective  best {best if best is None else format(best, '.3f')}, "
@@ -273,7 +325,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     score.add_argument("scene", type=Path, help="scene file (.toml or .json)")
     score.add_argument("--model", default=None, help="human model: 'shortest-path' (default: the scene's [human] model)")
-    score.add_argument("--clearance", type=float, default=None, help="obstacle inflation in metres (default: the scene's)")
+    score.add_argument("--clearance", type=_non_negative, default=None,
+                       help="obstacle inflation in metres (default: the scene's if it sets one, else the model's)")
+    score.add_argument("--beta", type=_positive, default=None,
+                       help="rationality per unit of cost (default: the scene's if it sets one, else the model's)")
     score.add_argument("--json", action="store_true", help="print one JSON object; its key 'objective' is the objective")
     score.add_argument("--plot", type=Path, default=None, metavar="PATH", help="write a PNG of the scene and its paths")
     score.set_defaults(func=_cmd_score)
@@ -298,13 +353,17 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--model", action="append", help="human model, repeatable (default shortest-path)")
     evaluate.add_argument("--fractions", type=_fractions, default=[0.1, 0.2, 0.3, 0.4, 0.6, 0.8],
                           help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
-    evaluate.add_argument("--beta", type=float, default=None,
+    evaluate.add_argument("--in-model-frame", action="store_true",
+                          help="the data are already in each model's frame (else a trained model maps them from "
+                          "the frame it was trained on, or refuses)")
+    evaluate.add_argument("--beta", type=_positive, default=None,
                           help="rationality per unit of cost (default: the model's; 1 for shortest-path)")
     evaluate.add_argument("--scene", type=Path, default=None, help="a scene whose obstacles paths avoid (planar data)")
-    evaluate.add_argument("--clearance", type=float, default=None,
+    evaluate.add_argument("--clearance", type=_non_negative, default=None,
                           help="obstacle inflation in metres with --scene (default: the model's own)")
     evaluate.add_argument("--json", action="store_true",
-                          help='print {"n": N, "results": [{"fraction", "accuracy", "mean_log_prob", "brier"}, ...]}')
+                          help='print {"n": N, "results": [{"fraction", "accuracy", "mean_log_prob", "brier", "ece", '
+                          '"impossible", "moved"}, ...], "models": [...]}')
     evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
                           help="write a PNG of accuracy against fraction observed, one line per model")
     evaluate.set_defaults(func=_cmd_evaluate)

@@ -20,6 +20,7 @@ prediction accuracy (:func:`legibml.legibility.sampled_prediction_accuracy`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
@@ -34,6 +35,9 @@ from legibml.scene import SceneBatch
 
 #: The fractions observed by default (``legibml evaluate --fractions``).
 DEFAULT_FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.6, 0.8)
+
+#: Equal-width confidence bins of the expected calibration error.
+CALIBRATION_BINS = 10
 
 
 def observed_samples(n: int, fraction: float) -> int:
@@ -51,14 +55,24 @@ class FractionResult:
     Attributes:
         fraction: The fraction of each trajectory's samples observed.
         accuracy: Share of trajectories whose true goal is the strict argmax.
-        mean_log_prob: Mean natural log-probability of the true goal.
+        mean_log_prob: Mean natural log-probability of the true goal
+            (``-inf`` when some trajectory's true goal has probability 0).
         brier: Mean multi-class Brier score (0 is perfect, 2 the worst).
+        ece: Expected calibration error of the most likely goal
+            (:func:`expected_calibration_error`).
+        impossible: Trajectories whose true goal has probability 0.
+        moved: Observed points that broke a hard constraint of the model
+            and were moved into its admissible region
+            (:meth:`~legibml.human.HumanModel.admissible`).
     """
 
     fraction: float
     accuracy: float
     mean_log_prob: float
     brier: float
+    ece: float
+    impossible: int
+    moved: int
 
 
 def data_scene(dataset: TrajectoryDataset, margin: float = 1.0) -> SceneBatch:
@@ -123,12 +137,15 @@ class GoalCosts:
         from_q: ``(N, F, G)`` optimal cost-to-go from each ``Q`` to each goal.
         from_s: ``(N, F, G)`` optimal cost from each start to each goal.
         truth: ``(N,)`` index of each trajectory's true goal.
+        moved: ``(N, F)`` whether the observed point ``Q`` broke a hard
+            constraint and was moved (:meth:`~legibml.human.HumanModel.admissible`).
     """
 
     prefix: torch.Tensor
     from_q: torch.Tensor
     from_s: torch.Tensor
     truth: torch.Tensor
+    moved: torch.Tensor
 
     def log_posterior(self, beta: float) -> torch.Tensor:
         """``(N, F, G)`` log-posteriors at rationality ``beta``."""
@@ -176,13 +193,13 @@ def goal_costs(
                 heading[i, j] = recorded_heading(traj.t, traj.positions, k, model.heading_window, model.rest_speed)
     paths = torch.as_tensor(observed)
     starts = paths[:, 0, 0][None]  # (1, N, D)
-    q = paths[:, :, -1].reshape(1, -1, d)  # (1, N·F, D)
+    q, moved = model.admissible(paths[:, :, -1].reshape(1, -1, d))  # (1, N·F, D)
     with torch.no_grad():
         prefix = model.trajectory_cost(scene, paths.reshape(1, -1, longest, d)).reshape(n, f)
         from_q = model.cost_to_go(scene, q, goals, heading=torch.as_tensor(heading).reshape(1, -1, d)).reshape(n, f, -1)
         from_s = model.cost_to_go(scene, starts, goals)[0]  # (N, G)
     truth = torch.tensor([dataset.goal_ids.index(t.goal) for t in dataset])
-    return GoalCosts(prefix, from_q, from_s[:, None, :].expand_as(from_q), truth)
+    return GoalCosts(prefix, from_q, from_s[:, None, :].expand_as(from_q), truth, moved.reshape(n, f))
 
 
 def goal_log_posteriors(
@@ -210,20 +227,60 @@ def goal_log_posteriors(
 def score_costs(costs: GoalCosts, fractions: Sequence[float], beta: float) -> list[FractionResult]:
     """Accuracy, mean log-probability and Brier score of precomputed costs at rationality ``beta``."""
     logp = costs.log_posterior(beta)  # (N, F, G)
-    onehot = torch.nn.functional.one_hot(costs.truth, logp.shape[-1]).to(logp.dtype)[:, None, :]
-    true_logp = (logp.clamp(min=-1e300) * onehot).sum(-1)  # (N, F)
-    rivals = logp.masked_fill(onehot.bool(), float("-inf")).max(-1).values
+    onehot = torch.nn.functional.one_hot(costs.truth, logp.shape[-1]).bool()[:, None, :]
+    true_logp = logp.gather(-1, costs.truth[:, None, None].expand(-1, logp.shape[1], 1))[..., 0]  # (N, F)
+    rivals = logp.masked_fill(onehot, float("-inf")).max(-1).values
     correct = true_logp > rivals
-    brier = ((logp.exp() - onehot) ** 2).sum(-1)
+    probs = logp.exp()
+    brier = ((probs - onehot.to(probs.dtype)) ** 2).sum(-1)
+    confidence = probs.max(-1).values
     return [
         FractionResult(
             fraction=float(frac),
             accuracy=float(correct[:, j].double().mean()),
             mean_log_prob=float(true_logp[:, j].mean()),
             brier=float(brier[:, j].mean()),
+            ece=expected_calibration_error(confidence[:, j], correct[:, j]),
+            impossible=int(torch.isneginf(true_logp[:, j]).sum()),
+            moved=int(costs.moved[:, j].sum()),
         )
         for j, frac in enumerate(fractions)
     ]
+
+
+def expected_calibration_error(confidence: torch.Tensor, correct: torch.Tensor, bins: int = CALIBRATION_BINS) -> float:
+    """Expected calibration error of top-1 predictions.
+
+    ``Σ_b (n_b / N) |accuracy_b − mean confidence_b|`` over ``bins``
+    equal-width bins of the confidence on ``[0, 1]`` (the last bin closed).
+
+    Args:
+        confidence: ``(N,)`` probability of each prediction's most likely goal.
+        correct: ``(N,)`` whether that goal is the true one.
+        bins: Number of bins.
+
+    Returns:
+        The error, in ``[0, 1]``.
+    """
+    index = (confidence * bins).long().clamp(0, bins - 1)
+    total = 0.0
+    for b in range(bins):
+        mask = index == b
+        if mask.any():
+            total += float(mask.double().sum()) * abs(float(correct[mask].double().mean() - confidence[mask].mean()))
+    return total / max(int(confidence.numel()), 1)
+
+
+def reliability(confidence: torch.Tensor, correct: torch.Tensor, bins: int = CALIBRATION_BINS) -> list[dict[str, float]]:
+    """The reliability diagram's bins: ``{"lo", "hi", "count", "confidence", "accuracy"}`` for each non-empty bin."""
+    index = (confidence * bins).long().clamp(0, bins - 1)
+    out = []
+    for b in range(bins):
+        mask = index == b
+        if mask.any():
+            out.append({"lo": b / bins, "hi": (b + 1) / bins, "count": int(mask.sum()),
+                        "confidence": float(confidence[mask].mean()), "accuracy": float(correct[mask].double().mean())})
+    return out
 
 
 def evaluate_goal_prediction(
@@ -286,9 +343,29 @@ def fit_beta(costs: GoalCosts, bounds: tuple[float, float] = (1e-2, 1e4), iterat
     return float(np.exp((lo + hi) / 2))
 
 
-def results_to_json(results: Sequence[FractionResult]) -> list[dict[str, float]]:
-    """The results as a list of plain dicts (the ``results`` of ``legibml evaluate --json``)."""
-    return [asdict(r) for r in results]
+def results_to_json(results: Sequence[FractionResult]) -> list[dict[str, float | int | None]]:
+    """The results as a list of plain dicts (the ``results`` of ``legibml evaluate --json``).
+
+    A mean log-probability of ``-inf`` (some true goal impossible) becomes
+    ``null``, since JSON has no infinities; ``impossible`` counts those trajectories.
+    """
+    return [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(r).items()}
+            for r in results]
+
+
+def outside_domain(dataset: TrajectoryDataset, model: HumanModel) -> np.ndarray:
+    """``(N,)`` whether each recorded trajectory's start-to-goal pair lies outside the model's domain.
+
+    The shoulder of a reaching model is placed relative to each
+    trajectory's own start, as :meth:`~legibml.human.ModelDomain.of` does.
+    """
+    if model.domain is None or len(dataset) == 0:
+        return np.zeros(len(dataset), dtype=bool)
+    starts = torch.as_tensor(np.stack([t.positions[0] for t in dataset]))
+    goals = torch.as_tensor(np.stack([dataset.goals[t.goal] for t in dataset]))
+    offset = getattr(model, "shoulder_offset", None)
+    shoulder = None if offset is None or dataset.dim != 3 else starts + torch.tensor(offset, dtype=starts.dtype)
+    return model.domain.outside(starts, goals, shoulder).numpy()
 
 
 @dataclass(frozen=True)

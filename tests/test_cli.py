@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from legibml.cli import main
+from legibml.datasets import shared_datasets_dir
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLETOP = ROOT / "search" / "scenes" / "tabletop-barriers.toml"
@@ -58,14 +59,76 @@ def test_schema(capsys: pytest.CaptureFixture[str]) -> None:
 MODELS = ROOT / "models"
 
 
-def test_evaluate_with_shipped_walking_model(capsys: pytest.CaptureFixture[str]) -> None:
-    argv = ["evaluate", "--dataset", "thor-magni", "--split", "test", "--model", str(MODELS / "walking.pt"),
-            "--model", "shortest-path", "--fractions", "0.2", "--json"]
-    assert main(argv) == 0
+def _card_figures(name: str) -> tuple[dict, list[str]]:
+    card = json.loads((MODELS / f"{name}.json").read_text())
+    fractions = ",".join(str(r["fraction"]) for r in card["evaluation"]["learned"])
+    return card, ["--split", "test", "--fractions", fractions, "--json"]
+
+
+@pytest.mark.parametrize("name, dataset", [("walking", "thor-magni"), ("reaching", "kinect")])
+def test_evaluate_reproduces_the_model_card(name: str, dataset: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """Through main(), on the recordings as they come (Kinect: camera frame), the card's held-out figures exactly."""
+    if dataset == "kinect" and not (shared_datasets_dir() / "kinect-reaching" / "actor_a.csv").exists():
+        pytest.skip("the Kinect recordings are not shipped; they are absent here")
+    card, options = _card_figures(name)
+    model = str(MODELS / f"{name}.pt")
+    assert main(["evaluate", "--dataset", dataset, "--model", model, *options]) == 0
     report = json.loads(capsys.readouterr().out)
-    names = [m["model"] for m in report["models"]]
-    assert names == [str(MODELS / "walking.pt"), "shortest-path"]
-    assert 0.0 <= report["results"][0]["accuracy"] <= 1.0
+    assert report["n"] == card["evaluation"]["trajectories"]
+    assert report["results"] == card["evaluation"]["learned"]
+    beta = str(card["evaluation"]["shortest_path_beta"])
+    assert main(["evaluate", "--dataset", dataset, "--model", "shortest-path", "--beta", beta, *options]) == 0
+    # The straight line is frame-free: in the camera frame it agrees with the card's (table frame) to rounding.
+    for mine, theirs in zip(json.loads(capsys.readouterr().out)["results"], card["evaluation"]["shortest_path"]):
+        assert mine == pytest.approx(theirs, rel=1e-12, abs=1e-12)
+
+
+def test_evaluate_refuses_data_in_another_frame(capsys: pytest.CaptureFixture[str]) -> None:
+    canonical = ROOT / "datasets" / "thor-magni" / "canonical"
+    argv = ["evaluate", "--trajectories", str(canonical / "trajectories.csv"), "--goals",
+            str(canonical / "goals.csv"), "--model", str(MODELS / "walking.pt"), "--fractions", "0.2"]
+    assert main(argv) == 2
+    assert "frame: the data are in the frame 'unspecified (canonical CSV)'" in capsys.readouterr().err
+    assert main([*argv, "--in-model-frame", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n"] > 0
+
+
+@pytest.mark.parametrize("beta", ["nan", "inf", "-5", "0"])
+def test_evaluate_rejects_a_bad_beta(beta: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["evaluate", "--dataset", "thor-magni", "--beta", beta])
+    assert exc.value.code == 2
+    assert "expected a positive finite number" in capsys.readouterr().err
+
+
+def test_score_warns_outside_the_model_domain(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The walking model was trained on walks of a few metres; a 40 m walk is outside its domain."""
+    scene = tmp_path / "far.toml"
+    scene.write_text("""
+[workspace]
+bounds = [[0.0, 0.0], [60.0, 4.0]]
+start = [1.0, 2.0]
+
+[[items]]
+id = "a"
+position = [45.0, 1.0]
+size = [0.4, 0.4]
+
+[[items]]
+id = "b"
+position = [45.0, 3.0]
+size = [0.4, 0.4]
+
+[task]
+subtasks = ["a", "b"]
+""")
+    assert main(["score", str(scene), "--model", str(MODELS / "walking.pt"), "--json"]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["out_of_domain"] == 1.0
+    assert "100 % of the planned reaches lie outside the model's training domain" in captured.err
+    assert report["settings"]["beta_from"] == "model" and report["settings"]["clearance_from"] == "model"
+    assert report["settings"]["clearance"] == 0.3
 
 
 def test_score_with_a_trained_model_named_in_the_scene(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -75,7 +75,7 @@ def test_cli_json_on_canonical_files(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert report["n"] == 1
     assert [r["fraction"] for r in report["results"]] == [0.001, 1.0]
     assert report["results"][1]["accuracy"] == 1.0
-    assert set(report["results"][0]) == {"fraction", "accuracy", "mean_log_prob", "brier"}
+    assert set(report["results"][0]) == {"fraction", "accuracy", "mean_log_prob", "brier", "ece", "impossible", "moved"}
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 

@@ -134,7 +134,7 @@ def test_missing_section_and_bad_syntax(tmp_path: Path) -> None:
 
 
 def test_toml_nan_is_rejected(tmp_path: Path) -> None:
-    text = (ROOT / "search" / "scenes" / "tabletop.toml").read_text().replace("beta = 10.0", "beta = nan")
+    text = (ROOT / "search" / "scenes" / "tabletop.toml").read_text().replace("[legibility]\n", "[legibility]\nbeta = nan\n")
     path = tmp_path / "nan.toml"
     path.write_text(text)
     with pytest.raises(ConfigError, match=r"nan.toml: legibility.beta: .*finite number"):

@@ -25,23 +25,58 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
+import pydantic
 import torch
+from pydantic import Field
 from torch import Tensor
 
 from legibml.checkpoint import save_tensors
-from legibml.errors import ConfigError
+from legibml.errors import ConfigError, validation_error
 from legibml.geometry import points_at_arc_length, resample_polyline, safe_norm, tangent_at_arc_length
 from legibml.human.arm import DEFAULT_SHOULDER, FOREARM_LENGTH, UPPER_ARM_LENGTH
-from legibml.human.features import FEATURES, NONNEGATIVE, Context, obstacle_distance, penetration, trajectory_features
+from legibml.human.domain import ModelDomain
+from legibml.human.features import (
+    FEATURES,
+    NONNEGATIVE,
+    TABLE_TOLERANCE,
+    Context,
+    obstacle_distance,
+    penetration,
+    trajectory_features,
+)
+from legibml.human.frame import ModelFrame
 from legibml.human.model import HumanModel, Observation, Paths
 from legibml.human.optimiser import minimise
 from legibml.human.shortest_path import ShortestPathModel
 from legibml.scene import SceneBatch
+from legibml.validation import Finite, NonNegative, Positive, Strict
 
-#: Version of the checkpoint layout written by :meth:`LearnedModel.save`.
-CHECKPOINT_FORMAT = 1
+
+#: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain).
+CHECKPOINT_FORMAT = 2
+
+
+class CheckpointSettings(Strict):
+    """The settings a checkpoint's JSON ``config`` holds (validated on load)."""
+
+    format: int
+    features: list[str]
+    name: str = Field(min_length=1)
+    dim: Literal[2, 3]
+    waypoints: int = Field(ge=3, le=64)
+    clearance: NonNegative
+    obstacle_scale: Positive
+    item_scale: Positive
+    iterations: int = Field(ge=1, le=5000)
+    beta: Positive
+    heading_window: Positive
+    rest_speed: NonNegative
+    shoulder_offset: tuple[Finite, Finite, Finite]
+    metadata: dict[str, Any]
+    frame: dict[str, Any] | None
+    domain: dict[str, Any] | None
 
 
 class LearnedModel(HumanModel):
@@ -65,6 +100,10 @@ class LearnedModel(HumanModel):
             workspace start (the hand rest, on the table), metres.
         metadata: Free-form JSON-compatible facts (data source, training time…).
         name: Short name used in reports.
+        frame: The frame the model was trained in (:class:`~legibml.human.frame.ModelFrame`),
+            or ``None`` for a model made by hand (no frame checks).
+        domain: The extent of its training data (:class:`~legibml.human.domain.ModelDomain`),
+            or ``None`` (no domain checks).
     """
 
     def __init__(
@@ -83,6 +122,8 @@ class LearnedModel(HumanModel):
         shoulder_offset: tuple[float, float, float] = DEFAULT_SHOULDER,
         metadata: dict[str, Any] | None = None,
         name: str = "learned",
+        frame: ModelFrame | None = None,
+        domain: ModelDomain | None = None,
     ) -> None:
         if weights.shape != (len(FEATURES),) or scales.shape != (len(FEATURES),):
             raise ValueError(f"weights and scales must have shape ({len(FEATURES)},)")
@@ -104,6 +145,10 @@ class LearnedModel(HumanModel):
         self.shoulder_offset = tuple(float(v) for v in shoulder_offset)
         self.metadata = dict(metadata or {})
         self.name = name
+        if frame is not None and frame.dim != dim:
+            raise ValueError(f"a {dim}-D model cannot work in a {frame.kind} frame ({frame.dim}-D)")
+        self.frame = frame
+        self.domain = domain
 
     def __repr__(self) -> str:
         w = ", ".join(f"{n}={float(v):.3g}" for n, v in zip(FEATURES, self.weights) if float(v) != 0)
@@ -130,6 +175,34 @@ class LearnedModel(HumanModel):
             nearness = obstacle_distance(waypoints, context)
         feats = trajectory_features(waypoints, context, heading, None if nearness is None else nearness[0])
         return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context, nearness)
+
+    def admissible(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """Observed 3-D points under the table by more than the tolerance are lifted onto its limit.
+
+        See :meth:`HumanModel.admissible`. The arm's reach needs no such
+        step: a path's ends are exempt from it.
+        """
+        if self.dim != 3 or points.shape[-1] != 3:
+            return super().admissible(points)
+        low = points[..., 2] < -TABLE_TOLERANCE
+        lifted = torch.cat([points[..., :2], points[..., 2:].clamp(min=-TABLE_TOLERANCE)], -1)
+        return lifted, low
+
+    def _shoulder(self, scene: SceneBatch | None) -> Tensor | None:
+        shoulder = self.context(scene).shoulder
+        return None if shoulder is None else shoulder[:, None, None]
+
+    def with_weights(self, weights: Tensor, scales: Tensor) -> LearnedModel:
+        """A copy with other weights and scales: the same settings, frame and domain."""
+        return LearnedModel(weights, scales, frame=self.frame, domain=self.domain, **self.settings())
+
+    def settings(self) -> dict[str, Any]:
+        """The constructor's keyword arguments other than the tensors, frame and domain."""
+        return {"dim": self.dim, "waypoints": self.waypoints, "clearance": self.clearance,
+                "obstacle_scale": self.obstacle_scale, "item_scale": self.item_scale,
+                "iterations": self.iterations, "beta": self.beta, "heading_window": self.heading_window,
+                "rest_speed": self.rest_speed, "shoulder_offset": self.shoulder_offset,
+                "metadata": dict(self.metadata), "name": self.name}
 
     # --------------------------------------------------------------- generator
     def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
@@ -306,19 +379,11 @@ class LearnedModel(HumanModel):
         """The model's settings (everything but the tensors), JSON-compatible."""
         return {
             "format": CHECKPOINT_FORMAT,
-            "name": self.name,
             "features": list(FEATURES),
-            "dim": self.dim,
-            "waypoints": self.waypoints,
-            "clearance": self.clearance,
-            "obstacle_scale": self.obstacle_scale,
-            "item_scale": self.item_scale,
-            "iterations": self.iterations,
-            "beta": self.beta,
-            "heading_window": self.heading_window,
-            "rest_speed": self.rest_speed,
+            **self.settings(),
             "shoulder_offset": list(self.shoulder_offset),
-            "metadata": self.metadata,
+            "frame": None if self.frame is None else self.frame.to_json(),
+            "domain": None if self.domain is None else self.domain.to_json(),
         }
 
     def save(self, path: str | Path) -> None:
@@ -345,20 +410,33 @@ class LearnedModel(HumanModel):
             config = json.loads(state["config"])
         except (TypeError, json.JSONDecodeError) as exc:
             raise ConfigError(path, "config", f"not valid JSON ({exc})") from None
+        if not isinstance(config, dict):
+            raise ConfigError(path, "config", f"expected a JSON object, got {type(config).__name__}")
         if config.get("format") != CHECKPOINT_FORMAT:
             raise ConfigError(path, "config.format", f"checkpoint format {config.get('format')!r} "
-                              f"(expected {CHECKPOINT_FORMAT})")
-        if config.get("features") != list(FEATURES):
-            raise ConfigError(path, "config.features", f"features {config.get('features')} do not match this "
+                              f"(expected {CHECKPOINT_FORMAT}; retrain with this version of legibml)")
+        try:
+            settings = CheckpointSettings.model_validate(config, strict=False)
+        except pydantic.ValidationError as exc:
+            err = validation_error(path, exc)
+            raise ConfigError(path, f"config.{err.field}", err.message) from None
+        if settings.features != list(FEATURES):
+            raise ConfigError(path, "config.features", f"features {settings.features} do not match this "
                               f"version of legibml (expected {list(FEATURES)})")
         weights, scales = state["weights"], state["scales"]
         if not (isinstance(weights, Tensor) and isinstance(scales, Tensor)) or weights.shape != (len(FEATURES),) \
-                or scales.shape != (len(FEATURES),) or not torch.isfinite(weights).all() or not (scales > 0).all():
-            raise ConfigError(path, "weights", f"expected finite weights and positive scales of shape ({len(FEATURES)},)")
+                or scales.shape != (len(FEATURES),) or not torch.isfinite(weights).all() \
+                or not torch.isfinite(scales).all() or not (scales > 0).all():
+            raise ConfigError(path, "weights", f"expected finite weights and finite positive scales of shape "
+                              f"({len(FEATURES)},)")
         negative = [n for n, w in zip(FEATURES, weights) if n in NONNEGATIVE and float(w) < 0]
         if negative:
             raise ConfigError(path, "weights", f"negative weights for cost features {negative}")
-        kwargs = {k: config[k] for k in ("dim", "waypoints", "clearance", "obstacle_scale", "item_scale",
-                                         "iterations", "beta", "heading_window", "rest_speed", "shoulder_offset",
-                                         "metadata", "name")}
-        return cls(weights, scales, **kwargs)
+        frame = None if settings.frame is None else ModelFrame.from_json(settings.frame, str(path))
+        domain = None if settings.domain is None else ModelDomain.from_json(settings.domain, str(path))
+        kwargs = settings.model_dump(exclude={"format", "features", "frame", "domain"})
+        try:
+            return cls(weights, scales, frame=frame, domain=domain, **kwargs)
+        except ValueError as exc:
+            raise ConfigError(path, "config", str(exc)) from None
+

@@ -26,8 +26,11 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+import torch
 from torch import Tensor
 
+from legibml.human.domain import ModelDomain
+from legibml.human.frame import ModelFrame
 from legibml.scene import SceneBatch
 
 
@@ -77,12 +80,55 @@ class HumanModel(ABC):
             trajectory's current heading is estimated, or ``None`` when the
             model ignores headings.
         rest_speed: Speed (m/s) below which a recorded person counts as at rest.
+        clearance: Metres by which obstacles are inflated for the human's path.
+        frame: The frame a trained model works in (``None``: any planar
+            frame, as the shortest-path model).
+        domain: The extent of a trained model's training data, or ``None``.
     """
 
     name: str
     beta: float = 1.0
     heading_window: float | None = None
     rest_speed: float = 0.2
+    clearance: float = 0.0
+    frame: ModelFrame | None = None
+    domain: ModelDomain | None = None
+
+    def admissible(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """Observed points moved into the region the model's hard constraints allow.
+
+        A recorded position that breaks a hard constraint only by sensor
+        noise (a hand a few centimetres under the table) would otherwise put
+        a hard-constraint penalty on every path from it and drive a goal
+        posterior to ``log P`` of −50. Models without such constraints
+        return the points unchanged.
+
+        Args:
+            points: ``(..., D)`` observed positions, metres.
+
+        Returns:
+            The moved points and ``(...)`` which of them were moved.
+        """
+        return points, torch.zeros(points.shape[:-1], dtype=torch.bool)
+
+    def outside_domain(self, scene: SceneBatch | None, sources: Tensor, targets: Tensor) -> Tensor:
+        """Which planned (source, target) pairs lie outside the model's training domain.
+
+        Args:
+            scene: ``B`` layouts (or ``None``).
+            sources: ``(B, P, D)`` start points, metres.
+            targets: ``(B, T, D)`` goals, metres.
+
+        Returns:
+            ``(B, P, T)`` boolean; all ``False`` for a model without a domain.
+        """
+        if self.domain is None:
+            return torch.zeros((sources.shape[0], sources.shape[1], targets.shape[1]), dtype=torch.bool)
+        return self.domain.outside(sources[:, :, None], targets[:, None], self._shoulder(scene))
+
+    def _shoulder(self, scene: SceneBatch | None) -> Tensor | None:
+        """``(B, 1, 1, 3)`` the reaching arm's shoulder in each layout, or ``None`` (no arm)."""
+        return None
 
     @abstractmethod
     def cost_to_go(

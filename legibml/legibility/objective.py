@@ -129,17 +129,38 @@ class TaskObjective:
         self._weight = torch.tensor([float(g.weight) for g in self.groups], dtype=torch.float64)
 
     @classmethod
-    def from_scene(cls, scene: Scene) -> TaskObjective:
-        """The objective configured by a scene file's ``[task]`` and ``[legibility]`` tables."""
+    def from_scene(cls, scene: Scene, beta: float | None = None) -> TaskObjective:
+        """The objective configured by a scene file's ``[task]`` and ``[legibility]`` tables.
+
+        Args:
+            scene: The scene.
+            beta: The rationality to use (e.g. a :class:`~legibml.human.HumanSetup`'s);
+                ``None`` takes ``[legibility] beta``.
+        """
         leg = scene.spec.legibility
         return cls(
             scene.task,
             scene.goal_indices(),
-            beta=leg.beta,
+            beta=leg.beta if beta is None else beta,
             penalty=leg.penalty,
             fractions=list(leg.fractions),
             start_mode=scene.spec.task.start_mode,
         )
+
+    def outside_domain(self, batch: SceneBatch, model: HumanModel) -> Tensor:
+        """``(B,)`` the share of planned reaches (start → valid goal of some state) outside the model's domain.
+
+        See :class:`~legibml.human.ModelDomain`; 0 for a model without one.
+        """
+        goals = batch.items[:, self.goal_items]
+        starts = batch.start[:, None]
+        if self.uses_previous_goal:
+            starts = torch.cat([starts, goals], 1)
+        outside = model.outside_domain(batch, starts, goals)  # (B, S, m)
+        pairs = torch.zeros(outside.shape[1:], dtype=torch.bool)
+        for group in self.groups:
+            pairs[group.start + 1, list(group.valid)] = True
+        return (outside & pairs).sum((1, 2)).to(torch.float64) / pairs.sum()
 
     @property
     def uses_previous_goal(self) -> bool:

@@ -12,20 +12,14 @@ from __future__ import annotations
 import json
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
 from legibml.task import StartMode
+from legibml.validation import Finite, Positive
+from legibml.validation import Strict as _Strict
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Point = tuple[Finite, Finite]
 Size = tuple[Positive, Positive]
-
-
-class _Strict(BaseModel):
-    """Base model: unknown fields are errors (they are usually typos)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class WorkspaceSpec(_Strict):

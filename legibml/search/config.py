@@ -14,20 +14,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
-
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+from legibml.validation import Finite, Positive
+from legibml.validation import Strict as _Strict
 
 #: The algorithms a config may name.
 ALGORITHMS = ("cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed")
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
 class LayoutSpec(_Strict):

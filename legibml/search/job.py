@@ -44,7 +44,7 @@ from tqdm import tqdm
 from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
-from legibml.human import load_model
+from legibml.human import HumanSetup, resolve_human
 from legibml.scene import Scene
 from legibml.search.algorithms import Searcher
 from legibml.search.config import DistributedSpec, SearchConfig, load_search_config
@@ -158,9 +158,11 @@ def run_search(
     if model_name.endswith(".pt"):
         model_name = str(relative_to(config_path, model_name))
     try:
-        model = load_model(model_name, scene.clearance)
+        setup = resolve_human(scene, model_name)
     except ValueError as exc:
         raise ConfigError(config_path, "model", str(exc)) from None
+    model = setup.model
+    log(f"human model {model.name}: {setup.describe()}")
     out = Path(output) if output is not None else relative_to(config_path, config.output)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -169,7 +171,7 @@ def run_search(
                               move_items=layout.move_items)
     alg = config.algorithm
     problem = LayoutProblem(scene, model, encoding, list(config.archive.measures), alg.temperature,
-                            alg.constraint_weight, config.distributed.chunk_size)
+                            alg.constraint_weight, config.distributed.chunk_size, setup.beta)
     archive = _archive(config, encoding, problem.floor, 1.0, config.seed)
     train_archive = None
     if alg.name == "cma-maega":
@@ -222,17 +224,18 @@ def run_search(
     if problem.replay:
         raise ConfigError(ckpt, "calls", "cannot resume: the checkpoint holds more evaluations than this budget")
     searched = before + time.perf_counter() - clock
-    report = _write_outputs(config, config_path, scene, model, encoding, archive, out, baseline, iteration,
-                            problem.evaluations, searched, time.perf_counter() - started)
+    report = _write_outputs(config, config_path, scene, setup, problem, archive, out, baseline, iteration,
+                            searched, time.perf_counter() - started)
     ckpt.unlink(missing_ok=True)
     log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
         f"baseline {report['baseline_objective']:.3f})")
     return SearchResult(report, archive, out)
 
 
-def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model, encoding: LayoutEncoding,
-                   archive: GridArchive, out: Path, baseline: float, iterations: int, evaluations: int,
-                   searched: float, wall: float) -> dict[str, Any]:
+def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup: HumanSetup, problem: LayoutProblem,
+                   archive: GridArchive, out: Path, baseline: float, iterations: int, searched: float,
+                   wall: float) -> dict[str, Any]:
+    model, encoding = setup.model, problem.encoding
     data = archive.data()
     stats = archive.stats
     names = list(config.archive.measures)
@@ -245,6 +248,8 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model,
     elites = out / "elites"
     elites.mkdir(exist_ok=True)
     best_objective = None
+    with torch.no_grad():
+        outside = {"baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0])}
     if len(frame):
         for idx, sol in zip(data["index"], data["solution"]):
             encoding.to_scene(sol).save(elites / f"cell-{int(idx)}.toml")
@@ -252,6 +257,8 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model,
         best_objective = float(best["objective"])
         best_scene = encoding.to_scene(best["solution"])
         best_scene.save(out / "best.toml")
+        with torch.no_grad():
+            outside["best"] = float(problem.objective.outside_domain(best_scene.to_batch(), model)[0])
         from legibml.plot import plot_scene
 
         plot_scene(best_scene, out / "best.png", model,
@@ -263,13 +270,18 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, model,
         "best_objective": best_objective,
         "baseline_objective": baseline,
         "elites": int(stats.num_elites),
-        "evaluations": int(evaluations),
+        "evaluations": int(problem.evaluations),
         "iterations": int(iterations),
         "search_seconds": searched,
         "wall_seconds": wall,
         "qd_score_offset": float(archive.qd_score_offset),
         "algorithm": config.algorithm.name,
         "model": repr(model),
+        "beta": setup.beta,
+        "beta_from": setup.origin["beta"],
+        "clearance": setup.clearance,
+        "clearance_from": setup.origin["clearance"],
+        "out_of_domain": outside,
         "scene": scene.source,
         "config": str(config_path),
         "settings": config.model_dump(mode="json"),

@@ -35,6 +35,8 @@ class LayoutProblem:
         constraint_weight: Weight of the constraint penalty in gradients.
         chunk_size: Layouts per tensor computation (``None``: a whole batch
             at once); what a Dask evaluator sends to each task.
+        beta: The goal posterior's rationality (a :class:`~legibml.human.HumanSetup`'s);
+            ``None`` takes the scene's ``[legibility] beta``.
 
     Attributes:
         floor: A value below every feasible objective; infeasible layouts
@@ -60,12 +62,14 @@ class LayoutProblem:
         temperature: float = 0.05,
         constraint_weight: float = 100.0,
         chunk_size: int | None = None,
+        beta: float | None = None,
     ) -> None:
         self.scene = scene
+        self.beta = beta
         self.model = model
         self.encoding = encoding
         self.measures = list(measures)
-        self.objective = TaskObjective.from_scene(scene)
+        self.objective = TaskObjective.from_scene(scene, beta)
         self.temperature = float(temperature)
         self.constraint_weight = float(constraint_weight)
         if chunk_size is not None and chunk_size < 1:
@@ -81,7 +85,7 @@ class LayoutProblem:
     def definition(self) -> LayoutProblem:
         """A new problem with this one's definition and no record, replay or evaluator (what Dask workers get)."""
         return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
-                             self.constraint_weight, self.chunk_size)
+                             self.constraint_weight, self.chunk_size, self.beta)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""

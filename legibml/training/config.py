@@ -11,21 +11,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
 from legibml.human.arm import DEFAULT_SHOULDER
 from legibml.human.features import FEATURES
-
-
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+from legibml.validation import Fraction, NonNegative, Positive
+from legibml.validation import Strict as _Strict
 
 
 class DataSpec(_Strict):

@@ -29,13 +29,15 @@ import torch
 from tqdm import tqdm
 
 from legibml import __version__
-from legibml.datasets import TrajectoryDataset, load_dataset, load_recordings
+from legibml.datasets import TrajectoryDataset, fit_table_frame, load_dataset, load_recordings, to_table_frame
 from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.evaluation import data_scene, fit_beta, goal_costs, recorded_heading, results_to_json, score_costs
 from legibml.human import ShortestPathModel
+from legibml.human.domain import ModelDomain
 from legibml.human.features import FEATURES, trajectory_features
+from legibml.human.frame import ModelFrame
 from legibml.human.learned import LearnedModel
 from legibml.training.config import TrainingConfig, load_training_config
 from legibml.training.ioc import IOCFit, fit_ioc, smooth_perturbations
@@ -61,8 +63,14 @@ class TrainingResult:
     card_path: Path
 
 
-def load_training_data(config: TrainingConfig, source: Path, data: str | Path | None = None) -> tuple[TrajectoryDataset, list[Path]]:
-    """The dataset a config names, and the files it was read from.
+def load_training_data(
+    config: TrainingConfig, source: Path, data: str | Path | None = None
+) -> tuple[TrajectoryDataset, list[Path], ModelFrame]:
+    """The dataset a config names, the files it was read from, and the frame a model trained on it works in.
+
+    With ``data.table_frame`` the table frame is fitted on the training
+    split (:func:`~legibml.datasets.fit_table_frame`) and recorded in the
+    frame, so that the model maps camera-frame data itself.
 
     Args:
         config: The training config.
@@ -84,13 +92,13 @@ def load_training_data(config: TrainingConfig, source: Path, data: str | Path | 
             raise ConfigError(source, "data.test_groups", f"groups {unknown} are not in the data")
         dataset = TrajectoryDataset(dataset.name, dataset.trajectories, dataset.goals, dataset.frame,
                                     dataset.source, frozenset(spec.test_groups))
-    if spec.table_frame:
-        if dataset.dim != 3:
-            raise ConfigError(source, "data.table_frame", f"needs 3-D data, got {dataset.dim}-D")
-        from legibml.datasets.table_frame import to_table_frame
-
-        dataset = to_table_frame(dataset)
-    return dataset, files
+    if not spec.table_frame:
+        return dataset, files, ModelFrame.of_training_data(dataset)
+    if dataset.dim != 3:
+        raise ConfigError(source, "data.table_frame", f"needs 3-D data, got {dataset.dim}-D")
+    transform = fit_table_frame(dataset)
+    mapped = to_table_frame(dataset, transform)
+    return mapped, files, ModelFrame.of_training_data(mapped, dataset, transform)
 
 
 def resample_in_time(positions: np.ndarray, t: np.ndarray, segments: int) -> np.ndarray:
@@ -148,9 +156,9 @@ def train(
     config_path = Path(config_path)
     config = load_training_config(config_path)
     if dataset is None:
-        dataset, files = load_training_data(config, config_path, data)
+        dataset, files, frame = load_training_data(config, config_path, data)
     else:
-        files = []
+        files, frame = [], ModelFrame.of_training_data(dataset)
     train_set, test_set = dataset.split("train"), dataset.split("test")
     if len(train_set) == 0 or len(test_set) == 0:
         raise ConfigError(config_path, "data", f"expected both a training and a held-out split, got "
@@ -163,7 +171,8 @@ def train(
                             waypoints=spec.waypoints, clearance=spec.clearance, obstacle_scale=spec.obstacle_scale,
                             item_scale=spec.item_scale, iterations=spec.iterations,
                             heading_window=spec.heading_window, rest_speed=spec.rest_speed,
-                            shoulder_offset=spec.shoulder_offset, name=spec.name)
+                            shoulder_offset=spec.shoulder_offset, name=spec.name, frame=frame,
+                            domain=ModelDomain.of(train_set, spec.shoulder_offset if dataset.dim == 3 else None))
     scene = data_scene(dataset)
     context = template.context(scene)
     demos, heads = demonstrations(train_set, template)
@@ -181,7 +190,7 @@ def train(
     scales = torch.where(spread > 1e-9, spread, torch.ones_like(spread))
 
     def optimise(weights: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
-        model = _with_weights(template, weights, scales)
+        model = template.with_weights(weights, scales)
         frac = torch.linspace(0.0, 1.0, spec.waypoints + 1, dtype=ends.dtype)[None, :, None]
         init = ends[:, :1] + frac * (ends[:, -1:] - ends[:, :1])
         return model.optimise(init[None], context, heads[None])[0]
@@ -206,7 +215,7 @@ def train(
                   amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, on_round=on_round,
                   completed=list(completed))
     bar.close()
-    model = _with_weights(template, fit.weights, scales)
+    model = template.with_weights(fit.weights, scales)
     fit_seconds = time.perf_counter() - started
 
     log("calibrating beta on the training split and evaluating the held-out split")
@@ -247,6 +256,9 @@ def train(
             for name, w, sc, ok, p in zip(FEATURES, fit.weights, scales, identifiable, prior)
         ],
         "beta": model.beta,
+        "clearance": model.clearance,
+        "frame": model.frame.to_json(),
+        "domain": model.domain.to_json(),
         "training": {
             "ioc_seconds": fit_seconds,
             "total_seconds": seconds,
@@ -275,11 +287,3 @@ def train(
     log(f"wrote {model_path} and {card_path} in {seconds:.1f} s")
     return TrainingResult(model, card, model_path, card_path)
 
-
-def _with_weights(template: LearnedModel, weights: torch.Tensor, scales: torch.Tensor) -> LearnedModel:
-    """A copy of ``template`` with new weights and scales."""
-    cfg = template.config()
-    return LearnedModel(weights, scales, dim=cfg["dim"], waypoints=cfg["waypoints"], clearance=cfg["clearance"],
-                        obstacle_scale=cfg["obstacle_scale"], item_scale=cfg["item_scale"],
-                        iterations=cfg["iterations"], beta=cfg["beta"], heading_window=cfg["heading_window"],
-                        rest_speed=cfg["rest_speed"], shoulder_offset=cfg["shoulder_offset"], name=cfg["name"])
