@@ -160,6 +160,17 @@ def _positive(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    """Parse an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
 def _non_negative(text: str) -> float:
     """Parse a finite number >= 0."""
     try:
@@ -397,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     search.set_defaults(func=_cmd_search)
 
     demo = sub.add_parser("demo", help="a short tabletop search on the shipped defaults; prints where its pictures are")
-    demo.add_argument("--iterations", type=int, default=None,
+    demo.add_argument("--iterations", type=_positive_int, default=None,
                       help="search iterations (default: search/tabletop.toml's budget)")
     demo.add_argument("--out", type=Path, default=None, help="output folder (default out/demo)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")

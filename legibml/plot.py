@@ -14,6 +14,7 @@ import torch  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Circle, Polygon as PolygonPatch  # noqa: E402
 
+from legibml.errors import ConfigError  # noqa: E402
 from legibml.evaluation import FractionResult  # noqa: E402
 from legibml.human import HumanModel  # noqa: E402
 from legibml.scene import Scene  # noqa: E402
@@ -84,16 +85,31 @@ def draw_scene(ax: Axes, scene: Scene, model: HumanModel | None = None, title: s
 
 def plot_scene(scene: Scene, path: str | Path, model: HumanModel | None = None, title: str | None = None) -> Path:
     """Write a PNG of a scene (see :func:`draw_scene`) and return its path."""
-    path = Path(path)
+    path = _png(path)
     (x0, y0), (x1, y1) = scene.bounds
     aspect = (y1 - y0) / (x1 - x0)
     fig, ax = plt.subplots(figsize=(7, max(3.0, 7 * aspect)))
     draw_scene(ax, scene, model, title)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
     return path
+
+
+def _png(path: str | Path) -> Path:
+    """The path with ``.png`` appended when it has no suffix (what matplotlib writes)."""
+    path = Path(path)
+    return path if path.suffix else path.with_name(path.name + ".png")
+
+
+def _save(fig: plt.Figure, path: Path) -> None:
+    """Lay out and write a figure, creating its folder; a path that cannot be written is a ConfigError."""
+    fig.tight_layout()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=130)
+    except OSError as exc:
+        raise ConfigError(path, "", f"cannot write the picture ({exc.strerror or exc})") from None
+    finally:
+        plt.close(fig)
 
 
 def plot_accuracy(curves: Mapping[str, Sequence[FractionResult]], path: str | Path, title: str = "") -> Path:
@@ -105,7 +121,7 @@ def plot_accuracy(curves: Mapping[str, Sequence[FractionResult]], path: str | Pa
         path: Where to write the PNG.
         title: Figure title (e.g. the dataset and split).
     """
-    path = Path(path)
+    path = _png(path)
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for name, results in curves.items():
         ax.plot([r.fraction for r in results], [r.accuracy for r in results], marker="o", label=name)
@@ -115,8 +131,5 @@ def plot_accuracy(curves: Mapping[str, Sequence[FractionResult]], path: str | Pa
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    _save(fig, path)
     return path

@@ -165,3 +165,23 @@ clearance = 0.2
     # 2 orderings x (2 + 1 valid goals over the two steps) x 3 fractions x EnvLegibility in [-1, 1]
     assert -18.0 <= report["objective"] <= 18.0
     assert report["states"][0]["valid"] == ["a", "b"]
+
+
+@pytest.mark.parametrize("value", ["0", "-5", "two"])
+def test_demo_rejects_bad_iterations(value: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--iterations", value])
+    assert exc.value.code == 2
+    assert "expected a whole number" in capsys.readouterr().err
+
+
+def test_plot_path_without_suffix_gets_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["score", str(TABLETOP), "--plot", str(tmp_path / "picture")]) == 0
+    assert f"picture    {tmp_path / 'picture.png'}" in capsys.readouterr().out
+    assert (tmp_path / "picture.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plot_into_a_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "afile").write_text("x")
+    assert main(["score", str(TABLETOP), "--plot", str(tmp_path / "afile" / "x.png")]) == 2
+    assert "afile/x.png: cannot write the picture" in capsys.readouterr().err
