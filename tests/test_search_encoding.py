@@ -206,7 +206,7 @@ def test_immovable_items_and_barriers_only(tabletop_barriers: Scene) -> None:
     assert "red-square.x" not in enc.names and enc.solution_dim == 2 * 5 + 4 * 2
     x = enc.sample(5, 0)
     batch = enc.decode(torch.as_tensor(x))
-    assert torch.equal(batch.items[:, 0], torch.tensor([[0.24, 0.52]] * 5, dtype=torch.float64))
+    assert torch.equal(batch.items[:, 0], torch.tensor([[0.04, 0.28]] * 5, dtype=torch.float64))
     fixed = LayoutEncoding(scene, barriers=3, move_items=False)
     assert fixed.solution_dim == 12 and fixed.names[0] == "barrier[0].x"
     batch = fixed.decode(torch.as_tensor(fixed.sample(3, 0)))

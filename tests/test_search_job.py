@@ -26,17 +26,18 @@ output = "out"
 
 [layout]
 barriers = 2
+barrier_size = [0.1, 0.02]
 
 [archive]
 measures = ["min_item_distance", "active_barriers"]
 dims = [6, 3]
-ranges = [[0.05, 0.35], [-0.5, 2.5]]
+ranges = [[0.05, 0.2], [-0.5, 2.5]]
 
 [algorithm]
 name = "{algorithm}"
 emitters = 1
 batch_size = 4
-initial = 4
+initial = 12
 
 [budget]
 iterations = {iterations}
@@ -48,13 +49,14 @@ iterations = {iterations}
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_every_algorithm_stores_only_feasible_elites(tmp_path: Path, algorithm: str) -> None:
-    result = run_search(tiny_config(tmp_path, algorithm), progress=False, log=lambda _: None)
+    # About one random layout in five is feasible on the tabletop: 4 iterations give each algorithm a few.
+    result = run_search(tiny_config(tmp_path, algorithm, iterations=4), progress=False, log=lambda _: None)
     report = json.loads((result.output / "report.json").read_text())
     assert {"qd_score", "coverage", "best_objective", "baseline_objective", "evaluations", "wall_seconds"} <= set(report)
     data = result.archive.data()
     assert len(data["solution"]) > 0
     scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
-    encoding = LayoutEncoding(scene, barriers=2)
+    encoding = LayoutEncoding(scene, barriers=2, barrier_size=(0.1, 0.02))
     assert encoding.feasible(np.asarray(data["solution"])).all()
     best = Scene.from_file(result.output / "best.toml")  # a scene file legibml score reads
     assert best.item_ids == scene.item_ids
@@ -90,7 +92,7 @@ def test_dqd_jacobians_match_finite_differences(tabletop_barriers: Scene) -> Non
          r"archive.measures\[1\]: unknown measure 'beauty'"),
         (("dims = [6, 3]", "dims = [6]"), r"archive.dims: expected 2 entries"),
         (('name = "cma-me"', 'name = "cma-xx"'), r"algorithm.name: input should be 'cma-mega'"),
-        (("ranges = [[0.05, 0.35], [-0.5, 2.5]]", "ranges = [[0.35, 0.05], [-0.5, 2.5]]"),
+        (("ranges = [[0.05, 0.2], [-0.5, 2.5]]", "ranges = [[0.2, 0.05], [-0.5, 2.5]]"),
          r"archive.ranges\[0\]: expected lo < hi"),
         (("iterations = 2", "iterations = 0"), r"budget.iterations: input should be greater than or equal to 1"),
     ],
