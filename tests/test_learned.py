@@ -242,6 +242,8 @@ def test_training_writes_model_and_card_and_resume_equals_uninterrupted(tmp_path
         (("waypoints = 8", "waypoints = 2"), r"model.waypoints: input should be greater than or equal to 3"),
         (("samples = 6", 'samples = "many"'), r"ioc.samples: input should be a valid integer"),
         (('dataset = "thor-magni"', ""), r"data: expected data.dataset"),
+        (("seed = 3", 'seed = 3\nfixed = ["elbow"]'), r"ioc.fixed: unknown feature 'elbow'"),
+        (("fractions = [0.2]", "fractions = [0.2]\nbeta_holdout = 1.0"), r"evaluation.beta_holdout: input should be less"),
     ],
 )
 def test_bad_training_configs(tmp_path: Path, edit: tuple[str, str], pattern: str) -> None:
@@ -249,3 +251,29 @@ def test_bad_training_configs(tmp_path: Path, edit: tuple[str, str], pattern: st
     path.write_text(path.read_text().replace(*edit))
     with pytest.raises(ConfigError, match=r"tiny.toml: " + pattern):
         load_training_config(path)
+
+
+def test_fixed_features_keep_their_prior() -> None:
+    from legibml.training import IOCProblem, fit_weights
+
+    gen = torch.Generator().manual_seed(0)
+    demos = torch.rand((20, len(FEATURES)), generator=gen, dtype=torch.float64)
+    samples = demos[:, None] + torch.rand((20, 8, len(FEATURES)), generator=gen, dtype=torch.float64)
+    prior = weights(length=1.0, heading=0.25)
+    fixed = torch.zeros(len(FEATURES), dtype=torch.bool)
+    fixed[W["heading"]] = True
+    fit = fit_weights(IOCProblem(demos, samples), prior, fixed=fixed)
+    assert float(fit.weights[W["heading"]]) == 0.25 and not bool(fit.identifiable[W["heading"]])
+    assert bool(fit.identifiable[W["length"]]) and float(fit.weights[W["length"]]) != 1.0
+
+
+def test_beta_holdout_blocks_are_disjoint_and_deterministic() -> None:
+    from legibml.datasets import load_dataset
+    from legibml.training.job import holdout_split
+
+    data = load_dataset("thor-magni").split("train")
+    fit, val = holdout_split(data, 0.2)
+    assert len(fit) + len(val) == len(data) and 0.1 < len(val) / len(data) < 0.3
+    assert not {t.id for t in fit} & {t.id for t in val}
+    again = holdout_split(type(data)(data.name, data.trajectories[::-1], data.goals, data.frame, data.source), 0.2)[1]
+    assert {t.id for t in again} == {t.id for t in val}

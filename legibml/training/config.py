@@ -69,12 +69,21 @@ class IOCSpec(_Strict):
     rounds: Annotated[int, Field(ge=1, le=50)] = 3
     l2: NonNegative = 1e-3
     seed: int = 0
+    fixed: list[str] = Field(
+        default_factory=list,
+        description="features held at their prior weight, not fitted (e.g. ones that depend on the person)",
+    )
 
 
 class EvaluationSpec(_Strict):
     """Held-out goal-prediction figures written to the model card."""
 
     fractions: list[Fraction] = Field(default_factory=lambda: [0.1, 0.2, 0.3, 0.4, 0.6, 0.8], min_length=1)
+    beta_holdout: Annotated[float, Field(ge=0.0, lt=1.0)] = Field(
+        default=0.0,
+        description="share of the training trajectories, held out in blocks from IOC, on which beta is fitted "
+        "(0: beta is fitted on the IOC's own demonstrations)",
+    )
 
 
 class TrainingConfig(_Strict):
@@ -103,6 +112,9 @@ def load_training_config(path: str | Path) -> TrainingConfig:
     for name in config.prior:
         if name not in FEATURES:
             raise ConfigError(path, f"prior.{name}", f"unknown feature (expected one of: {', '.join(FEATURES)})")
+    for name in config.ioc.fixed:
+        if name not in FEATURES:
+            raise ConfigError(path, "ioc.fixed", f"unknown feature {name!r} (expected one of: {', '.join(FEATURES)})")
     if config.data.dataset is None and config.data.path is None:
         raise ConfigError(path, "data", "expected data.dataset (a known dataset) or data.path with data.format")
     if config.data.dataset is None and config.data.format is None:

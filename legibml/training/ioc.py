@@ -10,8 +10,19 @@ the log-likelihood of the demonstrations against their alternatives is
 
 concave in the weights, maximised here with L-BFGS and an L2 penalty.
 Weights whose sign is known stay non-negative (a softplus
-parameterisation). Features that do not vary across a demonstration's
-alternatives cannot be identified from the data: their weights are held at
+parameterisation).
+
+The model's own optima, appended as alternatives after each round (``rounds
+> 1``), are single points at the mode of ``exp(−C)``: no recorded, noisy
+demonstration is as short or smooth as the optimum between its end points
+(on the Kinect reaches none is, on length, velocity, acceleration or jerk),
+so one optimum among the perturbations outweighs the demonstration by
+``exp(C(ξ_d) − C(ξ*))`` and the fit can only shrink that gap by sending
+those weights to zero, however the demonstrations bend. ``rounds = 1``
+fits against the demonstrations' own perturbations alone (Kalakrishnan et
+al.'s locally-optimal setting), which keeps them.
+
+Features that do not vary across a demonstration's alternatives cannot be identified from the data: their weights are held at
 a documented prior value (DESIGN.md, idea 7) and reported as such.
 """
 
@@ -121,6 +132,7 @@ def fit_weights(
     l2: float = 1e-3,
     iterations: int = 200,
     tolerance: float = 1e-9,
+    fixed: Tensor | None = None,
 ) -> IOCFit:
     """Maximise the max-ent log-likelihood of the demonstrations over the weights.
 
@@ -131,6 +143,8 @@ def fit_weights(
         l2: L2 penalty on the weights.
         iterations: L-BFGS iterations.
         tolerance: Spread below which a feature counts as unidentifiable.
+        fixed: ``(F,)`` features held at the prior whatever the data (e.g.
+            ones that depend on the person); reported as not identified.
 
     Returns:
         The fit.
@@ -138,6 +152,8 @@ def fit_weights(
     demos, samples = problem.demos, problem.samples
     spread = (samples - demos[:, None]).abs().amax((0, 1))
     identifiable = spread > tolerance
+    if fixed is not None:
+        identifiable = identifiable & ~fixed.to(torch.bool)
     nonneg = torch.tensor([name in NONNEGATIVE for name in FEATURES])
     start = (prior if start is None else start).clone().to(demos.dtype)
     raw0 = torch.where(nonneg, torch.log(torch.expm1(start.clamp(min=1e-6))), start)
@@ -182,6 +198,7 @@ def fit_ioc(
     seed: int = 0,
     on_round: Callable[[int, IOCFit], None] | None = None,
     completed: list[Tensor] | None = None,
+    fixed: Tensor | None = None,
 ) -> IOCFit:
     """Fit weights by sample-based max-ent IOC, adding the model's optima each round.
 
@@ -194,13 +211,15 @@ def fit_ioc(
         samples: Smooth perturbations per demonstration.
         amplitude: Their relative amplitude range.
         rounds: Outer rounds; each refits the weights and appends the
-            current model's optima as alternatives.
+            current model's optima as alternatives (1: perturbations only,
+            see the module's note on why optima drive weights to zero).
         l2: L2 penalty.
         seed: Seed of the perturbations.
         on_round: Called after each round with its index and fit (for
             progress and checkpoints).
         completed: Weights after each round already done (to resume); the
             rounds are replayed deterministically, not refitted.
+        fixed: ``(F,)`` features held at the prior (:func:`fit_weights`).
 
     Returns:
         The final fit, with the log-likelihood history.
@@ -214,7 +233,7 @@ def fit_ioc(
     history: list[float] = []
     fit = IOCFit(completed[-1] if completed else prior, torch.ones(len(FEATURES), dtype=torch.bool), float("nan"))
     for r in range(len(completed), rounds):
-        fit = fit_weights(problem, prior, start=fit.weights, l2=l2)
+        fit = fit_weights(problem, prior, start=fit.weights, l2=l2, fixed=fixed)
         history.append(fit.log_likelihood)
         fit.history = list(history)
         if on_round is not None:

@@ -2,11 +2,19 @@
 
 1. Load the demonstrations the config names and split them (training part
    only for fitting; the held-out part only for the model card's figures).
-2. Resample each demonstration to ``L + 1`` waypoints at equal times.
+2. Resample each demonstration to ``L + 1`` waypoints at equal steps of arc
+   length, as the posterior resamples observed trajectories
+   (:meth:`LearnedModel.trajectory_cost`) and as the generator's optima are
+   spaced: features of recorded speed profiles (equal times) would compare
+   the demonstrations' bell-shaped speed with the optima's even spacing.
+   Perturbations and optima are resampled by arc length before their
+   features are taken, for the same reason.
 3. Fit the cost's weights by sample-based max-ent IOC
    (:func:`legibml.training.ioc.fit_ioc`), checkpointing atomically after
    every round so that ``--resume`` continues to the same result.
-4. Fit the goal posterior's β on the training part, then evaluate goal
+4. Fit the goal posterior's β on the training part (with
+   ``evaluation.beta_holdout > 0``: on a block of the training trajectories
+   held out from IOC, so β is chosen by held-out likelihood), then evaluate goal
    prediction on the held-out part against the shortest-path baseline (its
    β fitted on the same training part).
 5. Write ``<output>/<name>.pt`` (tensors and JSON only) and
@@ -33,6 +41,7 @@ from legibml.datasets import TrajectoryDataset, load_dataset, load_recordings
 from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
+from legibml.geometry import resample_polyline
 from legibml.evaluation import data_scene, fit_beta, goal_costs, recorded_heading, results_to_json, score_costs
 from legibml.human import ShortestPathModel
 from legibml.human.features import FEATURES, trajectory_features
@@ -103,12 +112,38 @@ def demonstrations(dataset: TrajectoryDataset, model: LearnedModel) -> tuple[tor
     """Demonstrations as waypoints and their incoming headings.
 
     Returns:
-        ``(N, L + 1, D)`` waypoints at equal times and ``(N, D)`` unit
-        headings at the start (zero where the person starts at rest).
+        ``(N, L + 1, D)`` waypoints at equal steps of arc length (as
+        :meth:`LearnedModel.trajectory_cost` resamples observed paths) and
+        ``(N, D)`` unit headings at the start (zero where the person starts
+        at rest).
     """
-    demos = np.stack([resample_in_time(t.positions, t.t, model.waypoints) for t in dataset])
+    demos = torch.stack([resample_polyline(torch.tensor(t.positions, dtype=torch.float64), model.waypoints + 1)
+                         for t in dataset])
     heads = np.stack([recorded_heading(t.t, t.positions, 2, model.heading_window, model.rest_speed) for t in dataset])
-    return torch.as_tensor(demos), torch.as_tensor(heads)
+    return demos, torch.as_tensor(heads)
+
+
+def holdout_split(dataset: TrajectoryDataset, share: float) -> tuple[TrajectoryDataset, TrajectoryDataset]:
+    """``(fit, validation)``: a deterministic block of about ``share`` of the trajectories held out.
+
+    Blocks are the dataset's groups when it has at least 10 of them (whole
+    recordings are held out), else single trajectories (never samples of
+    one trajectory). Membership is decided by a hash of the block's name,
+    so it does not depend on the order of the data.
+    """
+    groups = {t.group for t in dataset}
+    by_group = len(groups) >= 10
+
+    def held(t) -> bool:
+        key = t.group if by_group else t.id
+        return int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) / 0x100000000 < share
+
+    fit = tuple(t for t in dataset if not held(t))
+    val = tuple(t for t in dataset if held(t))
+    if not fit or not val:
+        raise ValueError(f"a beta_holdout of {share} leaves an empty block of {len(dataset)} trajectories")
+    make = lambda ts: TrajectoryDataset(dataset.name, ts, dataset.goals, dataset.frame, dataset.source)  # noqa: E731
+    return make(fit), make(val)
 
 
 def _file_digest(path: Path) -> str:
@@ -166,16 +201,21 @@ def train(
                             shoulder_offset=spec.shoulder_offset, name=spec.name)
     scene = data_scene(dataset)
     context = template.context(scene)
-    demos, heads = demonstrations(train_set, template)
+    holdout = config.evaluation.beta_holdout
+    fit_set, beta_set = holdout_split(train_set, holdout) if holdout > 0 else (train_set, train_set)
+    demos, heads = demonstrations(fit_set, template)
     n = demos.shape[0]
-    log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D")
+    log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D"
+        + (f"; IOC on {len(fit_set)}, beta on {len(beta_set)} held out from it" if holdout > 0 else ""))
 
     def raw_features(paths: torch.Tensor) -> torch.Tensor:
         k = paths.shape[1]
         head = heads[:, None].expand(n, k, dataset.dim).reshape(1, n * k, dataset.dim)
+        paths = resample_polyline(paths, paths.shape[-2])  # equal arc-length steps, as the posterior sees paths
         return trajectory_features(paths.reshape(1, n * k, *paths.shape[2:]), context, head).reshape(n, k, -1)
 
     ioc = config.ioc
+    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
     probe = smooth_perturbations(demos, ioc.samples, ioc.amplitude, torch.Generator().manual_seed(ioc.seed))
     spread = raw_features(probe).reshape(-1, len(FEATURES)).std(0)
     scales = torch.where(spread > 1e-9, spread, torch.ones_like(spread))
@@ -204,14 +244,14 @@ def train(
 
     fit = fit_ioc(demos, lambda p: raw_features(p) / scales, optimise, prior, samples=ioc.samples,
                   amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, on_round=on_round,
-                  completed=list(completed))
+                  completed=list(completed), fixed=fixed)
     bar.close()
     model = _with_weights(template, fit.weights, scales)
     fit_seconds = time.perf_counter() - started
 
-    log("calibrating beta on the training split and evaluating the held-out split")
+    log("calibrating beta and evaluating the held-out split")
     fractions = list(config.evaluation.fractions)
-    model.beta = fit_beta(goal_costs(train_set, model, fractions))
+    model.beta = fit_beta(goal_costs(beta_set, model, fractions))
     baseline = ShortestPathModel()
     baseline.beta = fit_beta(goal_costs(train_set, baseline, fractions))
     learned_results = score_costs(goal_costs(test_set, model, fractions), fractions, model.beta)
@@ -242,7 +282,8 @@ def train(
                 "weight_per_unit": float(w / sc),
                 "identified": bool(ok),
                 "prior": float(p),
-                "note": "fitted by IOC" if ok else "not identifiable from these data: held at the prior",
+                "note": "fitted by IOC" if ok else ("held at the prior (ioc.fixed)" if name in ioc.fixed
+                                                    else "not identifiable from these data: held at the prior"),
             }
             for name, w, sc, ok, p in zip(FEATURES, fit.weights, scales, identifiable, prior)
         ],
@@ -261,7 +302,9 @@ def train(
             "learned": results_to_json(learned_results),
             "shortest_path": results_to_json(baseline_results),
             "shortest_path_beta": baseline.beta,
-            "note": "beta of each model fitted on the training split by maximum likelihood",
+            "note": "beta of each model fitted on the training split by maximum likelihood" if holdout <= 0 else
+                    f"beta of the learned model fitted by maximum likelihood on {len(beta_set)} training trajectories "
+                    "held out from IOC; the shortest path's on the whole training split",
         },
         "config": config.model_dump(mode="json"),
     }
