@@ -1,0 +1,142 @@
+"""Goal prediction of a training config under block hold-outs, against the straight line.
+
+Block schemes (never samples of one trajectory in both parts):
+
+- ``kinect-valid``: Kinect reaching, the file's valid segments held out.
+- ``kinect-logo``: Kinect reaching (all reaches), leave one goal out: train
+  on the reaches to the other goals, test on the held-out goal's reaches
+  with the posterior over all goals; pooled over folds.
+- ``thor-helmets``: THÖR-MAGNI walking, the shipped held-out helmets.
+- ``thor-logo``: THÖR-MAGNI walking (all tracklets), leave one goal out.
+
+For every fold, the config is trained with :func:`legibml.training.train`
+on the training part (its β as the job chooses it) and the straight line
+(:class:`ShortestPathModel`) gets β fitted on the same training part. Per
+scheme it prints accuracy and mean log P of the true goal at fractions
+0.1–0.4, and the expected calibration error (10 bins) of the
+max-probability prediction, pooled over those fractions.
+
+    python benchmarks/block_validation.py --reaching training/reaching.toml --walking training/walking.toml
+    python benchmarks/block_validation.py --shipped   # the models in models/ on the two fixed splits only
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame
+from legibml.evaluation import fit_beta, goal_costs
+from legibml.human import LearnedModel, ShortestPathModel
+from legibml.training import train
+
+ROOT = Path(__file__).resolve().parents[1]
+FRACTIONS = [0.1, 0.2, 0.3, 0.4]
+
+
+def regroup(dataset: TrajectoryDataset, test: set[str]) -> TrajectoryDataset:
+    """All trajectories, the test split being those whose goal is in ``test`` (groups renamed by goal)."""
+    trajs = tuple(dataclasses.replace(t, group=f"{t.goal}|{t.group}") for t in dataset)
+    groups = frozenset(t.group for t in trajs if t.goal in test)
+    return TrajectoryDataset(dataset.name, trajs, dataset.goals, dataset.frame, dataset.source, groups)
+
+
+def folds(scheme: str) -> list[TrajectoryDataset]:
+    if scheme.startswith("kinect"):
+        data = to_table_frame(load_dataset("kinect"))
+    else:
+        data = load_dataset("thor-magni")
+    if scheme.endswith("logo"):
+        return [regroup(data, {g}) for g in data.goal_ids]
+    return [data]
+
+
+def ece(logp: np.ndarray, truth: np.ndarray, bins: int = 10) -> float:
+    """Expected calibration error of the max-probability prediction, ``logp (N, G)``."""
+    p = np.exp(logp)
+    conf = p.max(-1)
+    correct = p.argmax(-1) == truth
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    index = np.clip(np.searchsorted(edges, conf, side="right") - 1, 0, bins - 1)
+    total = 0.0
+    for b in range(bins):
+        m = index == b
+        if m.any():
+            total += m.mean() * abs(correct[m].mean() - conf[m].mean())
+    return float(total)
+
+
+def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | float]:
+    """Accuracy and mean log P per fraction, ECE pooled over fractions; ``logp (N, F, G)``."""
+    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
+    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
+    f = logp.shape[1]
+    return {
+        "accuracy": [float((true[:, j] > rivals[:, j]).mean()) for j in range(f)],
+        "log_p": [float(np.maximum(true[:, j], -50).mean()) for j in range(f)],
+        "ece": ece(logp.reshape(-1, logp.shape[-1]), np.repeat(truth, f)),
+        "n": int(logp.shape[0]),
+    }
+
+
+def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[str, dict]:
+    learned, base, truth = [], [], []
+    for fold in folds(scheme):
+        train_set, test_set = fold.split("train"), fold.split("test")
+        baseline = ShortestPathModel()
+        baseline.beta = fit_beta(goal_costs(train_set, baseline, [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]))
+        base.append(goal_costs(test_set, baseline, FRACTIONS).log_posterior(baseline.beta).numpy())
+        truth.append(np.array([test_set.goal_ids.index(t.goal) for t in test_set]))
+        if shipped is not None:
+            model = LearnedModel.load(shipped)
+        else:
+            with tempfile.TemporaryDirectory() as tmp:
+                model = train(config, output=tmp, dataset=fold, progress=False, log=lambda s: None).model
+        learned.append(goal_costs(test_set, model, FRACTIONS).log_posterior(model.beta).numpy())
+        print(f"  {scheme} fold: test {len(test_set)}, beta learned {model.beta:.3g}, straight {baseline.beta:.3g}; "
+              f"{model!r}", flush=True)
+    t = np.concatenate(truth)
+    return {"straight": summary(np.concatenate(base), t), "learned": summary(np.concatenate(learned), t)}
+
+
+def print_table(results: dict[str, dict]) -> None:
+    head = " | ".join(f"acc {f:.1f}" for f in FRACTIONS) + " | " + " | ".join(f"logP {f:.1f}" for f in FRACTIONS)
+    print(f"| scheme | model | n | {head} | ECE |")
+    print("|---" * (4 + 2 * len(FRACTIONS)) + "|")
+    for scheme, res in results.items():
+        for name, r in res.items():
+            cells = " | ".join(f"{a:.3f}" for a in r["accuracy"]) + " | " + " | ".join(f"{v:.3f}" for v in r["log_p"])
+            print(f"| {scheme} | {name} | {r['n']} | {cells} | {r['ece']:.3f} |")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reaching", type=Path, default=ROOT / "training" / "reaching.toml")
+    parser.add_argument("--walking", type=Path, default=ROOT / "training" / "walking.toml")
+    parser.add_argument("--schemes", default="kinect-valid,kinect-logo,thor-helmets,thor-logo")
+    parser.add_argument("--shipped", action="store_true", help="evaluate models/*.pt on the fixed splits instead")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = {}
+    for scheme in args.schemes.split(","):
+        config = args.reaching if scheme.startswith("kinect") else args.walking
+        shipped = None
+        if args.shipped:
+            if scheme.endswith("logo"):
+                continue
+            shipped = ROOT / "models" / ("reaching.pt" if scheme.startswith("kinect") else "walking.pt")
+        results[scheme] = run_scheme(scheme, config, shipped)
+    print_table(results)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
