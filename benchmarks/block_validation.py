@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame
-from legibml.evaluation import fit_beta, goal_costs
+from legibml.evaluation import expected_calibration_error, fit_beta, goal_costs
 from legibml.human import LearnedModel, ShortestPathModel
 from legibml.training import train
 
@@ -57,30 +57,22 @@ def folds(scheme: str) -> list[TrajectoryDataset]:
     return [data]
 
 
-def ece(logp: np.ndarray, truth: np.ndarray, bins: int = 10) -> float:
-    """Expected calibration error of the max-probability prediction, ``logp (N, G)``."""
-    p = np.exp(logp)
-    conf = p.max(-1)
-    correct = p.argmax(-1) == truth
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    index = np.clip(np.searchsorted(edges, conf, side="right") - 1, 0, bins - 1)
-    total = 0.0
-    for b in range(bins):
-        m = index == b
-        if m.any():
-            total += m.mean() * abs(correct[m].mean() - conf[m].mean())
-    return float(total)
-
-
 def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | float]:
-    """Accuracy and mean log P per fraction, ECE pooled over fractions; ``logp (N, F, G)``."""
+    """Accuracy and mean log P per fraction, ECE pooled over fractions; ``logp (N, F, G)``.
+
+    The same figures as :func:`legibml.evaluation.score_costs` (strict argmax,
+    :func:`~legibml.evaluation.expected_calibration_error`), pooled over folds.
+    """
     true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
     rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
+    probs = torch.as_tensor(np.exp(logp))
+    confidence = probs.max(-1).values.reshape(-1)
+    correct = torch.as_tensor(true > rivals).reshape(-1)
     f = logp.shape[1]
     return {
         "accuracy": [float((true[:, j] > rivals[:, j]).mean()) for j in range(f)],
-        "log_p": [float(np.maximum(true[:, j], -50).mean()) for j in range(f)],
-        "ece": ece(logp.reshape(-1, logp.shape[-1]), np.repeat(truth, f)),
+        "log_p": [float(true[:, j].mean()) for j in range(f)],
+        "ece": expected_calibration_error(confidence, correct),
         "n": int(logp.shape[0]),
     }
 
@@ -95,6 +87,7 @@ def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[s
         truth.append(np.array([test_set.goal_ids.index(t.goal) for t in test_set]))
         if shipped is not None:
             model = LearnedModel.load(shipped)
+            test_set = model.frame.map(test_set)
         else:
             with tempfile.TemporaryDirectory() as tmp:
                 model = train(config, output=tmp, dataset=fold, progress=False, log=lambda s: None).model

@@ -110,12 +110,6 @@ def load_training_data(
     return mapped, files, ModelFrame.of_training_data(mapped, dataset, transform)
 
 
-def resample_in_time(positions: np.ndarray, t: np.ndarray, segments: int) -> np.ndarray:
-    """``(segments + 1, D)`` positions at equal times from ``t[0]`` to ``t[-1]`` (linear interpolation)."""
-    times = np.linspace(t[0], t[-1], segments + 1)
-    return np.stack([np.interp(times, t, positions[:, d]) for d in range(positions.shape[1])], 1)
-
-
 def demonstrations(dataset: TrajectoryDataset, model: LearnedModel) -> tuple[torch.Tensor, torch.Tensor]:
     """Demonstrations as waypoints and their incoming headings.
 
