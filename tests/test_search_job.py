@@ -9,10 +9,15 @@ import numpy as np
 import pytest
 import torch
 
+from ribs.archives import GridArchive
+from ribs.emitters import GaussianEmitter
+
 from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
 from legibml.scene import Scene
 from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, load_search_config, run_search
+from legibml.search.algorithms import Searcher
+from legibml.search.config import AlgorithmSpec
 from tests.differences import central_differences
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,3 +137,64 @@ def test_resume_refuses_another_config(tmp_path: Path) -> None:
     config.write_text(config.read_text().replace("seed = 1", "seed = 2"))
     with pytest.raises(ConfigError, match=r"checkpoint.pt: config_digest: cannot resume"):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+
+
+class _CountingModel(ShortestPathModel):
+    """The shortest-path model, counting the layouts it is asked to plan in."""
+
+    def __init__(self, clearance: float) -> None:
+        super().__init__(clearance)
+        self.layouts = 0
+
+    def plan(self, scene, sources, targets, heading=None):
+        self.layouts += scene.size
+        return super().plan(scene, sources, targets, heading)
+
+
+def test_infeasible_rows_never_reach_the_human_model(tabletop: Scene) -> None:
+    model = _CountingModel(tabletop.clearance)
+    encoding = LayoutEncoding(tabletop, barriers=2, barrier_size=(0.1, 0.02))
+    problem = LayoutProblem(tabletop, model, encoding, ["min_item_distance", "active_barriers"])
+    x = encoding.sample(40, 3)
+    feasible = encoding.feasible(x)
+    assert 0 < feasible.sum() < len(x)
+    model.layouts = 0
+    result = problem.compute(x)
+    assert model.layouts == feasible.sum()  # the objective planned in the feasible layouts only
+    assert (result["objective"][~feasible] == problem.floor - 1.0).all()
+    assert (result["objective"][feasible] > problem.floor).all()
+
+
+def _searcher(tabletop: Scene, algorithm: str, emitters: int = 2) -> tuple[Searcher, LayoutProblem]:
+    encoding = LayoutEncoding(tabletop, barriers=2, barrier_size=(0.1, 0.02))
+    problem = LayoutProblem(tabletop, ShortestPathModel(tabletop.clearance), encoding,
+                            ["min_item_distance", "active_barriers"])
+    archive = GridArchive(solution_dim=encoding.solution_dim, dims=[6, 3], ranges=[(0.05, 0.2), (-0.5, 2.5)],
+                          learning_rate=1.0, threshold_min=problem.floor, qd_score_offset=problem.floor, seed=0)
+    spec = AlgorithmSpec(name=algorithm, emitters=emitters, batch_size=4, initial=4)
+    return Searcher(spec, problem, archive, encoding.encode(tabletop), 0), problem
+
+
+@pytest.mark.parametrize("algorithm", ["map-elites", "cma-mega", "cma-me"])
+def test_emitters_get_distinct_starts(tabletop: Scene, algorithm: str) -> None:
+    searcher, problem = _searcher(tabletop, algorithm)
+    emitters = searcher.scheduler.emitters
+    if algorithm == "map-elites":
+        first = [e._initial_solutions for e in emitters]
+        assert not np.array_equal(first[0], first[1])
+    else:
+        starts = [np.asarray(e.x0) for e in emitters if not isinstance(e, GaussianEmitter)]
+        assert len(starts) == 2 and not np.array_equal(starts[0], starts[1])
+        assert problem.encoding.feasible(np.stack(starts)).all()
+
+
+def test_gradient_search_switches_barriers_and_improves_on_its_start(tabletop: Scene) -> None:
+    searcher, problem = _searcher(tabletop, "cma-mega")
+    first = None
+    for _ in range(6):
+        searcher.step()
+        if first is None:
+            first = float(np.max([c["objective"].max() for c in problem.log]))
+    data = searcher.archive.data()
+    assert len(np.unique(data["measures"][:, 1])) >= 2  # elites with different numbers of active barriers
+    assert float(data["objective"].max()) > first

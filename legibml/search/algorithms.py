@@ -3,8 +3,14 @@
 * ``cma-mega`` / ``cma-maega``: pyribs' gradient-arborescence emitters
   (Differentiable Quality Diversity) with the smooth objective's and
   measures' Jacobians; CMA-MAEGA anneals the archive threshold
-  (``learning_rate`` α) and keeps a separate result archive.
+  (``learning_rate`` α) and keeps a separate result archive. With barrier
+  slots, one Gaussian emitter runs beside them: the objective has no
+  gradient in a barrier's on/off switch, and mutation flips switches.
 * ``cma-me``: pyribs' CMA-ES emitters with improvement ranking.
+
+The first CMA emitter starts at the scene's own layout, the others at
+random feasible layouts; each Gaussian emitter gets its own random initial
+layouts.
 * ``map-elites``: pyribs' Gaussian emitters (isotropic mutation of elites).
 * ``random``: random layouts.
 * ``seed``: the seed's Algorithm 1 with Algorithm 2: random initial layouts,
@@ -40,7 +46,7 @@ class Searcher:
         spec: The algorithm's settings.
         problem: Objective and measures.
         archive: Where elites go (the archive reported on).
-        x0: The starting solution (the scene's own layout).
+        x0: The first CMA emitter's starting solution (the scene's own layout).
         seed: Random seed.
         train_archive: CMA-MAEGA's annealed archive (``None`` otherwise).
     """
@@ -63,33 +69,52 @@ class Searcher:
         self.pending: list[np.ndarray] = []
         name = spec.name
         seeds = self.rng.integers(0, 2**31 - 1, spec.emitters)
+        starts = self._starts(spec.emitters) if name in ("cma-mega", "cma-maega", "cma-me") else []
         if name in ("cma-mega", "cma-maega"):
             main = train_archive if name == "cma-maega" else archive
             emitters = [
                 GradientArborescenceEmitter(
-                    main, x0=self.x0, sigma0=spec.sigma0, lr=spec.lr, grad_opt="gradient_ascent",
+                    main, x0=x, sigma0=spec.sigma0, lr=spec.lr, grad_opt="gradient_ascent",
                     ranker="imp" if name == "cma-maega" else "2imp", selection_rule="mu",
                     restart_rule="basic" if name == "cma-maega" else "no_improvement",
                     batch_size=spec.batch_size, seed=int(s),
                 )
-                for s in seeds
+                for x, s in zip(starts, seeds)
             ]
+            if problem.encoding.barriers:
+                # The objective has no gradient in a barrier's on/off switch: a Gaussian emitter beside the
+                # gradient emitters mutates the switches (and everything else) of elites.
+                emitters.append(GaussianEmitter(main, sigma=spec.sigma0, initial_solutions=self._random(spec.initial),
+                                                batch_size=spec.batch_size, seed=int(self.rng.integers(2**31 - 1))))
             self.scheduler = Scheduler(main, emitters, result_archive=archive if name == "cma-maega" else None)
         elif name == "cma-me":
             emitters = [
-                EvolutionStrategyEmitter(archive, x0=self.x0, sigma0=spec.sigma0, ranker="2imp",
+                EvolutionStrategyEmitter(archive, x0=x, sigma0=spec.sigma0, ranker="2imp",
                                          batch_size=spec.batch_size, seed=int(s))
-                for s in seeds
+                for x, s in zip(starts, seeds)
             ]
             self.scheduler = Scheduler(archive, emitters)
         elif name == "map-elites":
-            initial = self._random(spec.initial)
+            # Each emitter its own initial layouts: a shared array would make the emitters' first batches equal.
             emitters = [
-                GaussianEmitter(archive, sigma=spec.sigma0, initial_solutions=initial, batch_size=spec.batch_size,
-                                seed=int(s))
+                GaussianEmitter(archive, sigma=spec.sigma0, initial_solutions=self._random(spec.initial),
+                                batch_size=spec.batch_size, seed=int(s))
                 for s in seeds
             ]
             self.scheduler = Scheduler(archive, emitters)
+
+    def _starts(self, count: int, tries: int = 64) -> list[np.ndarray]:
+        """Where ``count`` emitters start: the baseline, then random feasible layouts (the baseline if none is found).
+
+        Random layouts are drawn in batches of ``tries`` and tested with the
+        encoding's exact feasibility (no human model is run).
+        """
+        starts = [self.x0]
+        while len(starts) < count:
+            draws = self._random(tries)
+            ok = draws[self.problem.encoding.feasible(draws)]
+            starts.extend(ok[: count - len(starts)] if len(ok) else [self.x0] * (count - len(starts)))
+        return starts
 
     def _random(self, count: int) -> np.ndarray:
         return self.problem.encoding.sample(count, self.rng)

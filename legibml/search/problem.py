@@ -171,11 +171,13 @@ class LayoutProblem:
         """:meth:`compute` of one piece, as one tensor computation."""
         x = torch.as_tensor(solutions, dtype=torch.float64)
         feasible = self.encoding.feasible(x.numpy())
+        objective = np.full(len(x), self.floor - 1.0)
+        rows = np.flatnonzero(feasible)
         with torch.no_grad():
-            batch = self.encoding.decode(x)
-            objective = self.objective(batch, self.model).numpy()
-            measures = measure_values(self.measures, batch, x, smooth=False).numpy()
-        objective = np.where(feasible & np.isfinite(objective), objective, self.floor - 1.0)
+            measures = measure_values(self.measures, self.encoding.decode(x), x, smooth=False).numpy()
+            if len(rows):  # infeasible layouts score floor - 1 without the human model
+                objective[rows] = self.objective(self.encoding.decode(x[rows]), self.model).numpy()
+        objective = np.where(np.isfinite(objective), objective, self.floor - 1.0)
         results = {"objective": objective, "measures": measures, "feasible": feasible}
         if jacobian:
             results["jacobian"] = self._jacobian(x)
