@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,6 +17,21 @@ from legibml.errors import ConfigError
 from legibml.human import HumanSetup, load_model, resolve_human
 from legibml.legibility import Evaluation, TaskObjective, margin
 from legibml.scene import Scene, json_schema
+
+
+#: Environment variable giving the default number of torch threads of the ``legibml`` command.
+THREADS_ENV = "LEGIBML_THREADS"
+
+
+def _thread_count(given: int | None) -> int:
+    """The torch thread count: ``--threads``, else ``$LEGIBML_THREADS``, else 1."""
+    if given is not None:
+        return given
+    text = os.environ.get(THREADS_ENV, "1")
+    try:
+        return _positive_int(text)
+    except argparse.ArgumentTypeError as exc:
+        raise SystemExit(f"legibml: error: ${THREADS_ENV}: {exc}") from None
 
 
 def _warn(message: str) -> None:
@@ -326,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Legible human-robot workspaces: score layouts, learn human motion, search, predict.",
     )
     parser.add_argument("--version", action="version", version=f"legibml {__version__}")
+    parser.add_argument("--threads", type=_positive_int, default=None, metavar="N",
+                        help=f"torch threads of this process (default ${THREADS_ENV} or 1: the batched tensor work "
+                        "is small, and more threads than free cores slow it down many times)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     score = sub.add_parser(
@@ -423,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (2 for bad input)."""
     args = build_parser().parse_args(argv)
+    torch.set_num_threads(_thread_count(args.threads))
     try:
         return args.func(args)
     except (ConfigError, ValueError, FileNotFoundError) as exc:

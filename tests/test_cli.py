@@ -185,3 +185,20 @@ def test_plot_into_a_file_is_a_clear_error(tmp_path: Path, capsys: pytest.Captur
     (tmp_path / "afile").write_text("x")
     assert main(["score", str(TABLETOP), "--plot", str(tmp_path / "afile" / "x.png")]) == 2
     assert "afile/x.png: cannot write the picture" in capsys.readouterr().err
+
+
+def test_thread_policy(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        monkeypatch.delenv("LEGIBML_THREADS", raising=False)
+        assert main(["schema"]) == 0 and torch.get_num_threads() == 1
+        monkeypatch.setenv("LEGIBML_THREADS", "2")
+        assert main(["schema"]) == 0 and torch.get_num_threads() == 2
+        assert main(["--threads", "1", "schema"]) == 0 and torch.get_num_threads() == 1
+        monkeypatch.setenv("LEGIBML_THREADS", "zero")
+        with pytest.raises(SystemExit, match="LEGIBML_THREADS: expected a whole number"):
+            main(["schema"])
+    finally:
+        torch.set_num_threads(before)
