@@ -17,9 +17,10 @@ the last completed subtask.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from enum import Enum
+from fractions import Fraction
 
 from legibml.errors import ConfigError
 
@@ -37,6 +38,60 @@ class StartMode(str, Enum):
     PREVIOUS_GOAL = "previous-goal"
 
 
+class Turns(str, Enum):
+    """Who takes the task's steps.
+
+    Attributes:
+        HUMAN: Every step is the human's (the seed's eq. 4 as written).
+        ALTERNATE: The human and the robot take turns (the seed's tabletop
+            study: "leader-follower, turn-taking"); only the human's steps are scored.
+    """
+
+    HUMAN = "human"
+    ALTERNATE = "alternate"
+
+
+class RobotPolicy(str, Enum):
+    """How the robot picks its subtask on its turns, which weights the orderings.
+
+    Attributes:
+        ANY: Every valid ordering counts once, as in eq. 4.
+        UNIFORM: The robot picks uniformly among the valid subtasks, so an
+            ordering counts with the probability of the robot's choices in it.
+    """
+
+    ANY = "any"
+    UNIFORM = "uniform"
+
+
+@dataclass(frozen=True)
+class TurnTaking:
+    """Who acts when, and how the robot chooses.
+
+    Attributes:
+        turns: :class:`Turns`.
+        first: ``"human"`` or ``"robot"``: who takes the first step (with
+            alternating turns).
+        robot_policy: :class:`RobotPolicy`.
+    """
+
+    turns: Turns = Turns.HUMAN
+    first: str = "human"
+    robot_policy: RobotPolicy = RobotPolicy.ANY
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "turns", Turns(self.turns))
+        object.__setattr__(self, "robot_policy", RobotPolicy(self.robot_policy))
+        if self.first not in ("human", "robot"):
+            raise ValueError(f"first must be 'human' or 'robot', got {self.first!r}")
+
+    def human_moves(self, steps_done: int) -> bool:
+        """Whether the step after ``steps_done`` completed subtasks is the human's."""
+        if self.turns is Turns.HUMAN:
+            return True
+        return (steps_done % 2 == 0) == (self.first == "human")
+
+
 @dataclass(frozen=True)
 class TaskState:
     """A state of the task, with the number of valid orderings through it.
@@ -48,13 +103,14 @@ class TaskState:
             the task or when the start mode is fixed.
         valid: Bitmask of the valid goals 𝒢 at this state (never empty).
         weight: Number of valid orderings of the task that pass through this
-            state (with ``last`` completed last, when it is set).
+            state (with ``last`` completed last, when it is set); with a
+            robot policy other than ``any``, their total probability weight.
     """
 
     done: int
     last: int
     valid: int
-    weight: int
+    weight: int | float
 
 
 class Task:
@@ -210,33 +266,67 @@ class Task:
         """Number of valid orderings of the whole task."""
         return self.completions(0)
 
-    def states(self, mode: StartMode | str = StartMode.FIXED) -> list[TaskState]:
+    def states(self, mode: StartMode | str = StartMode.FIXED, turns: TurnTaking | None = None) -> list[TaskState]:
         """The states at which the human chooses a next subtask, with weights.
+
+        With turn-taking only the human's steps are states here; a state's
+        weight counts the orderings (or, with a robot policy, their
+        probability) that pass through it: a forward sum over the ways to
+        reach ``done`` times a backward sum over the ways to finish, each by
+        dynamic programming over down-sets, where a robot step with the
+        ``uniform`` policy counts ``1 / |𝒢|``.
 
         Args:
             mode: Where each subtask starts; with ``previous-goal`` a state
                 also records the last completed subtask.
+            turns: Who takes which step (default: the human every step).
 
         Returns:
             One :class:`TaskState` per (down-set, last subtask) with at least
-            one valid goal. Summing ``weight × f(state)`` over them equals
-            summing ``f`` over every step of every valid ordering.
+            one valid goal at a human step. Summing ``weight × f(state)`` over
+            them equals summing ``weight(o) × f`` over every human step of
+            every valid ordering ``o``.
         """
         mode = StartMode(mode)
+        turns = TurnTaking() if turns is None else turns
+        if turns.turns is Turns.HUMAN or turns.robot_policy is RobotPolicy.ANY:
+            forward, backward = self.prefixes, self.completions
+        else:
+            forward, backward = self._weighted_counts(turns)
         out: list[TaskState] = []
         for done in self.down_sets():
             valid = self.valid_goals(done)
-            if valid == 0:
+            if valid == 0 or not turns.human_moves(done.bit_count()):
                 continue
-            rest = self.completions(done)
+            rest = backward(done)
             if mode is StartMode.FIXED or done == 0:
-                out.append(TaskState(done, -1, valid, self.prefixes(done) * rest))
+                out.append(TaskState(done, -1, valid, _plain(forward(done) * rest)))
                 continue
             for last in mask_indices(done):
                 if self._is_last_possible(done, last):
-                    before = self.prefixes(done & ~(1 << last))
-                    out.append(TaskState(done, last, valid, before * rest))
+                    before = done & ~(1 << last)
+                    out.append(TaskState(done, last, valid, _plain(forward(before) * self._step(before, turns) * rest)))
         return out
+
+    def _step(self, done: int, turns: TurnTaking) -> Fraction:
+        """The weight of one step taken at ``done``: ``1 / |𝒢|`` for a uniform robot's step, else 1."""
+        if turns.robot_policy is RobotPolicy.UNIFORM and not turns.human_moves(done.bit_count()):
+            return Fraction(1, self.valid_goals(done).bit_count())
+        return Fraction(1)
+
+    def _weighted_counts(self, turns: TurnTaking) -> tuple[Callable[[int], Fraction], Callable[[int], Fraction]]:
+        """Forward and backward sums of step weights over down-sets (exact fractions)."""
+        sets = self.down_sets()
+        forward: dict[int, Fraction] = {0: Fraction(1)}
+        for mask in sets[1:]:
+            forward[mask] = sum((forward[mask & ~(1 << i)] * self._step(mask & ~(1 << i), turns)
+                                 for i in mask_indices(mask) if self._is_last_possible(mask, i)), Fraction(0))
+        backward: dict[int, Fraction] = {}
+        for mask in reversed(sets):
+            valid = self.valid_goals(mask)
+            backward[mask] = Fraction(1) if valid == 0 else self._step(mask, turns) * sum(
+                (backward[mask | (1 << i)] for i in mask_indices(valid)), Fraction(0))
+        return forward.__getitem__, backward.__getitem__
 
     def orderings(self) -> Iterator[tuple[int, ...]]:
         """Every valid ordering, as tuples of subtask indices (exponential: for references and tests)."""
@@ -254,6 +344,12 @@ class Task:
     def __repr__(self) -> str:
         pairs = ", ".join(f"{self.subtasks[a]}->{self.subtasks[b]}" for a, b in sorted(self.edges))
         return f"Task({list(self.subtasks)!r}, [{pairs}])"
+
+
+def _plain(weight: int | Fraction) -> int | float:
+    """A weight as an ``int`` when whole, else a ``float``."""
+    weight = Fraction(weight)
+    return int(weight) if weight.denominator == 1 else float(weight)
 
 
 def mask_indices(mask: int) -> list[int]:

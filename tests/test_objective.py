@@ -15,7 +15,7 @@ from legibml.legibility import (
     margin,
     smooth_env_legibility,
 )
-from legibml.scene import stack_scenes
+from legibml.scene import Scene, stack_scenes
 from tests.scenes import random_scene
 from tests.test_task import random_dag
 
@@ -35,7 +35,9 @@ def test_dp_equals_enumeration(mode: str, m: int) -> None:
 
 
 def test_shipped_scenes_dp_equals_enumeration(tabletop_barriers, warehouse) -> None:
-    for scene in (tabletop_barriers, warehouse):
+    uniform = tabletop_barriers.to_dict()
+    uniform["task"].update(first="robot", robot_policy="uniform")
+    for scene in (tabletop_barriers, warehouse, Scene.from_dict(uniform)):
         model = ShortestPathModel(scene.clearance)
         with torch.no_grad():
             fast = float(TaskObjective.from_scene(scene)(scene.to_batch(), model)[0])
@@ -149,3 +151,21 @@ def test_smooth_objective_gradient_matches_finite_differences(tabletop_barriers)
             with torch.no_grad():
                 fd = (value(*up) - value(*down)) / (2 * h)
             assert float(grad.reshape(-1)[i]) == pytest.approx(float(fd), rel=1e-4, abs=1e-6), (which, i)
+
+
+def test_turn_taking_scores_only_the_humans_states(tabletop) -> None:
+    """Alternating turns keep each human state's score and reweight it; robot states drop out."""
+    from legibml.task import TurnTaking
+
+    model = ShortestPathModel(tabletop.clearance)
+    batch = tabletop.to_batch()
+    plain = TaskObjective(tabletop.task, tabletop.goal_indices(), 10.0, 1.0, [0.2, 0.4, 0.6])
+    scores = {(g.start, g.valid): float(s) for g, s in zip(plain.groups, plain.evaluate(batch, model).legibility[0]
+                                                            .sum((1, 2)))}
+    for first in ("human", "robot"):
+        turns = TurnTaking("alternate", first, "uniform")
+        alt = TaskObjective(tabletop.task, tabletop.goal_indices(), 10.0, 1.0, [0.2, 0.4, 0.6], turns=turns)
+        value = float(alt.evaluate(batch, model).objective[0])
+        expected = sum(g.weight * scores[(g.start, g.valid)] for g in alt.groups)
+        assert value == pytest.approx(expected, rel=1e-12)
+        assert all(turns.human_moves(bin(d).count("1")) for g in alt.groups for d in g.done)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from fractions import Fraction
 from math import factorial
 
 import numpy as np
@@ -11,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from legibml.errors import ConfigError
-from legibml.task import StartMode, Task, mask_indices
+from legibml.task import StartMode, Task, TurnTaking, mask_indices
 
 
 def random_dag(rng: np.random.Generator, m: int, p: float) -> list[list[str]]:
@@ -82,3 +83,41 @@ def test_cycle_is_named() -> None:
 def test_bad_tasks(subtasks: list[str], precedence: list[list[str]], pattern: str) -> None:
     with pytest.raises(ConfigError, match=pattern):
         Task(subtasks, precedence)
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("first", ["human", "robot"])
+@pytest.mark.parametrize("policy", ["any", "uniform"])
+def test_turn_taking_weights_equal_brute_force(seed: int, first: str, policy: str) -> None:
+    """Σ weight × f over the DP's states equals Σ over orderings of P(robot's choices) × f at the human's steps."""
+    rng = np.random.default_rng(100 + seed)
+    m = int(rng.integers(2, 7))
+    task = Task([f"t{i}" for i in range(m)], random_dag(rng, m, 0.3))
+    turns = TurnTaking("alternate", first, policy)
+    for mode in StartMode:
+        expected: dict[tuple[int, int], Fraction] = {}
+        for perm in brute_orderings(task):
+            done, last, weight, human_steps = 0, -1, Fraction(1), []
+            for step, x in enumerate(perm):
+                human = (step % 2 == 0) == (first == "human")
+                if human:
+                    human_steps.append((done, last if mode is StartMode.PREVIOUS_GOAL else -1))
+                elif policy == "uniform":
+                    weight /= task.valid_goals(done).bit_count()
+                done |= 1 << x
+                last = x
+            for key in human_steps:
+                expected[key] = expected.get(key, Fraction(0)) + weight
+        states = {(s.done, s.last): s.weight for s in task.states(mode, turns)}
+        assert set(states) == set(expected)
+        for key, value in expected.items():
+            assert states[key] == pytest.approx(float(value), rel=1e-12)
+
+
+def test_every_step_the_humans_is_the_plain_count() -> None:
+    task = Task(["a", "b", "c", "d"], [["a", "c"], ["b", "d"]])
+    plain = task.states()
+    assert task.states(turns=TurnTaking()) == plain
+    assert task.states(turns=TurnTaking("human", "robot", "uniform")) == plain
+    with pytest.raises(ValueError, match="first must be 'human' or 'robot'"):
+        TurnTaking("alternate", "nobody")

@@ -32,7 +32,7 @@ from legibml.legibility.posterior import (
     smooth_env_legibility,
 )
 from legibml.scene import Scene, SceneBatch
-from legibml.task import StartMode, Task, mask_indices
+from legibml.task import StartMode, Task, TurnTaking, mask_indices
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,8 @@ class TaskObjective:
         fractions: Fractions of the path to the true goal where ``Q`` lies.
         start_mode: Whether each subtask starts at the workspace start or at
             the previous goal.
+        turns: Who takes which step; with turn-taking only the human's
+            steps are scored (default: every step the human's).
     """
 
     def __init__(
@@ -99,6 +101,7 @@ class TaskObjective:
         penalty: float,
         fractions: list[float],
         start_mode: StartMode | str = StartMode.FIXED,
+        turns: TurnTaking | None = None,
     ) -> None:
         if len(goal_items) != task.size:
             raise ValueError(f"goal_items has {len(goal_items)} entries for {task.size} subtasks")
@@ -112,7 +115,8 @@ class TaskObjective:
         self.start_mode = StartMode(start_mode)
         merged: dict[tuple[int, tuple[int, ...]], list[int]] = {}
         done_sets: dict[tuple[int, tuple[int, ...]], list[int]] = {}
-        for state in task.states(self.start_mode):
+        self.turns = TurnTaking() if turns is None else turns
+        for state in task.states(self.start_mode, self.turns):
             key = (state.last, tuple(mask_indices(state.valid)))
             merged.setdefault(key, []).append(state.weight)
             done_sets.setdefault(key, []).append(state.done)
@@ -145,6 +149,7 @@ class TaskObjective:
             penalty=leg.penalty,
             fractions=list(leg.fractions),
             start_mode=scene.spec.task.start_mode,
+            turns=scene.turns,
         )
 
     def outside_domain(self, batch: SceneBatch, model: HumanModel) -> Tensor:

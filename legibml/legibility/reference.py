@@ -19,7 +19,7 @@ import torch
 
 from legibml.human import HumanModel
 from legibml.scene import Scene
-from legibml.task import StartMode, mask_indices
+from legibml.task import RobotPolicy, StartMode, mask_indices
 
 
 def step_legibility(
@@ -79,21 +79,30 @@ def enumerated_objective(scenes: Sequence[Scene], model: HumanModel) -> list[flo
         model: The human motion model.
 
     Returns:
-        One objective per scene, as floats.
+        One objective per scene, as floats: with turn-taking, the sum over
+        the human's steps of each ordering, weighted by the probability of
+        the robot's choices in it.
     """
     out = []
     for scene in scenes:
         task = scene.task
         previous = scene.spec.task.start_mode is StartMode.PREVIOUS_GOAL
         positions = scene.item_positions[scene.goal_indices()]
+        turns = scene.turns
         total = 0.0
         for ordering in task.orderings():
             done = 0
             start = scene.start
-            for subtask in ordering:
-                total += step_legibility(scene, model, start, mask_indices(task.valid_goals(done)))
+            weight, score = 1.0, 0.0
+            for step, subtask in enumerate(ordering):
+                valid = mask_indices(task.valid_goals(done))
+                if turns.human_moves(step):
+                    score += step_legibility(scene, model, start, valid)
+                elif turns.robot_policy is RobotPolicy.UNIFORM:
+                    weight /= len(valid)
                 done |= 1 << subtask
                 if previous:
                     start = positions[subtask]
+            total += weight * score
         out.append(total)
     return out

@@ -80,6 +80,15 @@ class TaskSpec(_Strict):
         description="'fixed': every subtask starts at workspace.start; "
         "'previous-goal': at the previously reached item",
     )
+    turns: Literal["human", "alternate"] = Field(
+        default="human", description="'human': every step is the human's; 'alternate': the human and the robot "
+        "take turns, and only the human's steps are scored"
+    )
+    first: Literal["human", "robot"] = Field(default="human", description="who takes the first step, with turns")
+    robot_policy: Literal["any", "uniform"] = Field(
+        default="any", description="with turns: 'any' counts every valid ordering once; 'uniform' weights "
+        "orderings by the probability of a robot picking uniformly among the valid subtasks"
+    )
 
 
 class LegibilitySpec(_Strict):
