@@ -295,7 +295,9 @@ def _print_search(report: dict[str, Any], out: Path) -> None:
     best = report["best_objective"]
     print(f"objective  best {best if best is None else format(best, '.3f')}, "
           f"baseline {report['baseline_objective']:.3f}")
-    print(f"evaluated  {report['evaluations']} layouts in {report['wall_seconds']:.1f} s")
+    found = report["best_found_at"]
+    print(f"evaluated  {report['evaluations']} layouts in {report['wall_seconds']:.1f} s"
+          + ("" if found is None else f"; the best at evaluation {found}"))
     print(f"outputs    {out}: best.toml, best.png, heatmap.png, archive.csv, elites/, report.json")
 
 

@@ -58,6 +58,8 @@ def test_every_algorithm_stores_only_feasible_elites(tmp_path: Path, algorithm: 
     result = run_search(tiny_config(tmp_path, algorithm, iterations=4), progress=False, log=lambda _: None)
     report = json.loads((result.output / "report.json").read_text())
     assert {"qd_score", "coverage", "best_objective", "baseline_objective", "evaluations", "wall_seconds"} <= set(report)
+    assert 1 <= report["best_found_at"] <= report["evaluations"]
+    assert report["beta_from"] == "scene default" and report["out_of_domain"]["baseline"] == 0.0
     data = result.archive.data()
     assert len(data["solution"]) > 0
     scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pandas as pd
 import torch
 from ribs.archives import GridArchive
@@ -271,6 +272,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "baseline_objective": baseline,
         "elites": int(stats.num_elites),
         "evaluations": int(problem.evaluations),
+        "best_found_at": _best_found_at(problem),
         "iterations": int(iterations),
         "search_seconds": searched,
         "wall_seconds": wall,
@@ -290,6 +292,17 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
     tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     tmp.replace(out / "report.json")
     return report
+
+
+def _best_found_at(problem: LayoutProblem) -> int | None:
+    """The 1-based evaluation at which the best feasible objective was first reached (``None`` if none was)."""
+    if not problem.log:
+        return None
+    objective = np.concatenate([call["objective"].numpy() for call in problem.log])
+    feasible = np.concatenate([call["feasible"].numpy() for call in problem.log])
+    if not feasible.any():
+        return None
+    return int(np.argmax(np.where(feasible, objective, -np.inf))) + 1
 
 
 def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
