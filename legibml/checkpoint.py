@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -13,17 +16,54 @@ import torch
 from legibml.errors import ConfigError
 
 
-def config_digest(config: pydantic.BaseModel) -> str:
-    """SHA-256 of a validated config, so a checkpoint is only resumed by the job that wrote it."""
-    return hashlib.sha256(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode()).hexdigest()
+def config_digest(config: pydantic.BaseModel, files: Sequence[str | Path] = ()) -> str:
+    """SHA-256 of a validated config and of the files it names, so a checkpoint is only resumed by its job.
+
+    Args:
+        config: The job's config.
+        files: The files the job reads (scene, model, data): a changed
+            file, not only a changed config, refuses the resume.
+    """
+    digest = hashlib.sha256(json.dumps(config.model_dump(mode="json"), sort_keys=True).encode())
+    for path in files:
+        digest.update(file_digest(path).encode())
+    return digest.hexdigest()
+
+
+def file_digest(path: str | Path) -> str:
+    """SHA-256 of a file's bytes, hex."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def record_digest(calls: Sequence[dict[str, torch.Tensor]]) -> str:
+    """SHA-256 over a record of calls (each a dict of tensors): its keys, shapes, dtypes and bytes, in order."""
+    digest = hashlib.sha256()
+    for call in calls:
+        for key in sorted(call):
+            value = call[key].detach().contiguous().cpu()
+            digest.update(f"{key}:{tuple(value.shape)}:{value.dtype};".encode())
+            digest.update(value.numpy().tobytes())
+    return digest.hexdigest()
 
 
 def save_tensors(path: str | Path, state: dict[str, Any]) -> None:
-    """``torch.save(state, path)`` through a temporary file and a rename (a crash leaves the old file)."""
+    """``torch.save(state, path)`` through a uniquely named temporary file and a rename.
+
+    A crash leaves the old file, and two writers never share a temporary file.
+    """
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    fd, name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        torch.save(state, tmp)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def save_checkpoint(path: str | Path, kind: str, version: int, digest: str, **state: Any) -> None:

@@ -305,7 +305,8 @@ def _cmd_search(args: argparse.Namespace) -> int:
     from legibml.search import run_search
 
     try:
-        result = run_search(args.config, output=args.out, progress=not args.quiet, log=print, resume=args.resume)
+        result = run_search(args.config, output=args.out, progress=not args.quiet, log=print, resume=args.resume,
+                            overwrite=args.overwrite)
     except KeyboardInterrupt as exc:
         print(f"legibml: {exc}", file=sys.stderr)
         return 130
@@ -322,7 +323,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if args.iterations is not None:
         config = config.model_copy(update={"budget": config.budget.model_copy(update={"iterations": args.iterations})})
     out = args.out or Path("out") / "demo"
-    result = run_search(path, output=out, progress=not args.quiet, config=config, log=lambda _: None)
+    result = run_search(path, output=out, progress=not args.quiet, config=config, log=lambda _: None, overwrite=True)
     _print_search(result.report, result.output)
     print(f"look at    {result.output / 'best.png'} and {result.output / 'heatmap.png'}")
     return 0
@@ -423,6 +424,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     search.add_argument("config", type=Path, help="search config (e.g. search/tabletop.toml)")
     search.add_argument("--out", type=Path, default=None, help="output folder (overrides output)")
+    search.add_argument("--overwrite", action="store_true",
+                        help="start afresh even though OUT holds an earlier run's checkpoint")
     search.add_argument("--resume", action="store_true",
                         help="continue from OUT/checkpoint.pt (written every checkpoint_every iterations and on SIGINT)")
     search.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -231,7 +231,56 @@ def test_training_writes_model_and_card_and_resume_equals_uninterrupted(tmp_path
     resumed = train(config, output=tmp_path / "resumed", resume=True, progress=False, log=lambda _: None)
     torch.testing.assert_close(resumed.model.weights, full.model.weights, rtol=0, atol=1e-10)
     assert resumed.card["training"]["resumed_after_round"] == 1
+    assert resumed.card["training"]["log_likelihood"] == pytest.approx(full.card["training"]["log_likelihood"])
     assert not (tmp_path / "resumed" / "tiny.ckpt").exists()
+
+    # Interrupted after the last IOC round (during calibration): the resumed card is the uninterrupted one.
+    import legibml.training.job as job
+
+    real_beta = job.fit_beta
+
+    def stop(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(job, "fit_beta", stop)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, output=tmp_path / "late", progress=False, log=lambda _: None)
+    monkeypatch.setattr(job, "fit_beta", real_beta)
+    late = train(config, output=tmp_path / "late", resume=True, progress=False, log=lambda _: None)
+    assert late.card["training"]["resumed_after_round"] == 2
+    assert late.card["features"] == full.card["features"]
+    assert late.card["training"]["log_likelihood"] == pytest.approx(full.card["training"]["log_likelihood"])
+    assert late.card["evaluation"]["learned"] == full.card["evaluation"]["learned"]
+
+
+def test_training_resume_refuses_changed_data(tmp_path: Path, monkeypatch) -> None:
+    import shutil
+
+    from legibml.datasets import shipped_datasets_dir
+
+    data = tmp_path / "thor"
+    shutil.copytree(shipped_datasets_dir() / "thor-magni", data, ignore=shutil.ignore_patterns("canonical"))
+    config = small_config(tmp_path)
+    config.write_text(config.read_text().replace('dataset = "thor-magni"', f'dataset = "thor-magni"\npath = "{data.as_posix()}"'))
+    import legibml.training.ioc as ioc
+
+    real = ioc.fit_weights
+    calls = {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ioc, "fit_weights", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, output=tmp_path / "out", progress=False, log=lambda _: None)
+    monkeypatch.setattr(ioc, "fit_weights", real)
+    with open(data / "Scenario_5.csv", "a") as fh:
+        fh.write("\n")  # the same samples, another file
+    with pytest.raises(ConfigError, match="config_digest: cannot resume"):
+        train(config, output=tmp_path / "out", resume=True, progress=False, log=lambda _: None)
 
 
 @pytest.mark.parametrize(

@@ -200,3 +200,44 @@ def test_gradient_search_switches_barriers_and_improves_on_its_start(tabletop: S
     data = searcher.archive.data()
     assert len(np.unique(data["measures"][:, 1])) >= 2  # elites with different numbers of active barriers
     assert float(data["objective"].max()) > first
+
+
+def test_a_resume_interrupted_while_replaying_keeps_the_longer_checkpoint(tmp_path: Path) -> None:
+    config = tiny_config(tmp_path, "cma-me", iterations=6)
+    with pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=4)
+    ckpt = tmp_path / "cut" / "checkpoint.pt"
+    with pytest.raises(KeyboardInterrupt):  # stopped again after 1 replayed iteration
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True, stop_after=1)
+    assert int(torch.load(ckpt, weights_only=True)["iterations"]) == 4
+
+
+def test_resume_refuses_a_changed_scene_or_an_altered_record(tmp_path: Path) -> None:
+    scene = tmp_path / "scene.toml"
+    scene.write_text((ROOT / "search" / "scenes" / "tabletop.toml").read_text())
+    config = tiny_config(tmp_path, "cma-me", iterations=3)
+    config.write_text(config.read_text().replace((ROOT / "search" / "scenes" / "tabletop.toml").as_posix(),
+                                                 scene.as_posix()))
+    with pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=1)
+    with pytest.raises(ConfigError, match="checkpoint of an earlier run is here"):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
+    ckpt = tmp_path / "cut" / "checkpoint.pt"
+    state = torch.load(ckpt, weights_only=True)
+    state["calls"][-1]["objective"][0] = 99999.0
+    torch.save(state, ckpt)
+    with pytest.raises(ConfigError, match="does not match its digest"):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+    scene.write_text(scene.read_text().replace("penalty = 1.0", "penalty = 2.0"))
+    with pytest.raises(ConfigError, match="config_digest: cannot resume"):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+
+
+def test_a_rerun_leaves_no_stale_elites(tmp_path: Path) -> None:
+    config = tiny_config(tmp_path, "random", iterations=4)
+    out = tmp_path / "out"
+    (out / "elites").mkdir(parents=True)
+    (out / "elites" / "cell-99999.toml").write_text("stale")
+    run_search(config, output=out, progress=False, log=lambda _: None)
+    names = {p.name for p in (out / "elites").iterdir()}
+    assert "cell-99999.toml" not in names and len(names) > 0

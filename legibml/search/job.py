@@ -28,6 +28,7 @@ interrupted or fails; replayed batches never reach the cluster.
 from __future__ import annotations
 
 import json
+import shutil
 import signal
 import time
 from collections.abc import Callable
@@ -42,7 +43,7 @@ import torch
 from ribs.archives import GridArchive
 from tqdm import tqdm
 
-from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
+from legibml.checkpoint import config_digest, load_checkpoint, record_digest, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.human import HumanSetup, resolve_human
@@ -81,7 +82,7 @@ def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learn
 
 
 #: Version of the search checkpoint layout.
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
 
 
 class _Stop:
@@ -134,6 +135,7 @@ def run_search(
     log: Callable[[str], None] = print,
     resume: bool = False,
     stop_after: int | None = None,
+    overwrite: bool = False,
 ) -> SearchResult:
     """Run a search job and write its outputs.
 
@@ -146,6 +148,8 @@ def run_search(
         resume: Continue from ``<output>/checkpoint.pt`` if it exists.
         stop_after: Checkpoint and raise ``KeyboardInterrupt`` after this
             many iterations, as a SIGINT would (for tests of ``resume``).
+        overwrite: Start afresh even though ``<output>/checkpoint.pt`` exists
+            (without it, and without ``resume``, that is an error).
 
     Raises:
         KeyboardInterrupt: After SIGINT / SIGTERM (or ``stop_after``),
@@ -183,11 +187,18 @@ def run_search(
     searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
     ckpt = out / "checkpoint.pt"
     # Where batches are evaluated does not change the search: a checkpoint resumes on or off a cluster.
-    digest = config_digest(config.model_copy(update={"distributed": DistributedSpec()}))
+    read = [Path(scene.source)] + ([Path(model_name)] if model_name.endswith(".pt") else [])
+    digest = config_digest(config.model_copy(update={"distributed": DistributedSpec()}), read)
+    if not resume and ckpt.exists() and not overwrite:
+        raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
+                          "afresh with --overwrite")
     state = load_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, "search") if resume else None
     before = 0.0
     replayed = 0
     if state is not None:
+        if state.get("calls_digest") != record_digest(state["calls"]):
+            raise ConfigError(ckpt, "calls", "cannot resume: the record of evaluations does not match its digest "
+                              "(the file was altered or damaged)")
         problem.replay = list(state["calls"])
         replayed, before = int(state["iterations"]), float(state["seconds"])
         log(f"resuming from {ckpt} after {replayed} iterations")
@@ -215,9 +226,11 @@ def run_search(
                             best=f"{float(stats.obj_max):.2f}" if stats.obj_max is not None else "-")
             bar.update(1)
             interrupted = stop.requested or (stop_after is not None and iteration >= stop_after)
-            if interrupted or iteration % config.checkpoint_every == 0:
+            # While replaying, the checkpoint on disk holds more than this run has redone: keep it.
+            if (interrupted or iteration % config.checkpoint_every == 0) and iteration >= replayed:
                 save_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, iterations=iteration,
-                                seconds=before + time.perf_counter() - clock, calls=problem.log)
+                                seconds=before + time.perf_counter() - clock, calls=problem.log,
+                                calls_digest=record_digest(problem.log))
             if interrupted:
                 bar.close()
                 raise KeyboardInterrupt(f"search stopped after {iteration} iterations; resume with --resume")
@@ -247,7 +260,11 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         frame[name] = data["solution"][:, j]
     frame.sort_values("objective", ascending=False).to_csv(out / "archive.csv", index=False)
     elites = out / "elites"
-    elites.mkdir(exist_ok=True)
+    if elites.exists():  # a rerun into the same folder must not leave an earlier run's elites beside its own
+        shutil.rmtree(elites)
+    elites.mkdir()
+    for stale in ("best.toml", "best.png", "heatmap.png"):
+        (out / stale).unlink(missing_ok=True)
     best_objective = None
     with torch.no_grad():
         outside = {"baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0])}

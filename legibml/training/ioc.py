@@ -199,6 +199,7 @@ def fit_ioc(
     on_round: Callable[[int, IOCFit], None] | None = None,
     completed: list[Tensor] | None = None,
     fixed: Tensor | None = None,
+    history: list[float] | None = None,
 ) -> IOCFit:
     """Fit weights by sample-based max-ent IOC, adding the model's optima each round.
 
@@ -220,6 +221,7 @@ def fit_ioc(
         completed: Weights after each round already done (to resume); the
             rounds are replayed deterministically, not refitted.
         fixed: ``(F,)`` features held at the prior (:func:`fit_weights`).
+        history: Log-likelihoods of the rounds in ``completed`` (to resume).
 
     Returns:
         The final fit, with the log-likelihood history.
@@ -227,10 +229,12 @@ def fit_ioc(
     gen = torch.Generator().manual_seed(seed)
     pert = smooth_perturbations(demos, samples, amplitude, gen)
     problem = IOCProblem(featurise(demos[:, None])[:, 0], featurise(pert))
-    completed = list(completed or [])
+    # A finished last round is fitted again (deterministically, to the same weights): its fit, with the
+    # identifiable flags and likelihood, is the result.
+    completed = list(completed or [])[: rounds - 1]
     for weights in completed:
         problem = problem.extended(featurise(optimise(weights, demos)[:, None]))
-    history: list[float] = []
+    history = list(history or [])[: len(completed)]
     fit = IOCFit(completed[-1] if completed else prior, torch.ones(len(FEATURES), dtype=torch.bool), float("nan"))
     for r in range(len(completed), rounds):
         fit = fit_weights(problem, prior, start=fit.weights, l2=l2, fixed=fixed)

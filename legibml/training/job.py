@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from legibml import __version__
 from legibml.datasets import TrajectoryDataset, fit_table_frame, load_dataset, load_recordings, to_table_frame
-from legibml.checkpoint import config_digest, load_checkpoint, save_checkpoint
+from legibml.checkpoint import config_digest, file_digest, load_checkpoint, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.geometry import resample_polyline
@@ -52,7 +52,7 @@ from legibml.training.config import TrainingConfig, load_training_config
 from legibml.training.ioc import IOCFit, fit_ioc, smooth_perturbations
 
 #: Version of the resumable training checkpoint.
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
 
 
 @dataclass(frozen=True)
@@ -148,14 +148,6 @@ def holdout_split(dataset: TrajectoryDataset, share: float) -> tuple[TrajectoryD
     return make(fit), make(val)
 
 
-def _file_digest(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def train(
     config_path: str | Path,
     data: str | Path | None = None,
@@ -230,24 +222,29 @@ def train(
         return model.optimise(init[None], context, heads[None])[0]
 
     ckpt = out / f"{spec.name}.ckpt"
-    digest = config_digest(config)
+    # The data files are part of the digest: a changed file, like a changed config, refuses the resume.
+    digest = config_digest(config, files)
     state = load_checkpoint(ckpt, "training", CHECKPOINT_FORMAT, digest, "train") if resume else None
     completed = [] if state is None else list(state["completed"])
+    history = [] if state is None else [float(v) for v in state["history"]]
+    resumed_after = len(completed)
     if completed:
         log(f"resuming from {ckpt} after round {len(completed)} of {ioc.rounds}")
-    bar = tqdm(total=ioc.rounds, initial=len(completed), desc=f"IOC {spec.name}", unit="round", disable=not progress)
-    history: list[float] = []
+    bar = tqdm(total=ioc.rounds, initial=min(len(completed), ioc.rounds - 1), desc=f"IOC {spec.name}", unit="round",
+               disable=not progress)
 
     def on_round(r: int, fit: IOCFit) -> None:
+        del completed[r:], history[r:]
         completed.append(fit.weights.clone())
         history.append(fit.log_likelihood)
-        save_checkpoint(ckpt, "training", CHECKPOINT_FORMAT, digest, completed=list(completed))
+        save_checkpoint(ckpt, "training", CHECKPOINT_FORMAT, digest, completed=list(completed),
+                        history=torch.tensor(history, dtype=torch.float64))
         bar.set_postfix(log_likelihood=f"{fit.log_likelihood:.3f}")
         bar.update(1)
 
     fit = fit_ioc(demos, lambda p: raw_features(p) / scales, optimise, prior, samples=ioc.samples,
                   amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, on_round=on_round,
-                  completed=list(completed), fixed=fixed)
+                  completed=list(completed), fixed=fixed, history=list(history))
     bar.close()
     model = template.with_weights(fit.weights, scales)
     fit_seconds = time.perf_counter() - started
@@ -261,7 +258,7 @@ def train(
     baseline_results = score_costs(goal_costs(test_set, baseline, fractions), fractions, baseline.beta)
     seconds = time.perf_counter() - started
 
-    sources = [{"path": str(p), "sha256": _file_digest(p)} for p in files]
+    sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
     model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
                       "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     identifiable = fit.identifiable.tolist()
@@ -299,8 +296,8 @@ def train(
             "total_seconds": seconds,
             "rounds": ioc.rounds,
             "samples_per_demonstration": ioc.samples,
-            "log_likelihood": history,
-            "resumed_after_round": len(completed) - len(history),
+            "log_likelihood": fit.history,
+            "resumed_after_round": resumed_after,
         },
         "evaluation": {
             "split": "test",
