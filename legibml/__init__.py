@@ -6,3 +6,15 @@ with human motion models and an online goal predictor.
 """
 
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> object:
+    """``legibml.GoalPredictor``, imported on first use (``import legibml`` stays light)."""
+    if name == "GoalPredictor":
+        from legibml.predictor import GoalPredictor
+
+        return GoalPredictor
+    raise AttributeError(f"module 'legibml' has no attribute {name!r}")
+
+
+__all__ = ["GoalPredictor", "__version__"]

@@ -19,6 +19,9 @@ from legibml.legibility import Evaluation, TaskObjective, margin
 from legibml.scene import Scene, json_schema
 
 
+#: Version of the ``legibml predict`` stream's messages (``legibml/schemas/predictor.schema.json``).
+STREAM_VERSION = 1
+
 #: Environment variable giving the default number of torch threads of the ``legibml`` command.
 THREADS_ENV = "LEGIBML_THREADS"
 
@@ -176,6 +179,17 @@ def _positive(text: str) -> float:
     return value
 
 
+def _probability(text: str) -> float:
+    """Parse a probability in (0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a probability in (0, 1], got {text!r}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     """Parse an integer >= 1."""
     try:
@@ -198,20 +212,102 @@ def _non_negative(text: str) -> float:
     return value
 
 
-def _cmd_evaluate(args: argparse.Namespace) -> int:
+def _recordings(args: argparse.Namespace) -> tuple[Any, str, str]:
+    """The recordings ``--dataset`` or ``--trajectories`` name (one split), where from, and a note on goals."""
     from legibml.datasets import load_dataset, load_recordings
-    from legibml.evaluation import evaluate_goal_prediction, outside_domain, results_to_json
 
     if (args.dataset is None) == (args.trajectories is None):
         raise ConfigError("<command line>", "--dataset/--trajectories", "expected exactly one of them")
     if args.dataset is not None:
-        dataset = load_dataset(args.dataset, split=args.split, root=args.data)
-        origin = f"dataset {args.dataset}, split {args.split}"
-        goals_note = ""
-    else:
-        dataset, goals_note = load_recordings(args.trajectories, args.format, args.goals)
-        dataset = dataset.split(args.split)
-        origin = f"{args.trajectories} ({args.format}), split {args.split}"
+        return (load_dataset(args.dataset, split=args.split, root=args.data),
+                f"dataset {args.dataset}, split {args.split}", "")
+    dataset, goals_note = load_recordings(args.trajectories, args.format, args.goals)
+    return dataset.split(args.split), f"{args.trajectories} ({args.format}), split {args.split}", goals_note
+
+
+def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
+    """The data options of ``evaluate`` and ``predict``."""
+    title = "data (one of --dataset, --trajectories)" if required else "replay recordings (one of --dataset, --trajectories)"
+    source = parser.add_argument_group(title)
+    source.add_argument("--dataset", choices=["thor-magni", "kinect"], help="a known dataset by name")
+    source.add_argument("--data", type=Path, default=None, help="where the named dataset's files are (Kinect: actor_a.csv)")
+    source.add_argument("--trajectories", type=Path, help="a recordings file")
+    source.add_argument("--goals", type=Path, help="its goals file (canonical: goal,x,y[,z])")
+    source.add_argument("--format", choices=["canonical", "thor-magni", "kinect"], default="canonical",
+                        help="format of --trajectories (default canonical)")
+    parser.add_argument("--split", choices=["all", "train", "test"], default="all",
+                        help="which split (default all; held-out figures: test)")
+    parser.add_argument("--fractions", type=_fractions, default=[0.1, 0.2, 0.3, 0.4, 0.6, 0.8],
+                        help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    from legibml.predictor import GoalPredictor, replay
+
+    model = load_model(args.model)
+    options = {"commit_threshold": args.threshold, "release_threshold": min(args.release, args.threshold)}
+    if args.dataset is not None or args.trajectories is not None:
+        if args.scene is not None:
+            raise ConfigError("<command line>", "--scene", "a replay predicts over the recordings' own goals")
+        dataset, origin, _ = _recordings(args)
+        if model.frame is not None:
+            dataset = model.frame.map(dataset, "--dataset" if args.dataset is not None else str(args.trajectories))
+        predictor = GoalPredictor.for_dataset(model, dataset, detect_end=False, **options)
+        result = replay(predictor, dataset, args.fractions)
+        if args.json:
+            json.dump(result.to_json(), sys.stdout, indent=2)
+            sys.stdout.write("\n")
+            return 0
+        print(f"data       {origin}: {result.n} trajectories, streamed sample by sample")
+        print("  fraction  accuracy  mean log P(true)")
+        for r in result.results:
+            print(f"  {r['fraction']:8.2f}  {r['accuracy']:8.3f}  {r['mean_log_prob']:16.3f}")
+        c = result.commit
+        print(f"commit     threshold {c['threshold']:g}: {c['correct']} correct, {c['wrong']} wrong, {c['none']} none; "
+              f"median at a correct commitment: fraction {c['median_fraction_at_correct_commit']}, "
+              f"{c['median_seconds_at_correct_commit']} s")
+        if args.plot:
+            from legibml.plot import plot_beliefs
+
+            print(f"picture    {plot_beliefs(result, dataset, args.plot)}")
+        return 0
+    if args.scene is None:
+        raise ConfigError("<command line>", "--scene", "streaming needs the scene the person works in")
+    predictor = GoalPredictor.load(model, args.scene, **options)
+    return _stream(predictor, sys.stdin, sys.stdout)
+
+
+def _stream(predictor: Any, source: Any, sink: Any) -> int:
+    """The JSON-lines protocol of ``legibml predict`` (``legibml/schemas/predictor.schema.json``)."""
+    for number, line in enumerate(source, 1):
+        if not line.strip():
+            continue
+        try:
+            message = json.loads(line)
+            if not isinstance(message, dict):
+                raise ValueError("expected a JSON object")
+            if message.get("reset"):
+                predictor.reset(message.get("start"), message.get("t"))
+                reply: dict[str, Any] = {"reset": True, "goals": list(predictor.goals)}
+            elif "complete" in message:
+                predictor.complete(str(message["complete"]))
+                reply = {"completed": message["complete"], "goals": list(predictor.goals)}
+            elif "t" in message and "position" in message:
+                reply = predictor.update(float(message["t"]), message["position"]).to_json()
+            else:
+                raise ValueError("expected {\"t\", \"position\"}, {\"complete\": id} or {\"reset\": true}")
+        except (ValueError, TypeError) as exc:
+            reply = {"error": f"line {number}: {exc}"}
+        reply["version"] = STREAM_VERSION
+        sink.write(json.dumps(reply) + "\n")
+        sink.flush()
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from legibml.evaluation import evaluate_goal_prediction, outside_domain, results_to_json
+
+    dataset, origin, goals_note = _recordings(args)
     scene_batch = None
     if args.scene is not None:
         scene = Scene.from_file(args.scene)
@@ -374,18 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
         "a human model. Prints accuracy (true goal is the strict argmax), mean log-probability of the true goal "
         "and the Brier score at each fraction.",
     )
-    source = evaluate.add_argument_group("data (one of --dataset, --trajectories)")
-    source.add_argument("--dataset", choices=["thor-magni", "kinect"], help="a known dataset by name")
-    source.add_argument("--data", type=Path, default=None, help="where the named dataset's files are (Kinect: actor_a.csv)")
-    source.add_argument("--trajectories", type=Path, help="a recordings file")
-    source.add_argument("--goals", type=Path, help="its goals file (canonical: goal,x,y[,z])")
-    source.add_argument("--format", choices=["canonical", "thor-magni", "kinect"], default="canonical",
-                        help="format of --trajectories (default canonical)")
-    evaluate.add_argument("--split", choices=["all", "train", "test"], default="all",
-                          help="which split to evaluate (default all; held-out figures: test)")
+    _add_recordings(evaluate, required=True)
     evaluate.add_argument("--model", action="append", help="human model, repeatable (default shortest-path)")
-    evaluate.add_argument("--fractions", type=_fractions, default=[0.1, 0.2, 0.3, 0.4, 0.6, 0.8],
-                          help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
     evaluate.add_argument("--in-model-frame", action="store_true",
                           help="the data are already in each model's frame (else a trained model maps them from "
                           "the frame it was trained on, or refuses)")
@@ -400,6 +486,28 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
                           help="write a PNG of accuracy against fraction observed, one line per model")
     evaluate.set_defaults(func=_cmd_evaluate)
+
+    predict = sub.add_parser(
+        "predict",
+        help="online goal prediction: a JSON-lines stream, or a replay of recordings",
+        description="Stream: read one JSON object per line on stdin ({\"t\": s, \"position\": [...]}, "
+        "{\"complete\": id}, {\"reset\": true[, \"start\": [...]]}) and write one belief per line "
+        "(t, probabilities, most_likely, confidence, committed; see legibml/schemas/predictor.schema.json). "
+        "Replay: with --dataset or --trajectories, stream every recorded trajectory sample by sample and print "
+        "accuracy and mean log P at each fraction (as evaluate counts samples) and each trajectory's first "
+        "commitment.",
+    )
+    predict.add_argument("--model", required=True, help="human model: a trained model's .pt or 'shortest-path'")
+    predict.add_argument("--scene", type=Path, default=None, help="the scene file (goals, task, workspace)")
+    predict.add_argument("--threshold", type=_probability, default=0.85, help="commit threshold (default 0.85)")
+    predict.add_argument("--release", type=_probability, default=0.6,
+                         help="a commitment may switch once its probability falls below this (default 0.6)")
+    _add_recordings(predict, required=False)
+    predict.add_argument("--json", action="store_true",
+                         help='replay: print {"n", "results": [{"fraction", "accuracy", "mean_log_prob"}], "commit"}')
+    predict.add_argument("--plot", type=Path, default=None, metavar="PATH",
+                         help="replay: a PNG of the belief in the true goal over time for a few trajectories")
+    predict.set_defaults(func=_cmd_predict)
 
     train = sub.add_parser(
         "train",

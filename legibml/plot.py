@@ -14,9 +14,11 @@ import torch  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.patches import Circle, Polygon as PolygonPatch  # noqa: E402
 
+from legibml.datasets import TrajectoryDataset  # noqa: E402
 from legibml.errors import ConfigError  # noqa: E402
 from legibml.evaluation import FractionResult  # noqa: E402
 from legibml.human import HumanModel  # noqa: E402
+from legibml.predictor import ReplayResult  # noqa: E402
 from legibml.scene import Scene  # noqa: E402
 
 #: Colours of the AR barriers, as the seed's HoloLens interface shows them.
@@ -131,5 +133,32 @@ def plot_accuracy(curves: Mapping[str, Sequence[FractionResult]], path: str | Pa
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(title, fontsize=9)
+    _save(fig, path)
+    return path
+
+
+def plot_beliefs(result: ReplayResult, dataset: TrajectoryDataset, path: str | Path, count: int = 6) -> Path:
+    """Write a PNG of the predictor's belief in the true goal over time, for ``count`` trajectories of a replay.
+
+    Args:
+        result: From :func:`legibml.predictor.replay`.
+        dataset: The trajectories replayed (in the same order).
+        path: Where to write the PNG.
+        count: How many trajectories (evenly spread over the dataset).
+    """
+    path = _png(path)
+    fig, ax = plt.subplots(figsize=(6, 3.8))
+    goals = list(dataset.goal_ids)
+    picks = np.unique(np.linspace(0, len(dataset) - 1, min(count, len(dataset))).round().astype(int))
+    for i in picks:
+        t, probs = result.beliefs[i]
+        traj = dataset.trajectories[i]
+        ax.plot(t - t[0], probs[:, goals.index(traj.goal)], label=f"{traj.id} ({traj.goal})")
+    ax.axhline(result.commit["threshold"], color="k", ls=":", lw=1, label="commit threshold")
+    ax.set_xlabel("time since the reach began (s)")
+    ax.set_ylabel("P(true goal)")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7)
+    ax.set_title(f"{dataset.name}: the predictor's belief in the true goal", fontsize=9)
     _save(fig, path)
     return path

@@ -1,0 +1,434 @@
+"""The online goal predictor for robot controllers: which goal is this person reaching for, now?
+
+A :class:`GoalPredictor` holds a human model (the same one that shapes the
+workspace), the goals of a scene and the task's state. A controller feeds it
+one observed position at a time; each :meth:`GoalPredictor.update` returns a
+:class:`Belief` over the goals valid now.
+
+**The posterior.** For a reach that began at ``S`` and is now at ``Q``
+(moving along the heading ``h`` of its last ``heading_window`` seconds),
+Dragan's posterior with rationality β is
+
+    P(G | ξ_{S→Q}, β) ∝ exp(−β e_G),   e_G = C(ξ_{S→Q}) + C*(Q→G; h) − C*(S→G),
+
+the same quantities ``legibml evaluate`` uses. The predictor is
+*confidence-aware* (after Fisac et al., RSS 2018): it keeps a joint belief
+over (goal, β) on a grid of β around the model's fitted β, with the
+likelihood ``β^{k/2} exp(−β e_G)`` (a Laplace approximation of the
+normaliser over trajectories, ``k`` = the positions' dimension), so that when
+a person moves unlike the model (every ``e_G`` large) the belief moves to a
+small β and the goal posterior flattens instead of committing wrongly.
+
+**Reaches.** :meth:`GoalPredictor.reset` with a start begins a reach there;
+with ``None`` the predictor waits for an onset: the speed over the heading
+window above ``onset_speed`` for ``hold`` seconds (the reach starts at the
+last position before that). A reach ends when the speed stays below
+``rest_speed`` for ``hold`` seconds; the predictor then waits for the next
+onset by itself.
+
+**Commitment.** The belief commits to a goal once its probability reaches
+``commit_threshold`` and stays committed while that goal's probability is
+at least ``release_threshold``; it switches only to another goal that
+reaches ``commit_threshold`` after the committed one fell below the
+release level (hysteresis).
+
+**Bad input.** A position that is not finite, has the wrong dimension, or
+arrives at a time not after the last one raises ``ValueError``; a position
+farther than ``max_distance`` outside the workspace gives a flagged belief
+(``flags``) and is not used. Neither changes the predictor's state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from legibml.evaluation import data_scene, recorded_heading
+from legibml.datasets import TrajectoryDataset
+from legibml.human import HumanModel, load_model, resolve_human
+from legibml.scene import Scene, SceneBatch
+from legibml.task import Task
+
+#: β grid of the confidence-aware belief, as multiples of the model's β: the belief can grow less sure
+#: than the model (a person moving unlike it), never surer.
+BETA_FACTORS = (0.03, 0.1, 0.3, 1.0)
+
+
+@dataclass(frozen=True)
+class Belief:
+    """The predictor's belief after an observation.
+
+    Attributes:
+        t: Time of the observation, seconds.
+        probabilities: Goal id to probability, over the goals valid now
+            (uniform before a reach has begun).
+        most_likely: The most probable goal (``None`` with no valid goal).
+        confidence: Its probability.
+        committed: The goal committed to (the commit rule), or ``None``.
+        beta: Posterior mean of the rationality β.
+        reaching: Whether a reach is under way.
+        flags: Why an observation was not used (e.g. ``"outside the workspace"``).
+    """
+
+    t: float
+    probabilities: dict[str, float]
+    most_likely: str | None
+    confidence: float
+    committed: str | None
+    beta: float
+    reaching: bool
+    flags: tuple[str, ...] = ()
+
+    def to_json(self) -> dict:
+        """The stream's belief message (``legibml predict``)."""
+        return {"t": self.t, "probabilities": self.probabilities, "most_likely": self.most_likely,
+                "confidence": self.confidence, "committed": self.committed, "beta": self.beta,
+                "reaching": self.reaching, "flags": list(self.flags)}
+
+
+@dataclass
+class _Reach:
+    times: list[float] = field(default_factory=list)
+    points: list[np.ndarray] = field(default_factory=list)
+    from_start: torch.Tensor | None = None  # (G,) C*(S→G) over all goals
+    moving: bool = False  # the speed has exceeded the onset speed (only then can the reach end)
+
+
+class GoalPredictor:
+    """Online goal prediction from a stream of positions (see the module docstring).
+
+    Args:
+        model: The human model (its ``beta`` is the centre of the β grid).
+        goals: Goal id to position in the model's frame (planar goals lie on
+            the table, ``z = 0``, for a 3-D model).
+        scene: The layout the person moves in: one layout (its bounds,
+            obstacles and start; for reaching, the hand rest that places the
+            shoulder).
+        task: The task whose state decides the valid goals (``None``: every
+            goal is always valid).
+        beta: The rationality at the centre of the β grid (default the model's).
+        commit_threshold: Probability at which the belief commits.
+        release_threshold: Probability below which a commitment may switch.
+        onset_speed: m/s above which a reach starts (default the model's
+            rest speed).
+        rest_speed: m/s below which a reach ends (default half the onset speed).
+        hold: Seconds a speed must hold for an onset or an end.
+        max_distance: Metres outside the workspace bounds beyond which an
+            observation is flagged and ignored.
+        detect_end: Whether a reach ends by itself when the hand comes to rest
+            (a replay of segmented recordings turns it off).
+    """
+
+    def __init__(
+        self,
+        model: HumanModel,
+        goals: Mapping[str, np.ndarray | list[float]],
+        scene: SceneBatch,
+        task: Task | None = None,
+        beta: float | None = None,
+        commit_threshold: float = 0.85,
+        release_threshold: float = 0.6,
+        onset_speed: float | None = None,
+        rest_speed: float | None = None,
+        hold: float = 0.1,
+        max_distance: float = 0.5,
+        detect_end: bool = True,
+    ) -> None:
+        if not goals:
+            raise ValueError("a predictor needs at least one goal")
+        if not 0 < release_threshold <= commit_threshold <= 1:
+            raise ValueError("expected 0 < release_threshold <= commit_threshold <= 1")
+        self.model = model
+        self.dim = int(getattr(model, "dim", len(next(iter(goals.values())))))
+        self.goal_ids = tuple(goals)
+        points = np.stack([np.asarray(p, dtype=np.float64) for p in goals.values()])
+        if points.shape[1] == 2 and self.dim == 3:
+            points = np.concatenate([points, np.zeros((len(points), 1))], 1)
+        if points.shape[1] != self.dim:
+            raise ValueError(f"goals are {points.shape[1]}-D, the model is {self.dim}-D")
+        self.goal_points = torch.as_tensor(points)
+        self.scene = scene
+        if task is not None and set(task.subtasks) - set(self.goal_ids):
+            raise ValueError(f"the task's subtasks {sorted(set(task.subtasks) - set(self.goal_ids))} are not goals")
+        self.task = task
+        centre = float(model.beta if beta is None else beta)
+        self.betas = torch.tensor([centre * f for f in BETA_FACTORS], dtype=torch.float64)
+        self.commit_threshold = float(commit_threshold)
+        self.release_threshold = float(release_threshold)
+        self.onset_speed = float(model.rest_speed if onset_speed is None else onset_speed)
+        self.rest_speed = float(0.5 * self.onset_speed if rest_speed is None else rest_speed)
+        self.hold = float(hold)
+        self.max_distance = float(max_distance)
+        self.detect_end = bool(detect_end)
+        self.heading_window = float(model.heading_window or 0.0) or None
+        self._done: set[str] = set()
+        self._reset_state()
+
+    # ------------------------------------------------------------ construction
+    @classmethod
+    def load(cls, model: str | Path | HumanModel, scene: str | Path | Scene, **options: object) -> GoalPredictor:
+        """A predictor for a scene file: its items as goals, its task's precedence, the scene's β policy.
+
+        Args:
+            model: A trained model's path, ``"shortest-path"``, or a model.
+            scene: The scene file (or scene).
+            options: Further :class:`GoalPredictor` arguments.
+        """
+        scene = scene if isinstance(scene, Scene) else Scene.from_file(scene)
+        setup = resolve_human(scene, model if isinstance(model, HumanModel) else load_model(model))
+        goals = {name: scene.item_positions[i] for i, name in enumerate(scene.item_ids)}
+        options.setdefault("beta", setup.beta)
+        return cls(setup.model, goals, scene.to_batch(), scene.task, **options)  # type: ignore[arg-type]
+
+    @classmethod
+    def for_dataset(cls, model: HumanModel, dataset: TrajectoryDataset, **options: object) -> GoalPredictor:
+        """A predictor over a dataset's goals in the scene they imply (:func:`~legibml.evaluation.data_scene`).
+
+        The dataset must already be in the model's frame.
+        """
+        goals = {g: dataset.goals[g] for g in dataset.goal_ids}
+        return cls(model, goals, data_scene(dataset), None, **options)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------- task
+    @property
+    def goals(self) -> tuple[str, ...]:
+        """The goals valid now: the task's subtasks whose predecessors are done (every goal without a task)."""
+        if self.task is None:
+            return self.goal_ids
+        done = sum(1 << i for i, name in enumerate(self.task.subtasks) if name in self._done)
+        valid = self.task.valid_goals(done)
+        return tuple(name for i, name in enumerate(self.task.subtasks) if (valid >> i) & 1)
+
+    def complete(self, goal: str) -> None:
+        """A subtask is done: the valid goals follow the precedence, and the current reach ends.
+
+        Raises:
+            ValueError: ``goal`` is unknown or not valid now (nothing changes).
+        """
+        if goal not in self.goal_ids:
+            raise ValueError(f"unknown goal {goal!r} (expected one of {', '.join(self.goal_ids)})")
+        if goal not in self.goals:
+            raise ValueError(f"goal {goal!r} is not valid now (valid: {', '.join(self.goals) or 'none'})")
+        self._done.add(goal)
+        self._reset_state()
+
+    # ---------------------------------------------------------------- stream
+    def reset(self, start: np.ndarray | list[float] | None = None, t: float | None = None) -> None:
+        """Begin a new reach at ``start`` (at time ``t``; without one, ``hold`` before the next observation),
+        or with ``None`` wait for its onset in the stream.
+
+        Raises:
+            ValueError: ``start`` is not a finite point of the model's dimension.
+        """
+        self._reset_state()
+        if start is not None:
+            point = self._checked(start)
+            self._begin(point, -math.inf if t is None else float(t))
+
+    def update(self, t: float, position: np.ndarray | list[float]) -> Belief:
+        """Observe the position at time ``t`` and return the belief.
+
+        Raises:
+            ValueError: The position is not finite or of the wrong dimension,
+                or ``t`` is not after the last observation's time.
+        """
+        point = self._checked(position)
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"time must be finite, got {t}")
+        if self._last_t is not None and t <= self._last_t:
+            raise ValueError(f"time must increase: got {t} after {self._last_t}")
+        if self._outside(point):
+            return self._belief(t, flags=("outside the workspace",))
+        self._last_t = t
+        self._recent.append((t, point))
+        while len(self._recent) > 2 and self._recent[1][0] <= t - max(self.hold, self.heading_window or 0.0):
+            self._recent.pop(0)
+        reach = self._reach
+        if reach is None:
+            if self._sustained(lambda v: v > self.onset_speed):
+                self._begin(self._recent[0][1], self._recent[0][0])
+                for tt, pp in self._recent[1:]:
+                    self._reach.times.append(tt)
+                    self._reach.points.append(pp)
+                self._reach.moving = True
+            return self._belief(t)
+        if reach.times[0] == -math.inf:
+            reach.times[0] = t - self.hold  # a start given without a time: observed `hold` before this
+        reach.times.append(t)
+        reach.points.append(point)
+        belief = self._belief(t)
+        reach.moving = reach.moving or self._sustained(lambda v: v > self.onset_speed)
+        if self.detect_end and reach.moving and self._sustained(lambda v: v < self.rest_speed):
+            self._reset_state(keep_time=True)  # the reach has ended: wait for the next onset
+        return belief
+
+    # --------------------------------------------------------------- internals
+    def _reset_state(self, keep_time: bool = False) -> None:
+        last = getattr(self, "_last_t", None) if keep_time else None
+        self._reach: _Reach | None = None
+        self._recent: list[tuple[float, np.ndarray]] = []
+        self._committed: str | None = None
+        self._last_t = last
+
+    def _checked(self, position: np.ndarray | list[float]) -> np.ndarray:
+        point = np.asarray(position, dtype=np.float64).reshape(-1)
+        if point.shape != (self.dim,):
+            raise ValueError(f"expected a {self.dim}-D position, got {point.shape[0]} values")
+        if not np.isfinite(point).all():
+            raise ValueError(f"position must be finite, got {point.tolist()}")
+        return point
+
+    def _outside(self, point: np.ndarray) -> bool:
+        lo, hi = self.scene.bounds[0, 0].numpy(), self.scene.bounds[0, 1].numpy()
+        return bool((point[:2] < lo - self.max_distance).any() or (point[:2] > hi + self.max_distance).any())
+
+    def _sustained(self, condition) -> bool:
+        """Whether the speed over the recent window satisfies ``condition`` for ``hold`` seconds."""
+        if len(self._recent) < 2 or self._recent[-1][0] - self._recent[0][0] < self.hold:
+            return False
+        (t0, p0), (t1, p1) = self._recent[0], self._recent[-1]
+        return bool(condition(float(np.linalg.norm(p1 - p0)) / (t1 - t0)))
+
+    def _begin(self, start: np.ndarray, t: float) -> None:
+        self._reach = _Reach([t], [start])
+        with torch.no_grad():
+            source, _ = self.model.admissible(torch.tensor(start)[None, None])
+            self._reach.from_start = self.model.cost_to_go(self.scene, source, self.goal_points[None])[0, 0]
+
+    def _belief(self, t: float, flags: tuple[str, ...] = ()) -> Belief:
+        valid = self.goals
+        if not valid:
+            return Belief(t, {}, None, 0.0, None, float(self.betas[-1]), self._reach is not None, flags)
+        index = torch.tensor([self.goal_ids.index(g) for g in valid])
+        reach = self._reach
+        if reach is None or len(reach.points) < 2:
+            p = torch.full((len(valid),), 1.0 / len(valid), dtype=torch.float64)
+            beta = float(self.betas[-1])
+        else:
+            p, beta = self._posterior(reach, index)
+        probabilities = {g: float(v) for g, v in zip(valid, p)}
+        best = max(probabilities, key=probabilities.__getitem__)
+        committed = self._committed if self._committed in probabilities else None
+        if committed is None:
+            if probabilities[best] >= self.commit_threshold:
+                committed = best
+        elif probabilities[committed] < self.release_threshold and probabilities[best] >= self.commit_threshold:
+            committed = best  # the belief has clearly turned
+        if not flags:
+            self._committed = committed
+        return Belief(t, probabilities, best, probabilities[best], committed, beta, reach is not None, flags)
+
+    def _posterior(self, reach: _Reach, index: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """Goal marginal ``(V,)`` and posterior-mean β of the joint belief at the reach's last point."""
+        times = np.asarray(reach.times)
+        points = np.stack(reach.points)
+        k = len(points)
+        scene = self.scene
+        heading = None
+        if self.heading_window is not None:
+            heading = torch.as_tensor(recorded_heading(times, points, k, self.heading_window,
+                                                       self.model.rest_speed))[None, None]
+        with torch.no_grad():
+            q, _ = self.model.admissible(torch.as_tensor(points[-1])[None, None])
+            goals = self.goal_points[index][None]
+            from_q = self.model.cost_to_go(scene, q, goals, heading=heading)[0, 0]
+            prefix = self.model.trajectory_cost(scene, torch.as_tensor(points)[None, None])[0, 0]
+        excess = prefix + from_q - reach.from_start[index]  # (V,)
+        finite = torch.isfinite(excess)
+        if not finite.any():
+            return torch.full((len(index),), 1.0 / len(index), dtype=torch.float64), float(self.betas[-1])
+        excess = torch.where(finite, excess, torch.zeros_like(excess))
+        # A learned cost is not exactly additive along a path (headings, squared terms), so the best goal's
+        # excess can dip below 0; it is floored there, which shifts every goal alike (the goal posterior at
+        # one β is unchanged).
+        excess = excess - torch.clamp(excess[finite].min(), max=0.0)
+        # Joint log-belief over (β, G): the β grid, a flat prior, likelihood β^{k/2} exp(−β e_G), k = the
+        # positions' dimension.
+        log_joint = 0.5 * self.dim * torch.log(self.betas)[:, None] - self.betas[:, None] * excess[None, :]
+        log_joint = torch.where(finite[None, :], log_joint, torch.full_like(log_joint, -math.inf))
+        joint = torch.softmax(log_joint.reshape(-1), 0).reshape(log_joint.shape)
+        return joint.sum(0), float((joint.sum(1) * self.betas).sum())
+
+
+@dataclass(frozen=True)
+class ReplayResult:
+    """Goal prediction of a predictor streamed through recorded trajectories.
+
+    Attributes:
+        n: Trajectories.
+        results: Per fraction observed (as ``legibml evaluate`` counts
+            samples): ``fraction``, ``accuracy`` (the true goal the strict
+            most likely), ``mean_log_prob`` of the true goal.
+        commit: Each trajectory's first commitment: ``threshold``, counts
+            ``correct``, ``wrong`` and ``none``, and the median fraction of
+            the samples and seconds observed at a correct commitment.
+        beliefs: Per trajectory, ``(t, probabilities in goal order)`` after every sample.
+    """
+
+    n: int
+    results: list[dict[str, float]]
+    commit: dict[str, float | int | None]
+    beliefs: list[tuple[np.ndarray, np.ndarray]]
+
+    def to_json(self) -> dict:
+        """``{"n", "results", "commit"}``: the replay's ``--json`` output."""
+        return {"n": self.n, "results": self.results, "commit": self.commit}
+
+
+def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list[float]) -> ReplayResult:
+    """Stream every trajectory sample by sample through the predictor.
+
+    Each trajectory starts a reach at its first sample
+    (:meth:`GoalPredictor.reset`); the belief after its ``k``-th sample is
+    the one scored at the fraction that observes ``k`` samples
+    (:func:`~legibml.evaluation.observed_samples`).
+
+    Args:
+        predictor: Over the dataset's goals, every goal valid (no task).
+        dataset: Recorded trajectories in the predictor's model frame.
+        fractions: Fractions observed, in (0, 1].
+    """
+    from legibml.evaluation import observed_samples
+
+    ids = predictor.goal_ids
+    correct = np.zeros((len(dataset), len(fractions)), dtype=bool)
+    logp = np.zeros((len(dataset), len(fractions)))
+    first: list[tuple[str, float, float] | None] = []
+    beliefs = []
+    for i, traj in enumerate(dataset):
+        predictor.reset(traj.positions[0], float(traj.t[0]))
+        truth = ids.index(traj.goal)
+        probs = np.zeros((len(traj), len(ids)))
+        probs[0] = 1.0 / len(ids)
+        commit = None
+        for k in range(1, len(traj)):
+            belief = predictor.update(float(traj.t[k]), traj.positions[k])
+            probs[k] = [belief.probabilities.get(g, 0.0) for g in ids]
+            if commit is None and belief.committed is not None:
+                commit = (belief.committed, k / (len(traj) - 1), float(traj.t[k] - traj.t[0]))
+        for j, f in enumerate(fractions):
+            row = probs[observed_samples(len(traj), f) - 1]
+            rivals = np.delete(row, truth)
+            correct[i, j] = row[truth] > rivals.max(initial=-np.inf)
+            logp[i, j] = math.log(row[truth]) if row[truth] > 0 else -math.inf
+        first.append(commit)
+        beliefs.append((traj.t.copy(), probs))
+    right = [c for c, t in zip(first, dataset) if c is not None and c[0] == t.goal]
+    wrong = sum(1 for c, t in zip(first, dataset) if c is not None and c[0] != t.goal)
+    results = [{"fraction": float(f), "accuracy": float(correct[:, j].mean()), "mean_log_prob": float(logp[:, j].mean())}
+               for j, f in enumerate(fractions)]
+    commit = {
+        "threshold": predictor.commit_threshold,
+        "correct": len(right),
+        "wrong": wrong,
+        "none": sum(1 for c in first if c is None),
+        "median_fraction_at_correct_commit": float(np.median([c[1] for c in right])) if right else None,
+        "median_seconds_at_correct_commit": float(np.median([c[2] for c in right])) if right else None,
+    }
+    return ReplayResult(len(dataset), results, commit, beliefs)

@@ -1,0 +1,155 @@
+"""The online goal predictor: bad input, onset and end of reaches, the task's state, the stream, the replay."""
+
+from __future__ import annotations
+
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from legibml.cli import main
+from legibml.datasets import TrajectoryDataset, load_dataset
+from legibml.evaluation import data_scene, evaluate_goal_prediction
+from legibml.human import ShortestPathModel
+from legibml.predictor import GoalPredictor, replay
+
+ROOT = Path(__file__).resolve().parents[1]
+TABLETOP = ROOT / "search" / "scenes" / "tabletop.toml"
+
+
+def _predictor(**options) -> GoalPredictor:
+    model = ShortestPathModel(0.02)
+    model.rest_speed = 0.05
+    options.setdefault("beta", 60.0)  # per metre: cubes 8 cm apart
+    return GoalPredictor.load(model, TABLETOP, **options)
+
+
+def _reach(predictor: GoalPredictor, goal: str, steps: int = 10, t0: float = 0.0) -> list:
+    start = np.array([0.2, 0.04])
+    end = np.asarray(predictor.goal_points[predictor.goal_ids.index(goal)][:2])
+    return [predictor.update(t0 + 0.05 * (k + 1), start + (end - start) * (k + 1) / steps) for k in range(steps)]
+
+
+def test_a_reach_toward_a_goal_commits_to_it() -> None:
+    predictor = _predictor()
+    predictor.reset([0.2, 0.04], 0.0)
+    beliefs = _reach(predictor, "yellow-square")
+    assert beliefs[-1].most_likely == "yellow-square" and beliefs[-1].committed == "yellow-square"
+    assert set(beliefs[0].probabilities) == set(predictor.goals) == {"red-square", "blue-circle", "yellow-square"}
+    assert all(abs(sum(b.probabilities.values()) - 1) < 1e-12 for b in beliefs)
+
+
+@pytest.mark.parametrize("position, t, message", [
+    ([float("nan"), 0.1], 0.5, "position must be finite"),
+    ([0.2, 0.1, 0.0], 0.5, "expected a 2-D position"),
+    ([0.2, 0.1], 0.05, "time must increase"),
+    ([0.2, 0.1], float("inf"), "time must be finite"),
+])
+def test_a_rejected_observation_leaves_the_state_unchanged(position, t, message) -> None:
+    a, b = _predictor(), _predictor()
+    for p in (a, b):
+        p.reset([0.2, 0.04], 0.0)
+        _reach(p, "red-square", steps=4)
+    with pytest.raises(ValueError, match=message):
+        a.update(t, position)
+    far = a.update(0.3, [9.0, 9.0])  # far outside the workspace: flagged, not used
+    assert far.flags == ("outside the workspace",)
+    assert a.update(0.35, [0.1, 0.2]) == b.update(0.35, [0.1, 0.2])
+
+
+def test_onset_and_end_are_detected_from_speed() -> None:
+    predictor = _predictor(hold=0.1)
+    predictor.reset()  # wait for an onset
+    t = 0.0
+    for _ in range(5):  # at rest
+        t += 0.05
+        assert not predictor.update(t, [0.2, 0.04]).reaching
+    moving = _reach(predictor, "blue-circle", steps=8, t0=t)
+    assert moving[-1].reaching and moving[-1].most_likely == "blue-circle"
+    t += 0.4
+    end = predictor.goal_points[predictor.goal_ids.index("blue-circle")][:2].numpy()
+    rest = [predictor.update(t + 0.05 * (k + 1), end) for k in range(5)]
+    assert not rest[-1].reaching  # the hand came to rest: the reach ended by itself
+    assert rest[-1].committed is None
+
+
+def test_complete_follows_the_precedence() -> None:
+    predictor = _predictor()
+    first = set(predictor.goals)
+    with pytest.raises(ValueError, match="not valid now"):
+        predictor.complete("red-circle")  # column 2 before column 1 is done
+    with pytest.raises(ValueError, match="unknown goal 'green'"):
+        predictor.complete("green")
+    assert set(predictor.goals) == first
+    for goal in ("red-square", "blue-circle", "yellow-square"):
+        predictor.complete(goal)
+    assert set(predictor.goals) == {"blue-square", "yellow-circle", "red-circle"}
+
+
+def test_a_person_unlike_the_model_makes_the_belief_less_sure() -> None:
+    """Moving away from every goal: the confidence-aware belief is flatter than the model's fixed β."""
+    predictor = _predictor()
+    fixed = _predictor()
+    fixed.betas = fixed.betas[-1:]
+    for p in (predictor, fixed):
+        p.reset([0.2, 0.2], 0.0)
+        for k in range(6):
+            last = p.update(0.05 * (k + 1), [0.2 + 0.01 * k, 0.2 - 0.03 * k])
+    assert last.confidence < 1.0
+    assert predictor.update(0.4, [0.27, 0.02]).confidence <= fixed.update(0.4, [0.27, 0.02]).confidence
+    assert predictor.update(0.45, [0.28, 0.01]).beta < fixed.betas[-1]
+
+
+def test_stream_round_trip(monkeypatch, capsys) -> None:
+    lines = [{"reset": True, "start": [0.2, 0.04], "t": 0.0}, {"t": 0.05, "position": [0.22, 0.08]},
+             {"t": 0.1, "position": [0.24, 0.12]}, {"t": 0.1, "position": [0.25, 0.13]}, {"complete": "nope"},
+             {"complete": "red-square"}, "not json", {"t": 0.2, "position": [0.25, 0.15]}]
+    text = "\n".join(json.dumps(x) if not isinstance(x, str) else x for x in lines) + "\n"
+    monkeypatch.setattr("sys.stdin", io.StringIO(text))
+    assert main(["predict", "--model", "shortest-path", "--scene", str(TABLETOP)]) == 0
+    replies = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(replies) == len(lines) and all(r["version"] == 1 for r in replies)
+    assert replies[0]["goals"] == ["red-square", "blue-circle", "yellow-square"]
+    assert {"t", "probabilities", "most_likely", "confidence", "committed"} <= set(replies[2])
+    assert replies[3]["error"].startswith("line 4: time must increase")
+    assert replies[4]["error"].startswith("line 5: unknown goal 'nope'")
+    assert replies[5] == {"completed": "red-square", "goals": ["blue-circle", "yellow-square"], "version": 1}
+    assert "error" in replies[6]
+    assert set(replies[7]["probabilities"]) == {"blue-circle", "yellow-square"}
+
+
+def test_replay_equals_evaluate_on_thor_magni(capsys) -> None:
+    data = load_dataset("thor-magni", split="test")
+    model = ShortestPathModel()
+    model.beta = 5.42
+    fractions = [0.1, 0.2, 0.3, 0.4]
+    result = replay(GoalPredictor.for_dataset(model, data, detect_end=False), data, fractions)
+    exact = evaluate_goal_prediction(data, model, fractions)
+    for mine, theirs in zip(result.results, exact):
+        assert abs(mine["accuracy"] - theirs.accuracy) <= 0.02
+    assert result.commit["correct"] + result.commit["wrong"] + result.commit["none"] == len(data)
+    assert main(["predict", "--model", "shortest-path", "--dataset", "thor-magni", "--split", "test",
+                 "--fractions", "0.1,0.2,0.3,0.4", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["n"] == len(data) and set(report["commit"]) >= {"threshold", "correct", "wrong", "none"}
+
+
+def test_bad_predictor_arguments() -> None:
+    with pytest.raises(ValueError, match="release_threshold"):
+        _predictor(commit_threshold=0.5, release_threshold=0.9)
+    data = load_dataset("thor-magni", split="test")
+    small = TrajectoryDataset(data.name, data.trajectories[:1], data.goals, data.frame, data.source)
+    with pytest.raises(ValueError, match="goals are 3-D, the model is 2-D"):
+        from legibml.human import FEATURES, LearnedModel
+        import torch
+
+        GoalPredictor(LearnedModel(torch.ones(len(FEATURES)), torch.ones(len(FEATURES)), dim=2),
+                      {"a": [0.0, 0.0, 0.0]}, data_scene(small))
+
+
+def test_top_level_import() -> None:
+    from legibml import GoalPredictor as Top
+
+    assert Top is GoalPredictor
