@@ -56,7 +56,7 @@ def main() -> None:
         setup = time.perf_counter() - t0
         batch = scene.to_batch()
 
-        def run() -> None:
+        def run(objective: TaskObjective = objective, batch=batch, model=model) -> None:
             with torch.no_grad():
                 objective(batch, model)
 

@@ -55,7 +55,7 @@ def main() -> None:
     for size in (1, 64, 512):
         batch = stack_scenes(layouts[:size])
 
-        def run() -> None:
+        def run(batch=batch) -> None:
             with torch.no_grad():
                 objective(batch, model)
 

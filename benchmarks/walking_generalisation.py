@@ -41,16 +41,16 @@ def main() -> None:
     counts = []
     with tempfile.TemporaryDirectory() as tmp:
         for goal in data.goal_ids:
-            held = subset(test_all, lambda t: t.goal == goal)
+            held = subset(test_all, lambda t, goal=goal: t.goal == goal)
             if len(held) == 0:
                 continue
-            seen = subset(data, lambda t: t.goal != goal or t.group in data.test_groups)
+            seen = subset(data, lambda t, goal=goal: t.goal != goal or t.group in data.test_groups)
             # Train on the training helmets' walks to the other goals; the job's own held-out split
             # (the test helmets, all goals) only feeds its card.
             result = train(ROOT / "training" / "walking.toml", output=tmp, progress=False, log=lambda _: None,
                            dataset=seen)
             baseline = ShortestPathModel()
-            baseline.beta = fit_beta(goal_costs(subset(train_all, lambda t: t.goal != goal), baseline, FRACTIONS))
+            baseline.beta = fit_beta(goal_costs(subset(train_all, lambda t, goal=goal: t.goal != goal), baseline, FRACTIONS))
             for name, model in (("learned", result.model), ("shortest-path", baseline)):
                 pooled[name].append((len(held), score_costs(goal_costs(held, model, FRACTIONS), FRACTIONS, model.beta)))
             counts.append(len(held))

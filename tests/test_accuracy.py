@@ -191,7 +191,9 @@ def test_densify_keeps_the_curve() -> None:
     paths = ShortestPathModel(scene.clearance).plan(batch, batch.start[:, None], batch.items)
     dense, tau = densify(paths.waypoints, 32)
     assert dense.shape[-2] == paths.waypoints.shape[-2] + 32
-    length = lambda w: (w[..., 1:, :] - w[..., :-1, :]).norm(dim=-1).sum(-1)
+    def length(w: torch.Tensor) -> torch.Tensor:
+        return (w[..., 1:, :] - w[..., :-1, :]).norm(dim=-1).sum(-1)
+
     torch.testing.assert_close(length(dense), length(paths.waypoints), rtol=1e-12, atol=1e-12)
     assert (tau.diff(dim=-1) >= 0).all() and torch.equal(dense[..., -1, :], paths.waypoints[..., -1, :])
 

@@ -52,5 +52,5 @@ def test_each_row_is_solved_as_if_alone() -> None:
     x0 = torch.zeros(8, 4, dtype=torch.float64)
     together = minimise(fn, x0, iterations=30)
     for row in (0, 5):
-        alone = minimise(lambda x, rows: fn(x, rows + row), x0[row:row + 1], iterations=30)
+        alone = minimise(lambda x, rows, row=row: fn(x, rows + row), x0[row:row + 1], iterations=30)
         assert torch.allclose(alone[0], together[row], rtol=0, atol=1e-12), (alone[0] - together[row]).abs().max()

@@ -144,8 +144,8 @@ def holdout_split(dataset: TrajectoryDataset, share: float) -> tuple[TrajectoryD
     val = tuple(t for t in dataset if held(t))
     if not fit or not val:
         raise ValueError(f"a beta_holdout of {share} leaves an empty block of {len(dataset)} trajectories")
-    make = lambda ts: TrajectoryDataset(dataset.name, ts, dataset.goals, dataset.frame, dataset.source)  # noqa: E731
-    return make(fit), make(val)
+    return (TrajectoryDataset(dataset.name, fit, dataset.goals, dataset.frame, dataset.source),
+            TrajectoryDataset(dataset.name, val, dataset.goals, dataset.frame, dataset.source))
 
 
 def train(
