@@ -139,3 +139,24 @@ def test_toml_nan_is_rejected(tmp_path: Path) -> None:
     path.write_text(text)
     with pytest.raises(ConfigError, match=r"nan.toml: legibility.beta: .*finite number"):
         Scene.from_file(path)
+
+
+def test_repeated_and_collinear_vertices_are_dropped(tabletop) -> None:
+    from legibml.human import ShortestPathModel
+    from legibml.legibility import TaskObjective
+
+    messy = [[0.45, 0.12], [0.45, 0.12], [0.5, 0.12], [0.55, 0.12], [0.55, 0.16], [0.55, 0.16], [0.45, 0.16]]
+    clean = [[0.45, 0.12], [0.55, 0.12], [0.55, 0.16], [0.45, 0.16]]
+    scores = []
+    for polygon in (messy, clean):
+        data = tabletop.to_dict()
+        data["obstacles"] = [{"polygon": polygon}]
+        scene = Scene.from_dict(data)
+        assert len(scene.spec.obstacles[0].polygon) == 4
+        for clearance in (0.0, 0.02):
+            scores.append(float(TaskObjective.from_scene(scene)(scene.to_batch(), ShortestPathModel(clearance))[0]))
+    assert scores[:2] == pytest.approx(scores[2:], abs=1e-12)
+    data = tabletop.to_dict()
+    data["obstacles"] = [{"polygon": [[0.1, 0.1], [0.2, 0.1], [0.3, 0.1]]}]
+    with pytest.raises(ConfigError, match=r"obstacles\[0\].polygon: .*3 distinct, non-collinear vertices"):
+        Scene.from_dict(data)

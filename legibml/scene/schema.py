@@ -56,8 +56,49 @@ class ItemSpec(_Strict):
 class ObstacleSpec(_Strict):
     """A static obstacle: a simple polygon the human's path avoids."""
 
-    polygon: list[Point] = Field(min_length=3, description="vertices in metres, either orientation")
+    polygon: list[Point] = Field(min_length=3, description="vertices in metres, either orientation; repeated "
+                                 "and collinear vertices are dropped")
     label: str | None = Field(default=None, description="text for plots")
+
+    @field_validator("polygon")
+    @classmethod
+    def _normalised(cls, polygon: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        """Drop repeated vertices and vertices on a straight line through their neighbours.
+
+        They change nothing in the shape but would add zero-length or
+        collinear edges, which bevel the inflated corners and change
+        shortest paths.
+        """
+        return normalise_polygon(polygon)
+
+
+def normalise_polygon(polygon: list[tuple[float, float]], tolerance: float = 1e-12) -> list[tuple[float, float]]:
+    """The polygon without repeated vertices (closing one included) and without collinear ones.
+
+    Args:
+        polygon: Vertices, metres.
+        tolerance: Twice the triangle area (m²) below which three
+            consecutive vertices count as collinear, relative to the squared extent.
+
+    Raises:
+        ValueError: Fewer than 3 vertices remain.
+    """
+    points = [tuple(map(float, p)) for p in polygon]
+    changed = True
+    while changed and len(points) >= 3:
+        changed = False
+        n = len(points)
+        for i in range(n):
+            a, b, c = points[i - 1], points[i], points[(i + 1) % n]
+            extent = max(abs(a[0] - c[0]), abs(a[1] - c[1]), 1e-300) ** 2
+            cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+            if b == a or abs(cross) <= tolerance * extent:
+                del points[i]
+                changed = True
+                break
+    if len(points) < 3:
+        raise ValueError("a polygon needs at least 3 distinct, non-collinear vertices")
+    return points
 
 
 class VirtualObstacleSpec(_Strict):
