@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -168,48 +169,24 @@ def _fractions(text: str) -> list[float]:
     return values
 
 
-def _positive(text: str) -> float:
-    """Parse a positive finite number."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 < value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return value
+def _number(convert: Any, accept: Any, expected: str, kind: str = "a number") -> Any:
+    """An argparse type: ``convert`` the text, and refuse values ``accept`` rejects, saying what was ``expected``."""
+    def parse(text: str) -> Any:
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+        if not accept(value):
+            raise argparse.ArgumentTypeError(f"expected {expected}, got {text!r}")
+        return value
+
+    return parse
 
 
-def _probability(text: str) -> float:
-    """Parse a probability in (0, 1]."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 < value <= 1:
-        raise argparse.ArgumentTypeError(f"expected a probability in (0, 1], got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    """Parse an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    """Parse a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not 0 <= value < float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
+_positive = _number(float, lambda v: 0 < v < math.inf, "a positive finite number")
+_non_negative = _number(float, lambda v: 0 <= v < math.inf, "a finite number >= 0")
+_probability = _number(float, lambda v: 0 < v <= 1, "a probability in (0, 1]")
+_positive_int = _number(int, lambda v: v >= 1, "a whole number >= 1", kind="a whole number")
 
 
 def _recordings(args: argparse.Namespace) -> tuple[Any, str, str]:

@@ -202,6 +202,25 @@ fractions = [0.2]
     return path
 
 
+def _interrupt_in_round_2(monkeypatch: pytest.MonkeyPatch, config: Path, output: Path) -> None:
+    """Run the training job and stop it (as Ctrl-C would) in its second IOC round, after the first checkpoint."""
+    import legibml.training.ioc as ioc
+
+    real = ioc.fit_weights
+    calls = {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(ioc, "fit_weights", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, output=output, progress=False, log=lambda _: None)
+    monkeypatch.setattr(ioc, "fit_weights", real)
+
+
 def test_training_writes_model_and_card_and_resume_equals_uninterrupted(tmp_path: Path, monkeypatch) -> None:
     config = small_config(tmp_path)
     full = train(config, output=tmp_path / "full", progress=False, log=lambda _: None)
@@ -212,22 +231,8 @@ def test_training_writes_model_and_card_and_resume_equals_uninterrupted(tmp_path
     loaded = LearnedModel.load(full.model_path)
     torch.testing.assert_close(loaded.weights, full.model.weights)
 
-    import legibml.training.ioc as ioc
-
-    calls = {"n": 0}
-    real = ioc.fit_weights
-
-    def interrupted(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(ioc, "fit_weights", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        train(config, output=tmp_path / "resumed", progress=False, log=lambda _: None)
+    _interrupt_in_round_2(monkeypatch, config, tmp_path / "resumed")
     assert (tmp_path / "resumed" / "tiny.ckpt").exists()
-    monkeypatch.setattr(ioc, "fit_weights", real)
     resumed = train(config, output=tmp_path / "resumed", resume=True, progress=False, log=lambda _: None)
     torch.testing.assert_close(resumed.model.weights, full.model.weights, rtol=0, atol=1e-10)
     assert resumed.card["training"]["resumed_after_round"] == 1
@@ -262,21 +267,7 @@ def test_training_resume_refuses_changed_data(tmp_path: Path, monkeypatch) -> No
     shutil.copytree(shipped_datasets_dir() / "thor-magni", data, ignore=shutil.ignore_patterns("canonical"))
     config = small_config(tmp_path)
     config.write_text(config.read_text().replace('dataset = "thor-magni"', f'dataset = "thor-magni"\npath = "{data.as_posix()}"'))
-    import legibml.training.ioc as ioc
-
-    real = ioc.fit_weights
-    calls = {"n": 0}
-
-    def interrupted(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(ioc, "fit_weights", interrupted)
-    with pytest.raises(KeyboardInterrupt):
-        train(config, output=tmp_path / "out", progress=False, log=lambda _: None)
-    monkeypatch.setattr(ioc, "fit_weights", real)
+    _interrupt_in_round_2(monkeypatch, config, tmp_path / "out")
     with open(data / "Scenario_5.csv", "a") as fh:
         fh.write("\n")  # the same samples, another file
     with pytest.raises(ConfigError, match="config_digest: cannot resume"):
