@@ -202,3 +202,13 @@ def test_thread_policy(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFi
             main(["schema"])
     finally:
         torch.set_num_threads(before)
+
+
+def test_a_scene_model_path_is_relative_to_the_scene_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """No fallback to the working folder: `models/walking.pt` in a scene means beside the scene file."""
+    scene = tmp_path / "scene.toml"
+    scene.write_text(TABLETOP.read_text().replace('model = "shortest-path"', 'model = "models/walking.pt"'))
+    monkeypatch.chdir(ROOT)  # where a models/walking.pt exists
+    assert main(["score", str(scene)]) == 2
+    assert f"{tmp_path / 'models' / 'walking.pt'}: no such model file" in capsys.readouterr().err
