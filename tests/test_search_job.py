@@ -112,7 +112,7 @@ def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str)
 
 
 def test_shipped_search_configs_load() -> None:
-    for name in ("tabletop", "warehouse"):
+    for name in ("tabletop", "tabletop-seed-measures", "warehouse"):
         load_search_config(ROOT / "search" / f"{name}.toml")
 
 

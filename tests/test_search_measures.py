@@ -36,6 +36,13 @@ def _kendall(p: np.ndarray) -> float:
     return disc / (m * (m - 1) / 2)
 
 
+def _reading(p: np.ndarray, top: float) -> float:
+    """Kendall distance of the reading order (rows of 0.1 m from the far edge, left to right) from the file order."""
+    key = [(math.floor((top - y) / 0.1), x) for x, y in p]
+    m = len(p)
+    return sum(1 for i, j in itertools.combinations(range(m), 2) if key[i] > key[j]) / (m * (m - 1) / 2)
+
+
 def _gap_spread(p: np.ndarray, start: np.ndarray) -> float:
     theta = np.sort(np.arctan2(p[:, 1] - start[1], p[:, 0] - start[0]))
     gaps = np.append(np.diff(theta), 2 * np.pi - (theta[-1] - theta[0]))
@@ -53,6 +60,7 @@ def test_exact_measures_match_references(enc: LayoutEncoding, draws) -> None:
         want = {
             "min_item_distance": _min_distance(p),
             "item_ordering": _kendall(p),
+            "reading_order": _reading(p, float(batch.bounds[b, 1, 1])),
             "mean_pairwise_distance": np.mean([np.hypot(*(u - v)) for u, v in itertools.combinations(p, 2)]),
             "angular_gap_spread": _gap_spread(p, start),
             "active_barriers": float((x[b, enc.switch_slice] > 0).sum()),
@@ -126,3 +134,22 @@ def test_registry(enc: LayoutEncoding, warehouse: Scene, draws) -> None:
     with pytest.raises(KeyError, match="unknown measure"):
         measure_values(["nope"], batch, x)
     assert measure_values([], batch, x).shape == (len(x), 0)
+
+
+def test_reading_order_on_hand_made_layouts(tabletop: Scene) -> None:
+    """Rows from the far edge, each left to right: the seed's "left to right and top to bottom"."""
+    batch = tabletop.to_batch()
+    x = torch.zeros((1, 1), dtype=torch.float64)
+    measure = MEASURES["reading_order"]
+    assert measure(batch, x).item() == 0.0  # the baseline: one row, in file order
+    items = batch.items.clone()
+    reversed_row = batch.replace(items=items.flip(1))
+    assert measure(reversed_row, x).item() == 1.0
+    # Red square moved to a nearer row (y 0.05 is 2 rows below the far edge at 0.34): read last of six,
+    # so it comes after the 5 others: 5 of 15 pairs discordant.
+    moved = items.clone()
+    moved[0, 0] = torch.tensor([0.3, 0.05], dtype=torch.float64)
+    assert measure(batch.replace(items=moved), x).item() == pytest.approx(5 / 15)
+    # Within one row, x decides; across rows the row decides even against x.
+    assert MEASURES["reading_order"](batch.replace(items=moved), x, smooth=True, temperature=1e-5).item() == \
+        pytest.approx(5 / 15, abs=1e-6)

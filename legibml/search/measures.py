@@ -98,6 +98,49 @@ def item_ordering(batch: SceneBatch, solutions: Tensor, smooth: bool = False, te
     return discordant.mean(-1)
 
 
+#: Height of a row of the reading-order measure, metres: items in one band of this height, counted from
+#: the far edge of the workspace, are read as one row.
+ROW_HEIGHT = 0.1
+
+
+def reading_order(batch: SceneBatch, solutions: Tensor, smooth: bool = False, temperature: float | None = None) -> Tensor:
+    """How far the items' reading order is from the scene's item order, in ``[0, 1]`` (the seed's "ordering of
+    the cubes from left to right and top to bottom").
+
+    The items are read as text on the table seen by the person: in rows
+    :data:`ROW_HEIGHT` high from the far edge of the workspace (band
+    ``⌊(y_max − y) / h⌋``), each row left to right. The measure is the
+    normalised Kendall-tau distance between that order and the order of the
+    items in the scene file (for the shipped tabletop, the baseline's own
+    reading order: red square, red circle, blue square, …): the fraction of
+    item pairs ``i < j`` read with ``j`` first. 0: the file's order; 1: reversed.
+
+    Surrogate: the reading key ``row · 2W + x`` (``W`` the workspace's
+    width, so one row outweighs any move along a row) with the row's floor
+    made soft (a sum of sigmoids, one per band edge), each pair counting
+    ``sigmoid((key_i − key_j) / τ)``; ``τ`` = ``temperature`` × the workspace
+    diagonal, in metres along ``y`` for the band edges and along ``x`` for the key.
+    """
+    m = batch.items.shape[1]
+    if m < 2:
+        return torch.zeros_like(batch.start[:, 0])
+    i, j = np.triu_indices(m, 1)
+    x, y = batch.items[..., 0], batch.items[..., 1]
+    top = batch.bounds[:, 1, 1:2]
+    depth = (top - y) / ROW_HEIGHT  # rows from the far edge, continuous
+    if smooth:
+        tau = (LENGTH_TEMPERATURE if temperature is None else temperature) * _diagonal(batch)[:, None]
+        height = float((batch.bounds[:, 1, 1] - batch.bounds[:, 0, 1]).max())
+        edges = torch.arange(1, math.ceil(height / ROW_HEIGHT) + 1, dtype=batch.dtype)
+        row = torch.sigmoid((depth[..., None] - edges) * ROW_HEIGHT / tau[..., None]).sum(-1)
+        width = (batch.bounds[:, 1, 0] - batch.bounds[:, 0, 0])[:, None]
+        key = row * 2 * width + x
+        return torch.sigmoid((key[:, i] - key[:, j]) / tau).mean(-1)
+    row = torch.floor(depth)
+    later = (row[:, i] > row[:, j]) | ((row[:, i] == row[:, j]) & (x[:, i] > x[:, j]))
+    return later.to(batch.dtype).mean(-1)
+
+
 def angular_gap_spread(batch: SceneBatch, solutions: Tensor, smooth: bool = False, temperature: float | None = None) -> Tensor:
     """Unevenness of the items' directions seen from the start, in ``[0, 1]``.
 
@@ -205,6 +248,13 @@ MEASURES: dict[str, Measure] = {
             "normalised Kendall-tau distance of the items' left-to-right order from the file order, [0, 1] (seed)",
             (0.0, 1.0),
             item_ordering,
+        ),
+        Measure(
+            "reading_order",
+            "normalised Kendall-tau distance of the items' reading order (rows from the far edge, each left to "
+            "right) from the file order, [0, 1] (seed)",
+            (0.0, 1.0),
+            reading_order,
         ),
         Measure(
             "mean_pairwise_distance",
