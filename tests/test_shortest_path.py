@@ -497,3 +497,22 @@ def test_observed_points_split_the_optimal_cost(layout):
         assert torch.allclose(head, fractions * total, atol=1e-9)
         assert torch.allclose(tail, (1 - fractions) * total, atol=1e-9)
         assert torch.allclose(obs.cost[0, 0, j], fractions * total, atol=1e-12)
+
+
+def test_the_graph_reused_by_cost_to_go_gives_the_fresh_answer(tabletop_barriers) -> None:
+    batch = tabletop_barriers.to_batch()
+    model = ShortestPathModel(tabletop_barriers.clearance)
+    sources = batch.items[:, :2] + 0.03
+    with torch.no_grad():
+        model.plan(batch, batch.start[:, None], batch.items)
+        graph = model._graph_cache[3]
+        reused = model.cost_to_go(batch, sources, batch.items)
+        assert model._graph_cache[3] is graph  # the same batch: not rebuilt
+        fresh = ShortestPathModel(tabletop_barriers.clearance).cost_to_go(batch, sources, batch.items)
+        torch.testing.assert_close(reused, fresh, rtol=0, atol=0)
+        moved = batch.replace(barrier_centers=batch.barrier_centers + 0.01)
+        model.cost_to_go(moved, sources, batch.items)
+        assert model._graph_cache[3] is not graph  # another batch: rebuilt
+    import pickle
+
+    assert pickle.loads(pickle.dumps(model))._graph_cache is None

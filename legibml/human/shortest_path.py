@@ -26,6 +26,8 @@ points (hand positions) always go straight.
 
 from __future__ import annotations
 
+import weakref
+
 from dataclasses import dataclass
 
 import torch
@@ -94,12 +96,34 @@ class ShortestPathModel(HumanModel):
             raise ValueError(f"clearance must be >= 0 metres, got {clearance}")
         self.clearance = float(clearance)
         self.eps = float(eps)
+        self._graph_cache: tuple[weakref.ref, float, bool, _Graph] | None = None
 
     def __repr__(self) -> str:
         return f"ShortestPathModel(clearance={self.clearance})"
 
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_graph_cache"] = None  # a weak reference does not travel (Dask workers get the model pickled)
+        return state
+
     # ----------------------------------------------------------------- graph
-    def _graph(self, scene: SceneBatch) -> _Graph:
+    def _graph(self, scene: SceneBatch, reuse: bool) -> _Graph:
+        """The visibility graph of a batch.
+
+        :meth:`plan` always builds it; :meth:`cost_to_go` reuses the last one
+        when asked about the same batch object (with the same clearance and
+        autograd mode), as the objective does right after planning from the
+        starts, and the predictor does at every update.
+        """
+        grad = torch.is_grad_enabled()
+        cached = self._graph_cache
+        if reuse and cached is not None and cached[0]() is scene and cached[1] == self.clearance and cached[2] == grad:
+            return cached[3]
+        graph = self._build_graph(scene)
+        self._graph_cache = (weakref.ref(scene), self.clearance, grad, graph)
+        return graph
+
+    def _build_graph(self, scene: SceneBatch) -> _Graph:
         polys = scene.polygons(self.clearance)
         b, o, v, _ = polys.vertices.shape
         nodes = polys.vertices.reshape(b, o * v, 2)
@@ -198,7 +222,7 @@ class ShortestPathModel(HumanModel):
     def _solve(
         self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool
     ) -> tuple[Tensor, Tensor | None]:
-        g = self._graph(scene)
+        g = self._graph(scene, reuse=not want_paths)
         b, n = g.nodes.shape[:2]
         inf = torch.tensor(float("inf"), dtype=g.nodes.dtype)
         free_s = self._free(g, sources)
