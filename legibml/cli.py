@@ -7,6 +7,7 @@ import json
 import math
 import os
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -19,9 +20,6 @@ from legibml.human import HumanSetup, load_model, resolve_human
 from legibml.legibility import Evaluation, TaskObjective, margin
 from legibml.scene import Scene, json_schema
 
-
-#: Version of the ``legibml predict`` stream's messages (``legibml/schemas/predictor.schema.json``).
-STREAM_VERSION = 1
 
 #: Environment variable giving the default number of torch threads of the ``legibml`` command.
 THREADS_ENV = "LEGIBML_THREADS"
@@ -220,6 +218,7 @@ def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
 
 def _cmd_predict(args: argparse.Namespace) -> int:
     from legibml.predictor import GoalPredictor, replay
+    from legibml.stream import DEFAULT_LISTEN, run_lines, serve
 
     model = load_model(args.model)
     options = {"commit_threshold": args.threshold, "release_threshold": min(args.release, args.threshold)}
@@ -251,33 +250,17 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     if args.scene is None:
         raise ConfigError("<command line>", "--scene", "streaming needs the scene the person works in")
     predictor = GoalPredictor.load(model, args.scene, **options)
-    return _stream(predictor, sys.stdin, sys.stdout)
-
-
-def _stream(predictor: Any, source: Any, sink: Any) -> int:
-    """The JSON-lines protocol of ``legibml predict`` (``legibml/schemas/predictor.schema.json``)."""
-    for number, line in enumerate(source, 1):
-        if not line.strip():
-            continue
-        try:
-            message = json.loads(line)
-            if not isinstance(message, dict):
-                raise ValueError("expected a JSON object")
-            if message.get("reset"):
-                predictor.reset(message.get("start"), message.get("t"))
-                reply: dict[str, Any] = {"reset": True, "goals": list(predictor.goals)}
-            elif "complete" in message:
-                predictor.complete(str(message["complete"]))
-                reply = {"completed": message["complete"], "goals": list(predictor.goals)}
-            elif "t" in message and "position" in message:
-                reply = predictor.update(float(message["t"]), message["position"]).to_json()
-            else:
-                raise ValueError("expected {\"t\", \"position\"}, {\"complete\": id} or {\"reset\": true}")
-        except (ValueError, TypeError) as exc:
-            reply = {"error": f"line {number}: {exc}"}
-        reply["version"] = STREAM_VERSION
-        sink.write(json.dumps(reply) + "\n")
-        sink.flush()
+    if not args.serve:
+        run_lines(predictor, sys.stdin, sys.stdout)
+        return 0
+    stop = threading.Event()
+    listen = args.listen or list(DEFAULT_LISTEN)
+    print(f"serving legibml/{args.name}/observation -> legibml/{args.name}/belief on {', '.join(listen)}"
+          + (f", connected to {', '.join(args.connect)}" if args.connect else "") + "; Ctrl-C stops", file=sys.stderr)
+    try:
+        serve(predictor, args.name, stop, listen, args.connect or [])
+    except KeyboardInterrupt:
+        stop.set()
     return 0
 
 
@@ -476,6 +459,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     predict.add_argument("--model", required=True, help="human model: a trained model's .pt or 'shortest-path'")
     predict.add_argument("--scene", type=Path, default=None, help="the scene file (goals, task, workspace)")
+    predict.add_argument("--serve", action="store_true",
+                         help="serve over Zenoh: legibml/NAME/observation in, legibml/NAME/belief out")
+    predict.add_argument("--name", default="predictor", help="the NAME in the Zenoh key expressions")
+    predict.add_argument("--listen", action="append", metavar="ENDPOINT",
+                         help="Zenoh endpoint to listen on, repeatable (default tcp/127.0.0.1:7447: this machine)")
+    predict.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
     predict.add_argument("--threshold", type=_probability, default=0.85, help="commit threshold (default 0.85)")
     predict.add_argument("--release", type=_probability, default=0.6,
                          help="a commitment may switch once its probability falls below this (default 0.6)")

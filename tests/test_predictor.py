@@ -111,6 +111,13 @@ def test_stream_round_trip(monkeypatch, capsys) -> None:
     assert main(["predict", "--model", "shortest-path", "--scene", str(TABLETOP)]) == 0
     replies = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert len(replies) == len(lines) and all(r["version"] == 1 for r in replies)
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads((ROOT / "legibml" / "schemas" / "predictor.schema.json").read_text())
+    for message in [x for x in lines if isinstance(x, dict)] + replies:
+        jsonschema.validate(message, schema)
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate({"version": 1, "t": 0.1, "probabilities": {"a": 2.0}, "most_likely": "a",
+                             "confidence": 2.0, "committed": None}, schema)
     assert replies[0]["goals"] == ["red-square", "blue-circle", "yellow-square"]
     assert {"t", "probabilities", "most_likely", "confidence", "committed"} <= set(replies[2])
     assert replies[3]["error"].startswith("line 4: time must increase")
@@ -153,3 +160,43 @@ def test_top_level_import() -> None:
     from legibml import GoalPredictor as Top
 
     assert Top is GoalPredictor
+
+
+def test_zenoh_round_trip_on_loopback() -> None:
+    """A served predictor answers observations published on legibml/NAME/observation, on 127.0.0.1 only."""
+    import socket
+    import threading
+    import time
+
+    zenoh = pytest.importorskip("zenoh")
+    from legibml.stream import serve, zenoh_config
+
+    with socket.socket() as probe:  # a free loopback port
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    endpoint = f"tcp/127.0.0.1:{port}"
+    stop, ready = threading.Event(), threading.Event()
+    server = threading.Thread(target=serve, args=(_predictor(), "test", stop, [endpoint]), kwargs={"ready": ready})
+    server.start()
+    try:
+        assert ready.wait(10)
+        replies: list[dict] = []
+        with zenoh.open(zenoh_config(listen=[], connect=[endpoint])) as client:
+            client.declare_subscriber("legibml/test/belief", lambda s: replies.append(json.loads(s.payload.to_string())))
+            publisher = client.declare_publisher("legibml/test/observation")
+            deadline = time.monotonic() + 10
+            while not publisher.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.02)  # the route to the server's subscriber is set up
+            messages = [{"reset": True, "start": [0.2, 0.04], "t": 0.0}, {"t": 0.05, "position": [0.22, 0.09]},
+                        {"t": 0.04, "position": [0.22, 0.09]}]
+            for k, message in enumerate(messages):
+                publisher.put(json.dumps(message))
+                while len(replies) <= k and time.monotonic() < deadline:
+                    time.sleep(0.01)
+    finally:
+        stop.set()
+        server.join(10)
+    assert not server.is_alive()
+    assert [r["version"] for r in replies] == [1, 1, 1]
+    assert replies[0]["reset"] is True and set(replies[1]["probabilities"]) == set(replies[0]["goals"])
+    assert replies[2]["error"].startswith("line 3: time must increase")
