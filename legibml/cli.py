@@ -385,6 +385,32 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from legibml.ar import ar_glb, ar_message
+
+    source = Path(args.scene)
+    if source.is_dir():  # a search's output folder: its best layout
+        source = source / "best.toml"
+        if not source.exists():
+            raise ConfigError(args.scene, "", "not a scene file, and no best.toml in this folder (a search output)")
+    scene = Scene.from_file(source)
+    out = args.out or source.with_suffix(f".ar.{args.format}")
+    data: bytes
+    if args.format == "json":
+        data = (json.dumps(ar_message(scene, args.height), indent=2) + "\n").encode()
+    else:
+        data = ar_glb(scene, args.height)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_bytes(data)
+        tmp.replace(out)
+    except OSError as exc:
+        raise ConfigError(out, "", f"cannot write the export ({exc.strerror or exc})") from None
+    print(f"wrote {out} ({args.format}, {len(data)} bytes)")
+    return 0
+
+
 def _cmd_schema(args: argparse.Namespace) -> int:
     text = json_schema()
     if args.output:
@@ -511,6 +537,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", type=Path, default=None, help="output folder (default out/demo)")
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
+
+    export = sub.add_parser(
+        "export",
+        help="virtual obstacles for an AR display: a versioned JSON message or a glTF binary",
+        description="Export a scene (or a search output folder's best.toml): the workspace frame and how to anchor "
+        "it, the items, and the virtual obstacles merged as the objective sees them, as JSON "
+        "(legibml/schemas/ar.schema.json) or as glTF binary meshes (cyan barriers with red rims, y up).",
+    )
+    export.add_argument("scene", type=Path, help="scene file, or a search output folder")
+    export.add_argument("--format", choices=["json", "glb"], default="json", help="json (default) or glb")
+    export.add_argument("--out", type=Path, default=None, help="output file (default: beside the scene)")
+    export.add_argument("--height", type=_positive, default=0.15, help="barrier height in metres (default 0.15)")
+    export.set_defaults(func=_cmd_export)
 
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
     schema.add_argument("-o", "--output", type=Path, default=None, help="write it to this file")

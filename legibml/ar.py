@@ -1,0 +1,174 @@
+"""Virtual obstacles for an AR headset: a versioned JSON message and a glTF binary scene.
+
+The seed shows the optimised virtual obstacles to the person through a
+HoloLens 2 as cyan barriers with red outlines. :func:`ar_message` describes a
+scene for any display, and :func:`ar_glb` builds the same as meshes.
+
+**The message** (``legibml/schemas/ar.schema.json``, version
+:data:`AR_VERSION`):
+
+* ``frame`` — the workspace frame: ``origin`` ``[0, 0, 0]`` of the scene's
+  coordinates, ``x`` and ``y`` in the table's (or floor's) plane as the scene
+  file gives them, ``z`` up, metres; ``anchor`` — two known points to place
+  it: the workspace's corners ``[x_min, y_min]`` and ``[x_max, y_min]`` (the
+  person's edge of the table; the near-left corner is the origin's side when
+  ``x_min = y_min = 0``). A headset places the frame by marking those two
+  corners on the real table: the first gives the origin offset, the second
+  the direction of ``x``.
+* ``bounds`` — the workspace rectangle.
+* ``items`` — ``id``, ``position`` ``[x, y]``, ``size``, ``shape``, ``color``, ``label``.
+* ``obstacles`` — static obstacles: ``polygon`` and ``height``.
+* ``virtual_obstacles`` — each shown barrier after merging overlapping ones
+  into their convex hull, as the objective sees them: ``polygon`` ``[[x, y],
+  …]`` (counter-clockwise), ``height``, and ``colors`` (``fill`` cyan,
+  ``edge`` red).
+
+**The glTF binary** holds the same in metres with ``y`` up, as glTF
+requires (a scene point ``(x, y, z)`` is the glTF point ``(x, z, −y)``): the
+table or floor as a thin slab, the items as boxes or cylinders in their
+colours, each virtual obstacle as a cyan prism with a red rim along its
+top edges, static obstacles grey. Node names: ``table``, ``item:<id>``,
+``virtual-obstacle:<k>``, ``virtual-obstacle-edge:<k>``, ``obstacle:<k>``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import shapely
+from matplotlib.colors import to_rgba
+from shapely.geometry import Polygon
+from shapely.geometry.polygon import orient
+
+from legibml.scene import Scene
+
+#: Version of the AR message.
+AR_VERSION = 1
+
+#: Default height of virtual obstacles, metres (tabletop barriers; a floor scene may want more).
+BARRIER_HEIGHT = 0.15
+
+#: Height of static obstacles, metres.
+OBSTACLE_HEIGHT = 0.3
+
+#: The seed's colours: cyan barriers with red outlines.
+BARRIER_COLORS = {"fill": "#00ffff", "edge": "#ff0000"}
+
+#: Half-width of a barrier's red rim, metres.
+EDGE_WIDTH = 0.004
+
+#: Thickness of the table slab and of the items, metres.
+SLAB = 0.01
+
+
+def ar_message(scene: Scene, height: float = BARRIER_HEIGHT) -> dict[str, Any]:
+    """The AR message of a scene (see the module docstring).
+
+    Args:
+        scene: The scene (its shown virtual obstacles are exported).
+        height: Height of the virtual obstacles, metres.
+
+    Raises:
+        ValueError: ``height`` is not a positive finite number.
+    """
+    if not 0 < height < float("inf"):
+        raise ValueError(f"height must be a positive number of metres, got {height}")
+    (x0, y0), (x1, y1) = scene.bounds
+    shapes = scene.obstacle_shapes(0.0)
+    statics = shapes[: len(scene.spec.obstacles)]
+    virtual = shapes[len(scene.spec.obstacles):]
+    return {
+        "version": AR_VERSION,
+        "scene": scene.spec.workspace.name or scene.source,
+        "frame": {
+            "origin": [0.0, 0.0, 0.0],
+            "axes": {"x": "along the workspace's x (the person's edge of the table)",
+                     "y": "along the workspace's y (away from the person)", "z": "up"},
+            "units": "metres",
+            "anchor": {"method": "two-points", "points": [[float(x0), float(y0)], [float(x1), float(y0)]],
+                       "note": "mark these two corners of the real workspace: the first fixes the origin, "
+                               "the second the direction of x"},
+        },
+        "bounds": [[float(x0), float(y0)], [float(x1), float(y1)]],
+        "items": [{"id": item.id, "position": [float(v) for v in item.position], "size": [float(v) for v in item.size],
+                   "shape": item.shape, "color": _hex(item.color), "label": item.label or item.id}
+                  for item in scene.spec.items],
+        "obstacles": [{"polygon": _ring(p), "height": OBSTACLE_HEIGHT, "label": o.label}
+                      for p, o in zip(statics, scene.spec.obstacles)],
+        "virtual_obstacles": [{"polygon": _ring(p), "height": float(height), "colors": dict(BARRIER_COLORS)}
+                              for p in virtual],
+    }
+
+
+def ar_glb(scene: Scene, height: float = BARRIER_HEIGHT) -> bytes:
+    """The scene as a glTF binary (see the module docstring)."""
+    import trimesh
+
+    message = ar_message(scene, height)
+    world = trimesh.Scene()
+    (x0, y0), (x1, y1) = message["bounds"]
+    table = Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+    world.add_geometry(_prism(table, -SLAB, 0.0, "#d9c8a9"), node_name="table", geom_name="table")
+    for item in message["items"]:
+        (x, y), (w, h) = item["position"], item["size"]
+        footprint = shapely.Point(x, y).buffer(w / 2, 32) if item["shape"] == "circle" else \
+            Polygon([(x - w / 2, y - h / 2), (x + w / 2, y - h / 2), (x + w / 2, y + h / 2), (x - w / 2, y + h / 2)])
+        name = f"item:{item['id']}"
+        world.add_geometry(_prism(footprint, 0.0, min(w, h), item["color"]), node_name=name, geom_name=name)
+    for k, obstacle in enumerate(message["obstacles"]):
+        name = f"obstacle:{k}"
+        world.add_geometry(_prism(Polygon(obstacle["polygon"]), 0.0, obstacle["height"], "#808080"),
+                           node_name=name, geom_name=name)
+    for k, barrier in enumerate(message["virtual_obstacles"]):
+        shape = Polygon(barrier["polygon"])
+        name = f"virtual-obstacle:{k}"
+        world.add_geometry(_prism(shape, 0.0, barrier["height"], barrier["colors"]["fill"]),
+                           node_name=name, geom_name=name)
+        rim = shape.exterior.buffer(EDGE_WIDTH, join_style="mitre")
+        name = f"virtual-obstacle-edge:{k}"
+        world.add_geometry(_prism(rim, barrier["height"], barrier["height"] + EDGE_WIDTH, barrier["colors"]["edge"]),
+                           node_name=name, geom_name=name)
+    return world.export(file_type="glb")
+
+
+def _ring(polygon: Polygon) -> list[list[float]]:
+    """Counter-clockwise vertices without the closing repeat."""
+    coords = np.asarray(orient(polygon, 1.0).exterior.coords)[:-1]
+    return [[float(x), float(y)] for x, y in coords]
+
+
+def _hex(color: str | None) -> str:
+    r, g, b, _ = to_rgba(color or "tab:gray")
+    return f"#{round(255 * r):02x}{round(255 * g):02x}{round(255 * b):02x}"
+
+
+def _prism(shape: Polygon, bottom: float, top: float, color: str) -> Any:
+    """A vertical prism over a polygon (holes allowed), in glTF's y-up axes, one colour."""
+    import trimesh
+
+    triangles = shapely.constrained_delaunay_triangles(shape)
+    tris = [np.asarray(t.exterior.coords)[:3] for t in triangles.geoms]
+    vertices, faces = [], []
+    for tri in tris:  # top and bottom faces
+        if _signed_area(tri) < 0:
+            tri = tri[::-1]
+        base = len(vertices)
+        vertices += [(x, y, top) for x, y in tri] + [(x, y, bottom) for x, y in tri]
+        faces += [(base, base + 1, base + 2), (base + 3, base + 5, base + 4)]
+    for k, ring in enumerate([shape.exterior, *shape.interiors]):
+        # Outer walls counter-clockwise, hole walls clockwise: every wall faces away from the solid.
+        coords = np.asarray(orient(Polygon(ring), 1.0 if k == 0 else -1.0).exterior.coords)
+        for (ax, ay), (bx, by) in zip(coords[:-1], coords[1:]):  # side walls, facing out
+            base = len(vertices)
+            vertices += [(ax, ay, bottom), (bx, by, bottom), (bx, by, top), (ax, ay, top)]
+            faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
+    v = np.asarray(vertices, dtype=np.float64)
+    mesh = trimesh.Trimesh(vertices=np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1), faces=np.asarray(faces), process=True)
+    mesh.visual.face_colors = (np.array(to_rgba(color)) * 255).round().astype(np.uint8)
+    return mesh
+
+
+def _signed_area(tri: np.ndarray) -> float:
+    (ax, ay), (bx, by), (cx, cy) = tri
+    return 0.5 * ((bx - ax) * (cy - ay) - (by - ay) * (cx - ax))
