@@ -10,7 +10,7 @@ module never enumerates orderings for that: a *state* is the set of completed
 subtasks (a down-set of the precedence order, held as a bitmask), and every
 valid ordering passing through a state contributes the same term there. The
 number of orderings through a state is ``prefixes(done) × completions(done)``,
-both counted by dynamic programming over down-sets (DESIGN.md, idea 1). When
+both counted by dynamic programming over down-sets (docs/architecture.md, idea 1). When
 the human starts each subtask from the previous goal, the state also carries
 the last completed subtask.
 """

@@ -43,7 +43,7 @@ The *penetration* of waypoints into inflated obstacles, leaving the
 workspace bounds, and for reaching, a hand below the table surface (by more
 than :data:`TABLE_TOLERANCE`) or beyond the arm's reach (:func:`penetration`), are not features
 but hard-constraint penalties (:data:`PENETRATION_WEIGHT`): a person does
-not walk or reach through a barrier they can see (DESIGN.md, idea 7), nor
+not walk or reach through a barrier they can see (docs/architecture.md, idea 7), nor
 through the table. Without the last two a cost that rewards a feature
 (``height`` and ``elbow-height`` may have either sign) could be lowered
 without end by a path under the table or out of reach.

@@ -14,7 +14,7 @@ starting from the shortest path (so obstacles are respected from the first
 step). The cost-to-go is ``C(ξ*)`` recomputed at the optimum with the
 optimiser detached: by the envelope theorem its gradient with respect to the
 scene's positions, the source and the target is the partial derivative
-``∂C/∂θ`` at ``ξ*`` (DESIGN.md, idea 3).
+``∂C/∂θ`` at ``ξ*`` (docs/architecture.md, idea 3).
 
 Checkpoints are plain tensors plus JSON metadata (:meth:`LearnedModel.save`),
 loaded with ``torch.load(..., weights_only=True)``.

@@ -14,7 +14,7 @@ the visibility graph over the inflated obstacles' vertices:
    without gradient; the costs are then recomputed along the chosen paths
    from the vertex coordinates, so they are differentiable with respect to
    the start, the items and the obstacles' poses wherever the path's
-   combinatorics do not change (DESIGN.md, idea 3: no differentiation through
+   combinatorics do not change (docs/architecture.md, idea 3: no differentiation through
    the optimiser).
 
 Everything is a tensor operation over the batch; there is no Python loop

@@ -5,7 +5,7 @@ task and every step of it, the EnvLegibility of every valid goal at that
 step. EnvLegibility at a step depends only on where the human starts and on
 the set 𝒢 of valid goals, so the sum over orderings equals a sum over the
 distinct (start, 𝒢) pairs of the task's states, each weighted by the number
-of valid orderings passing through them (DESIGN.md, idea 1; counts from
+of valid orderings passing through them (docs/architecture.md, idea 1; counts from
 :meth:`legibml.task.Task.states`). For each valid true goal, ``Q`` lies at
 each configured fraction of ``ξ*_{S→G_true}`` by arc length, and the goal's
 score sums over the fractions.

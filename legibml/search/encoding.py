@@ -2,7 +2,7 @@
 
 pyribs searches over real vectors; :class:`LayoutEncoding` maps each vector
 to a layout of one scene (a :class:`~legibml.scene.SceneBatch` row) and back.
-The parameterisation is *unbounded* (DESIGN.md, idea 5: pyribs'
+The parameterisation is *unbounded* (docs/architecture.md, idea 5: pyribs'
 gradient-arborescence emitter takes no solution bounds), so every real
 vector decodes to a layout inside the workspace:
 

@@ -3,7 +3,7 @@
 Each measure maps decoded layouts (a :class:`~legibml.scene.SceneBatch`) and
 their solution vectors to ``(B,)`` values: ``fn(batch, solutions, smooth)``.
 ``smooth=False`` gives the exact value stored in the archive; ``smooth=True``
-a differentiable surrogate for the gradient emitters (DESIGN.md, idea 6: a
+a differentiable surrogate for the gradient emitters (docs/architecture.md, idea 6: a
 piecewise-constant measure has zero gradient, so CMA-MEGA could never step
 along it). Solution vectors follow :class:`~legibml.search.encoding.LayoutEncoding`'s
 order: the barriers' switches are the last ``K`` columns.

@@ -6,7 +6,7 @@ gradient-arborescence emitters (CMA-MEGA, CMA-MAEGA), are those of the
 smooth surrogates: the smooth EnvLegibility at a temperature, minus a
 weighted constraint penalty, and each measure's smooth surrogate. A layout
 that breaks a constraint scores below the archive's threshold, so it is
-never stored (DESIGN.md, idea 5).
+never stored (docs/architecture.md, idea 5).
 """
 
 from __future__ import annotations

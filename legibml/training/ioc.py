@@ -23,7 +23,7 @@ fits against the demonstrations' own perturbations alone (Kalakrishnan et
 al.'s locally-optimal setting), which keeps them.
 
 Features that do not vary across a demonstration's alternatives cannot be identified from the data: their weights are held at
-a documented prior value (DESIGN.md, idea 7) and reported as such.
+a documented prior value (docs/architecture.md, idea 7) and reported as such.
 """
 
 from __future__ import annotations
