@@ -40,6 +40,7 @@ farther than ``max_distance`` outside the workspace gives a flagged belief
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -48,7 +49,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from legibml.evaluation import data_scene, recorded_heading
+from legibml.evaluation import data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
 from legibml.human import HumanModel, load_model, resolve_human
 from legibml.scene import Scene, SceneBatch
@@ -243,8 +244,8 @@ class GoalPredictor:
             raise ValueError(f"time must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise ValueError(f"time must increase: got {t} after {self._last_t}")
-        if self._outside(point):
-            return self._belief(t, flags=("outside the workspace",))
+        if self._outside(point):  # the last belief, flagged: nothing is planned for an unused observation
+            return dataclasses.replace(self._last_belief(t), t=t, flags=("outside the workspace",))
         self._last_t = t
         self._recent.append((t, point))
         while len(self._recent) > 2 and self._recent[1][0] <= t - max(self.hold, self.heading_window or 0.0):
@@ -274,6 +275,7 @@ class GoalPredictor:
         self._reach: _Reach | None = None
         self._recent: list[tuple[float, np.ndarray]] = []
         self._committed: str | None = None
+        self._previous: Belief | None = None
         self._last_t = last
 
     def _checked(self, position: np.ndarray | list[float]) -> np.ndarray:
@@ -301,10 +303,21 @@ class GoalPredictor:
             source, _ = self.model.admissible(torch.tensor(start)[None, None])
             self._reach.from_start = self.model.cost_to_go(self.scene, source, self.goal_points[None])[0, 0]
 
-    def _belief(self, t: float, flags: tuple[str, ...] = ()) -> Belief:
+    def _last_belief(self, t: float) -> Belief:
+        """The belief after the last used observation (the prior one when there is none yet)."""
+        if self._previous is not None:
+            return self._previous
+        valid = self.goals
+        p = 1.0 / len(valid) if valid else 0.0
+        probabilities = {g: p for g in valid}
+        return Belief(t, probabilities, valid[0] if valid else None, p, None, float(self.betas[-1]),
+                      self._reach is not None)
+
+    def _belief(self, t: float) -> Belief:
         valid = self.goals
         if not valid:
-            return Belief(t, {}, None, 0.0, None, float(self.betas[-1]), self._reach is not None, flags)
+            self._previous = Belief(t, {}, None, 0.0, None, float(self.betas[-1]), self._reach is not None)
+            return self._previous
         index = torch.tensor([self.goal_ids.index(g) for g in valid])
         reach = self._reach
         if reach is None or len(reach.points) < 2:
@@ -320,9 +333,9 @@ class GoalPredictor:
                 committed = best
         elif probabilities[committed] < self.release_threshold and probabilities[best] >= self.commit_threshold:
             committed = best  # the belief has clearly turned
-        if not flags:
-            self._committed = committed
-        return Belief(t, probabilities, best, probabilities[best], committed, beta, reach is not None, flags)
+        self._committed = committed
+        self._previous = Belief(t, probabilities, best, probabilities[best], committed, beta, reach is not None)
+        return self._previous
 
     def _posterior(self, reach: _Reach, index: torch.Tensor) -> tuple[torch.Tensor, float]:
         """Goal marginal ``(V,)`` and posterior-mean β of the joint belief at the reach's last point."""
@@ -394,8 +407,6 @@ def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list
         dataset: Recorded trajectories in the predictor's model frame.
         fractions: Fractions observed, in (0, 1].
     """
-    from legibml.evaluation import observed_samples
-
     ids = predictor.goal_ids
     correct = np.zeros((len(dataset), len(fractions)), dtype=bool)
     logp = np.zeros((len(dataset), len(fractions)))

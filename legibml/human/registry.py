@@ -41,8 +41,7 @@ def load_model(name: str | Path, clearance: float | None = None) -> HumanModel:
             or the clearance is negative or not finite.
         ConfigError: The checkpoint is missing, corrupt or mismatched.
     """
-    if clearance is not None and not (0 <= float(clearance) < float("inf")):
-        raise ValueError(f"clearance must be a finite number of metres >= 0, got {clearance}")
+    _check_clearance(clearance)
     if str(name) == ShortestPathModel.name:
         return ShortestPathModel(clearance=0.0 if clearance is None else clearance)
     if str(name).endswith(".pt"):
@@ -51,6 +50,11 @@ def load_model(name: str | Path, clearance: float | None = None) -> HumanModel:
             model.clearance = float(clearance)
         return model
     raise ValueError(f"unknown human model {str(name)!r} (expected 'shortest-path' or a trained model's .pt path)")
+
+
+def _check_clearance(clearance: float | None) -> None:
+    if clearance is not None and not (0 <= float(clearance) < float("inf")):
+        raise ValueError(f"clearance must be a finite number of metres >= 0, got {clearance}")
 
 
 @dataclass(frozen=True)
@@ -101,8 +105,7 @@ def resolve_human(
     """
     if beta is not None and not (0 < float(beta) < float("inf")):
         raise ValueError(f"beta must be a positive finite number, got {beta}")
-    if clearance is not None and not (0 <= float(clearance) < float("inf")):
-        raise ValueError(f"clearance must be a finite number of metres >= 0, got {clearance}")
+    _check_clearance(clearance)
     if model is None:
         model = scene_model_path(scene)
     human = model if isinstance(model, HumanModel) else load_model(model)
