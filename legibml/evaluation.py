@@ -262,12 +262,9 @@ def expected_calibration_error(confidence: torch.Tensor, correct: torch.Tensor, 
     Returns:
         The error, in ``[0, 1]``.
     """
-    index = (confidence * bins).long().clamp(0, bins - 1)
     total = 0.0
-    for b in range(bins):
-        mask = index == b
-        if mask.any():
-            total += float(mask.double().sum()) * abs(float(correct[mask].double().mean() - confidence[mask].mean()))
+    for b in reliability(confidence, correct, bins):
+        total += b["count"] * abs(b["accuracy"] - b["confidence"])
     return total / max(int(confidence.numel()), 1)
 
 
