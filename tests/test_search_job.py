@@ -241,3 +241,25 @@ def test_a_rerun_leaves_no_stale_elites(tmp_path: Path) -> None:
     run_search(config, output=out, progress=False, log=lambda _: None)
     names = {p.name for p in (out / "elites").iterdir()}
     assert "cell-99999.toml" not in names and len(names) > 0
+
+
+def test_tung2023_perturbations_move_every_item_whatever_its_id(tabletop: Scene) -> None:
+    data = tabletop.to_dict()
+    for item in data["items"]:  # ids that once read as barrier variables
+        item["id"] = "barrier-" + item["id"]
+    data["task"]["subtasks"] = ["barrier-" + s for s in data["task"]["subtasks"]]
+    data["task"]["precedence"] = [["barrier-" + a, "barrier-" + b] for a, b in data["task"]["precedence"]]
+    scene = Scene.from_dict(data, source="renamed tabletop")
+    searcher, _ = _searcher(scene, "seed")
+    enc = searcher.problem.encoding
+    x = enc.encode(scene)
+    moves = searcher._perturbations(x)
+    assert len(moves) == len(enc.movable) + enc.barriers  # one move per item, one toggle per barrier
+    changed = [set(np.flatnonzero(m != x)) for m in moves]
+    for k in range(len(enc.movable)):  # the k-th trial moves the k-th item's x and y only
+        assert changed[k] == {2 * k, 2 * k + 1}
+    for k in range(enc.barriers):  # the toggles switch a barrier on and place it
+        toggle = changed[len(enc.movable) + k]
+        assert enc.switch_slice.start + k in toggle
+        assert toggle <= {enc.switch_slice.start + k} | set(range(enc.barrier_slice.start + 3 * k,
+                                                                   enc.barrier_slice.start + 3 * k + 3))

@@ -170,19 +170,18 @@ class Searcher:
         extent = float(np.max(enc.scene.bounds[1] - enc.scene.bounds[0]))
         # A Gaussian move of `move_sigma` metres at the workspace's centre, in sigmoid coordinates.
         sigma_u = self.spec.move_sigma / (0.25 * extent)
-        names = enc.names
-        for i, name in enumerate(names):
-            if name.endswith(".x") and not name.startswith("barrier"):
-                trial = solution.copy()
-                trial[i : i + 2] += self.rng.normal(0.0, sigma_u, 2)
-                out.append(trial)
-        for i, name in enumerate(names):
-            if name.startswith("barrier") and name.endswith(".on"):
-                trial = solution.copy()
-                trial[i] = -solution[i] if solution[i] != 0 else 1.0
-                if trial[i] > 0:  # switched on: a random place and angle
-                    for j, other in enumerate(names):
-                        if other.startswith(name[: -len(".on")] + ".") and not other.endswith(".on"):
-                            trial[j] = self.rng.normal(0.0, RANDOM_SPREAD)  # sigmoid(N(0, 1.5)): anywhere
-                out.append(trial)
+        items = enc.item_slice
+        for i in range(items.start, items.stop, 2):  # each moved item's (x, y)
+            trial = solution.copy()
+            trial[i : i + 2] += self.rng.normal(0.0, sigma_u, 2)
+            out.append(trial)
+        places, switches = enc.barrier_slice, enc.switch_slice
+        for k in range(enc.barriers):
+            switch = switches.start + k
+            trial = solution.copy()
+            trial[switch] = -solution[switch] if solution[switch] != 0 else 1.0
+            if trial[switch] > 0:  # switched on: a random place and angle (sigmoid(N(0, 1.5)): anywhere)
+                place = slice(places.start + 3 * k, places.start + 3 * k + 3)
+                trial[place] = self.rng.normal(0.0, RANDOM_SPREAD, 3)
+            out.append(trial)
         return np.stack(out)
