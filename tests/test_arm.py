@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from importlib import resources
 
 import numpy as np
@@ -213,3 +215,9 @@ def test_inverse_on_the_kinect_reaches() -> None:
     assert torch.linalg.vector_norm(arm.forward(q) - hand, dim=-1).max() < 0.01
     assert within_limits(arm, q)
     assert (arm.elbow_elevation(q) < 0).all()
+
+
+def test_importing_the_human_models_leaves_pytorch_kinematics_unloaded() -> None:
+    code = "import sys, legibml.human, legibml.cli; print('pytorch_kinematics' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"  # it loads with the first ArmChain, not with every command

@@ -49,7 +49,6 @@ import math
 from collections.abc import Sequence
 from importlib import resources
 
-import pytorch_kinematics as pk
 import torch
 from torch import Tensor
 
@@ -153,6 +152,10 @@ class ArmChain:
         shoulder: Sequence[float] = DEFAULT_SHOULDER,
         device: str | torch.device = "cpu",
     ) -> None:
+        # Imported here: pytorch-kinematics takes about a second to import, and only the chain needs it
+        # (the cost's arm features use the closed-form posture of legibml.human.features).
+        import pytorch_kinematics as pk
+
         self.chain = pk.build_serial_chain_from_urdf(_load_urdf(), "hand").to(dtype=dtype, device=device)
         names = tuple(self.chain.get_joint_parameter_names())
         if names != JOINT_NAMES:
