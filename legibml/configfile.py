@@ -37,6 +37,8 @@ def read_config_file(path: str | Path) -> Any:
         return json.loads(text) if suffix == ".json" else tomllib.loads(text)
     except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(path, "", f"not valid {suffix[1:].upper()}: {exc}") from None
+    except RecursionError:
+        raise ConfigError(path, "", "nested too deeply to be a legibml file") from None
 
 
 def validate(model: type[Model], data: Any, source: str | Path) -> Model:

@@ -107,6 +107,8 @@ BAD = [
     (edited(**{"task.start_mode": "teleport"}), r"task.start_mode: input should be 'fixed' or 'previous-goal'"),
     (edited(**{"items.0.colour": "red"}), r"items\[0\].colour: unknown field"),
     (edited(obstacles=[{"polygon": [[0.8, 0.2], [1.0, 0.3], [1.0, 0.2], [0.8, 0.3]]}]), r"obstacles\[0\].polygon: expected a simple polygon"),
+    (edited(obstacles=[{"polygon": [[2.0, 2.0], [3.0, 2.0], [3.0, 3.0]]}]), r"obstacles\[0\].polygon: lies wholly outside workspace.bounds"),
+    (edited(virtual_obstacles=[{"center": [50.0, 50.0], "size": [0.2, 0.02]}]), r"virtual_obstacles\[0\]: lies wholly outside workspace.bounds"),
 ]
 
 
@@ -131,6 +133,23 @@ def test_missing_section_and_bad_syntax(tmp_path: Path) -> None:
         Scene.from_file(tmp_path / "scene.yaml")
     with pytest.raises(ConfigError, match=r"nowhere.toml: cannot read the file"):
         Scene.from_file(tmp_path / "nowhere.toml")
+    deep = tmp_path / "deep.json"
+    deep.write_text('{"a":' * 100_000 + "1" + "}" * 100_000)
+    with pytest.raises(ConfigError, match=r"deep.json: nested too deeply"):
+        Scene.from_file(deep)
+
+
+def test_an_obstacle_cutting_a_corner_with_every_vertex_outside_the_bounds_scores() -> None:
+    from legibml.human import ShortestPathModel
+    from legibml.legibility import TaskObjective
+
+    plain = Scene.from_dict(edited(obstacles=[], virtual_obstacles=[]))
+    corner = Scene.from_dict(edited(obstacles=[{"polygon": [[-0.1, 0.6], [0.2, 0.9], [-0.1, 0.9]]}],
+                                    virtual_obstacles=[]))
+    model = ShortestPathModel(0.0)
+    objective = TaskObjective.from_scene(plain)
+    # No corner of it is in the workspace, so no path bends at one: the same paths as without it.
+    assert float(objective(corner.to_batch(), model)[0]) == pytest.approx(float(objective(plain.to_batch(), model)[0]))
 
 
 def test_toml_nan_is_rejected(tmp_path: Path) -> None:

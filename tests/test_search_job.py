@@ -263,3 +263,21 @@ def test_tung2023_perturbations_move_every_item_whatever_its_id(tabletop: Scene)
         assert enc.switch_slice.start + k in toggle
         assert toggle <= {enc.switch_slice.start + k} | set(range(enc.barrier_slice.start + 3 * k,
                                                                    enc.barrier_slice.start + 3 * k + 3))
+
+
+def test_a_search_with_nothing_to_move_is_a_config_error(tmp_path: Path) -> None:
+    path = tiny_config(tmp_path, "cma-mega")
+    path.write_text(path.read_text().replace("barriers = 2", "barriers = 0\nmove_items = false"))
+    with pytest.raises(ConfigError, match=r"cma-mega.toml: layout: nothing to search"):
+        run_search(path, output=tmp_path / "out")
+    assert not (tmp_path / "out" / "checkpoint.pt").exists()
+
+
+def test_a_three_measure_archive_writes_its_report_and_heatmap(tmp_path: Path) -> None:
+    path = tiny_config(tmp_path, "map-elites", iterations=1)
+    text = path.read_text().replace('"active_barriers"]', '"active_barriers", "reading_order"]')
+    text = text.replace("dims = [6, 3]", "dims = [6, 3, 2]").replace("[-0.5, 2.5]]", "[-0.5, 2.5], [0.0, 1.0]]")
+    path.write_text(text)
+    run_search(path, output=tmp_path / "out")
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["elites"] >= 1 and (tmp_path / "out" / "heatmap.png").stat().st_size > 0

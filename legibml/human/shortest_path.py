@@ -161,7 +161,7 @@ class ShortestPathModel(HumanModel):
     def _visible(self, p: Tensor, q: Tensor, a: Tensor, c: Tensor, mask: Tensor) -> Tensor:
         """``(B, P, Q)``: segment ``p_i q_j`` meets no edge ``a_e c_e`` (chunked over ``P``)."""
         b, np_, nq, ne = p.shape[0], p.shape[1], q.shape[1], a.shape[1]
-        if ne == 0:
+        if ne == 0 or np_ == 0 or nq == 0:  # no edges to block, or no segments (no corner inside the bounds)
             return torch.ones((b, np_, nq), dtype=torch.bool)
         rows = max(1, _CHUNK // max(1, b * nq * ne))
         out = []

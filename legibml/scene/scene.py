@@ -245,7 +245,13 @@ class Scene:
                 raise ConfigError(
                     src, f"obstacles[{k}].polygon", "expected a simple polygon with positive area (no self-crossing)"
                 )
+            if poly.intersection(area).area <= 0:
+                raise ConfigError(src, f"obstacles[{k}].polygon", "lies wholly outside workspace.bounds")
             statics.append(poly)
+        corners = self.to_batch().barrier_corners()[0].numpy()
+        for k, rect in enumerate(corners):
+            if Polygon(rect).intersection(area).area <= 0:
+                raise ConfigError(src, f"virtual_obstacles[{k}]", "lies wholly outside workspace.bounds")
         footprints = [self.item_footprint(i) for i in range(len(self.item_ids))]
         for i, fp in enumerate(footprints):
             field = f"items[{i}]"

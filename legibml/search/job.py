@@ -174,6 +174,9 @@ def run_search(
     layout = config.layout
     encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=tuple(layout.barrier_size),
                               move_items=layout.move_items)
+    if encoding.solution_dim == 0:
+        raise ConfigError(config_path, "layout", "nothing to search: no barrier slots (barriers = 0) and no items "
+                          "to move (move_items = false, or no movable items in the scene)")
     alg = config.algorithm
     problem = LayoutProblem(scene, model, encoding, list(config.archive.measures), alg.temperature,
                             alg.constraint_weight, config.distributed.chunk_size, setup.beta)
@@ -329,12 +332,21 @@ def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
     import matplotlib.pyplot as plt
     from ribs.visualize import grid_archive_heatmap
 
+    title = "archive: objective of the elite in each cell"
+    if len(names) > 2:  # the best elite over the third measure in each cell of the first two
+        flat = GridArchive(solution_dim=archive.solution_dim, dims=archive.dims[:2],
+                           ranges=list(zip(archive.lower_bounds[:2], archive.upper_bounds[:2])))
+        data = archive.data()
+        if len(data["objective"]):
+            flat.add(data["solution"], data["objective"], data["measures"][:, :2])
+        archive = flat
+        title = f"archive: objective of the best elite over {names[2]} in each cell"
     fig, ax = plt.subplots(figsize=(6, 4.5))
     grid_archive_heatmap(archive, ax=ax)
     ax.set_xlabel(names[0])
     if len(names) > 1:
         ax.set_ylabel(names[1])
-    ax.set_title("archive: objective of the elite in each cell", fontsize=9)
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
