@@ -147,6 +147,53 @@ def test_cost_to_go_gradient_matches_finite_differences(walker: LearnedModel) ->
             assert float(grad.reshape(-1)[i]) == pytest.approx(float(fd), rel=2e-3, abs=2e-4), (which, i)
 
 
+def test_planned_trajectories_move_with_the_problem_as_the_optimum_does(walker: LearnedModel) -> None:
+    # The implicit function theorem's derivative of the optimum's waypoints (what observed points and
+    # prefix costs inherit), against central differences of the converged optimiser.
+    walker = LearnedModel(walker.weights, walker.scales, waypoints=10, item_scale=0.05, iterations=600)
+    start = torch.tensor([[[0.1, 0.05]]], dtype=torch.float64)
+    items = torch.tensor([[[0.5, 0.4]]], dtype=torch.float64)
+    heading = torch.tensor([[[0.6, -0.8]]], dtype=torch.float64)
+
+    def middle(goal: torch.Tensor) -> torch.Tensor:
+        return walker.plan(None, start, goal, heading).waypoints[0, 0, 0, 5]
+
+    goal = items.clone().requires_grad_(True)
+    jac = torch.stack([torch.autograd.grad(middle(goal)[k], goal)[0].reshape(-1) for k in range(2)])
+    h = 1e-5
+    for i in range(2):
+        up, down = items.clone(), items.clone()
+        up.view(-1)[i] += h
+        down.view(-1)[i] -= h
+        with torch.no_grad():
+            fd = (middle(up) - middle(down)) / (2 * h)
+        assert torch.allclose(jac[:, i], fd, rtol=1e-3, atol=1e-5), (i, jac[:, i], fd)
+    assert jac.abs().max() > 0.1  # the waypoint does move: a detached interior would give zero
+
+
+@pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
+def test_shipped_reaching_model_gradient_at_search_settings_matches_central_differences() -> None:
+    from legibml.human import resolve_human
+    from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
+
+    config = load_search_config(ROOT / "search" / "tabletop.toml")
+    scene = Scene.from_file(ROOT / "search" / config.scene)
+    setup = resolve_human(scene, ROOT / "models" / "reaching.pt")
+    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size))
+    problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
+                            config.algorithm.constraint_weight, beta=setup.beta)
+    x = enc.encode(scene)  # the baseline layout, at the model's own 40 iterations
+    columns = [0, 1, 2, 3, 6, 7]  # red-square, red-circle and blue-circle (x, y) in sigmoid units
+    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
+    h = 1e-3
+    trials = [x + sign * h * np.eye(len(x))[j] for j in columns for sign in (1.0, -1.0)]
+    with torch.no_grad():
+        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
+    diff = (values[0::2] - values[1::2]) / (2 * h)
+    assert np.linalg.norm(grad - diff) <= 0.1 * np.linalg.norm(diff), (grad, diff)
+    assert np.abs(diff).max() > 1.0  # the objective does depend on these cubes
+
+
 def test_checkpoint_round_trip_and_bad_files(walker: LearnedModel, tmp_path: Path) -> None:
     path = tmp_path / "m.pt"
     walker.save(path)

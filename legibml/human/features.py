@@ -92,6 +92,10 @@ TABLE_TOLERANCE = 0.025
 #: obstacle edge (a minimum) are rounded, so the cost is smooth for the optimiser.
 SMOOTHING = 1e-3
 
+#: Metres over which a segment's length is rounded at zero (``√(|Δx|² + ε²) − ε``), so the
+#: length-weighted features are smooth where a trajectory pauses.
+SEGMENT_ROUNDING = 1e-5
+
 
 @dataclass(frozen=True)
 class Context:
@@ -161,7 +165,9 @@ def trajectory_features(
     b, r, n, d = x.shape
     segs = n - 1
     dx = x[..., 1:, :] - x[..., :-1, :]
-    seg_len = safe_norm(dx)
+    # Rounded at zero: an optimum that holds the hand still for a step (a zero-length segment) sits at
+    # the kink of |Δx|, where the optimiser stalls and the optimum stops being differentiable.
+    seg_len = torch.sqrt((dx * dx).sum(-1) + SEGMENT_ROUNDING**2) - SEGMENT_ROUNDING
     length = seg_len.sum(-1)
     velocity = segs * (dx * dx).sum((-1, -2))
     d2 = dx[..., 1:, :] - dx[..., :-1, :]
@@ -277,7 +283,9 @@ def penetration(waypoints: Tensor, context: Context, nearness: tuple[Tensor, Ten
         total = total + (out * out).sum((-1, -2))
     if context.polygons is not None and context.polygons.mask.any():
         dist, inside = obstacle_distance(waypoints, context) if nearness is None else nearness
-        depth = torch.where(inside, dist, torch.zeros_like(dist))
+        # The soft distance lies up to SMOOTHING·log(E) below the exact one, so just inside an edge it can be
+        # negative: clamped, the penalty rises from zero at the edge (continuous with its gradient).
+        depth = torch.where(inside, dist.clamp(min=0.0), torch.zeros_like(dist))
         total = total + (depth * depth).sum(-1)
     return PENETRATION_WEIGHT * total
 

@@ -317,11 +317,21 @@ class LearnedModel(HumanModel):
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
     ) -> Paths:
-        """Optimal trajectories; cost differentiable w.r.t. sources, targets and the scene.
+        """Optimal trajectories; cost and trajectories differentiable w.r.t. sources, targets and the scene.
+
+        The cost's gradient is the envelope theorem's (the partial ``∂C/∂θ``
+        at ``ξ*``). The trajectories' is the implicit function theorem's
+        (:meth:`_implicit`), computed only when autograd records, so points
+        observed along ``ξ*`` move with the layout as the optimum does.
 
         A reaching (3-D) model lifts planar sources and targets onto the
         table (``z = 0``), so it plans in planar scenes as they are.
         """
+        return self._plan(scene, sources, targets, heading, trajectories=True)
+
+    def _plan(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None, trajectories: bool
+    ) -> Paths:
         sources, targets = self._lift(sources), self._lift(targets)
         if heading is not None:
             heading = self._lift(heading)
@@ -334,16 +344,49 @@ class LearnedModel(HumanModel):
         # Envelope theorem: re-attach the fixed ends to the graph, keep the optimum's interior.
         src = sources[:, :, None, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
         dst = targets[:, None, :, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
-        path = torch.cat([src, best[..., 1:-1, :], dst], -2)
+        inner = best[..., 1:-1, :]
+        if trajectories and torch.is_grad_enabled():
+            inner = self._implicit(src, inner, dst, context, head)
+        path = torch.cat([src, inner, dst], -2)
         cost = self.cost(path, context, head).reshape(b, p, t)
         if reachable is not None:
             cost = torch.where(reachable, cost, torch.full_like(cost, math.inf))
         return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, -1))
 
+    def _implicit(self, src: Tensor, inner: Tensor, dst: Tensor, context: Context, heading: Tensor | None) -> Tensor:
+        """The optimum's interior ``(B, R, L − 1, D)``, differentiable in the problem by the implicit function theorem.
+
+        At the optimum ``∇_y C(y*, θ) = 0``, so ``dy*/dθ = −H⁻¹ ∂(∇_y C)/∂θ``
+        with ``H = ∇²_y C`` the Hessian in the interior waypoints ``y``. The
+        result is ``y* − s + s.detach()`` with the Newton step
+        ``s = H⁻¹ ∇_y C(y*, θ)`` (``H`` detached): the value stays ``y*``,
+        the derivative is the theorem's. ``H`` comes from ``(L − 1)·D``
+        Hessian-vector products, one per interior coordinate, batched over
+        rows; a row whose ``H`` is not positive definite (not at a strict
+        minimum) keeps the envelope theorem's zero derivative.
+        """
+        b, r, k, d = inner.shape
+        n = k * d
+        with torch.enable_grad():
+            y = inner.detach().requires_grad_(True)
+            grad = torch.autograd.grad(self.cost(torch.cat([src, y, dst], -2), context, heading).sum(), y,
+                                       create_graph=True)[0].reshape(b * r, n)
+            columns = [torch.autograd.grad(grad[:, i].sum(), y, retain_graph=True)[0].reshape(b * r, n)
+                       for i in range(n)]
+        hessian = torch.stack(columns, -1).detach()
+        hessian = 0.5 * (hessian + hessian.transpose(-1, -2))
+        factor, info = torch.linalg.cholesky_ex(hessian)
+        strict = info == 0
+        eye = torch.eye(n, dtype=hessian.dtype).expand_as(hessian)
+        factor = torch.where(strict[:, None, None], factor, eye)
+        step = torch.cholesky_solve(grad[..., None], factor)[..., 0] * strict[:, None]
+        step = step.reshape(b, r, k, d)
+        return inner.detach() - step + step.detach()
+
     def cost_to_go(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
     ) -> Tensor:
-        return self.plan(scene, sources, targets, heading).cost
+        return self._plan(scene, sources, targets, heading, trajectories=False).cost
 
     def _lift(self, points: Tensor) -> Tensor:
         """Planar points (or headings) on the table, ``z = 0``, for a 3-D model; others unchanged."""

@@ -1,0 +1,90 @@
+"""Gradients the gradient emitters follow, against central differences, for the shipped models at search settings.
+
+For the shipped tabletop job (``models/reaching.pt``, 2 barrier slots) and
+the warehouse job (``models/walking.pt``), at the baseline layout and at
+random feasible layouts with barriers, compares the autograd gradient of
+``LayoutProblem.smooth_values`` (the smooth objective minus the constraint
+penalty, what CMA-MEGA follows) with central differences of the same
+function in every continuous solution variable (the barrier switches have
+no gradient). The model runs at its search settings (its own L-BFGS
+iterations). Prints, per layout, the relative error ``|g − d| / |d|`` and
+the cosine between them at two step sizes, and writes
+``results/gradient_check.json``.
+
+    python benchmarks/gradient_check.py [--layouts 6] [--steps 1e-3 1e-4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from _common import machine
+from legibml.human import resolve_human
+from legibml.scene import Scene
+from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float, float]:
+    """Relative error and cosine of the autograd gradient against central differences at ``x``."""
+    enc = problem.encoding
+    columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
+    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
+    trials = []
+    for j in columns:
+        for sign in (1.0, -1.0):
+            y = x.copy()
+            y[j] += sign * step
+            trials.append(y)
+    with torch.no_grad():
+        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
+    diff = (values[0::2] - values[1::2]) / (2 * step)
+    relative = float(np.linalg.norm(grad - diff) / max(np.linalg.norm(diff), 1e-12))
+    cosine = float(grad @ diff / max(np.linalg.norm(grad) * np.linalg.norm(diff), 1e-12))
+    return relative, cosine
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--layouts", type=int, default=6, help="random feasible layouts per job")
+    parser.add_argument("--steps", type=float, nargs="+", default=[1e-3, 1e-4])
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"machine: {machine()}; torch threads {torch.get_num_threads()}; load {os.getloadavg()[0]:.2f}")
+    rows = []
+    for job in ("tabletop", "warehouse"):
+        config = load_search_config(ROOT / "search" / f"{job}.toml")
+        scene = Scene.from_file(ROOT / "search" / config.scene)
+        model = "reaching.pt" if job == "tabletop" else "walking.pt"
+        setup = resolve_human(scene, ROOT / "models" / model)
+        layout = config.layout
+        enc = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=tuple(layout.barrier_size),
+                             move_items=layout.move_items)
+        problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
+                                config.algorithm.constraint_weight, beta=setup.beta)
+        rng = np.random.default_rng(0)
+        draws = enc.sample(20 * args.layouts, rng, p_on=1.0)
+        draws = draws[enc.feasible(draws)][: args.layouts]
+        for i, x in enumerate(np.concatenate([enc.encode(scene)[None], draws])):
+            name = "baseline" if i == 0 else f"random {i}"
+            for step in args.steps:
+                relative, cosine = check(problem, x, step)
+                rows.append({"job": job, "model": model, "layout": name, "step": step, "relative_error": relative,
+                             "cosine": cosine})
+                print(f"{job:9s} {name:9s} h={step:.0e}: relative error {relative:7.3f}, cosine {cosine:6.3f}",
+                      flush=True)
+    out = Path(__file__).resolve().parent / "results" / "gradient_check.json"
+    out.write_text(json.dumps({"machine": machine(), "threads": args.threads, "rows": rows}, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
