@@ -3,8 +3,10 @@
 The tabletop job (`search/tabletop.toml`: six cubes, up to two AR barriers,
 archive over min item distance × active barriers) with a human model
 (default: the learned reaching model), each algorithm given the same
-seconds, over several seeds. Prints medians over seeds and ratios to the
-seed's algorithm (Tung et al. 2023, Algorithms 1 and 2).
+seconds, over several seeds. Prints every seed's QD score, coverage, mean
+elite objective and best objective, then medians over seeds with their
+range, and ratios to the seed's algorithm (Tung et al. 2023, Algorithms 1
+and 2).
 
     python benchmarks/search_algorithms.py [--model models/reaching.pt] [--seconds 30] [--seeds 3] [--algorithms ...]
 """
@@ -44,19 +46,25 @@ def main() -> None:
                 result = run_search(path, output=Path(tmp) / f"{name}-{seed}", progress=False, config=config,
                                     log=lambda _: None)
                 runs.append(result.report)
-            rows[name] = {
-                key: statistics.median(float(r[key]) if r[key] is not None else float("nan") for r in runs)
-                for key in ("qd_score", "coverage", "best_objective", "evaluations", "search_seconds")
-            }
+            keys = ("qd_score", "coverage", "mean_elite_objective", "best_objective", "evaluations", "search_seconds")
+            values = {key: [float(r[key]) if r[key] is not None else float("nan") for r in runs] for key in keys}
+            rows[name] = {key: statistics.median(v) for key, v in values.items()}
+            rows[name]["spread"] = {key: (min(v), max(v)) for key, v in values.items()}
             rows[name]["baseline"] = runs[0]["baseline_objective"]
-            print(f"  {name}: done", flush=True)
+            for seed, r in enumerate(runs):
+                print(f"  {name} seed {seed}: QD {r['qd_score']:.1f}, coverage {r['coverage']:.3f}, mean elite "
+                      f"{r['mean_elite_objective']:.3f}, best {r['best_objective']:.3f} (found at evaluation "
+                      f"{r['best_found_at']} of {r['evaluations']})", flush=True)
     ref = rows.get("seed")
     print(f"\nbaseline (colour-grouped layout) objective: {next(iter(rows.values()))['baseline']:.3f}")
-    print("| algorithm | QD score | × seed's | coverage | best objective | evaluations | search s |")
-    print("|---|---|---|---|---|---|---|")
+    print("| algorithm | QD score (range) | × seed's | coverage | mean elite objective | best objective (range) "
+          "| evaluations | search s |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, row in rows.items():
         ratio = row["qd_score"] / ref["qd_score"] if ref and ref["qd_score"] else float("nan")
-        print(f"| {name} | {row['qd_score']:.1f} | {ratio:.2f} | {row['coverage']:.3f} | {row['best_objective']:.3f} | "
+        qd, best = row["spread"]["qd_score"], row["spread"]["best_objective"]
+        print(f"| {name} | {row['qd_score']:.1f} ({qd[0]:.0f}–{qd[1]:.0f}) | {ratio:.2f} | {row['coverage']:.3f} | "
+              f"{row['mean_elite_objective']:.3f} | {row['best_objective']:.3f} ({best[0]:.1f}–{best[1]:.1f}) | "
               f"{row['evaluations']:.0f} | {row['search_seconds']:.0f} |")
 
 

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -281,3 +282,6 @@ def test_a_three_measure_archive_writes_its_report_and_heatmap(tmp_path: Path) -
     run_search(path, output=tmp_path / "out")
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert report["elites"] >= 1 and (tmp_path / "out" / "heatmap.png").stat().st_size > 0
+    objectives = pd.read_csv(tmp_path / "out" / "archive.csv")["objective"]
+    assert report["mean_elite_objective"] == pytest.approx(objectives.mean())
+    assert report["best_objective"] == pytest.approx(objectives.max())

@@ -291,6 +291,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "best_objective": best_objective,
         "baseline_objective": baseline,
         "elites": int(stats.num_elites),
+        "mean_elite_objective": float(stats.obj_mean) if stats.num_elites else None,
         "evaluations": int(problem.evaluations),
         "best_found_at": _best_found_at(problem),
         "iterations": int(iterations),
