@@ -1,5 +1,28 @@
-"""``python -m legibml``: the command line."""
+"""``python -m legibml`` and the ``legibml`` command.
 
-from legibml.cli import main
+The command line (:mod:`legibml.cli`) imports torch, which takes seconds.
+Ctrl-C in that time is held until the import ends (an interrupt inside
+torch's compiled import code would abort the process), then exits with
+status 130 and one line, as it does later.
+"""
 
-raise SystemExit(main())
+import signal
+import sys
+
+
+def run() -> int:
+    """Import the command line and run it; returns the exit status."""
+    interrupted: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+    try:
+        from legibml.cli import main
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if interrupted:
+        print("legibml: interrupted", file=sys.stderr)
+        return 130
+    return main()
+
+
+if __name__ == "__main__":
+    raise SystemExit(run())

@@ -557,12 +557,52 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class _PipeTolerant:
+    """A text stream that stops writing, silently, once its reader has gone (``legibml train | head -1``).
+
+    A job keeps running and writes its outputs; only what it would still
+    print is dropped.
+    """
+
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.gone = False
+
+    def write(self, text: str) -> int:
+        if not self.gone:
+            try:
+                self.stream.write(text)
+            except BrokenPipeError:
+                self.gone = True
+        return len(text)
+
+    def flush(self) -> None:
+        if not self.gone:
+            try:
+                self.stream.flush()
+            except BrokenPipeError:
+                self.gone = True
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (2 for bad input)."""
+    """Run the command line; returns the exit status (2 for bad input, 130 after Ctrl-C)."""
     args = build_parser().parse_args(argv)
     torch.set_num_threads(_thread_count(args.threads))
+    stdout = sys.stdout
+    sys.stdout = _PipeTolerant(stdout)
     try:
         return args.func(args)
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"legibml: error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("legibml: interrupted (a training or search job resumes from its last checkpoint with --resume)",
+              file=sys.stderr)
+        return 130
+    finally:
+        if sys.stdout.gone:  # the reader went: nothing more to flush at exit
+            os.dup2(os.open(os.devnull, os.O_WRONLY), stdout.fileno())
+        sys.stdout = stdout

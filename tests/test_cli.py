@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -212,3 +215,34 @@ def test_a_scene_model_path_is_relative_to_the_scene_file(tmp_path: Path, monkey
     monkeypatch.chdir(ROOT)  # where a models/walking.pt exists
     assert main(["score", str(scene)]) == 2
     assert f"{tmp_path / 'models' / 'walking.pt'}: no such model file" in capsys.readouterr().err
+
+
+def _command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "legibml", *args]
+
+
+def test_train_into_a_closed_pipe_still_writes_its_model(tmp_path: Path) -> None:
+    from tests.test_learned import small_config
+
+    config = small_config(tmp_path, rounds=1)
+    reader = subprocess.Popen(["head", "-c", "1"], stdin=subprocess.PIPE, stdout=subprocess.DEVNULL)
+    job = subprocess.run(_command("train", str(config), "--out", str(tmp_path / "out"), "--quiet"),
+                         stdout=reader.stdin, stderr=subprocess.PIPE, text=True, timeout=300)
+    reader.stdin.close()
+    reader.wait()
+    assert job.returncode == 0, job.stderr
+    assert "Traceback" not in job.stderr
+    assert (tmp_path / "out" / "tiny.pt").exists() and (tmp_path / "out" / "tiny.json").exists()
+
+
+def test_ctrl_c_is_one_line_and_status_130(tmp_path: Path) -> None:
+    from tests.test_learned import small_config
+
+    config = small_config(tmp_path, rounds=2)
+    job = subprocess.Popen(_command("train", str(config), "--out", str(tmp_path / "out")),
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert job.stdout.readline().startswith("data:")  # started: the data are loaded
+    job.send_signal(signal.SIGINT)
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 130
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("legibml: interrupted")
