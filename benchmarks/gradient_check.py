@@ -32,8 +32,11 @@ from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float, float]:
-    """Relative error and cosine of the autograd gradient against central differences at ``x``."""
+def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float | None, float | None]:
+    """Relative error and cosine of the autograd gradient against central differences at ``x``.
+
+    ``None`` for both where both vanish (e.g. every barrier off while only barriers move).
+    """
     enc = problem.encoding
     columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
     grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
@@ -46,6 +49,8 @@ def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float, fl
     with torch.no_grad():
         values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
     diff = (values[0::2] - values[1::2]) / (2 * step)
+    if not np.any(diff) and not np.any(grad):
+        return None, None
     relative = float(np.linalg.norm(grad - diff) / max(np.linalg.norm(diff), 1e-12))
     cosine = float(grad @ diff / max(np.linalg.norm(grad) * np.linalg.norm(diff), 1e-12))
     return relative, cosine
@@ -79,8 +84,9 @@ def main() -> None:
                 relative, cosine = check(problem, x, step)
                 rows.append({"job": job, "model": model, "layout": name, "step": step, "relative_error": relative,
                              "cosine": cosine})
-                print(f"{job:9s} {name:9s} h={step:.0e}: relative error {relative:7.3f}, cosine {cosine:6.3f}",
-                      flush=True)
+                text = "no dependence (both zero)" if relative is None else \
+                    f"relative error {relative:7.3f}, cosine {cosine:6.3f}"
+                print(f"{job:9s} {name:9s} h={step:.0e}: {text}", flush=True)
     out = Path(__file__).resolve().parent / "results" / "gradient_check.json"
     out.write_text(json.dumps({"machine": machine(), "threads": args.threads, "rows": rows}, indent=2))
     print(f"wrote {out}")

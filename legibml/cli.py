@@ -17,7 +17,7 @@ import torch
 from legibml import __version__
 from legibml.errors import ConfigError
 from legibml.human import HumanSetup, load_model, resolve_human
-from legibml.legibility import Evaluation, TaskObjective, margin
+from legibml.legibility import Evaluation, TaskObjective
 from legibml.scene import Scene, json_schema
 
 
@@ -58,32 +58,7 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
     goal and fraction, the posterior over the valid goals, the margin and
     EnvLegibility.
     """
-    subtasks = scene.task.subtasks
-    states = []
-    for k, group in enumerate(evaluation.groups):
-        valid = list(group.valid)
-        goals = []
-        for g in valid:
-            rows = []
-            for j, f in enumerate(objective.fractions):
-                post = evaluation.posterior[0, k, g, j]
-                vmask = torch.zeros_like(post, dtype=torch.bool)
-                vmask[valid] = True
-                rows.append({
-                    "fraction": f,
-                    "posterior": {subtasks[h]: float(post[h]) for h in valid},
-                    "margin": float(margin(post, vmask)),
-                    "env_legibility": float(evaluation.legibility[0, k, g, j]),
-                })
-            goals.append({"goal": subtasks[g], "score": float(evaluation.legibility[0, k, g].sum()), "fractions": rows})
-        states.append({
-            "done": [[subtasks[i] for i in range(len(subtasks)) if (d >> i) & 1] for d in group.done],
-            "start": "workspace" if group.start < 0 else subtasks[group.start],
-            "valid": [subtasks[g] for g in valid],
-            "weight": group.weight,
-            "score": float(evaluation.legibility[0, k].sum()),
-            "goals": goals,
-        })
+    states = evaluation.breakdown(scene.task.subtasks, objective.fractions)
     leg = scene.spec.legibility
     return {
         "scene": scene.source,

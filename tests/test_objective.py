@@ -169,3 +169,23 @@ def test_turn_taking_scores_only_the_humans_states(tabletop) -> None:
         expected = sum(g.weight * scores[(g.start, g.valid)] for g in alt.groups)
         assert value == pytest.approx(expected, rel=1e-12)
         assert all(turns.human_moves(bin(d).count("1")) for g in alt.groups for d in g.done)
+
+
+def test_breakdown_sums_to_the_objective(tabletop_barriers: Scene) -> None:
+    objective = TaskObjective.from_scene(tabletop_barriers)
+    batch = stack_scenes([tabletop_barriers, tabletop_barriers.translated([0.0, 0.0])])
+    with torch.no_grad():
+        evaluation = objective.evaluate(batch, ShortestPathModel(tabletop_barriers.clearance))
+    names = tabletop_barriers.task.subtasks
+    for layout in range(2):
+        states = evaluation.breakdown(names, objective.fractions, layout)
+        assert len(states) == len(objective.groups)
+        total = sum(st["weight"] * st["score"] for st in states)
+        assert total == pytest.approx(float(evaluation.objective[layout]), rel=1e-12)
+        for st in states:
+            assert st["score"] == pytest.approx(sum(goal["score"] for goal in st["goals"]))
+            for goal in st["goals"]:
+                for row in goal["fractions"]:
+                    assert set(row["posterior"]) == set(st["valid"])
+                    assert sum(row["posterior"].values()) == pytest.approx(1.0)
+                    assert -1.0 <= row["margin"] <= 1.0

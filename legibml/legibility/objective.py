@@ -19,8 +19,9 @@ fractions × goals.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -29,6 +30,7 @@ from legibml.human import HumanModel, Paths
 from legibml.legibility.posterior import (
     env_legibility,
     goal_posterior,
+    margin,
     smooth_env_legibility,
 )
 from legibml.scene import Scene, SceneBatch
@@ -76,6 +78,49 @@ class Evaluation:
     legibility: Tensor
     paths_cost: Tensor
     reachable: Tensor
+
+    def breakdown(self, names: Sequence[str], fractions: Sequence[float], layout: int = 0) -> list[dict[str, Any]]:
+        """One layout's objective by state group, JSON-compatible (what ``legibml score --json`` prints).
+
+        Args:
+            names: The subtasks' names, in the task's order.
+            fractions: The fractions observed (the objective's).
+            layout: Which layout of the batch.
+
+        Returns:
+            One entry per state group: the completed sets (``done``), the
+            ``start``, the ``valid`` goals, the ``weight`` (ordering steps
+            it stands for), its ``score``, and per valid true goal its score
+            and, per fraction, the posterior over the valid goals, the
+            margin and EnvLegibility.
+        """
+        states = []
+        for k, group in enumerate(self.groups):
+            valid = list(group.valid)
+            goals = []
+            for g in valid:
+                rows = []
+                for j, f in enumerate(fractions):
+                    post = self.posterior[layout, k, g, j]
+                    vmask = torch.zeros_like(post, dtype=torch.bool)
+                    vmask[valid] = True
+                    rows.append({
+                        "fraction": float(f),
+                        "posterior": {names[h]: float(post[h]) for h in valid},
+                        "margin": float(margin(post, vmask)),
+                        "env_legibility": float(self.legibility[layout, k, g, j]),
+                    })
+                goals.append({"goal": names[g], "score": float(self.legibility[layout, k, g].sum()),
+                              "fractions": rows})
+            states.append({
+                "done": [[names[i] for i in range(len(names)) if (d >> i) & 1] for d in group.done],
+                "start": "workspace" if group.start < 0 else names[group.start],
+                "valid": [names[g] for g in valid],
+                "weight": group.weight,
+                "score": float(self.legibility[layout, k].sum()),
+                "goals": goals,
+            })
+        return states
 
 
 class TaskObjective:
