@@ -66,10 +66,12 @@ def main() -> None:
         row = {"iterations": iterations, "layouts_per_second": batch.size / seconds,
                "median_relative_difference": float(np.median(relative)),
                "max_relative_difference": float(relative.max()),
+               "share_over_1_percent": float(np.mean(relative > 0.01)),
                "spearman": float(spearmanr(values, reference).statistic)}
         rows.append(row)
         print(f"{iterations:4d} iterations: {row['layouts_per_second']:.2f} layouts/s, relative difference median "
-              f"{row['median_relative_difference']:.2e}, max {row['max_relative_difference']:.2e}, "
+              f"{row['median_relative_difference']:.2e}, max {row['max_relative_difference']:.2e} "
+              f"({100 * row['share_over_1_percent']:.1f} % of layouts over 1 %), "
               f"Spearman {row['spearman']:.4f}", flush=True)
     out = Path(__file__).resolve().parent / "results" / "generator_agreement.json"
     out.write_text(json.dumps({"machine": machine(), "threads": 1, "layouts": batch.size,

@@ -54,6 +54,10 @@ from legibml.scene import SceneBatch
 from legibml.validation import Finite, NonNegative, Positive, Strict
 
 
+#: L-BFGS iterations of the optimiser when gradients are taken (:meth:`LearnedModel.for_gradients`):
+#: enough for every row of the shipped tabletop to stop by its own tolerance.
+GRADIENT_ITERATIONS = 300
+
 #: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain).
 CHECKPOINT_FORMAT = 2
 
@@ -191,6 +195,14 @@ class LearnedModel(HumanModel):
     def _shoulder(self, scene: SceneBatch | None) -> Tensor | None:
         shoulder = self.context(scene).shoulder
         return None if shoulder is None else shoulder[:, None, None]
+
+    def for_gradients(self) -> LearnedModel:
+        """A copy whose optimiser runs to :data:`GRADIENT_ITERATIONS` (rows stop earlier by their tolerance)."""
+        if self.iterations >= GRADIENT_ITERATIONS:
+            return self
+        model = self.with_weights(self.weights, self.scales)
+        model.iterations = GRADIENT_ITERATIONS
+        return model
 
     def with_weights(self, weights: Tensor, scales: Tensor) -> LearnedModel:
         """A copy with other weights and scales: the same settings, frame and domain."""

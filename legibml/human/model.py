@@ -94,6 +94,15 @@ class HumanModel(ABC):
     frame: ModelFrame | None = None
     domain: ModelDomain | None = None
 
+    def for_gradients(self) -> HumanModel:
+        """The model to take gradients with: this one, or a more converged copy of an iterative one.
+
+        A gradient emitter asks for gradients at few layouts (its mean), so
+        they can afford an optimiser run to convergence, where the envelope
+        and implicit-function derivatives hold.
+        """
+        return self
+
     def admissible(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """Observed points moved into the region the model's hard constraints allow.
 

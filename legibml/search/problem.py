@@ -67,6 +67,7 @@ class LayoutProblem:
         self.scene = scene
         self.beta = beta
         self.model = model
+        self.gradient_model = model.for_gradients()
         self.encoding = encoding
         self.measures = list(measures)
         self.objective = TaskObjective.from_scene(scene, beta)
@@ -187,10 +188,12 @@ class LayoutProblem:
         """``(B, 1 + m)``: the smooth objective minus the constraint penalty, and the smooth measures.
 
         Differentiable in ``solutions`` ``(B, n)``; these are what the
-        gradient emitters follow.
+        gradient emitters follow, computed with the model's
+        :meth:`~legibml.human.HumanModel.for_gradients` (for a learned
+        model, an optimiser run to convergence).
         """
         batch = self.encoding.decode(solutions)
-        smooth = self.objective(batch, self.model, temperature=self.temperature)
+        smooth = self.objective(batch, self.gradient_model, temperature=self.temperature)
         smooth = smooth - self.constraint_weight * self.encoding.violation(batch)
         measures = measure_values(self.measures, batch, solutions, smooth=True)
         return torch.cat([smooth[:, None], measures], 1)
