@@ -42,8 +42,10 @@ def test_with_only_length_the_learned_model_is_the_shortest_path_model(dim: int)
     fractions = [0.2, 0.5, 0.8]
     learned = goal_costs(data, _length_only(dim), fractions)
     straight = goal_costs(data, ShortestPathModel(), fractions)
+    # Segment lengths are rounded at zero (SEGMENT_ROUNDING, 1e-5 m): each segment is up to that much shorter,
+    # nearly the same offset for every goal, so the posteriors agree to about 1e-6 (the bound is β·3·L·ε).
     for beta in (1.0, 10.0):
-        torch.testing.assert_close(learned.log_posterior(beta), straight.log_posterior(beta), atol=1e-9, rtol=0)
+        torch.testing.assert_close(learned.log_posterior(beta), straight.log_posterior(beta), atol=1e-5, rtol=0)
 
 
 def test_an_observation_under_the_table_gives_a_sane_posterior() -> None:
