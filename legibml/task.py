@@ -25,6 +25,11 @@ from fractions import Fraction
 from legibml.errors import ConfigError
 
 
+#: The most reachable sets of completed subtasks a task may have. The objective's work grows with
+#: them (2^m for m subtasks without precedence: 14 took 55 s and 0.9 GB on the 2-core VM).
+MAX_DOWN_SETS = 4096
+
+
 class StartMode(str, Enum):
     """Where the human starts each subtask.
 
@@ -174,6 +179,21 @@ class Task:
             raise ConfigError(source, f"{field}.precedence", f"precedence cycle {names} (expected an acyclic order)")
         self._prefixes: dict[int, int] = {}
         self._completions: dict[int, int] = {}
+        if self._count_down_sets(MAX_DOWN_SETS) > MAX_DOWN_SETS:
+            raise ConfigError(source, f"{field}.precedence",
+                              f"the task has more than {MAX_DOWN_SETS} sets of completed subtasks (its objective "
+                              f"would take minutes and gigabytes: {self.size} subtasks with this precedence; without "
+                              f"any there are 2^{self.size}); add precedence or split the task")
+
+    def _count_down_sets(self, cap: int) -> int:
+        """The number of reachable sets of completed subtasks, counted layer by layer up to just above ``cap``."""
+        layer, count = {0}, 0
+        while layer and count <= cap:
+            count += len(layer)
+            layer = {done | (1 << i) for done in layer for i in mask_indices(self.valid_goals(done))}
+            if len(layer) > cap:
+                return count + len(layer)
+        return count
 
     @property
     def size(self) -> int:

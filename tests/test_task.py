@@ -121,3 +121,12 @@ def test_every_step_the_humans_is_the_plain_count() -> None:
     assert task.states(turns=TurnTaking("human", "robot", "uniform")) == plain
     with pytest.raises(ValueError, match="first must be 'human' or 'robot'"):
         TurnTaking("alternate", "nobody")
+
+
+def test_a_task_with_too_many_states_is_refused_before_any_work() -> None:
+    names = [f"t{i}" for i in range(13)]
+    with pytest.raises(ConfigError, match=r"x.toml: task.precedence: the task has more than 4096 sets"):
+        Task(names, [], source="x.toml")  # 2^13 down-sets
+    assert Task(names[:12], []).count_orderings() == factorial(12)  # 2^12: at the limit
+    chain = [f"c{i}" for i in range(40)]
+    assert Task(chain, [chain]).count_orderings() == 1  # long, but 41 down-sets
