@@ -14,7 +14,7 @@ score ``Σ_G (P(G) − 1{G = true})²`` averaged over trajectories.
 
 :func:`trajectory_spread` measures how far recorded trajectories stray from
 the model's optima, in the relative amplitude of
-:func:`legibml.training.smooth_perturbations`, for the noisy-reach
+:func:`legibml.human.smooth_perturbations`, for the noisy-reach
 prediction accuracy (:func:`legibml.legibility.sampled_prediction_accuracy`).
 """
 
@@ -29,7 +29,7 @@ import torch
 
 from legibml.datasets import TrajectoryDataset
 from legibml.geometry import resample_polyline
-from legibml.human import HumanModel
+from legibml.human import HumanModel, perturbation_amplitude
 from legibml.legibility import goal_log_posterior
 from legibml.scene import SceneBatch
 
@@ -374,8 +374,8 @@ class TrajectorySpread:
             both resampled to ``points`` points by arc length, relative to
             the trajectory's chord (pooled over points and trajectories).
         amplitude: The relative amplitude of
-            :func:`~legibml.training.smooth_perturbations` whose perturbations
-            have that ``rms`` (:func:`perturbation_amplitude`).
+            :func:`~legibml.human.smooth_perturbations` whose perturbations
+            have that ``rms`` (:func:`~legibml.human.perturbation_amplitude`).
         per_trajectory: ``(N,)`` each trajectory's relative RMS distance.
         points: Points per trajectory compared.
     """
@@ -384,53 +384,6 @@ class TrajectorySpread:
     amplitude: float
     per_trajectory: np.ndarray
     points: int
-
-
-def _perturbation_spreads(amplitudes: np.ndarray, dim: int, points: int, modes: int, samples: int,
-                          seed: int) -> np.ndarray:
-    """:func:`perturbation_spread` at many amplitudes, with the same draws (one batched computation)."""
-    from legibml.training.ioc import smooth_perturbations
-
-    line = torch.zeros((1, points, dim), dtype=torch.float64)
-    line[0, :, 0] = torch.linspace(0.0, 1.0, points, dtype=torch.float64)
-    bump = smooth_perturbations(line, samples, (1.0, 1.0), torch.Generator().manual_seed(seed), modes)[0] - line[0]
-    scale = torch.as_tensor(np.asarray(amplitudes, dtype=np.float64))[:, None, None, None]
-    moved = resample_polyline(line[0] + scale * bump, points) - line[0]  # (A, samples, points, D)
-    return (moved * moved).sum(-1).mean((1, 2)).sqrt().numpy()
-
-
-def perturbation_spread(amplitude: float, dim: int, points: int, modes: int = 4, samples: int = 2048,
-                        seed: int = 0) -> float:
-    """RMS relative distance that smooth perturbations of a straight line make, measured as data are.
-
-    The line (chord 1) gets :func:`~legibml.training.smooth_perturbations` at
-    ``amplitude``; the perturbed line is resampled to ``points`` points by
-    arc length and compared point by point with the line's own. Each of the
-    ``D`` coordinates of the bump ``Σ_j a_j sin(jπτ)`` (``a_j ~ N(0, 1/j²)``)
-    has mean square ``Σ_j (1/j²) · mean_τ sin²(jπτ) ≈ 0.67`` over 17 points,
-    so the unresampled distance is ``≈ 0.82 √D`` times the amplitude; the
-    arc-length resampling removes (to first order) the part along the line,
-    leaving ``≈ 0.82 √(D − 1)``: 1.16 × the amplitude in 3-D and 0.82 × in
-    2-D at small amplitudes (measured: 1.15 / 0.82 up to 0.05), more at
-    large ones (3-D: 1.18 at 0.1, 1.26 at 0.2, 1.30 at 0.3). Monte Carlo
-    with common random numbers (``seed``), so it is smooth in ``amplitude``.
-    """
-    return float(_perturbation_spreads(np.array([amplitude]), dim, points, modes, samples, seed)[0])
-
-
-def perturbation_amplitude(rms: float, dim: int, points: int, modes: int = 4) -> float:
-    """The relative amplitude whose perturbations have RMS relative distance ``rms`` (:func:`perturbation_spread`).
-
-    Interpolates (log–log) :func:`perturbation_spread` on 97 amplitudes from
-    ``1e-4`` to 3 (it grows with the amplitude); 0 for ``rms = 0``.
-    """
-    if rms <= 0:
-        return 0.0
-    grid = np.geomspace(1e-4, 3.0, 97)
-    spread = _perturbation_spreads(grid, dim, points, modes, 2048, 0)
-    if not (np.diff(spread) > 0).all():
-        raise RuntimeError("perturbation spread is not increasing in the amplitude")
-    return float(np.exp(np.interp(np.log(rms), np.log(spread), np.log(grid))))
 
 
 def trajectory_spread(dataset: TrajectoryDataset, model: HumanModel, points: int | None = None,
@@ -442,8 +395,8 @@ def trajectory_spread(dataset: TrajectoryDataset, model: HumanModel, points: int
     ``ξ*_{S→G}``, in :func:`data_scene` by default) are resampled to
     ``points`` points by arc length; their distances, divided by the
     recording's chord, pool into one RMS, which
-    :func:`perturbation_amplitude` turns into the amplitude of
-    :func:`~legibml.training.smooth_perturbations`. The deviation includes
+    :func:`~legibml.human.perturbation_amplitude` turns into the amplitude of
+    :func:`~legibml.human.smooth_perturbations`. The deviation includes
     the model's bias as well as people's variability: both are what an
     observer of the model's reaches would see.
 

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from functools import cache
 
 import numpy as np
@@ -18,21 +20,21 @@ from legibml.human import (
     Observation,
     Paths,
     ShortestPathModel,
+    densify,
+    leaves_free_space,
+    noisy_paths,
+    smooth_perturbations,
 )
 from legibml.human.features import FEATURES
 from legibml.legibility import (
     Evaluation,
     TaskObjective,
-    densify,
-    leaves_free_space,
-    noisy_paths,
     prediction_accuracy,
     sampled_prediction_accuracy,
     true_goal_weights,
 )
 from legibml.scene import Scene, SceneBatch
 from legibml.task import StartMode, Task, mask_indices
-from legibml.training import smooth_perturbations
 from tests.scenes import random_scene
 from tests.test_task import random_dag
 
@@ -267,3 +269,9 @@ def test_trajectory_spread_recovers_the_perturbation_amplitude(kind: str, amplit
     spread = trajectory_spread(dataset(tracks), model, scene=scene)
     assert spread.amplitude == pytest.approx(amplitude, rel=0.15)
     assert spread.per_trajectory.shape == (len(tracks),)
+
+
+def test_legibility_and_evaluation_do_not_load_the_training_package() -> None:
+    code = "import sys, legibml.legibility, legibml.evaluation; print('legibml.training' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"  # the layers point one way: training uses them, not the reverse

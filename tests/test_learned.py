@@ -11,10 +11,10 @@ import shapely
 import torch
 
 from legibml.errors import ConfigError
-from legibml.human import FEATURES, LearnedModel, load_model
+from legibml.human import FEATURES, LearnedModel, load_model, smooth_perturbations
 from legibml.human.features import Context, obstacle_distance, trajectory_features
 from legibml.scene import Scene
-from legibml.training import fit_ioc, load_training_config, smooth_perturbations, train
+from legibml.training import fit_ioc, load_training_config, train
 
 ROOT = Path(__file__).resolve().parents[1]
 W = {name: i for i, name in enumerate(FEATURES)}

@@ -6,6 +6,14 @@ from legibml.human.learned import LearnedModel
 from legibml.human.domain import ModelDomain
 from legibml.human.frame import ModelFrame
 from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.perturbations import (
+    densify,
+    leaves_free_space,
+    noisy_paths,
+    perturbation_amplitude,
+    perturbation_spread,
+    smooth_perturbations,
+)
 from legibml.human.registry import HumanSetup, load_model, resolve_human
 from legibml.human.shortest_path import ShortestPathModel
 
@@ -21,6 +29,12 @@ __all__ = [
     "Observation",
     "Paths",
     "ShortestPathModel",
+    "densify",
+    "leaves_free_space",
     "load_model",
+    "noisy_paths",
+    "perturbation_amplitude",
+    "perturbation_spread",
     "resolve_human",
+    "smooth_perturbations",
 ]

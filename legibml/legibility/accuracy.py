@@ -29,13 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from legibml.geometry import (
-    points_at_arc_length,
-    polygon_edges,
-    safe_norm,
-    segments_intersect,
-)
-from legibml.human import HumanModel, Paths
+from legibml.human import HumanModel, Paths, noisy_paths
 from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
 from legibml.legibility.posterior import _others_max
 from legibml.scene import SceneBatch
@@ -115,114 +109,6 @@ def prediction_accuracy(evaluation: Evaluation, task: Task) -> PredictionAccurac
     w = weights[None, :, :, None]
     total = weights.sum()
     return PredictionAccuracy((correct * w).sum((1, 2)) / total, (p_true * w).sum((1, 2)) / total)
-
-
-def densify(waypoints: Tensor, extra: int) -> tuple[Tensor, Tensor]:
-    """Polylines with ``extra`` points added at equal arc lengths, every original vertex kept.
-
-    The curve is unchanged (corners included), so the points of a shortest
-    path's few corners become a dense polyline that a smooth bump can bend.
-
-    Args:
-        waypoints: ``(..., L, D)`` (trailing repeats allowed).
-        extra: Number of points to add (``>= 2``).
-
-    Returns:
-        ``(points, tau)``: ``(..., L + extra, D)`` points in order along the
-        curve and ``(..., L + extra)`` their fractions of its arc length
-        (0 for a polyline of zero length).
-    """
-    seg = safe_norm(waypoints[..., 1:, :] - waypoints[..., :-1, :])
-    cum = torch.cat([torch.zeros_like(seg[..., :1]), torch.cumsum(seg, -1)], -1)  # (..., L)
-    uniform, arc = points_at_arc_length(waypoints, torch.linspace(0.0, 1.0, extra, dtype=waypoints.dtype))
-    points = torch.cat([waypoints, uniform], -2)
-    where = torch.cat([cum, arc], -1)
-    order = torch.argsort(where, dim=-1, stable=True)
-    points = torch.gather(points, -2, order[..., None].expand_as(points))
-    total = cum[..., -1:]
-    tau = torch.where(total > 0, torch.gather(where, -1, order) / total.clamp(min=1e-300), torch.zeros_like(where))
-    return points, tau.clamp(0.0, 1.0)
-
-
-def leaves_free_space(batch: SceneBatch, waypoints: Tensor) -> Tensor:
-    """Whether planar trajectories cross an obstacle's edge or leave the workspace.
-
-    Obstacles are the batch's static and (merged) virtual obstacles, not
-    inflated (shrunk by 1 µm, so that paths along an edge do not count);
-    only the first two coordinates count (a reach's height is ignored).
-
-    Args:
-        batch: ``B`` layouts.
-        waypoints: ``(B, P, T, L, D)`` trajectories.
-
-    Returns:
-        ``(B, P, T)`` booleans.
-    """
-    xy = waypoints[..., :2]
-    lo, hi = batch.bounds[:, 0], batch.bounds[:, 1]
-    outside = ((xy < lo[:, None, None, None]) | (xy > hi[:, None, None, None])).any(-1).any(-1)
-    polygons = batch.polygons().offset(-1e-6)
-    if not polygons.mask.any():
-        return outside
-    a, b = polygon_edges(polygons.vertices, polygons.mask)  # (B, O, V, 2)
-    shape = (a.shape[0], 1, 1, 1, a.shape[1] * a.shape[2], 2)
-    a, b = a.reshape(shape), b.reshape(shape)
-    mask = polygons.mask.reshape(shape[0], 1, 1, 1, -1)
-    p, q = xy[..., :-1, None, :], xy[..., 1:, None, :]  # (B, P, T, L - 1, 1, 2)
-    crosses = (segments_intersect(p, q, a, b) & mask).any(-1).any(-1)
-    return outside | crosses
-
-
-def noisy_paths(
-    paths: Paths,
-    amplitude: float,
-    generator: torch.Generator,
-    batch: SceneBatch | None = None,
-    extra: int = 32,
-    retries: int = 8,
-) -> Paths:
-    """Planned trajectories with smooth random noise that keeps their end points.
-
-    Each path is densified (:func:`densify`) and bent by
-    :func:`~legibml.training.smooth_perturbations` at the fixed relative
-    ``amplitude``, its bump evaluated at each point's fraction of arc length.
-    With a ``batch``, a noisy path that crosses an obstacle or leaves the
-    workspace (:func:`leaves_free_space`) is redrawn up to ``retries``
-    times and then left as planned (the noise near barriers is thereby a
-    little smaller than ``amplitude``). Unreachable paths stay as they are.
-
-    Args:
-        paths: From :meth:`HumanModel.plan`, ``(B, P, T, L, D)`` waypoints.
-        amplitude: Relative amplitude (units of :func:`smooth_perturbations`).
-        generator: Seeded torch generator; the draws consume it.
-        batch: The layouts, for the free-space check; ``None`` skips it.
-        extra: Points added to each path before bending it.
-        retries: Redraws of a path that leaves free space.
-
-    Returns:
-        Paths with the same costs and ``(B, P, T, L + extra, D)`` waypoints.
-    """
-    # Imported here: legibml.training imports legibml.evaluation, which imports this package.
-    from legibml.training.ioc import smooth_perturbations
-
-    dense, tau = densify(paths.waypoints, extra)
-    shape = dense.shape
-    flat, flat_tau = dense.reshape(-1, *shape[-2:]), tau.reshape(-1, shape[-2])
-
-    def draw() -> Tensor:
-        return smooth_perturbations(flat, 1, (amplitude, amplitude), generator, tau=flat_tau)[:, 0].reshape(shape)
-
-    out = draw()
-    if batch is not None and amplitude > 0:
-        bad = leaves_free_space(batch, out)
-        for _ in range(retries):
-            if not bad.any():
-                break
-            out = torch.where(bad[..., None, None], draw(), out)
-            bad = bad & leaves_free_space(batch, out)
-        out = torch.where(bad[..., None, None], dense, out)
-    out = torch.where(paths.reachable[..., None, None], out, dense)
-    return Paths(paths.cost, out)
 
 
 def sampled_prediction_accuracy(

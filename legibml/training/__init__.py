@@ -1,7 +1,7 @@
 """Training human motion models by inverse optimal control."""
 
 from legibml.training.config import TrainingConfig, load_training_config
-from legibml.training.ioc import IOCFit, IOCProblem, fit_ioc, fit_weights, smooth_perturbations
+from legibml.training.ioc import IOCFit, IOCProblem, fit_ioc, fit_weights
 from legibml.training.job import TrainingResult, train
 
 __all__ = [
@@ -12,6 +12,5 @@ __all__ = [
     "fit_ioc",
     "fit_weights",
     "load_training_config",
-    "smooth_perturbations",
     "train",
 ]

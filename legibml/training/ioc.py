@@ -31,11 +31,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from legibml.human.features import FEATURES, NONNEGATIVE
+from legibml.human.perturbations import smooth_perturbations
 
 
 @dataclass(frozen=True)
@@ -70,59 +70,6 @@ class IOCFit:
     identifiable: Tensor
     log_likelihood: float
     history: list[float] = field(default_factory=list)
-
-
-def smooth_perturbations(
-    demos: Tensor,
-    count: int,
-    amplitude: tuple[float, float],
-    generator: torch.Generator,
-    modes: int = 4,
-    tau: Tensor | None = None,
-) -> Tensor:
-    """Smooth random perturbations of trajectories, keeping their end points.
-
-    Each perturbation adds ``Σ_j a_j sin(jπτ)`` (``j = 1 … modes``, random
-    vectors ``a_j ~ N(0, I/j²)``, i.e. spread decaying as ``1/j``) scaled by
-    the chord length times an amplitude drawn log-uniformly from
-    ``amplitude`` (exactly ``amplitude[0]`` when both ends are equal, 0
-    included). The RMS deviation this makes, relative to the chord, is about
-    1.16 × the amplitude in 3-D (0.82 × in 2-D) at small amplitudes once both
-    paths are resampled by arc length (:func:`legibml.evaluation.perturbation_spread`).
-
-    Args:
-        demos: ``(N, L + 1, D)`` trajectories.
-        count: Perturbations per trajectory ``K``.
-        amplitude: ``(low, high)`` relative amplitudes.
-        generator: Seeded torch generator.
-        modes: Number of sine modes.
-        tau: Where each point lies along its trajectory, in ``[0, 1]``:
-            ``(L + 1,)`` or ``(N, L + 1)`` (e.g. fractions of arc length);
-            by default equally spaced.
-
-    Returns:
-        ``(N, K, L + 1, D)``.
-    """
-    n, points, d = demos.shape
-    j = torch.arange(1, modes + 1, dtype=demos.dtype)
-    if tau is None:
-        tau = torch.linspace(0.0, 1.0, points, dtype=demos.dtype)
-        basis = torch.sin(np.pi * j[:, None] * tau[None, :])  # (J, L + 1), shared
-        pattern = "nkjd,jp->nkpd"
-    else:
-        tau = tau.to(demos.dtype).expand(n, points)
-        basis = torch.sin(np.pi * j[None, :, None] * tau[:, None, :])  # (N, J, L + 1)
-        pattern = "nkjd,njp->nkpd"
-    coef = torch.randn((n, count, modes, d), generator=generator, dtype=demos.dtype) / j[:, None]
-    draw = torch.rand((n, count, 1, 1), generator=generator, dtype=demos.dtype)
-    if amplitude[0] == amplitude[1]:
-        amp = torch.full_like(draw, float(amplitude[0]))
-    else:
-        lo, hi = np.log(amplitude[0]), np.log(amplitude[1])
-        amp = torch.exp(lo + (hi - lo) * draw)
-    chord = (demos[:, -1] - demos[:, 0]).norm(dim=-1).clamp(min=1e-3)[:, None, None, None]
-    bump = torch.einsum(pattern, coef, basis)
-    return demos[:, None] + amp * chord * bump
 
 
 def fit_weights(

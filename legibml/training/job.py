@@ -49,7 +49,8 @@ from legibml.human.features import FEATURES, trajectory_features
 from legibml.human.frame import ModelFrame
 from legibml.human.learned import LearnedModel
 from legibml.training.config import TrainingConfig, load_training_config
-from legibml.training.ioc import IOCFit, fit_ioc, smooth_perturbations
+from legibml.human import smooth_perturbations
+from legibml.training.ioc import IOCFit, fit_ioc
 
 #: Version of the resumable training checkpoint.
 CHECKPOINT_FORMAT = 2
