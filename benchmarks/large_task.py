@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -18,9 +20,12 @@ import torch
 from _common import machine, median_seconds
 from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
-from legibml.legibility import TaskObjective, step_legibility
+from legibml.legibility import TaskObjective
 from legibml.scene import Scene
 from legibml.task import mask_indices
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test suite's slow reference
+from tests.reference import step_legibility  # noqa: E402
 
 
 def twelve_item_scene(rng: np.random.Generator, start_mode: str) -> Scene:

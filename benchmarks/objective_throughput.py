@@ -13,6 +13,7 @@ layouts in the same run. Prints medians of several runs and the ratios.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -21,8 +22,11 @@ import torch
 
 from _common import machine, median_seconds, random_layouts
 from legibml.human import ShortestPathModel
-from legibml.legibility import TaskObjective, enumerated_objective
+from legibml.legibility import TaskObjective
 from legibml.scene import Scene, stack_scenes
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test suite's slow reference
+from tests.reference import enumerated_objective  # noqa: E402
 
 SCENE = Path(__file__).resolve().parents[1] / "search" / "scenes" / "tabletop-barriers.toml"
 

@@ -9,13 +9,13 @@ import torch
 from legibml.human import ShortestPathModel
 from legibml.legibility import (
     TaskObjective,
-    enumerated_objective,
     env_legibility,
     goal_posterior,
     margin,
     smooth_env_legibility,
 )
 from legibml.scene import Scene, stack_scenes
+from tests.reference import enumerated_objective
 from tests.scenes import random_scene
 from tests.test_task import random_dag
 

@@ -14,14 +14,12 @@ from legibml.legibility.posterior import (
     margin,
     smooth_env_legibility,
 )
-from legibml.legibility.reference import enumerated_objective, step_legibility
 
 __all__ = [
     "Evaluation",
     "PredictionAccuracy",
     "StateGroup",
     "TaskObjective",
-    "enumerated_objective",
     "env_legibility",
     "goal_log_posterior",
     "goal_posterior",
@@ -29,6 +27,5 @@ __all__ = [
     "prediction_accuracy",
     "sampled_prediction_accuracy",
     "smooth_env_legibility",
-    "step_legibility",
     "true_goal_weights",
 ]
