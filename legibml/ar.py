@@ -33,7 +33,7 @@ top edges, static obstacles grey. Node names: ``table``, ``item:<id>``,
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import shapely
@@ -149,7 +149,8 @@ def _prism(shape: Polygon, bottom: float, top: float, color: str) -> Any:
 
     triangles = shapely.constrained_delaunay_triangles(shape)
     tris = [np.asarray(t.exterior.coords)[:3] for t in triangles.geoms]
-    vertices, faces = [], []
+    vertices: list[tuple[float, float, float]] = []
+    faces: list[tuple[int, int, int]] = []
     for tri in tris:  # top and bottom faces
         if _signed_area(tri) < 0:
             tri = tri[::-1]
@@ -165,7 +166,9 @@ def _prism(shape: Polygon, bottom: float, top: float, color: str) -> Any:
             faces += [(base, base + 1, base + 2), (base, base + 2, base + 3)]
     v = np.asarray(vertices, dtype=np.float64)
     mesh = trimesh.Trimesh(vertices=np.stack([v[:, 0], v[:, 2], -v[:, 1]], 1), faces=np.asarray(faces), process=True)
-    mesh.visual.face_colors = (np.array(to_rgba(color)) * 255).round().astype(np.uint8)
+    # A mesh built without a visual gets a ColorVisuals; the stubs type it as any visual kind.
+    visual = cast(trimesh.visual.ColorVisuals, mesh.visual)
+    visual.face_colors = (np.array(to_rgba(color)) * 255).round().astype(np.uint8)
     return mesh
 
 

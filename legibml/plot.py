@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.axes import Axes  # noqa: E402
-from matplotlib.patches import Circle, Polygon as PolygonPatch  # noqa: E402
+from matplotlib.patches import Circle, Patch, Polygon as PolygonPatch  # noqa: E402
 
 from legibml.datasets import TrajectoryDataset  # noqa: E402
 from legibml.errors import ConfigError  # noqa: E402
@@ -56,6 +56,7 @@ def draw_scene(ax: Axes, scene: Scene, model: HumanModel | None = None, title: s
             ax.plot(xy[:, 0], xy[:, 1], ls=":", lw=0.8, c="0.4")
     for item in scene.spec.items:
         colour = item.color or "tab:blue"
+        patch: Patch
         if item.shape == "circle":
             patch = Circle(item.position, item.size[0] / 2, fc=colour, ec="k", lw=0.8)
         else:
@@ -154,7 +155,9 @@ def plot_beliefs(result: ReplayResult, dataset: TrajectoryDataset, path: str | P
         t, probs = result.beliefs[i]
         traj = dataset.trajectories[i]
         ax.plot(t - t[0], probs[:, goals.index(traj.goal)], label=f"{traj.id} ({traj.goal})")
-    ax.axhline(result.commit["threshold"], color="k", ls=":", lw=1, label="commit threshold")
+    threshold = result.commit["threshold"]
+    assert threshold is not None  # replay always records the commit threshold
+    ax.axhline(threshold, color="k", ls=":", lw=1, label="commit threshold")
     ax.set_xlabel("time since the reach began (s)")
     ax.set_ylabel("P(true goal)")
     ax.set_ylim(0, 1.02)

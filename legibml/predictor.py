@@ -125,6 +125,8 @@ class GoalPredictor:
             (a replay of segmented recordings turns it off).
     """
 
+    _last_t: float | None  # time of the last used observation (set by _reset_state)
+
     def __init__(
         self,
         model: HumanModel,
@@ -253,11 +255,11 @@ class GoalPredictor:
         reach = self._reach
         if reach is None:
             if self._sustained(lambda v: v > self.onset_speed):
-                self._begin(self._recent[0][1], self._recent[0][0])
+                reach = self._begin(self._recent[0][1], self._recent[0][0])
                 for tt, pp in self._recent[1:]:
-                    self._reach.times.append(tt)
-                    self._reach.points.append(pp)
-                self._reach.moving = True
+                    reach.times.append(tt)
+                    reach.points.append(pp)
+                reach.moving = True
             return self._belief(t)
         if reach.times[0] == -math.inf:
             reach.times[0] = t - self.hold  # a start given without a time: observed `hold` before this
@@ -271,7 +273,7 @@ class GoalPredictor:
 
     # --------------------------------------------------------------- internals
     def _reset_state(self, keep_time: bool = False) -> None:
-        last = getattr(self, "_last_t", None) if keep_time else None
+        last: float | None = getattr(self, "_last_t", None) if keep_time else None
         self._reach: _Reach | None = None
         self._recent: list[tuple[float, np.ndarray]] = []
         self._committed: str | None = None
@@ -297,11 +299,12 @@ class GoalPredictor:
         (t0, p0), (t1, p1) = self._recent[0], self._recent[-1]
         return bool(condition(float(np.linalg.norm(p1 - p0)) / (t1 - t0)))
 
-    def _begin(self, start: np.ndarray, t: float) -> None:
-        self._reach = _Reach([t], [start])
+    def _begin(self, start: np.ndarray, t: float) -> _Reach:
+        reach = self._reach = _Reach([t], [start])
         with torch.no_grad():
             source, _ = self.model.admissible(torch.tensor(start)[None, None])
-            self._reach.from_start = self.model.cost_to_go(self.scene, source, self.goal_points[None])[0, 0]
+            reach.from_start = self.model.cost_to_go(self.scene, source, self.goal_points[None])[0, 0]
+        return reach
 
     def _last_belief(self, t: float) -> Belief:
         """The belief after the last used observation (the prior one when there is none yet)."""
@@ -352,6 +355,7 @@ class GoalPredictor:
             goals = self.goal_points[index][None]
             from_q = self.model.cost_to_go(scene, q, goals, heading=heading)[0, 0]
             prefix = self.model.trajectory_cost(scene, torch.as_tensor(points)[None, None])[0, 0]
+        assert reach.from_start is not None  # set by _begin, which makes every reach
         excess = prefix + from_q - reach.from_start[index]  # (V,)
         finite = torch.isfinite(excess)
         if not finite.any():
@@ -434,7 +438,7 @@ def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list
     wrong = sum(1 for c, t in zip(first, dataset) if c is not None and c[0] != t.goal)
     results = [{"fraction": float(f), "accuracy": float(correct[:, j].mean()), "mean_log_prob": float(logp[:, j].mean())}
                for j, f in enumerate(fractions)]
-    commit = {
+    summary: dict[str, float | int | None] = {
         "threshold": predictor.commit_threshold,
         "correct": len(right),
         "wrong": wrong,
@@ -442,4 +446,4 @@ def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list
         "median_fraction_at_correct_commit": float(np.median([c[1] for c in right])) if right else None,
         "median_seconds_at_correct_commit": float(np.median([c[2] for c in right])) if right else None,
     }
-    return ReplayResult(len(dataset), results, commit, beliefs)
+    return ReplayResult(len(dataset), results, summary, beliefs)

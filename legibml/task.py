@@ -309,6 +309,8 @@ class Task:
         """
         mode = StartMode(mode)
         turns = TurnTaking() if turns is None else turns
+        forward: Callable[[int], int | Fraction]
+        backward: Callable[[int], int | Fraction]
         if turns.turns is Turns.HUMAN or turns.robot_policy is RobotPolicy.ANY:
             forward, backward = self.prefixes, self.completions
         else:

@@ -164,7 +164,9 @@ def parse_labels(path: Path, column: str, values: np.ndarray) -> np.ndarray:
     return stripped
 
 
-def require_constant(path: Path, rows: Sequence[int], label: str, values: Sequence[object], kind: str, name: str) -> None:
+def require_constant(
+    path: Path, rows: Sequence[int], label: str, values: Sequence[object] | np.ndarray, kind: str, name: str
+) -> None:
     """Check that a column holds one value over the rows of one trajectory.
 
     Args:

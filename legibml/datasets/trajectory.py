@@ -15,7 +15,7 @@ SPLITS = ("all", "train", "test")
 
 
 def _frozen_array(values: np.ndarray, dtype: type = np.float64) -> np.ndarray:
-    array = np.array(values, dtype=dtype, copy=True)
+    array: np.ndarray = np.array(values, dtype=dtype, copy=True)
     array.setflags(write=False)
     return array
 

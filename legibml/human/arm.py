@@ -205,7 +205,7 @@ class ArmChain:
             return q.new_zeros((len(self.chain.get_frame_names(exclude_fixed=False)), 0, 4, 4))
         return self.chain.forward_kinematics_tensor(q)
 
-    def _point(self, q: Tensor, frame: int) -> Tensor:
+    def _point(self, q: Tensor | Sequence[float], frame: int) -> Tensor:
         q = self._postures(q)
         flat = q.reshape(-1, q.shape[-1])
         points = self._frames(flat)[frame, :, :3, 3] + self.shoulder

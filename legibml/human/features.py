@@ -300,8 +300,13 @@ def obstacle_distance(waypoints: Tensor, context: Context) -> tuple[Tensor, Tens
 
     Returns:
         ``(distance, inside)``, each ``(B, R, L + 1)``.
+
+    Raises:
+        ValueError: The context has no obstacle polygons.
     """
     polygons = context.polygons
+    if polygons is None:
+        raise ValueError("obstacle_distance needs a context with obstacle polygons")
     xy = waypoints[..., :2]
     b, r, n, _ = xy.shape
     a, e = polygon_edges(polygons.vertices, polygons.mask)

@@ -144,7 +144,7 @@ class LearnedModel(HumanModel):
         self.item_scale = float(item_scale)
         self.iterations = int(iterations)
         self.beta = float(beta)
-        self.heading_window = float(heading_window)
+        self.heading_window: float = float(heading_window)
         self.rest_speed = float(rest_speed)
         self.shoulder_offset = tuple(float(v) for v in shoulder_offset)
         self.metadata = dict(metadata or {})

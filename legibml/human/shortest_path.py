@@ -209,6 +209,7 @@ class ShortestPathModel(HumanModel):
             ends = [sources[:, :, None, None, :].expand(b, p, t, 1, d), targets[:, None, :, None, :].expand(b, p, t, 1, d)]
             return Paths(distances(sources, targets), torch.cat(ends, 3))
         cost, waypoints = self._solve(scene, sources, targets, want_paths=True)
+        assert waypoints is not None  # _solve returns waypoints when asked for paths
         return Paths(cost, waypoints)
 
     def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
@@ -255,6 +256,7 @@ class ShortestPathModel(HumanModel):
         if n == 0:
             waypoints = torch.cat([src, dst], 3)
         else:
+            assert tail is not None and head is not None  # set above whenever there are nodes
             last = _gather_tail(tail, head)
             chain = self._node_chain(g.next_hop, head, last)  # (B, P, T, N) node ids or -1
             chain = torch.where((use_direct | ~cost.isfinite())[..., None], -1, chain)

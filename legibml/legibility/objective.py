@@ -45,13 +45,14 @@ class StateGroup:
         start: Subtask whose item the human starts from, or ``-1`` for the
             workspace start.
         valid: Indices of the valid subtasks 𝒢, ascending.
-        weight: Number of (ordering, step) pairs with this start and 𝒢.
+        weight: Number of (ordering, step) pairs with this start and 𝒢; with
+            a robot policy other than ``any``, their total probability weight.
         done: The sets of completed subtasks (bitmasks) in the group.
     """
 
     start: int
     valid: tuple[int, ...]
-    weight: int
+    weight: int | float
     done: tuple[int, ...]
 
 
@@ -158,7 +159,7 @@ class TaskObjective:
         self.penalty = float(penalty)
         self.fractions = [float(f) for f in fractions]
         self.start_mode = StartMode(start_mode)
-        merged: dict[tuple[int, tuple[int, ...]], list[int]] = {}
+        merged: dict[tuple[int, tuple[int, ...]], list[int | float]] = {}
         done_sets: dict[tuple[int, tuple[int, ...]], list[int]] = {}
         self.turns = TurnTaking() if turns is None else turns
         for state in task.states(self.start_mode, self.turns):

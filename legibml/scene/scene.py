@@ -26,7 +26,7 @@ from legibml.configfile import read_config_file, validate
 from legibml.errors import ConfigError
 from legibml.scene.batch import SceneBatch, merge_barriers
 from legibml.scene.schema import SceneSpec
-from legibml.task import Task, TurnTaking
+from legibml.task import RobotPolicy, Task, Turns, TurnTaking
 
 
 
@@ -56,7 +56,7 @@ class Scene:
         self.item_ids: tuple[str, ...] = tuple(item.id for item in spec.items)
         self._check_items_and_task()
         self.task = Task(spec.task.subtasks, spec.task.precedence, source=self.source, field="task")
-        self.turns = TurnTaking(spec.task.turns, spec.task.first, spec.task.robot_policy)
+        self.turns = TurnTaking(Turns(spec.task.turns), spec.task.first, RobotPolicy(spec.task.robot_policy))
         self._check_geometry()
 
     # ------------------------------------------------------------------ loading

@@ -83,7 +83,7 @@ def normalise_polygon(polygon: list[tuple[float, float]], tolerance: float = 1e-
     Raises:
         ValueError: Fewer than 3 vertices remain.
     """
-    points = [tuple(map(float, p)) for p in polygon]
+    points = [(float(x), float(y)) for x, y in polygon]
     changed = True
     while changed and len(points) >= 3:
         changed = False

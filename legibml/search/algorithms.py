@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 from ribs.archives import GridArchive
-from ribs.emitters import EvolutionStrategyEmitter, GaussianEmitter, GradientArborescenceEmitter
+from ribs.emitters import EmitterBase, EvolutionStrategyEmitter, GaussianEmitter, GradientArborescenceEmitter
 from ribs.schedulers import Scheduler
 
 from legibml.search.config import AlgorithmSpec
@@ -49,6 +49,9 @@ class Searcher:
         x0: The first CMA emitter's starting solution (the scene's own layout).
         seed: Random seed.
         train_archive: CMA-MAEGA's annealed archive (``None`` otherwise).
+
+    Raises:
+        ValueError: CMA-MAEGA without a ``train_archive``.
     """
 
     def __init__(
@@ -70,8 +73,14 @@ class Searcher:
         name = spec.name
         seeds = self.rng.integers(0, 2**31 - 1, spec.emitters)
         starts = self._starts(spec.emitters) if name in ("cma-mega", "cma-maega", "cma-me") else []
+        emitters: list[EmitterBase]
         if name in ("cma-mega", "cma-maega"):
-            main = train_archive if name == "cma-maega" else archive
+            if name == "cma-maega":
+                if train_archive is None:
+                    raise ValueError("cma-maega needs a train_archive (its annealed archive)")
+                main = train_archive
+            else:
+                main = archive
             emitters = [
                 GradientArborescenceEmitter(
                     main, x0=x, sigma0=spec.sigma0, lr=spec.lr, grad_opt="gradient_ascent",

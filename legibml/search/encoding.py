@@ -297,9 +297,9 @@ class LayoutEncoding:
             sd = _signed_distance(items, bv, bm)  # (B, M, K)
             terms["barrier-items"] = (rho - sd, sd >= rho)
             # The start outside every barrier inflated by the clearance (mitre corners: √2 c).
-            need = math.sqrt(2.0) * self.clearance
+            start_need = math.sqrt(2.0) * self.clearance
             sd = _signed_distance(batch.start[:, None], bv, bm)  # (B, 1, K)
-            terms["barrier-start"] = (need - sd, sd >= need)
+            terms["barrier-start"] = (start_need - sd, sd >= start_need)
             if self._robot is not None:
                 terms.update(self._robot_terms(bv, bm))
         return terms
@@ -415,6 +415,7 @@ class LayoutEncoding:
         items = batch.items[0].numpy()
         centers = batch.barrier_centers[0].numpy()
         angles = batch.barrier_angles[0].numpy()
+        assert batch.barrier_active is not None  # decode sets it from the switches
         active = batch.barrier_active[0].numpy()
         data = self.scene.to_dict()
         for item, pos in zip(data["items"], items):

@@ -77,7 +77,7 @@ def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learn
              seed: int) -> GridArchive:
     spec = config.archive
     ranges = spec.ranges or [MEASURES[name].range_for(encoding) for name in spec.measures]
-    return GridArchive(solution_dim=encoding.solution_dim, dims=list(spec.dims), ranges=[tuple(r) for r in ranges],
+    return GridArchive(solution_dim=encoding.solution_dim, dims=list(spec.dims), ranges=[(lo, hi) for lo, hi in ranges],
                        learning_rate=learning_rate, threshold_min=floor, qd_score_offset=floor, seed=seed)
 
 
@@ -172,7 +172,7 @@ def run_search(
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     layout = config.layout
-    encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=tuple(layout.barrier_size),
+    encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size,
                               move_items=layout.move_items)
     if encoding.solution_dim == 0:
         raise ConfigError(config_path, "layout", "nothing to search: no barrier slots (barriers = 0) and no items "
@@ -291,7 +291,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "best_objective": best_objective,
         "baseline_objective": baseline,
         "elites": int(stats.num_elites),
-        "mean_elite_objective": float(stats.obj_mean) if stats.num_elites else None,
+        "mean_elite_objective": float(stats.obj_mean) if stats.obj_mean is not None else None,  # None: no elites
         "evaluations": int(problem.evaluations),
         "best_found_at": _best_found_at(problem),
         "iterations": int(iterations),

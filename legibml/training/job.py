@@ -86,6 +86,10 @@ def load_training_data(
         config: The training config.
         source: The config file (relative paths in it are relative to it).
         data: Overrides ``data.path`` (the command line's ``--data``).
+
+    Raises:
+        ConfigError: Neither ``data.dataset`` nor ``data.path`` with ``data.format``,
+            ``data.test_groups`` not in the data, or ``data.table_frame`` with 2-D data.
     """
     spec = config.data
     path = Path(data) if data is not None else (None if spec.path is None else relative_to(source, spec.path))
@@ -93,6 +97,8 @@ def load_training_data(
         dataset = load_dataset(spec.dataset, root=path)
         files = [Path(dataset.source)]
     else:
+        if path is None or spec.format is None:
+            raise ConfigError(source, "data", "expected data.dataset (a known dataset) or data.path with data.format")
         goals = None if spec.goals is None else relative_to(source, spec.goals)
         dataset, _ = load_recordings(path, spec.format, goals)
         files = [path] + ([goals] if goals is not None else [])
@@ -263,6 +269,7 @@ def train(
     model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
                       "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
     identifiable = fit.identifiable.tolist()
+    assert model.frame is not None and model.domain is not None  # given to the template, kept by with_weights
     card = {
         "name": spec.name,
         "legibml_version": __version__,
