@@ -6,12 +6,13 @@ random feasible layouts with barriers, compares the autograd gradient of
 ``LayoutProblem.smooth_values`` (the smooth objective minus the constraint
 penalty, what CMA-MEGA follows) with central differences of the same
 function in every continuous solution variable (the barrier switches have
-no gradient). The model runs at its search settings (its own L-BFGS
-iterations). Prints, per layout, the relative error ``|g − d| / |d|`` and
+no gradient). The model runs at its search settings: the values at its
+own L-BFGS iterations, the gradients (and so the differences of the same
+function) with ``HumanModel.for_gradients``. Prints, per layout, the relative error ``|g − d| / |d|`` and
 the cosine between them at two step sizes, and writes
 ``results/gradient_check.json``.
 
-    python benchmarks/gradient_check.py [--layouts 6] [--steps 1e-3 1e-4]
+    python benchmarks/gradient_check.py [--layouts 6] [--steps 1e-3 1e-4] [--jobs tabletop warehouse]
 """
 
 from __future__ import annotations
@@ -61,11 +62,12 @@ def main() -> None:
     parser.add_argument("--layouts", type=int, default=6, help="random feasible layouts per job")
     parser.add_argument("--steps", type=float, nargs="+", default=[1e-3, 1e-4])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--jobs", nargs="+", choices=["tabletop", "warehouse"], default=["tabletop", "warehouse"])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"machine: {machine()}; torch threads {torch.get_num_threads()}; load {os.getloadavg()[0]:.2f}")
     rows = []
-    for job in ("tabletop", "warehouse"):
+    for job in args.jobs:
         config = load_search_config(ROOT / "search" / f"{job}.toml")
         scene = Scene.from_file(ROOT / "search" / config.scene)
         model = "reaching.pt" if job == "tabletop" else "walking.pt"
