@@ -63,6 +63,7 @@ def main() -> None:
     parser.add_argument("--steps", type=float, nargs="+", default=[1e-3, 1e-4])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--jobs", nargs="+", choices=["tabletop", "warehouse"], default=["tabletop", "warehouse"])
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "gradient_check.json")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"machine: {machine()}; torch threads {torch.get_num_threads()}; load {os.getloadavg()[0]:.2f}")
@@ -89,7 +90,7 @@ def main() -> None:
                 text = "no dependence (both zero)" if relative is None else \
                     f"relative error {relative:7.3f}, cosine {cosine:6.3f}"
                 print(f"{job:9s} {name:9s} h={step:.0e}: {text}", flush=True)
-    out = Path(__file__).resolve().parent / "results" / "gradient_check.json"
+    out = args.out
     out.write_text(json.dumps({"machine": machine(), "threads": args.threads, "rows": rows}, indent=2))
     print(f"wrote {out}")
 
