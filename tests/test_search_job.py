@@ -285,3 +285,7 @@ def test_a_three_measure_archive_writes_its_report_and_heatmap(tmp_path: Path) -
     objectives = pd.read_csv(tmp_path / "out" / "archive.csv")["objective"]
     assert report["mean_elite_objective"] == pytest.approx(objectives.mean())
     assert report["best_objective"] == pytest.approx(objectives.max())
+
+
+def test_the_default_algorithm_is_the_documented_one() -> None:
+    assert AlgorithmSpec().name == "map-elites"  # README and RESULTS.md: the best under the learned models

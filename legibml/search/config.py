@@ -44,7 +44,11 @@ class ArchiveSpec(_Strict):
 class AlgorithmSpec(_Strict):
     """The QD algorithm and its settings."""
 
-    name: Literal["cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed"] = "cma-mega"
+    name: Literal["cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed"] = Field(
+        default="map-elites",
+        description="the QD algorithm; map-elites by default, the best under the learned models in "
+                    "benchmarks/RESULTS.md",
+    )
     emitters: Annotated[int, Field(ge=1, le=64)] = 2
     batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
     sigma0: Positive = Field(default=0.5, description="initial step size in the solution space")
