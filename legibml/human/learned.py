@@ -333,7 +333,7 @@ class LearnedModel(HumanModel):
 
         The cost's gradient is the envelope theorem's (the partial ``∂C/∂θ``
         at ``ξ*``). The trajectories' is the implicit function theorem's
-        (:meth:`_implicit`), computed only when autograd records, so points
+        (:meth:`_implicit`), computed only when autograd records a tensor of the problem, so points
         observed along ``ξ*`` move with the layout as the optimum does.
 
         A reaching (3-D) model lifts planar sources and targets onto the
@@ -357,7 +357,7 @@ class LearnedModel(HumanModel):
         src = sources[:, :, None, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
         dst = targets[:, None, :, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
         inner = best[..., 1:-1, :]
-        if trajectories and torch.is_grad_enabled():
+        if trajectories and _records(sources, targets, heading, context):
             inner = self._implicit(src, inner, dst, context, head)
         path = torch.cat([src, inner, dst], -2)
         cost = self.cost(path, context, head).reshape(b, p, t)
@@ -495,3 +495,12 @@ class LearnedModel(HumanModel):
         except ValueError as exc:
             raise ConfigError(path, "config", str(exc)) from None
 
+
+def _records(sources: Tensor, targets: Tensor, heading: Tensor | None, context: Context) -> bool:
+    """Whether autograd records the problem: on, and some source, target, heading or scene tensor needs a gradient."""
+    if not torch.is_grad_enabled():
+        return False
+    polygons = context.polygons
+    tensors = [sources, targets, heading, context.bounds, context.items, context.shoulder,
+               None if polygons is None else polygons.vertices]
+    return any(t is not None and t.requires_grad for t in tensors)
