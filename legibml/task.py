@@ -26,7 +26,7 @@ from legibml.errors import ConfigError
 
 
 #: The most reachable sets of completed subtasks a task may have. The objective's work grows with
-#: them (2^m for m subtasks without precedence: 14 took 55 s and 0.9 GB on the 2-core VM).
+#: them: 2^m for m subtasks without precedence (14 took 55 s and 0.9 GB when issue 14 measured it).
 MAX_DOWN_SETS = 4096
 
 
@@ -179,21 +179,13 @@ class Task:
             raise ConfigError(source, f"{field}.precedence", f"precedence cycle {names} (expected an acyclic order)")
         self._prefixes: dict[int, int] = {}
         self._completions: dict[int, int] = {}
-        if self._count_down_sets(MAX_DOWN_SETS) > MAX_DOWN_SETS:
+        down_sets = self._reachable_sets(MAX_DOWN_SETS)
+        if down_sets is None:
             raise ConfigError(source, f"{field}.precedence",
                               f"the task has more than {MAX_DOWN_SETS} sets of completed subtasks (its objective "
                               f"would take minutes and gigabytes: {self.size} subtasks with this precedence; without "
                               f"any there are 2^{self.size}); add precedence or split the task")
-
-    def _count_down_sets(self, cap: int) -> int:
-        """The number of reachable sets of completed subtasks, counted layer by layer up to just above ``cap``."""
-        layer, count = {0}, 0
-        while layer and count <= cap:
-            count += len(layer)
-            layer = {done | (1 << i) for done in layer for i in mask_indices(self.valid_goals(done))}
-            if len(layer) > cap:
-                return count + len(layer)
-        return count
+        self._down_sets: list[int] = down_sets
 
     @property
     def size(self) -> int:
@@ -244,16 +236,17 @@ class Task:
 
     def down_sets(self) -> list[int]:
         """All reachable sets of completed subtasks, as bitmasks, in order of size."""
+        return list(self._down_sets)
+
+    def _reachable_sets(self, limit: int) -> list[int] | None:
+        """The reachable sets of completed subtasks, layer by layer; ``None`` once there are more than ``limit``."""
         layer = {0}
         out: list[int] = []
         while layer:
             out.extend(sorted(layer))
-            nxt: set[int] = set()
-            for done in layer:
-                valid = self.valid_goals(done)
-                for i in mask_indices(valid):
-                    nxt.add(done | (1 << i))
-            layer = nxt
+            if len(out) > limit:
+                return None
+            layer = {done | (1 << i) for done in layer for i in mask_indices(self.valid_goals(done))}
         return out
 
     def prefixes(self, done: int) -> int:
