@@ -16,6 +16,7 @@ import torch
 
 from legibml import __version__
 from legibml.errors import ConfigError
+from legibml.resources import shipped
 from legibml.human import HumanSetup, load_model, resolve_human
 from legibml.legibility import Evaluation, TaskObjective
 from legibml.scene import Scene, json_schema
@@ -348,8 +349,7 @@ def _cmd_search(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from legibml.search import load_search_config, run_search
 
-    root = Path(__file__).resolve().parents[1]
-    path = root / "search" / "tabletop.toml"
+    path = shipped("search", "tabletop.toml")
     config = load_search_config(path)
     if args.iterations is not None:
         config = config.model_copy(update={"budget": config.budget.model_copy(update={"iterations": args.iterations})})

@@ -8,7 +8,8 @@ import pytest
 
 from legibml.datasets import DATASET_NAMES, load_dataset, shared_datasets_dir, shipped_datasets_dir
 from legibml.datasets.kinect import TAKE_ACTIONS
-from legibml.datasets.registry import REPOSITORY_ROOT, SHARED_DATASETS_ENV
+from legibml.datasets.registry import SHARED_DATASETS_ENV
+from legibml.resources import SOURCE_ROOT as REPOSITORY_ROOT
 from legibml.errors import ConfigError
 
 

@@ -20,6 +20,7 @@ from legibml.datasets.kinect import load_kinect
 from legibml.datasets.thor_magni import GOALS_DAY, load_thor_magni
 from legibml.datasets.trajectory import TrajectoryDataset
 from legibml.errors import ConfigError
+from legibml.resources import SOURCE_ROOT, in_source_tree, shipped_root
 
 DATASET_NAMES = ("thor-magni", "kinect")
 """Names accepted by `load_dataset`."""
@@ -30,8 +31,6 @@ FORMATS = ("canonical", "thor-magni", "kinect")
 SHARED_DATASETS_ENV = "LEGIBML_SHARED_DATASETS"
 """Environment variable that overrides `shared_datasets_dir`."""
 
-REPOSITORY_ROOT = Path(__file__).resolve().parents[2]
-"""The repository (or source tree) holding this package."""
 
 KINECT_FILE = Path("kinect-reaching") / "actor_a.csv"
 """The Kinect file inside the shared datasets folder."""
@@ -41,16 +40,20 @@ def shared_datasets_dir() -> Path:
     """The shared datasets folder (data that may not be shipped).
 
     Returns:
-        ``$LEGIBML_SHARED_DATASETS`` if set, else ``shared/datasets`` beside
-        the repository's folder. The folder need not exist.
+        ``$LEGIBML_SHARED_DATASETS`` if set; else, in a source checkout,
+        ``shared/datasets`` beside the repository's folder, and for an
+        installed package ``shared/datasets`` in the working folder. The
+        folder need not exist.
     """
     override = os.environ.get(SHARED_DATASETS_ENV)
-    return Path(override) if override else REPOSITORY_ROOT.parent / "shared" / "datasets"
+    if override:
+        return Path(override)
+    return (SOURCE_ROOT.parent if in_source_tree() else Path.cwd()) / "shared" / "datasets"
 
 
 def shipped_datasets_dir() -> Path:
-    """The repository's ``datasets/`` folder (data shipped with legibml)."""
-    return REPOSITORY_ROOT / "datasets"
+    """The ``datasets/`` folder shipped with legibml (:func:`legibml.resources.shipped_root`)."""
+    return shipped_root() / "datasets"
 
 
 def load_dataset(name: str, split: str | None = None, root: str | Path | None = None) -> TrajectoryDataset:

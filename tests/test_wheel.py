@@ -1,0 +1,37 @@
+"""A built wheel, installed away from the source tree, carries what it ships and runs the demo."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_an_installed_wheel_runs_the_demo_and_loads_its_data(tmp_path: Path) -> None:
+    wheels, site, work = tmp_path / "wheels", tmp_path / "site", tmp_path / "work"
+    work.mkdir()
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run([*pip, "wheel", "--no-deps", "--no-build-isolation", "-w", str(wheels), str(REPO)],
+                   check=True, timeout=300, cwd=tmp_path)
+    (wheel,) = wheels.glob("legibml-*.whl")
+    subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True, timeout=300)
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    env.pop("LEGIBML_SHARED_DATASETS", None)
+    probe = ("import json, legibml, legibml.resources as r; from legibml.datasets import load_dataset; "
+             "print(json.dumps([legibml.__file__, str(r.shipped_root()), len(load_dataset('thor-magni'))]))")
+    found = subprocess.run([sys.executable, "-c", probe], cwd=work, env=env, capture_output=True, text=True,
+                           timeout=120)
+    assert found.returncode == 0, found.stderr
+    package, root, walks = json.loads(found.stdout)
+    assert Path(package).is_relative_to(site) and Path(root) == site / "legibml" / "shipped"
+    assert walks == 140
+    demo = subprocess.run([sys.executable, "-m", "legibml", "demo", "--iterations", "1", "--quiet", "--out", "demo"],
+                          cwd=work, env=env, capture_output=True, text=True, timeout=300)
+    assert demo.returncode == 0, demo.stderr
+    assert "baseline 589.863" in demo.stdout
+    report = json.loads((work / "demo" / "report.json").read_text())
+    assert report["evaluations"] >= 64 and (work / "demo" / "best.toml").is_file()
