@@ -364,3 +364,37 @@ def test_beta_holdout_blocks_are_disjoint_and_deterministic() -> None:
     assert not {t.id for t in fit} & {t.id for t in val}
     again = holdout_split(type(data)(data.name, data.trajectories[::-1], data.goals, data.frame, data.source), 0.2)[1]
     assert {t.id for t in again} == {t.id for t in val}
+
+
+@pytest.mark.parametrize("heading", [False, True])
+def test_metric_is_the_autograd_hessian_of_the_smoothness_terms(heading: bool) -> None:
+    """``metric`` against autograd: exact for velocity, acceleration, jerk and heading; length transverse only."""
+    segs = 8
+    smooth = weights(velocity=0.7, acceleration=0.4, jerk=0.05, heading=0.9 if heading else 0.0)
+    scales = torch.full((len(FEATURES),), 1.0, dtype=torch.float64)
+    scales[W["velocity"]], scales[W["jerk"]] = 2.0, 30.0
+    start, goal = torch.tensor([0.1, -0.2], dtype=torch.float64), torch.tensor([0.9, 0.4], dtype=torch.float64)
+    chord = float((goal - start).norm())
+    line = start + torch.linspace(0, 1, segs + 1, dtype=torch.float64)[:, None] * (goal - start)
+    direction = (goal - start) / chord
+    incoming = direction[None, None] if heading else None
+
+    def hessian(model: LearnedModel, axis: torch.Tensor) -> torch.Tensor:
+        """Hessian of the cost in chord units ``z`` of interior moves along ``axis``."""
+        def cost(z: torch.Tensor) -> torch.Tensor:
+            inner = line[1:-1] + chord * z[:, None] * axis
+            path = torch.cat([line[:1], inner, line[-1:]])[None, None]
+            return model.cost(path, free_context(), incoming).sum()
+        return torch.autograd.functional.hessian(cost, torch.zeros(segs - 1, dtype=torch.float64))
+
+    def ridge_free(metric: torch.Tensor) -> torch.Tensor:
+        return metric - 1e-6 * metric.diagonal().mean() / (1 + 1e-6) * torch.eye(segs - 1, dtype=torch.float64)
+
+    model = LearnedModel(smooth, scales, waypoints=segs)
+    metric = ridge_free(model.metric(torch.tensor([chord], dtype=torch.float64), segs, heading)[0])
+    for axis in (direction, torch.stack([-direction[1], direction[0]])):
+        torch.testing.assert_close(metric, hessian(model, axis), rtol=1e-6, atol=1e-9)
+    length = LearnedModel(weights(length=1.3), scales, waypoints=segs)
+    bend = ridge_free(length.metric(torch.tensor([chord], dtype=torch.float64), segs, False)[0])
+    normal = torch.stack([-direction[1], direction[0]])
+    torch.testing.assert_close(bend, hessian(length, normal), rtol=1e-3, atol=1e-6)
