@@ -82,7 +82,10 @@ def test_cli_json_on_canonical_files(tmp_path: Path, capsys: pytest.CaptureFixtu
 def test_cli_named_dataset_text(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["evaluate", "--dataset", "thor-magni", "--split", "test", "--fractions", "0.1,0.2,0.3"]) == 0
     out = capsys.readouterr().out
-    assert "32 trajectories" in out and "0.688" in out  # the reference figure at 10 %
+    assert "32 trajectories" in out
+    rows = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.strip()[:4] in ("0.10", "0.20", "0.30")}
+    # The shortest path's accuracy column at 10 / 20 / 30 % (the reference figures in the README).
+    assert [rows[f][0] for f in ("0.10", "0.20", "0.30")] == ["0.688", "0.750", "0.875"]
 
 
 def test_cli_thor_magni_format_reads_goals_beside_the_file(capsys: pytest.CaptureFixture[str]) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shapely
 import torch
 
 from legibml.human import FEATURES, ArmChain, LearnedModel
@@ -36,6 +37,15 @@ def test_reaching_model_plans_above_a_planar_scene(tabletop_barriers) -> None:
     assert paths.waypoints.shape[-1] == 3
     torch.testing.assert_close(paths.waypoints[0, 0, :, -1, :2], batch.items[0])
     assert torch.isfinite(paths.cost).all() and torch.isfinite(value).all()
+    # Above the table (height costs here, so the hand sinks, but only into the tolerance), the ends on it,
+    # and around the barriers: no segment's
+    # planar projection crosses a barrier (checked with shapely).
+    hand = paths.waypoints[0, 0]
+    assert float(hand[..., 2].min()) > -TABLE_TOLERANCE - 1e-3
+    torch.testing.assert_close(hand[:, [0, -1], 2], torch.zeros_like(hand[:, [0, -1], 2]))
+    barriers = shapely.union_all(tabletop_barriers.obstacle_shapes(0.0))
+    for reach in hand.numpy():
+        assert not shapely.LineString(reach[:, :2]).crosses(barriers.buffer(-1e-3))
 
 
 def test_reaches_stay_above_the_table_and_within_reach(tabletop_barriers) -> None:

@@ -92,15 +92,25 @@ def test_gap_spread_extremes(enc: LayoutEncoding, draws) -> None:
     assert MEASURES["angular_gap_spread"](batch.replace(items=line, start=start), x[:1]).item() == pytest.approx(1.0)
 
 
+#: Measures that are continuous as they are: their "surrogate" is the measure itself.
+SMOOTH_ALREADY = ("mean_pairwise_distance", "angular_gap_spread")
+
+
 def test_surrogates_approach_exact(enc: LayoutEncoding, draws) -> None:
     x, batch = draws
-    for name in MEASURES:
+    for name in ("min_item_distance", "item_ordering", "reading_order"):
         exact = MEASURES[name](batch, x, smooth=False)
         errors = [(MEASURES[name](batch, x, smooth=True, temperature=t) - exact).abs().max().item() for t in (1e-2, 1e-3, 1e-5)]
-        assert errors[-1] < 1e-3, name
-        assert errors[-1] <= errors[0] + 1e-12, name
-    # Switches: the surrogate counts near-zero switches halfway.
-    assert MEASURES["active_barriers"](batch, torch.zeros_like(x), smooth=True).eq(1.5).all()
+        assert errors[0] > 1e-3, name  # a real surrogate: another function at a large temperature
+        assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-9, name
+    for name in SMOOTH_ALREADY:
+        torch.testing.assert_close(MEASURES[name](batch, x, smooth=True, temperature=1e-2),
+                                   MEASURES[name](batch, x, smooth=False), rtol=0, atol=0)
+    # Switches: the surrogate is exact for switches well on or off, and counts near-zero switches halfway.
+    switches = MEASURES["active_barriers"]
+    torch.testing.assert_close(switches(batch, x, smooth=True, temperature=1e-3), switches(batch, x, smooth=False),
+                               rtol=0, atol=1e-12)
+    assert switches(batch, torch.zeros_like(x), smooth=True).eq(1.5).all()
 
 
 @pytest.mark.parametrize("name", list(MEASURES))
