@@ -9,9 +9,13 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from legibml.cli import main
 from legibml.datasets import shared_datasets_dir
+from legibml.human import load_model
+from legibml.legibility import TaskObjective
+from legibml.scene import Scene
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLETOP = ROOT / "search" / "scenes" / "tabletop-barriers.toml"
@@ -165,8 +169,15 @@ clearance = 0.2
     assert main(["score", str(scene), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert "LearnedModel('walking'" in report["model"] and report["reachable"]
-    # 2 orderings x (2 + 1 valid goals over the two steps) x 3 fractions x EnvLegibility in [-1, 1]
-    assert -18.0 <= report["objective"] <= 18.0
+    # The scene's clearance over the model's, the model's fitted β; the value as the library computes it.
+    model = load_model(MODELS / "walking.pt")
+    assert report["settings"]["clearance"] == 0.2 and report["settings"]["clearance_from"] == "scene"
+    assert report["settings"]["beta"] == model.beta and report["settings"]["beta_from"] == "model"
+    model.clearance = 0.2
+    layout = Scene.from_file(scene)
+    with torch.no_grad():
+        expected = float(TaskObjective.from_scene(layout, beta=model.beta)(layout.to_batch(), model)[0])
+    assert report["objective"] == pytest.approx(expected, rel=1e-9)
     assert report["states"][0]["valid"] == ["a", "b"]
 
 
