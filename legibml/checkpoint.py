@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -13,6 +11,7 @@ from typing import Any
 import pydantic
 import torch
 
+from legibml.atomic import write_atomically
 from legibml.errors import ConfigError
 
 
@@ -55,15 +54,7 @@ def save_tensors(path: str | Path, state: dict[str, Any]) -> None:
 
     A crash leaves the old file, and two writers never share a temporary file.
     """
-    path = Path(path)
-    fd, name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(name)
-    try:
-        torch.save(state, tmp)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_atomically(path, lambda tmp: torch.save(state, tmp))
 
 
 def save_checkpoint(path: str | Path, kind: str, version: int, digest: str, **state: Any) -> None:

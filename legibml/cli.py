@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from legibml import __version__
+from legibml.atomic import write_bytes_atomically
 from legibml.errors import ConfigError
 from legibml.resources import shipped
 from legibml.human import HumanSetup, load_model, resolve_human
@@ -377,9 +378,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         data = ar_glb(scene, args.height)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_bytes(data)
-        tmp.replace(out)
+        write_bytes_atomically(out, data)
     except OSError as exc:
         raise ConfigError(out, "", f"cannot write the export ({exc.strerror or exc})") from None
     print(f"wrote {out} ({args.format}, {len(data)} bytes)")

@@ -22,6 +22,7 @@ import torch
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon, box
 
+from legibml.atomic import write_text_atomically
 from legibml.configfile import read_config_file, validate
 from legibml.errors import ConfigError
 from legibml.scene.batch import SceneBatch, merge_barriers
@@ -84,9 +85,7 @@ class Scene:
             text = tomli_w.dumps(data)
         else:
             text = json.dumps(data, indent=2) + "\n"
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(path)
+        write_text_atomically(path, text)
 
     def with_layout(
         self,

@@ -40,14 +40,24 @@ from legibml import __version__
 from legibml.datasets import TrajectoryDataset, fit_table_frame, load_dataset, load_recordings, to_table_frame
 from legibml.checkpoint import config_digest, file_digest, load_checkpoint, save_checkpoint
 from legibml.configfile import relative_to
+from legibml.atomic import write_text_atomically
 from legibml.errors import ConfigError
 from legibml.geometry import resample_polyline
-from legibml.evaluation import data_scene, fit_beta, goal_costs, recorded_heading, results_to_json, score_costs
+from legibml.evaluation import (
+    FractionResult,
+    data_scene,
+    fit_beta,
+    goal_costs,
+    recorded_heading,
+    results_to_json,
+    score_costs,
+)
 from legibml.human import ShortestPathModel
 from legibml.human.domain import ModelDomain
 from legibml.human.features import FEATURES, trajectory_features
 from legibml.human.frame import ModelFrame
 from legibml.human.learned import LearnedModel
+from legibml.scene import SceneBatch
 from legibml.training.config import TrainingConfig, load_training_config
 from legibml.human import smooth_perturbations
 from legibml.training.ioc import IOCFit, fit_ioc
@@ -164,7 +174,7 @@ def train(
     log: Callable[[str], None] = print,
     dataset: TrajectoryDataset | None = None,
 ) -> TrainingResult:
-    """Run a training job.
+    """Run a training job: the stages of the module docstring.
 
     Args:
         config_path: The TOML config.
@@ -193,52 +203,100 @@ def train(
                           f"{len(train_set)} and {len(test_set)} trajectories")
     out = Path(output) if output is not None else relative_to(config_path, config.output)
     out.mkdir(parents=True, exist_ok=True)
-    spec = config.model
-    prior = torch.tensor([float(config.prior.get(name, 0.0)) for name in FEATURES], dtype=torch.float64)
-    template = LearnedModel(prior, torch.ones(len(FEATURES), dtype=torch.float64), dim=dataset.dim,
-                            waypoints=spec.waypoints, clearance=spec.clearance, obstacle_scale=spec.obstacle_scale,
-                            item_scale=spec.item_scale, iterations=spec.iterations,
-                            heading_window=spec.heading_window, rest_speed=spec.rest_speed,
-                            shoulder_offset=spec.shoulder_offset, name=spec.name, frame=frame,
-                            domain=ModelDomain.of(train_set, spec.shoulder_offset if dataset.dim == 3 else None))
-    scene = data_scene(dataset)
-    context = template.context(scene)
+    template = _template(config, dataset, train_set, frame)
     holdout = config.evaluation.beta_holdout
     fit_set, beta_set = holdout_split(train_set, holdout) if holdout > 0 else (train_set, train_set)
-    demos, heads = demonstrations(fit_set, template)
-    n = demos.shape[0]
     log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D"
         + (f"; IOC on {len(fit_set)}, beta on {len(beta_set)} held out from it" if holdout > 0 else ""))
-
-    def raw_features(paths: torch.Tensor) -> torch.Tensor:
-        k = paths.shape[1]
-        head = heads[:, None].expand(n, k, dataset.dim).reshape(1, n * k, dataset.dim)
-        paths = resample_polyline(paths, paths.shape[-2])  # equal arc-length steps, as the posterior sees paths
-        return trajectory_features(paths.reshape(1, n * k, *paths.shape[2:]), context, head).reshape(n, k, -1)
-
-    ioc = config.ioc
-    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
-    probe = smooth_perturbations(demos, ioc.samples, ioc.amplitude, torch.Generator().manual_seed(ioc.seed))
-    spread = raw_features(probe).reshape(-1, len(FEATURES)).std(0)
-    scales = torch.where(spread > 1e-9, spread, torch.ones_like(spread))
-
-    def optimise(weights: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
-        model = template.with_weights(weights, scales)
-        frac = torch.linspace(0.0, 1.0, spec.waypoints + 1, dtype=ends.dtype)[None, :, None]
-        init = ends[:, :1] + frac * (ends[:, -1:] - ends[:, :1])
-        return model.optimise(init[None], context, heads[None])[0]
-
-    ckpt = out / f"{spec.name}.ckpt"
+    problem = _IOCProblem(template, fit_set, data_scene(dataset), config)
+    ckpt = out / f"{config.model.name}.ckpt"
     # The data files are part of the digest: a changed file, like a changed config, refuses the resume.
-    digest = config_digest(config, files)
+    fit, resumed_after = _fit_weights(problem, config, ckpt, config_digest(config, files), resume, progress, log)
+    model = template.with_weights(fit.weights, problem.scales)
+    fit_seconds = time.perf_counter() - started
+
+    log("calibrating beta and evaluating the held-out split")
+    evaluation = _calibrate_and_evaluate(model, beta_set, train_set, test_set, list(config.evaluation.fractions))
+    seconds = time.perf_counter() - started
+    sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
+    model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
+                      "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    card = _model_card(config, model, dataset, train_set, test_set, fit, problem, evaluation,
+                      training={"ioc_seconds": fit_seconds, "total_seconds": seconds, "rounds": config.ioc.rounds,
+                                "samples_per_demonstration": config.ioc.samples, "log_likelihood": fit.history,
+                                "resumed_after_round": resumed_after})
+    model_path = out / f"{config.model.name}.pt"
+    card_path = out / f"{config.model.name}.json"
+    model.save(model_path)
+    write_text_atomically(card_path, json.dumps(card, indent=2) + "\n")
+    ckpt.unlink(missing_ok=True)
+    log(f"wrote {model_path} and {card_path} in {seconds:.1f} s")
+    return TrainingResult(model, card, model_path, card_path)
+
+
+def _template(config: TrainingConfig, dataset: TrajectoryDataset, train_set: TrajectoryDataset,
+              frame: ModelFrame) -> LearnedModel:
+    """The model being trained, with the config's settings, its prior weights and unit scales."""
+    spec = config.model
+    prior = torch.tensor([float(config.prior.get(name, 0.0)) for name in FEATURES], dtype=torch.float64)
+    return LearnedModel(prior, torch.ones(len(FEATURES), dtype=torch.float64), dim=dataset.dim,
+                        waypoints=spec.waypoints, clearance=spec.clearance, obstacle_scale=spec.obstacle_scale,
+                        item_scale=spec.item_scale, iterations=spec.iterations,
+                        heading_window=spec.heading_window, rest_speed=spec.rest_speed,
+                        shoulder_offset=spec.shoulder_offset, name=spec.name, frame=frame,
+                        domain=ModelDomain.of(train_set, spec.shoulder_offset if dataset.dim == 3 else None))
+
+
+class _IOCProblem:
+    """What IOC fits against: the demonstrations, their features, the feature scales and the generator.
+
+    The scales are the features' spread over a probe of smooth
+    perturbations of the demonstrations (one fixed seed), so that every
+    scaled feature varies by about 1 among the alternatives IOC weighs.
+    """
+
+    def __init__(self, template: LearnedModel, fit_set: TrajectoryDataset, scene: SceneBatch,
+                 config: TrainingConfig) -> None:
+        self.template = template
+        self.context = template.context(scene)
+        self.demos, self.heads = demonstrations(fit_set, template)
+        self.waypoints = config.model.waypoints
+        ioc = config.ioc
+        probe = smooth_perturbations(self.demos, ioc.samples, ioc.amplitude, torch.Generator().manual_seed(ioc.seed))
+        spread = self.raw_features(probe).reshape(-1, len(FEATURES)).std(0)
+        self.scales = torch.where(spread > 1e-9, spread, torch.ones_like(spread))
+
+    def raw_features(self, paths: torch.Tensor) -> torch.Tensor:
+        """``(N, K, len(FEATURES))`` unscaled features of ``K`` paths per demonstration ``(N, K, L', D)``."""
+        n, k, dim = paths.shape[0], paths.shape[1], self.demos.shape[-1]
+        head = self.heads[:, None].expand(n, k, dim).reshape(1, n * k, dim)
+        paths = resample_polyline(paths, paths.shape[-2])  # equal arc-length steps, as the posterior sees paths
+        return trajectory_features(paths.reshape(1, n * k, *paths.shape[2:]), self.context, head).reshape(n, k, -1)
+
+    def features(self, paths: torch.Tensor) -> torch.Tensor:
+        """Scaled features (what the weights multiply)."""
+        return self.raw_features(paths) / self.scales
+
+    def optimise(self, weights: torch.Tensor, ends: torch.Tensor) -> torch.Tensor:
+        """The generator's optima ``(N, L + 1, D)`` under ``weights`` between the demonstrations' ends ``(N, 2, D)``."""
+        model = self.template.with_weights(weights, self.scales)
+        frac = torch.linspace(0.0, 1.0, self.waypoints + 1, dtype=ends.dtype)[None, :, None]
+        init = ends[:, :1] + frac * (ends[:, -1:] - ends[:, :1])
+        return model.optimise(init[None], self.context, self.heads[None])[0]
+
+
+def _fit_weights(problem: _IOCProblem, config: TrainingConfig, ckpt: Path, digest: str, resume: bool,
+                 progress: bool, log: Callable[[str], None]) -> tuple[IOCFit, int]:
+    """IOC with a checkpoint after every round; returns the fit and the rounds a resume took from the checkpoint."""
+    ioc = config.ioc
     state = load_checkpoint(ckpt, "training", CHECKPOINT_FORMAT, digest, "train") if resume else None
     completed = [] if state is None else list(state["completed"])
     history = [] if state is None else [float(v) for v in state["history"]]
     resumed_after = len(completed)
     if completed:
         log(f"resuming from {ckpt} after round {len(completed)} of {ioc.rounds}")
-    bar = tqdm(total=ioc.rounds, initial=min(len(completed), ioc.rounds - 1), desc=f"IOC {spec.name}", unit="round",
-               disable=not progress)
+    bar = tqdm(total=ioc.rounds, initial=min(len(completed), ioc.rounds - 1), desc=f"IOC {config.model.name}",
+               unit="round", disable=not progress)
 
     def on_round(r: int, fit: IOCFit) -> None:
         del completed[r:], history[r:]
@@ -249,34 +307,49 @@ def train(
         bar.set_postfix(log_likelihood=f"{fit.log_likelihood:.3f}")
         bar.update(1)
 
-    fit = fit_ioc(demos, lambda p: raw_features(p) / scales, optimise, prior, samples=ioc.samples,
+    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
+    fit = fit_ioc(problem.demos, problem.features, problem.optimise, problem.template.weights, samples=ioc.samples,
                   amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, on_round=on_round,
                   completed=list(completed), fixed=fixed, history=list(history))
     bar.close()
-    model = template.with_weights(fit.weights, scales)
-    fit_seconds = time.perf_counter() - started
+    return fit, resumed_after
 
-    log("calibrating beta and evaluating the held-out split")
-    fractions = list(config.evaluation.fractions)
+
+@dataclass(frozen=True)
+class _Evaluation:
+    """Held-out goal prediction of the trained model and of the shortest-path baseline."""
+
+    learned: list[FractionResult]
+    baseline: list[FractionResult]
+    baseline_beta: float
+    beta_trajectories: int
+
+
+def _calibrate_and_evaluate(model: LearnedModel, beta_set: TrajectoryDataset, train_set: TrajectoryDataset,
+                            test_set: TrajectoryDataset, fractions: list[float]) -> _Evaluation:
+    """Fit the model's β on ``beta_set`` (sets ``model.beta``), the baseline's on the training split; score both."""
     model.beta = fit_beta(goal_costs(beta_set, model, fractions))
     baseline = ShortestPathModel()
     baseline.beta = fit_beta(goal_costs(train_set, baseline, fractions))
-    learned_results = score_costs(goal_costs(test_set, model, fractions), fractions, model.beta)
-    baseline_results = score_costs(goal_costs(test_set, baseline, fractions), fractions, baseline.beta)
-    seconds = time.perf_counter() - started
+    return _Evaluation(score_costs(goal_costs(test_set, model, fractions), fractions, model.beta),
+                       score_costs(goal_costs(test_set, baseline, fractions), fractions, baseline.beta),
+                       baseline.beta, len(beta_set))
 
-    sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
-    model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
-                      "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-    identifiable = fit.identifiable.tolist()
+
+def _model_card(config: TrainingConfig, model: LearnedModel, dataset: TrajectoryDataset,
+               train_set: TrajectoryDataset, test_set: TrajectoryDataset, fit: IOCFit, problem: _IOCProblem,
+               evaluation: _Evaluation, training: dict[str, Any]) -> dict[str, Any]:
+    """The model card: data, features and weights, β, frame, domain, training facts and held-out figures."""
+    ioc = config.ioc
     assert model.frame is not None and model.domain is not None  # given to the template, kept by with_weights
-    card = {
-        "name": spec.name,
+    holdout = config.evaluation.beta_holdout
+    return {
+        "name": config.model.name,
         "legibml_version": __version__,
         "created": model.metadata["trained"],
         "data": {
             "dataset": dataset.name,
-            "files": sources,
+            "files": model.metadata["files"],
             "frame": dataset.frame,
             "train_trajectories": len(train_set),
             "test_trajectories": len(test_set),
@@ -293,39 +366,23 @@ def train(
                 "note": "fitted by IOC" if ok else ("held at the prior (ioc.fixed)" if name in ioc.fixed
                                                     else "not identifiable from these data: held at the prior"),
             }
-            for name, w, sc, ok, p in zip(FEATURES, fit.weights, scales, identifiable, prior)
+            for name, w, sc, ok, p in zip(FEATURES, fit.weights, problem.scales, fit.identifiable.tolist(),
+                                          problem.template.weights)
         ],
         "beta": model.beta,
         "clearance": model.clearance,
         "frame": model.frame.to_json(),
         "domain": model.domain.to_json(),
-        "training": {
-            "ioc_seconds": fit_seconds,
-            "total_seconds": seconds,
-            "rounds": ioc.rounds,
-            "samples_per_demonstration": ioc.samples,
-            "log_likelihood": fit.history,
-            "resumed_after_round": resumed_after,
-        },
+        "training": training,
         "evaluation": {
             "split": "test",
             "trajectories": len(test_set),
-            "learned": results_to_json(learned_results),
-            "shortest_path": results_to_json(baseline_results),
-            "shortest_path_beta": baseline.beta,
+            "learned": results_to_json(evaluation.learned),
+            "shortest_path": results_to_json(evaluation.baseline),
+            "shortest_path_beta": evaluation.baseline_beta,
             "note": "beta of each model fitted on the training split by maximum likelihood" if holdout <= 0 else
-                    f"beta of the learned model fitted by maximum likelihood on {len(beta_set)} training trajectories "
-                    "held out from IOC; the shortest path's on the whole training split",
+                    f"beta of the learned model fitted by maximum likelihood on {evaluation.beta_trajectories} "
+                    "training trajectories held out from IOC; the shortest path's on the whole training split",
         },
         "config": config.model_dump(mode="json"),
     }
-    model_path = out / f"{spec.name}.pt"
-    card_path = out / f"{spec.name}.json"
-    model.save(model_path)
-    tmp = card_path.with_name(card_path.name + ".tmp")
-    tmp.write_text(json.dumps(card, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(card_path)
-    ckpt.unlink(missing_ok=True)
-    log(f"wrote {model_path} and {card_path} in {seconds:.1f} s")
-    return TrainingResult(model, card, model_path, card_path)
-

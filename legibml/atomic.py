@@ -1,0 +1,40 @@
+"""Atomic file writes: a uniquely named temporary file beside the target, then a rename.
+
+A crash or a full disk leaves the old file (or none), never a half-written
+one, and two writers never share a temporary file; the temporary file is
+removed whatever happens.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+
+def write_atomically(path: str | Path, write: Callable[[Path], object]) -> None:
+    """Call ``write(tmp)`` on a temporary file beside ``path``, then rename it to ``path``.
+
+    Raises:
+        OSError: The folder is not writable, the disk is full, …
+    """
+    path = Path(path)
+    fd, name = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(name)
+    try:
+        write(tmp)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text_atomically(path: str | Path, text: str) -> None:
+    """Write UTF-8 ``text`` to ``path`` atomically (:func:`write_atomically`)."""
+    write_atomically(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
+def write_bytes_atomically(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`write_atomically`)."""
+    write_atomically(path, lambda tmp: tmp.write_bytes(data))
