@@ -23,13 +23,15 @@ def read_config_file(path: str | Path) -> Any:
     """The parsed contents of a ``.toml`` or ``.json`` file.
 
     Raises:
-        ConfigError: The file cannot be read, has another suffix, or does not parse.
+        ConfigError: The file cannot be read, is not UTF-8, has another suffix, or does not parse.
     """
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(path, "", f"cannot read the file ({exc.strerror})") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(path, "", f"not UTF-8 text (byte {exc.start}: {exc.reason})") from None
     suffix = path.suffix.lower()
     if suffix not in (".toml", ".json"):
         raise ConfigError(path, "", f"unknown file type {suffix!r} (expected .toml or .json)")
@@ -39,6 +41,8 @@ def read_config_file(path: str | Path) -> Any:
         raise ConfigError(path, "", f"not valid {suffix[1:].upper()}: {exc}") from None
     except RecursionError:
         raise ConfigError(path, "", "nested too deeply to be a legibml file") from None
+    except ValueError as exc:  # e.g. an integer of thousands of digits
+        raise ConfigError(path, "", f"unreadable value: {exc}") from None
 
 
 def validate(model: type[Model], data: Any, source: str | Path) -> Model:

@@ -46,5 +46,8 @@ def validation_error(source: str | Path, exc: pydantic.ValidationError) -> Confi
         return ConfigError(source, field, "missing (expected a value)")
     if err["type"] == "extra_forbidden":
         return ConfigError(source, field, "unknown field (check the spelling; see the scene schema)")
+    if err["type"] == "value_error":  # our own validators' messages say what they got
+        msg = msg.removeprefix("Value error, ")
+        return ConfigError(source, field, msg[0].lower() + msg[1:])
     got = err.get("input")
     return ConfigError(source, field, f"{msg[0].lower() + msg[1:]} (got {got!r})")

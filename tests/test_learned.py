@@ -331,6 +331,12 @@ def test_training_resume_refuses_changed_data(tmp_path: Path, monkeypatch) -> No
         (('dataset = "thor-magni"', ""), r"data: expected data.dataset"),
         (("seed = 3", 'seed = 3\nfixed = ["elbow"]'), r"ioc.fixed: unknown feature 'elbow'"),
         (("fractions = [0.2]", "fractions = [0.2]\nbeta_holdout = 1.0"), r"evaluation.beta_holdout: input should be less"),
+        (("waypoints = 8", 'waypoints = "8"'), r"model.waypoints: input should be a valid integer \(got '8'\)"),
+        (("waypoints = 8", "waypoints = 8.0"), r"model.waypoints: input should be a valid integer \(got 8.0\)"),
+        (("seed = 3", "seed = -1"), r"ioc.seed: input should be greater than or equal to 0"),
+        (("seed = 3", "seed = 1e20"), r"ioc.seed: input should be a valid integer"),
+        (("[prior]\nlength = 1.0", "[prior]\nlength = 1.0\nobstacle = -2.0"),
+         r"prior.obstacle: expected a weight >= 0 \(the obstacle feature's sign is known"),
     ],
 )
 def test_bad_training_configs(tmp_path: Path, edit: tuple[str, str], pattern: str) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -109,6 +110,13 @@ BAD = [
     (edited(obstacles=[{"polygon": [[0.8, 0.2], [1.0, 0.3], [1.0, 0.2], [0.8, 0.3]]}]), r"obstacles\[0\].polygon: expected a simple polygon"),
     (edited(obstacles=[{"polygon": [[2.0, 2.0], [3.0, 2.0], [3.0, 3.0]]}]), r"obstacles\[0\].polygon: lies wholly outside workspace.bounds"),
     (edited(virtual_obstacles=[{"center": [50.0, 50.0], "size": [0.2, 0.02]}]), r"virtual_obstacles\[0\]: lies wholly outside workspace.bounds"),
+    (edited(**{"workspace.start": ["0.6", 0.1]}), r"workspace.start\[0\]: input should be a valid number \(got '0.6'\)"),
+    (edited(**{"items.0.position": [True, 0.5]}), r"items\[0\].position\[0\]: input should be a valid number \(got True\)"),
+    (edited(**{"items.0.movable": "yes"}), r"items\[0\].movable: input should be a valid boolean"),
+    (edited(**{"items.0.color": "tab:reddish"}), r"items\[0\].color: unknown colour 'tab:reddish' \(expected a matplotlib"),
+    (edited(obstacles=[{"polygon": [[0.8 + 0.1 * math.cos(a / 40 * math.tau), 0.3 + 0.1 * math.sin(a / 40 * math.tau)]
+                                    for a in range(40)]}] * 7),
+     r"obstacles and virtual_obstacles have 284 corners in all \(limit 256"),
 ]
 
 

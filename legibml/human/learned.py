@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import pydantic
 import torch
@@ -51,7 +51,7 @@ from legibml.human.model import HumanModel, Observation, Paths
 from legibml.human.optimiser import minimise
 from legibml.human.shortest_path import ShortestPathModel
 from legibml.scene import SceneBatch
-from legibml.validation import Finite, NonNegative, Positive, Strict
+from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
 
 
 #: L-BFGS iterations of the optimiser when gradients are taken (:meth:`LearnedModel.for_gradients`):
@@ -65,15 +65,15 @@ CHECKPOINT_FORMAT = 2
 class CheckpointSettings(Strict):
     """The settings a checkpoint's JSON ``config`` holds (validated on load)."""
 
-    format: int
+    format: Integer
     features: list[str]
     name: str = Field(min_length=1)
     dim: Literal[2, 3]
-    waypoints: int = Field(ge=3, le=64)
+    waypoints: Annotated[Integer, Field(ge=3, le=64)]
     clearance: NonNegative
     obstacle_scale: Positive
     item_scale: Positive
-    iterations: int = Field(ge=1, le=5000)
+    iterations: Annotated[Integer, Field(ge=1, le=5000)]
     beta: Positive
     heading_window: Positive
     rest_speed: NonNegative

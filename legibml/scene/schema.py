@@ -10,13 +10,18 @@ items and the legibility settings. ``legibml schema`` (or
 from __future__ import annotations
 
 import json
-from typing import Annotated, Literal
+from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from legibml.task import StartMode
-from legibml.validation import Finite, Positive
+from legibml.validation import Finite, Fraction, NonNegative, Positive, Switch
 from legibml.validation import Strict as _Strict
+
+#: Corners of obstacles and virtual obstacles (4 each) a scene may have in all. The shortest-path model's
+#: visibility graph grows with their square: one layout with 256 corners scores in about 8 s on one core,
+#: 512 in about 27 s.
+MAX_OBSTACLE_VERTICES = 256
 
 Point = tuple[Finite, Finite]
 Size = tuple[Positive, Positive]
@@ -46,11 +51,21 @@ class ItemSpec(_Strict):
     id: str = Field(min_length=1, description="unique id, used by the task")
     position: Point = Field(description="centre, metres; the goal point of paths")
     size: Size = Field(description="[width, height] in metres (a circle's diameter is width)")
-    movable: bool = Field(default=True, description="whether search may move it")
+    movable: Switch = Field(default=True, description="whether search may move it")
     label: str | None = Field(default=None, description="text for plots")
     color: str | None = Field(default=None, description="matplotlib colour for plots")
     shape: Literal["square", "rectangle", "circle"] = Field(default="square", description="footprint shape")
     angle: Finite = Field(default=0.0, description="rotation about the centre, degrees")
+
+    @field_validator("color")
+    @classmethod
+    def _known_colour(cls, color: str | None) -> str | None:
+        """A colour matplotlib knows (checked on reading, not first when plotting)."""
+        from matplotlib.colors import is_color_like  # matplotlib loads only for scenes that name colours
+
+        if color is not None and not is_color_like(color):
+            raise ValueError(f"unknown colour {color!r} (expected a matplotlib colour, e.g. 'tab:red' or '#d62728')")
+        return color
 
 
 class ObstacleSpec(_Strict):
@@ -136,10 +151,10 @@ class LegibilitySpec(_Strict):
     """Parameters of the legibility objective."""
 
     beta: Positive = Field(default=10.0, description="rationality, per metre of cost")
-    penalty: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+    penalty: NonNegative = Field(
         default=1.0, description="the fixed cost c of a wrong prediction"
     )
-    fractions: list[Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]] = Field(
+    fractions: list[Fraction] = Field(
         default_factory=lambda: [0.2, 0.4, 0.6],
         min_length=1,
         description="where Q lies on the optimal path to the true goal, by arc length, in (0, 1]",
@@ -150,7 +165,7 @@ class HumanSpec(_Strict):
     """The human motion model's scene-level settings."""
 
     model: str = Field(default="shortest-path", description="'shortest-path' or a path to a trained model")
-    clearance: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+    clearance: NonNegative = Field(
         default=0.0, description="metres by which obstacles are inflated for the human's path"
     )
 
@@ -173,6 +188,16 @@ class SceneSpec(_Strict):
     legibility: LegibilitySpec = Field(default_factory=LegibilitySpec)
     human: HumanSpec = Field(default_factory=HumanSpec)
     robot: RobotSpec | None = None
+
+    @model_validator(mode="after")
+    def _within_the_vertex_limit(self) -> SceneSpec:
+        """At most :data:`MAX_OBSTACLE_VERTICES` obstacle and barrier corners in all."""
+        count = sum(len(o.polygon) for o in self.obstacles) + 4 * len(self.virtual_obstacles)
+        if count > MAX_OBSTACLE_VERTICES:
+            raise ValueError(f"obstacles and virtual_obstacles have {count} corners in all (limit "
+                             f"{MAX_OBSTACLE_VERTICES}: the visibility graph of shortest paths grows with their "
+                             "square); simplify the polygons, e.g. with shapely's simplify()")
+        return self
 
 
 def json_schema() -> str:

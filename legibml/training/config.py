@@ -16,8 +16,8 @@ from pydantic import Field
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
 from legibml.human.arm import DEFAULT_SHOULDER
-from legibml.human.features import FEATURES
-from legibml.validation import Fraction, NonNegative, Positive
+from legibml.human.features import FEATURES, NONNEGATIVE
+from legibml.validation import Finite, Fraction, Integer, NonNegative, Positive, Seed, Switch
 from legibml.validation import Strict as _Strict
 
 
@@ -30,7 +30,7 @@ class DataSpec(_Strict):
     path: str | None = Field(default=None, description="the recordings file (or the named dataset's files)")
     format: Literal["canonical", "thor-magni", "kinect"] | None = Field(default=None, description="format of path")
     goals: str | None = Field(default=None, description="goals file for path")
-    table_frame: bool = Field(default=False, description="map 3-D camera-frame data to the table frame first")
+    table_frame: Switch = Field(default=False, description="map 3-D camera-frame data to the table frame first")
     test_groups: list[str] | None = Field(
         default=None, description="groups held out for the card's figures (default: the dataset's own split)"
     )
@@ -40,28 +40,24 @@ class ModelSpec(_Strict):
     """Settings of the learned model."""
 
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="file name stem in models/")
-    waypoints: Annotated[int, Field(ge=3, le=64)] = 16
+    waypoints: Annotated[Integer, Field(ge=3, le=64)] = 16
     clearance: NonNegative = Field(default=0.0, description="obstacle inflation, metres (hard constraint)")
     obstacle_scale: Positive = Field(default=0.1, description="sigma of the obstacle feature, metres")
     item_scale: Positive = Field(default=0.05, description="sigma of the item feature, metres")
-    iterations: Annotated[int, Field(ge=1, le=5000)] = 40
+    iterations: Annotated[Integer, Field(ge=1, le=5000)] = 40
     heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
     rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
-    shoulder_offset: tuple[
-        Annotated[float, Field(allow_inf_nan=False)],
-        Annotated[float, Field(allow_inf_nan=False)],
-        Annotated[float, Field(allow_inf_nan=False)],
-    ] = Field(default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
+    shoulder_offset: tuple[Finite, Finite, Finite] = Field(default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
 
 
 class IOCSpec(_Strict):
     """Settings of the sample-based max-ent IOC."""
 
-    samples: Annotated[int, Field(ge=1, le=1000)] = 32
+    samples: Annotated[Integer, Field(ge=1, le=1000)] = 32
     amplitude: tuple[Positive, Positive] = (0.01, 0.3)
-    rounds: Annotated[int, Field(ge=1, le=50)] = 3
+    rounds: Annotated[Integer, Field(ge=1, le=50)] = 3
     l2: NonNegative = 1e-3
-    seed: int = 0
+    seed: Seed = 0
     fixed: list[str] = Field(
         default_factory=list,
         description="features held at their prior weight, not fitted (e.g. ones that depend on the person)",
@@ -72,7 +68,7 @@ class EvaluationSpec(_Strict):
     """Held-out goal-prediction figures written to the model card."""
 
     fractions: list[Fraction] = Field(default_factory=lambda: [0.1, 0.2, 0.3, 0.4, 0.6, 0.8], min_length=1)
-    beta_holdout: Annotated[float, Field(ge=0.0, lt=1.0)] = Field(
+    beta_holdout: Annotated[NonNegative, Field(lt=1.0)] = Field(
         default=0.0,
         description="share of the training trajectories, held out in blocks from IOC, on which beta is fitted "
         "(0: beta is fitted on the IOC's own demonstrations)",
@@ -84,7 +80,7 @@ class TrainingConfig(_Strict):
 
     data: DataSpec
     model: ModelSpec
-    prior: dict[str, Annotated[float, Field(allow_inf_nan=False)]] = Field(
+    prior: dict[str, Finite] = Field(
         default_factory=dict, description="prior weight per feature name (unlisted: 0)"
     )
     ioc: IOCSpec = Field(default_factory=IOCSpec)
@@ -105,6 +101,9 @@ def load_training_config(path: str | Path) -> TrainingConfig:
     for name in config.prior:
         if name not in FEATURES:
             raise ConfigError(path, f"prior.{name}", f"unknown feature (expected one of: {', '.join(FEATURES)})")
+        if name in NONNEGATIVE and config.prior[name] < 0:
+            raise ConfigError(path, f"prior.{name}", f"expected a weight >= 0 (the {name} feature's sign is known: "
+                              "a negative weight would reward it)")
     for name in config.ioc.fixed:
         if name not in FEATURES:
             raise ConfigError(path, "ioc.fixed", f"unknown feature {name!r} (expected one of: {', '.join(FEATURES)})")

@@ -208,7 +208,7 @@ def train(
     fit_set, beta_set = holdout_split(train_set, holdout) if holdout > 0 else (train_set, train_set)
     log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D"
         + (f"; IOC on {len(fit_set)}, beta on {len(beta_set)} held out from it" if holdout > 0 else ""))
-    problem = _IOCProblem(template, fit_set, data_scene(dataset), config)
+    problem = _Demonstrations(template, fit_set, data_scene(dataset), config)
     ckpt = out / f"{config.model.name}.ckpt"
     # The data files are part of the digest: a changed file, like a changed config, refuses the resume.
     fit, resumed_after = _fit_weights(problem, config, ckpt, config_digest(config, files), resume, progress, log)
@@ -247,8 +247,8 @@ def _template(config: TrainingConfig, dataset: TrajectoryDataset, train_set: Tra
                         domain=ModelDomain.of(train_set, spec.shoulder_offset if dataset.dim == 3 else None))
 
 
-class _IOCProblem:
-    """What IOC fits against: the demonstrations, their features, the feature scales and the generator.
+class _Demonstrations:
+    """The demonstrations IOC fits, with their features, the feature scales and the generator.
 
     The scales are the features' spread over a probe of smooth
     perturbations of the demonstrations (one fixed seed), so that every
@@ -285,7 +285,7 @@ class _IOCProblem:
         return model.optimise(init[None], self.context, self.heads[None])[0]
 
 
-def _fit_weights(problem: _IOCProblem, config: TrainingConfig, ckpt: Path, digest: str, resume: bool,
+def _fit_weights(problem: _Demonstrations, config: TrainingConfig, ckpt: Path, digest: str, resume: bool,
                  progress: bool, log: Callable[[str], None]) -> tuple[IOCFit, int]:
     """IOC with a checkpoint after every round; returns the fit and the rounds a resume took from the checkpoint."""
     ioc = config.ioc
@@ -337,7 +337,7 @@ def _calibrate_and_evaluate(model: LearnedModel, beta_set: TrajectoryDataset, tr
 
 
 def _model_card(config: TrainingConfig, model: LearnedModel, dataset: TrajectoryDataset,
-               train_set: TrajectoryDataset, test_set: TrajectoryDataset, fit: IOCFit, problem: _IOCProblem,
+               train_set: TrajectoryDataset, test_set: TrajectoryDataset, fit: IOCFit, problem: _Demonstrations,
                evaluation: _Evaluation, training: dict[str, Any]) -> dict[str, Any]:
     """The model card: data, features and weights, β, frame, domain, training facts and held-out figures."""
     ioc = config.ioc
