@@ -188,6 +188,7 @@ BAD_TRAJECTORIES = {
         "traj.csv: row 3, column z: missing value",
     ),
     "blank row": (HEADER + "a,0,0,0,g1\n\na,1,0,1,g1\n", GOALS_2D, "traj.csv: row 3: empty row"),
+    "extra field": (HEADER + "a,0,0,0,g1\na,1,0,1,g1\na,2,0,2,g1,oops\n", GOALS_2D, "traj.csv: row 4: 6 fields, but the header has 5"),
     "header only": (HEADER, GOALS_2D, "traj.csv: no trajectories"),
     "empty file": ("", GOALS_2D, "traj.csv: empty file"),
     "goal repeats": (

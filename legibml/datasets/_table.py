@@ -6,6 +6,7 @@ first data row is row 2, so ``row 17`` is line 17 of the file.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -70,6 +71,10 @@ def read_table(
     except pd.errors.EmptyDataError:
         raise ConfigError(path, "", f"empty file (expected a header with columns {expected})") from None
     except pd.errors.ParserError as error:
+        fields = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(error))
+        if fields:  # pandas counts the lines of the file, as our rows are counted
+            expected_n, line, seen = fields.groups()
+            raise ConfigError(path, f"row {line}", f"{seen} fields, but the header has {expected_n}") from None
         raise ConfigError(path, "", f"not a valid CSV table: {error}") from None
     columns = [str(c) for c in frame.columns]
     for column in columns:
