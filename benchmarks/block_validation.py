@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame
-from legibml.evaluation import expected_calibration_error, fit_beta, goal_costs
+from legibml.evaluation import DEFAULT_FRACTIONS, expected_calibration_error, fit_beta, goal_costs
 from legibml.human import LearnedModel, ShortestPathModel
 from legibml.training import train
 
@@ -82,7 +82,7 @@ def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[s
     for fold in folds(scheme):
         train_set, test_set = fold.split("train"), fold.split("test")
         baseline = ShortestPathModel()
-        baseline.beta = fit_beta(goal_costs(train_set, baseline, [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]))
+        baseline.beta = fit_beta(goal_costs(train_set, baseline, list(DEFAULT_FRACTIONS)))
         base.append(goal_costs(test_set, baseline, FRACTIONS).log_posterior(baseline.beta).numpy())
         truth.append(np.array([test_set.goal_ids.index(t.goal) for t in test_set]))
         if shipped is not None:

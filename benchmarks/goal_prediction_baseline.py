@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from _common import machine
 from legibml.datasets import load_dataset
-from legibml.evaluation import evaluate_goal_prediction, fit_beta, goal_costs
+from legibml.evaluation import DEFAULT_FRACTIONS, evaluate_goal_prediction, fit_beta, goal_costs
 from legibml.human import ShortestPathModel
 
-FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.6, 0.8)
+FRACTIONS = DEFAULT_FRACTIONS
 
 
 def main() -> None:

@@ -27,6 +27,7 @@ import torch  # noqa: E402
 from _common import machine  # noqa: E402
 from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame  # noqa: E402
 from legibml.evaluation import (  # noqa: E402
+    DEFAULT_FRACTIONS,
     data_scene,
     fit_beta,
     goal_costs,
@@ -39,7 +40,7 @@ from legibml.plot import plot_accuracy  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-FRACTIONS = [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]
+FRACTIONS = list(DEFAULT_FRACTIONS)
 
 
 def domains() -> list[tuple[str, TrajectoryDataset, Path]]:

@@ -17,6 +17,7 @@ import torch
 from legibml import __version__
 from legibml.atomic import write_bytes_atomically
 from legibml.errors import ConfigError
+from legibml.evaluation import DEFAULT_FRACTIONS
 from legibml.resources import shipped
 from legibml.human import HumanSetup, load_model, resolve_human
 from legibml.legibility import Evaluation, TaskObjective
@@ -189,7 +190,7 @@ def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
                         help="format of --trajectories (default canonical)")
     parser.add_argument("--split", choices=["all", "train", "test"], default="all",
                         help="which split (default all; held-out figures: test)")
-    parser.add_argument("--fractions", type=_fractions, default=[0.1, 0.2, 0.3, 0.4, 0.6, 0.8],
+    parser.add_argument("--fractions", type=_fractions, default=list(DEFAULT_FRACTIONS),
                         help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
 
 

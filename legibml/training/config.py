@@ -15,6 +15,7 @@ from pydantic import Field
 
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
+from legibml.evaluation import DEFAULT_FRACTIONS
 from legibml.human.arm import DEFAULT_SHOULDER
 from legibml.human.features import FEATURES, NONNEGATIVE
 from legibml.validation import Finite, Fraction, Integer, NonNegative, Positive, Seed, Switch
@@ -67,7 +68,7 @@ class IOCSpec(_Strict):
 class EvaluationSpec(_Strict):
     """Held-out goal-prediction figures written to the model card."""
 
-    fractions: list[Fraction] = Field(default_factory=lambda: [0.1, 0.2, 0.3, 0.4, 0.6, 0.8], min_length=1)
+    fractions: list[Fraction] = Field(default_factory=lambda: list(DEFAULT_FRACTIONS), min_length=1)
     beta_holdout: Annotated[NonNegative, Field(lt=1.0)] = Field(
         default=0.0,
         description="share of the training trajectories, held out in blocks from IOC, on which beta is fitted "
