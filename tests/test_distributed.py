@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import socket
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -148,3 +150,36 @@ def test_bad_distributed_configs(tmp_path: Path, table: str, pattern: str) -> No
     path.write_text(path.read_text() + f"\n[distributed]\n{table}\n")
     with pytest.raises(ConfigError, match=r"cma-me.toml: " + pattern):
         load_search_config(path)
+
+
+def test_a_scheduler_without_workers_is_a_clear_error(tmp_path: Path) -> None:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=0, processes=False, dashboard_address="127.0.0.1:0",
+                      scheduler_kwargs={"dashboard": False}) as empty:
+        config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), empty.scheduler_address)
+        config.write_text(config.read_text() + "connect_timeout = 1\n")
+        with pytest.raises(ConfigError, match=r"distributed.scheduler_address: the Dask scheduler at .* has no "
+                                              r"workers \(none joined within 1 s\)"):
+            run_search(config, output=tmp_path / "out", progress=False, log=lambda _: None)
+
+
+@pytest.mark.parametrize("address", ["foo://bar", "notaurl", "tcp://[::1"])
+def test_a_malformed_scheduler_address_is_a_clear_error(tmp_path: Path, address: str) -> None:
+    config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), address)
+    with pytest.raises(ConfigError, match=r"distributed.scheduler_address: cannot reach a Dask scheduler at"):
+        run_search(config, output=tmp_path / "out", progress=False, log=lambda _: None)
+
+
+def test_an_unreachable_scheduler_ends_the_command_with_one_line(tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), f"tcp://127.0.0.1:{port}")
+    config.write_text(config.read_text() + "connect_timeout = 1\n")
+    job = subprocess.run([sys.executable, "-m", "legibml", "search", str(config), "--out", str(tmp_path / "out"),
+                          "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert job.returncode == 2
+    lines = job.stderr.strip().splitlines()
+    assert len(lines) == 1 and "cannot reach a Dask scheduler" in lines[0], job.stderr  # no traceback, even later

@@ -26,6 +26,7 @@ off when its workers are on several machines.
 from __future__ import annotations
 
 import signal
+import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
 from threading import current_thread, main_thread
@@ -33,6 +34,8 @@ from threading import current_thread, main_thread
 import numpy as np
 import torch
 from distributed import Client, LocalCluster
+from distributed.comm import parse_address
+from distributed.comm.addressing import parse_host_port
 
 from legibml.search.problem import LayoutProblem
 
@@ -62,6 +65,34 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
+def _join(address: str, timeout: float) -> Client:
+    """A client of the scheduler at ``address`` with at least one worker.
+
+    A TCP address is tried with a plain socket first: a ``Client`` that
+    fails to connect would print a traceback when it is collected later.
+
+    Raises:
+        ConnectionError: A malformed address, no scheduler there within
+            ``timeout`` seconds, or no worker within another ``timeout``.
+    """
+    try:
+        scheme, location = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            host, port = parse_host_port(location)
+            with socket.create_connection((host, port), timeout=timeout):
+                pass
+        client = Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, ValueError, TypeError) as exc:
+        raise ConnectionError(f"cannot reach a Dask scheduler at {address!r} within {timeout:g} s ({exc})") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (TimeoutError, OSError):
+        client.close()
+        raise ConnectionError(f"the Dask scheduler at {address!r} has no workers (none joined within "
+                              f"{timeout:g} s)") from None
+    return client
+
+
 class DaskEvaluator:
     """Evaluates a :class:`LayoutProblem`'s batches on a Dask cluster; set it as the problem's ``evaluator``.
 
@@ -81,7 +112,8 @@ class DaskEvaluator:
             a batch is split into this many even pieces.
 
     Raises:
-        ConnectionError: The scheduler cannot be reached in time.
+        ConnectionError: The scheduler cannot be reached in time, or no
+            worker joins it in that time.
     """
 
     def __init__(
@@ -99,11 +131,7 @@ class DaskEvaluator:
                                              dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False})
             self.client = Client(self._cluster, set_as_default=False)
         else:
-            try:
-                self.client = Client(scheduler_address, timeout=connect_timeout, set_as_default=False)
-            except (OSError, ValueError, TypeError) as exc:
-                raise ConnectionError(f"cannot reach a Dask scheduler at {scheduler_address!r} within "
-                                      f"{connect_timeout:g} s ({exc})") from None
+            self.client = _join(scheduler_address, connect_timeout)
         try:
             self.chunk_size = problem.chunk_size
             self._pieces = problem.pieces
