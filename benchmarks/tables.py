@@ -1,0 +1,182 @@
+"""The tables of ``benchmarks/RESULTS.md``, generated from the JSON the benchmark scripts write.
+
+Each generated table sits between two markers in ``RESULTS.md``::
+
+    <!-- table: NAME -->
+    ...
+    <!-- end table -->
+
+and is rendered from ``benchmarks/results/*.json`` by the function of that
+name below. Run after a benchmark to refresh the tables; ``--check`` exits
+with status 1 if any table differs from its JSON (the test suite runs it).
+
+    python benchmarks/tables.py [--check]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+RESULTS = HERE / "results"
+DOCUMENT = HERE / "RESULTS.md"
+
+MARKER = re.compile(r"(<!-- table: (?P<name>[a-z0-9-]+) -->\n)(?P<body>.*?)(<!-- end table -->)", re.S)
+
+
+def _load(name: str) -> Any:
+    return json.loads((RESULTS / name).read_text())
+
+
+def _num(value: float | None, digits: int = 3) -> str:
+    """A figure as the tables print it: fixed digits, a true minus sign, ``—`` for none."""
+    if value is None:
+        return "—"
+    return f"{value:.{digits}f}".replace("-", "−")
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _header(cells: list[str]) -> str:
+    return _row(cells) + "\n" + _row(["---"] * len(cells))
+
+
+def block_validation() -> str:
+    """Accuracy, log P and ECE per block scheme, learned against the straight line; the better one in bold."""
+    data = _load("block_validation.json")
+    fractions = ("0.1", "0.2", "0.3", "0.4")
+    lines = [_header(["scheme", "model", "n", *(f"acc {f}" for f in fractions), *(f"log P {f}" for f in fractions),
+                      "ECE"])]
+    for scheme, pair in data.items():
+        models = {"straight line": pair["straight"], "learned": pair["learned"]}
+        for label, entry in models.items():
+            other = pair["learned"] if label == "straight line" else pair["straight"]
+            cells = [scheme, label, str(entry["n"])]
+            for key, better in (("accuracy", max), ("log_p", max)):
+                for mine, theirs in zip(entry[key], other[key]):
+                    text = _num(mine)
+                    cells.append(f"**{text}**" if mine != theirs and better(mine, theirs) == mine else text)
+            ece = _num(entry["ece"])
+            cells.append(f"**{ece}**" if entry["ece"] < other["ece"] else ece)
+            lines.append(_row(cells))
+    return "\n".join(lines)
+
+
+def calibration() -> str:
+    """ECE of the most likely goal per fraction, learned against the straight line."""
+    data = _load("calibration.json")
+    lines = [_header(["", "trajectories", "learned", "straight line", "β learned / straight line"])]
+    for domain, entry in data["domains"].items():
+        learned, straight = entry["learned"], entry["straight line"]
+        lines.append(_row([domain, str(entry["trajectories"]), " / ".join(_num(v) for v in learned["ece"]),
+                           " / ".join(_num(v) for v in straight["ece"]),
+                           f"{_num(learned['beta'], 2)} / {_num(straight['beta'], 2)}"]))
+    return "\n".join(lines)
+
+
+def predictor_replay() -> str:
+    """The predictor's replay against ``legibml evaluate``: accuracy and mean log P per fraction."""
+    data = _load("predictor.json")
+    lines = [_header(["", "trajectories", "replay accuracy", "evaluate accuracy", "replay mean log P"])]
+    for domain, entry in data["domains"].items():
+        replay = entry["replay"]
+        lines.append(_row([domain, str(replay["n"]), " / ".join(_num(r["accuracy"]) for r in replay["results"]),
+                           " / ".join(_num(a) for a in entry["evaluate"]),
+                           " / ".join(_num(r["mean_log_prob"]) for r in replay["results"])]))
+    return "\n".join(lines)
+
+
+def predictor_commitments() -> str:
+    """First commitments by threshold, per domain: correct / wrong / none and the median fraction at a correct one."""
+    data = _load("predictor.json")
+    domains = list(data["domains"])
+    lines = [_header(["threshold", *(f"{d} correct / wrong / none, median fraction" for d in domains)])]
+    sweeps = [data["domains"][d]["sweep"] for d in domains]
+    for rows in zip(*sweeps):
+        cells = [f"{rows[0]['threshold']:.2f}"]
+        for r in rows:
+            cells.append(f"{r['correct']} / {r['wrong']} / {r['none']}, {_num(r['median_fraction_at_correct_commit'], 2)}")
+        lines.append(_row(cells))
+    return "\n".join(lines)
+
+
+def gradient_check() -> str:
+    """Relative error and cosine of the search gradient against central differences, per job, layout and step."""
+    rows = _load("gradient_check.json")["rows"] + _load("gradient_check_warehouse.json")["rows"]
+    steps = sorted({r["step"] for r in rows}, reverse=True)
+    lines = [_header(["job", "model", "layout", *(f"relative error, h = {s:g}" for s in steps),
+                      *(f"cosine, h = {s:g}" for s in steps)])]
+    keys = list(dict.fromkeys((r["job"], r["model"], r["layout"]) for r in rows))
+    for job, model, layout in keys:
+        by_step = {r["step"]: r for r in rows if (r["job"], r["model"], r["layout"]) == (job, model, layout)}
+        cells = [job, model, layout]
+        for field in ("relative_error", "cosine"):
+            for s in steps:
+                value = by_step.get(s, {}).get(field)
+                cells.append("no dependence" if value is None and s in by_step else _num(value))
+        lines.append(_row(cells))
+    return "\n".join(lines)
+
+
+def threads() -> str:
+    """One search batch's time at 1 and 2 torch threads, with the machine's load."""
+    rows = _load("threads.json")
+    lines = [_header(["torch threads", "seconds", "feasible layouts", "load (1 min)"])]
+    for r in rows:
+        lines.append(_row([str(r["threads"]), _num(r["seconds"], 2), str(r["feasible_layouts"]),
+                           _num(r["load_1min"], 2)]))
+    return "\n".join(lines)
+
+
+TABLES: dict[str, Callable[[], str]] = {
+    "block-validation": block_validation,
+    "calibration": calibration,
+    "predictor-replay": predictor_replay,
+    "predictor-commitments": predictor_commitments,
+    "gradient-check": gradient_check,
+    "threads": threads,
+}
+
+
+def render(text: str) -> str:
+    """``text`` with every marked table regenerated.
+
+    Raises:
+        KeyError: A marker names no known table.
+    """
+    def replace(match: re.Match[str]) -> str:
+        return match.group(1) + TABLES[match.group("name")]() + "\n" + match.group(4)
+
+    return MARKER.sub(replace, text)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="exit 1 if a table differs from its JSON")
+    args = parser.parse_args()
+    text = DOCUMENT.read_text()
+    fresh = render(text)
+    missing = set(TABLES) - {m.group("name") for m in MARKER.finditer(text)}
+    if missing:
+        print(f"RESULTS.md has no marker for: {', '.join(sorted(missing))}", file=sys.stderr)
+        return 1
+    if args.check:
+        if fresh != text:
+            print("RESULTS.md tables differ from benchmarks/results/*.json: run python benchmarks/tables.py",
+                  file=sys.stderr)
+            return 1
+        return 0
+    DOCUMENT.write_text(fresh)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
