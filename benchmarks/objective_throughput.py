@@ -4,17 +4,21 @@ The tabletop scene (6 cubes, 2 virtual obstacles, 36 valid orderings) with
 random valid layouts, the shortest-path human model. The batched objective
 (DP over task states, one tensor call per batch) is timed at batch 1, 64 and
 512; the reference (`enumerated_objective`: a Python loop over scenes, every
-valid ordering enumerated, the model called once per step) is timed on a few
-layouts in the same run. Prints medians of several runs and the ratios.
+valid ordering enumerated, the model called once per step) is timed the same
+way on a few layouts in the same run: after a warm-up call, the median of
+several runs. Prints the figures and their ratios, and writes them to
+``benchmarks/results/objective_throughput.json`` (``RESULTS.md``'s table is
+generated from it: ``python benchmarks/tables.py``).
 
-    python benchmarks/objective_throughput.py [--reference-scenes 8] [--repeats 5]
+    python benchmarks/objective_throughput.py [--reference-scenes 8] [--repeats 5] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +39,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reference-scenes", type=int, default=8)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (the machine's 2 cores)")
+    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "objective_throughput.json")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
 
     scene = Scene.from_file(SCENE)
     model = ShortestPathModel(scene.clearance)
@@ -47,15 +54,22 @@ def main() -> None:
           f"{scene.task.count_orderings()} valid orderings, {len(objective.groups)} state groups")
 
     ref_scenes = layouts[: args.reference_scenes]
-    t0 = time.perf_counter()
-    reference = enumerated_objective(ref_scenes, model)
-    ref_rate = len(ref_scenes) / (time.perf_counter() - t0)
+    reference: list[float] = []
+
+    def run_reference() -> None:
+        reference[:] = enumerated_objective(ref_scenes, model)
+
+    ref_seconds = median_seconds(run_reference, repeats=max(1, args.repeats // 2))
+    ref_rate = len(ref_scenes) / ref_seconds
     print(f"reference (enumerate orderings, loop over scenes): {ref_rate:8.2f} scenes/s  ({len(ref_scenes)} scenes)")
 
     with torch.no_grad():
         check = objective(stack_scenes(ref_scenes), model).numpy()
-    print(f"max |batched - reference| on those scenes: {np.abs(check - np.array(reference)).max():.2e}")
+    agreement = float(np.abs(check - np.array(reference)).max())
+    print(f"max |batched - reference| on those scenes: {agreement:.2e}")
 
+    rows = [{"what": f"reference ({len(ref_scenes)} layouts)", "batch": len(ref_scenes), "scenes_per_second": ref_rate,
+             "ratio": 1.0}]
     for size in (1, 64, 512):
         batch = stack_scenes(layouts[:size])
 
@@ -67,6 +81,12 @@ def main() -> None:
         rate = size / seconds
         print(f"batched, batch {size:4d}: {rate:10.1f} scenes/s  (median {seconds * 1e3:8.2f} ms)  "
               f"{rate / ref_rate:8.1f}x reference")
+        rows.append({"what": f"batched, batch {size}", "batch": size, "scenes_per_second": rate,
+                     "ratio": rate / ref_rate})
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"machine": machine(), "load_1min": os.getloadavg()[0], "scene": SCENE.name,
+                                    "max_difference": agreement, "rows": rows}, indent=2) + "\n")
+    print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

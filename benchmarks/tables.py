@@ -94,9 +94,9 @@ def predictor_replay() -> str:
     return "\n".join(lines)
 
 
-def predictor_commitments() -> str:
+def predictor_commitments(source: str = "predictor.json") -> str:
     """First commitments by threshold, per domain: correct / wrong / none and the median fraction at a correct one."""
-    data = _load("predictor.json")
+    data = _load(source)
     domains = list(data["domains"])
     lines = [_header(["threshold", *(f"{d} correct / wrong / none, median fraction" for d in domains)])]
     sweeps = [data["domains"][d]["sweep"] for d in domains]
@@ -141,6 +141,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "calibration": calibration,
     "predictor-replay": predictor_replay,
     "predictor-commitments": predictor_commitments,
+    "peer-commitments": lambda: predictor_commitments("peer_intent_rule.json"),
     "gradient-check": gradient_check,
     "threads": threads,
 }
