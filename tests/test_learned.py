@@ -217,6 +217,12 @@ def test_checkpoint_round_trip_and_bad_files(walker: LearnedModel, tmp_path: Pat
         LearnedModel.load(tmp_path / "old.pt")
     with pytest.raises(ConfigError, match=r"missing.pt: no such model file"):
         LearnedModel.load(tmp_path / "missing.pt")
+    for key, pattern in (("waypoints", "config.waypoints: missing"), ("dim", "config.dim: missing"),
+                         ("metadata", "config.metadata: missing")):
+        partial = {k: v for k, v in json.loads(state["config"]).items() if k != key}
+        torch.save({**state, "config": json.dumps(partial)}, tmp_path / "partial.pt")
+        with pytest.raises(ConfigError, match=r"partial.pt: " + pattern):  # no silent default
+            LearnedModel.load(tmp_path / "partial.pt")
 
 
 def small_config(tmp_path: Path, rounds: int = 2) -> Path:

@@ -62,22 +62,33 @@ GRADIENT_ITERATIONS = 300
 CHECKPOINT_FORMAT = 2
 
 
-class CheckpointSettings(Strict):
-    """The settings a checkpoint's JSON ``config`` holds (validated on load)."""
+class LearnedSettings(Strict):
+    """The settings of a learned model's cost and generator: one list for training configs, checkpoints and the model.
+
+    A training config's ``[model]`` table holds them (with the model's
+    name), a checkpoint's JSON ``config`` holds them (with what was
+    learned), and :class:`LearnedModel` takes them as keyword arguments.
+    """
+
+    waypoints: Annotated[Integer, Field(ge=3, le=64)] = Field(default=16, description="segments L of a trajectory")
+    clearance: NonNegative = Field(default=0.0, description="obstacle inflation, metres (hard constraint)")
+    obstacle_scale: Positive = Field(default=0.1, description="sigma of the obstacle feature, metres")
+    item_scale: Positive = Field(default=0.05, description="sigma of the item feature, metres")
+    iterations: Annotated[Integer, Field(ge=1, le=5000)] = Field(default=40, description="L-BFGS iterations")
+    heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
+    rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
+    shoulder_offset: tuple[Finite, Finite, Finite] = Field(
+        default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
+
+
+class CheckpointSettings(LearnedSettings):
+    """The settings a checkpoint's JSON ``config`` holds (validated on load; every field required)."""
 
     format: Integer
     features: list[str]
     name: str = Field(min_length=1)
     dim: Literal[2, 3]
-    waypoints: Annotated[Integer, Field(ge=3, le=64)]
-    clearance: NonNegative
-    obstacle_scale: Positive
-    item_scale: Positive
-    iterations: Annotated[Integer, Field(ge=1, le=5000)]
     beta: Positive
-    heading_window: Positive
-    rest_speed: NonNegative
-    shoulder_offset: tuple[Finite, Finite, Finite]
     metadata: dict[str, Any]
     frame: dict[str, Any] | None
     domain: dict[str, Any] | None
@@ -210,11 +221,8 @@ class LearnedModel(HumanModel):
 
     def settings(self) -> dict[str, Any]:
         """The constructor's keyword arguments other than the tensors, frame and domain."""
-        return {"dim": self.dim, "waypoints": self.waypoints, "clearance": self.clearance,
-                "obstacle_scale": self.obstacle_scale, "item_scale": self.item_scale,
-                "iterations": self.iterations, "beta": self.beta, "heading_window": self.heading_window,
-                "rest_speed": self.rest_speed, "shoulder_offset": self.shoulder_offset,
-                "metadata": dict(self.metadata), "name": self.name}
+        return {**{name: getattr(self, name) for name in LearnedSettings.model_fields}, "dim": self.dim,
+                "beta": self.beta, "metadata": dict(self.metadata), "name": self.name}
 
     # --------------------------------------------------------------- generator
     def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
@@ -470,6 +478,9 @@ class LearnedModel(HumanModel):
         if config.get("format") != CHECKPOINT_FORMAT:
             raise ConfigError(path, "config.format", f"checkpoint format {config.get('format')!r} "
                               f"(expected {CHECKPOINT_FORMAT}; retrain with this version of legibml)")
+        missing = [name for name in CheckpointSettings.model_fields if name not in config]
+        if missing:  # a checkpoint states every setting: none falls back to a default
+            raise ConfigError(path, f"config.{missing[0]}", "missing (expected a value)")
         try:
             settings = CheckpointSettings.model_validate(config, strict=False)
         except pydantic.ValidationError as exc:

@@ -16,8 +16,8 @@ from pydantic import Field
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
 from legibml.evaluation import DEFAULT_FRACTIONS
-from legibml.human.arm import DEFAULT_SHOULDER
 from legibml.human.features import FEATURES, NONNEGATIVE
+from legibml.human.learned import LearnedSettings
 from legibml.validation import Finite, Fraction, Integer, NonNegative, Positive, Seed, Switch
 from legibml.validation import Strict as _Strict
 
@@ -37,18 +37,10 @@ class DataSpec(_Strict):
     )
 
 
-class ModelSpec(_Strict):
-    """Settings of the learned model."""
+class ModelSpec(LearnedSettings):
+    """Settings of the learned model: its name and :class:`~legibml.human.learned.LearnedSettings`."""
 
     name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$", description="file name stem in models/")
-    waypoints: Annotated[Integer, Field(ge=3, le=64)] = 16
-    clearance: NonNegative = Field(default=0.0, description="obstacle inflation, metres (hard constraint)")
-    obstacle_scale: Positive = Field(default=0.1, description="sigma of the obstacle feature, metres")
-    item_scale: Positive = Field(default=0.05, description="sigma of the item feature, metres")
-    iterations: Annotated[Integer, Field(ge=1, le=5000)] = 40
-    heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
-    rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
-    shoulder_offset: tuple[Finite, Finite, Finite] = Field(default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
 
 
 class IOCSpec(_Strict):

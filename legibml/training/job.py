@@ -56,7 +56,7 @@ from legibml.human import ShortestPathModel
 from legibml.human.domain import ModelDomain
 from legibml.human.features import FEATURES, trajectory_features
 from legibml.human.frame import ModelFrame
-from legibml.human.learned import LearnedModel
+from legibml.human.learned import LearnedModel, LearnedSettings
 from legibml.scene import SceneBatch
 from legibml.training.config import TrainingConfig, load_training_config
 from legibml.human import smooth_perturbations
@@ -239,12 +239,9 @@ def _template(config: TrainingConfig, dataset: TrajectoryDataset, train_set: Tra
     """The model being trained, with the config's settings, its prior weights and unit scales."""
     spec = config.model
     prior = torch.tensor([float(config.prior.get(name, 0.0)) for name in FEATURES], dtype=torch.float64)
-    return LearnedModel(prior, torch.ones(len(FEATURES), dtype=torch.float64), dim=dataset.dim,
-                        waypoints=spec.waypoints, clearance=spec.clearance, obstacle_scale=spec.obstacle_scale,
-                        item_scale=spec.item_scale, iterations=spec.iterations,
-                        heading_window=spec.heading_window, rest_speed=spec.rest_speed,
-                        shoulder_offset=spec.shoulder_offset, name=spec.name, frame=frame,
-                        domain=ModelDomain.of(train_set, spec.shoulder_offset if dataset.dim == 3 else None))
+    return LearnedModel(prior, torch.ones(len(FEATURES), dtype=torch.float64), dim=dataset.dim, name=spec.name,
+                        frame=frame, domain=ModelDomain.of(train_set, spec.shoulder_offset if dataset.dim == 3 else None),
+                        **spec.model_dump(include=set(LearnedSettings.model_fields)))
 
 
 class _Demonstrations:
