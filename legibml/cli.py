@@ -160,6 +160,7 @@ _positive = _number(float, lambda v: 0 < v < math.inf, "a positive finite number
 _non_negative = _number(float, lambda v: 0 <= v < math.inf, "a finite number >= 0")
 _probability = _number(float, lambda v: 0 < v <= 1, "a probability in (0, 1]")
 _positive_int = _number(int, lambda v: v >= 1, "a whole number >= 1", kind="a whole number")
+_port = _number(int, lambda v: 0 <= v <= 65535, "a port in 0..65535 (0: any free one)", kind="a whole number")
 
 
 def _recordings(args: argparse.Namespace) -> tuple[Any, str, str]:
@@ -360,14 +361,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scene_or_run(path: Path) -> Path:
+    """A scene file, or a search output folder's best layout (its ``best.toml``)."""
+    if not path.is_dir():
+        return path
+    best = path / "best.toml"
+    if not best.exists():
+        raise ConfigError(path, "", "not a scene file, and no best.toml in this folder (a search output)")
+    return best
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
     from legibml.ar import ar_glb, ar_message
 
-    source = Path(args.scene)
-    if source.is_dir():  # a search's output folder: its best layout
-        source = source / "best.toml"
-        if not source.exists():
-            raise ConfigError(args.scene, "", "not a scene file, and no best.toml in this folder (a search output)")
+    source = _scene_or_run(Path(args.scene))
     scene = Scene.from_file(source)
     out = args.out or source.with_suffix(f".ar.{args.format}")
     data: bytes
@@ -383,6 +390,25 @@ def _cmd_export(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ConfigError(out, "", f"cannot write the export ({exc.strerror or exc})") from None
     print(f"wrote {out} ({args.format}, {len(data)} bytes)")
+    return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    from legibml.configfile import read_config_file
+    from legibml.viewer import DEFAULT_CONNECT, serve, view_content
+
+    def log(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    scene = Scene.from_file(_scene_or_run(args.scene))
+    message = None if args.message is None else read_config_file(args.message)
+    content = view_content(scene, message, args.model, args.height, str(args.message or scene.source), log)
+    try:
+        serve(content, args.host, args.port, args.predict_from, sys.stdin, args.name, args.connect or DEFAULT_CONNECT,
+              args.listen or [], log)
+    except OSError as exc:
+        raise ConfigError("<command line>", "--port", f"cannot serve on {args.host}:{args.port} "
+                          f"({exc.strerror or exc})") from None
     return 0
 
 
@@ -525,6 +551,33 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--out", type=Path, default=None, help="output file (default: beside the scene)")
     export.add_argument("--height", type=_positive, default=0.15, help="barrier height in metres (default 0.15)")
     export.set_defaults(func=_cmd_export)
+
+    view = sub.add_parser(
+        "view",
+        help="serve a 3-D view of a scene in a browser, or an AR session on a headset (WebXR)",
+        description="Serve a local web page that draws the workspace in 3-D: the items, the virtual obstacles as "
+        "cyan barriers with red outlines, the human model's optimal paths to the valid goals in each task state "
+        "(planned once at start), and with --predict-from the predictor's live belief. Browsers that support "
+        "WebXR immersive-ar offer an AR session. Binds to 127.0.0.1 unless --host says otherwise.",
+    )
+    view.add_argument("scene", type=Path, metavar="SCENE_OR_RUN", help="scene file, or a search output folder")
+    view.add_argument("--message", type=Path, default=None, metavar="FILE",
+                      help="an AR message of this scene to draw (legibml export --format json; with \"states\": "
+                      "barriers per task state) instead of the scene's own")
+    view.add_argument("--model", default=None, help="human model of the paths (default: the scene's [human] model)")
+    view.add_argument("--height", type=_positive, default=0.15, help="barrier height in metres (default 0.15)")
+    view.add_argument("--host", default="127.0.0.1",
+                      help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0: the network too)")
+    view.add_argument("--port", type=_port, default=8000, help="port (default 8000; 0: any free one)")
+    view.add_argument("--predict-from", choices=["stdin", "zenoh"], default=None,
+                      help="show the live belief: the replies of legibml predict on stdin, or on Zenoh "
+                      "(legibml/NAME/belief)")
+    view.add_argument("--name", default="predictor", help="with zenoh: the predictor's NAME")
+    view.add_argument("--connect", action="append", metavar="ENDPOINT",
+                      help="with zenoh: endpoint to connect to, repeatable (default tcp/127.0.0.1:7447, where "
+                      "legibml predict --serve listens)")
+    view.add_argument("--listen", action="append", metavar="ENDPOINT", help="with zenoh: endpoint to listen on")
+    view.set_defaults(func=_cmd_view)
 
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
     schema.add_argument("-o", "--output", type=Path, default=None, help="write it to this file")

@@ -1,0 +1,191 @@
+"""The viewer's HTTP server: the page, its vendored three.js, the scene's content and the live feed.
+
+Routes (``GET`` only):
+
+* ``/`` and the files under ``legibml/viewer/static/`` (the page,
+  ``viewer.js``, three.js under ``vendor/``) — nothing outside that folder:
+  a path with ``..`` or ``.`` segments (encoded or not), a backslash, a NUL
+  or anything that resolves outside it is answered 404;
+* ``/api/scene`` — :func:`~legibml.viewer.content.view_content`'s dict, with
+  ``"live"``: whether a predictor feeds the page;
+* ``/api/events`` — with a :class:`~legibml.viewer.feed.LiveFeed`, Server-Sent
+  Events: one ``data:`` line with the feed's snapshot whenever it changes
+  (and on connecting), a comment every :data:`KEEP_ALIVE` seconds between;
+  404 without a feed.
+
+It binds to ``127.0.0.1`` unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable, Iterable, Sequence
+from http import HTTPStatus
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from typing import Any, cast
+from urllib.parse import unquote, urlsplit
+
+from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscribe
+
+#: The page's folder: the only files served.
+STATIC = Path(__file__).resolve().parent / "static"
+
+#: The default address: this machine only.
+LOCALHOST = "127.0.0.1"
+
+#: Seconds between keep-alive comments on the event stream.
+KEEP_ALIVE = 10.0
+
+_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
+          ".json": "application/json", ".png": "image/png"}
+
+
+class ViewerServer(ThreadingHTTPServer):
+    """Serves the page and a scene's content until :meth:`close`.
+
+    Args:
+        content: What the page draws (:func:`~legibml.viewer.content.view_content`).
+        host: The address to bind; :data:`LOCALHOST` by default.
+        port: The port; 0 lets the system choose (:attr:`port` says which).
+        feed: The live predictor feed, or ``None``.
+
+    Raises:
+        OSError: The address cannot be bound (e.g. the port is taken).
+    """
+
+    daemon_threads = True
+
+    def __init__(self, content: dict[str, Any], host: str = LOCALHOST, port: int = 0,
+                 feed: LiveFeed | None = None) -> None:
+        self.body = json.dumps({**content, "live": feed is not None}).encode()
+        self.feed = feed
+        self.closing = threading.Event()
+        self.host = host
+        super().__init__((host, port), _Handler)
+
+    @property
+    def port(self) -> int:
+        """The bound port."""
+        return int(self.server_address[1])
+
+    @property
+    def url(self) -> str:
+        """The page's address, e.g. ``http://127.0.0.1:8000/``."""
+        return f"http://{self.host}:{self.port}/"
+
+    def close(self) -> None:
+        """Stop serving (from another thread than :meth:`serve_forever`'s) and release the socket."""
+        self.closing.set()
+        if self.feed is not None:
+            self.feed.end()  # wakes the event streams, which then see ``closing``
+        self.shutdown()
+        self.server_close()
+
+
+def static_file(request_path: str) -> Path | None:
+    """The file under :data:`STATIC` a request path names, or ``None`` (then the answer is 404).
+
+    Args:
+        request_path: The request target's path, percent-encoded as received.
+    """
+    if not request_path.startswith("/"):
+        return None
+    parts = unquote(request_path).split("/")[1:]
+    if any(part in ("..", ".") or "\\" in part or "\0" in part for part in parts) or "" in parts[:-1]:
+        return None
+    relative = "/".join(parts) or "index.html"
+    candidate = (STATIC / relative).resolve()
+    if not candidate.is_relative_to(STATIC) or not candidate.is_file():
+        return None
+    return candidate
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server_version = "legibml-viewer"
+
+    def do_GET(self) -> None:  # noqa: N802 (the name http.server calls)
+        server = cast(ViewerServer, self.server)
+        path = urlsplit(self.path).path
+        if path == "/api/scene":
+            self._send(server.body, "application/json")
+        elif path == "/api/events" and server.feed is not None:
+            self._events(server, server.feed)
+        else:
+            file = static_file(path)
+            if file is None:
+                self.send_error(HTTPStatus.NOT_FOUND)
+            else:
+                self._send(file.read_bytes(), _TYPES.get(file.suffix, "application/octet-stream"))
+
+    def _send(self, body: bytes, kind: str) -> None:
+        self.send_response(HTTPStatus.OK)
+        self.send_header("Content-Type", kind)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        self.wfile.write(body)
+
+    def _events(self, server: ViewerServer, feed: LiveFeed) -> None:
+        self.send_response(HTTPStatus.OK)
+        self.send_header("Content-Type", "text/event-stream")
+        self.send_header("Cache-Control", "no-store")
+        self.end_headers()
+        seq = -1
+        try:
+            while not server.closing.is_set():
+                snapshot = feed.wait(seq, KEEP_ALIVE)
+                if snapshot["seq"] != seq:
+                    self.wfile.write(f"data: {json.dumps(snapshot)}\n\n".encode())
+                    seq = snapshot["seq"]
+                else:
+                    self.wfile.write(b": keep-alive\n\n")
+                self.wfile.flush()
+                if snapshot["ended"]:
+                    break
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the page went away
+
+    def log_message(self, format: str, *args: Any) -> None:
+        """Requests are not logged (the command prints one line when it starts)."""
+
+
+def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict_from: str | None = None,
+          stdin: Iterable[str] = (), name: str = "predictor", connect: Sequence[str] = DEFAULT_CONNECT,
+          listen: Sequence[str] = (), log: Callable[[str], None] = lambda _: None) -> None:
+    """Serve the page until interrupted (Ctrl-C raises :class:`KeyboardInterrupt` here, after closing).
+
+    Args:
+        content: What the page draws (:func:`~legibml.viewer.content.view_content`).
+        host: The address to bind (:data:`LOCALHOST`: this machine only).
+        port: The port; 0 lets the system choose.
+        predict_from: ``"stdin"`` (the predictor's reply lines in ``stdin``),
+            ``"zenoh"`` (its replies on ``legibml/NAME/belief``), or ``None``.
+        stdin: The lines read with ``predict_from="stdin"``.
+        name: The predictor's NAME with Zenoh.
+        connect: Zenoh endpoints to connect to.
+        listen: Zenoh endpoints to listen on.
+        log: Receives the line saying where the page is.
+
+    Raises:
+        ValueError: ``predict_from`` is not one of those.
+        OSError: The address cannot be bound.
+    """
+    if predict_from not in (None, "stdin", "zenoh"):
+        raise ValueError(f"predict_from must be 'stdin', 'zenoh' or None, got {predict_from!r}")
+    feed = None if predict_from is None else LiveFeed()
+    server = ViewerServer(content, host, port, feed)
+    stop = threading.Event()
+    if feed is not None and predict_from == "stdin":
+        threading.Thread(target=read_lines, args=(feed, stdin), daemon=True).start()
+    elif feed is not None:
+        threading.Thread(target=subscribe, args=(feed, name, stop, connect, listen), daemon=True).start()
+    where = {"stdin": "beliefs from stdin; ", "zenoh": f"beliefs from legibml/{name}/belief via {', '.join(connect)}; ",
+             None: ""}[predict_from]
+    log(f"serving    {server.url} ({where}Ctrl-C stops)")
+    try:
+        server.serve_forever()
+    finally:
+        stop.set()
+        server.server_close()
