@@ -57,23 +57,17 @@ def _get(port: int, path: str) -> tuple[int, str, bytes]:
         conn.close()
 
 
-def _events(port: int, until: int, timeout: float = 30) -> dict[str, Any]:
-    """Read the event stream until a snapshot's ``seq`` reaches ``until``; returns that snapshot."""
-    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=timeout)
-    try:
-        conn.request("GET", "/api/events")
-        response = conn.getresponse()
-        assert response.status == 200 and response.getheader("Content-Type") == "text/event-stream"
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            line = response.fp.readline()
-            if line.startswith(b"data: "):
-                snapshot = json.loads(line[len(b"data: "):])
-                if snapshot["seq"] >= until:
-                    return snapshot
-        raise AssertionError(f"no snapshot with seq >= {until} within {timeout} s")
-    finally:
-        conn.close()
+def _live(port: int, until: int, timeout: float = 30) -> dict[str, Any]:
+    """Poll ``/api/live`` as the page does until the snapshot's ``seq`` reaches ``until``; returns that snapshot."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status, kind, body = _get(port, "/api/live")
+        assert (status, kind) == (200, "application/json")
+        snapshot = json.loads(body)
+        if snapshot["seq"] >= until:
+            return snapshot
+        time.sleep(0.05)
+    raise AssertionError(f"no snapshot with seq >= {until} within {timeout} s")
 
 
 def _replies(scene: Scene) -> list[str]:
@@ -178,7 +172,7 @@ def test_the_server_binds_to_localhost_and_serves_only_its_own_files(tabletop_ba
         refused = ["/../server.py", "/vendor/../../server.py", "/%2e%2e/server.py", "/%2E%2E/%2E%2E/ar.py",
                    "/vendor/%2e%2e%2f%2e%2e%2fserver.py", "/..%2fserver.py", "/%2fetc%2fpasswd", "//etc/passwd",
                    "/etc/passwd", str(Path(__file__).resolve()), "/static/index.html", "/./index.html",
-                   "/..%5cserver.py", "/index.html%00", "/vendor", "/vendor/", "/api/events", "/nothing"]
+                   "/..%5cserver.py", "/index.html%00", "/vendor", "/vendor/", "/api/live", "/nothing"]
         for path in refused:
             assert _get(server.port, path)[0] == 404, path
     finally:
@@ -221,7 +215,7 @@ def test_the_feed_keeps_the_latest_belief_and_the_subtasks_done(tabletop: Scene)
     assert snapshot["error"].startswith("not a JSON line") and snapshot["ended"] and snapshot["seq"] == 8  # 7 lines, the end
 
 
-def test_view_reads_predictor_lines_on_stdin_pushes_them_and_exits_130_on_ctrl_c(tabletop: Scene) -> None:
+def test_view_reads_predictor_lines_on_stdin_serves_the_latest_and_exits_130_on_ctrl_c(tabletop: Scene) -> None:
     replies = _replies(tabletop)
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "legibml", "view", str(SCENES / "tabletop.toml"), "--port", "0",
@@ -240,13 +234,13 @@ def test_view_reads_predictor_lines_on_stdin_pushes_them_and_exits_130_on_ctrl_c
         for line in replies[:3]:
             proc.stdin.write(line + "\n")
         proc.stdin.flush()
-        snapshot = _events(port, 3)
+        snapshot = _live(port, 3)
         assert snapshot["belief"] == {k: json.loads(replies[2])[k]
                                       for k in ("t", "probabilities", "most_likely", "confidence", "committed")}
         for line in replies[3:]:
             proc.stdin.write(line + "\n")
         proc.stdin.flush()
-        snapshot = _events(port, len(replies))
+        snapshot = _live(port, len(replies))
         assert snapshot["done"] == ["red-square"] and snapshot["error"].startswith("line 6: time must increase")
         proc.send_signal(signal.SIGINT)
         assert proc.wait(30) == 130
@@ -344,23 +338,40 @@ def _inside(region: Polygon, mask: np.ndarray) -> tuple[int, int]:
 ])
 def test_the_page_draws_each_states_barriers_in_a_real_browser(name: str, first: list, second: list,
                                                                tmp_path: Path) -> None:
-    """Cyan fills and red outlines where the state's barriers are, none where the other state's are."""
+    """Cyan fills and red outlines where the state's barriers are, none where the other state's are.
+
+    The state comes from the URL (``?state=K``) or from a predictor's stream that has completed its subtasks.
+    """
     scene = Scene.from_file(SCENES / f"{name}.toml")
     later = view_content(scene)["states"][1]["done"]
     schedule = {0: [_rectangle(*r) for r in first], 1: [_rectangle(*r) for r in second]}
     content = view_content(scene, _with_states(scene, [([], schedule[0]), (later, schedule[1])]))
     k = next(i for i, s in enumerate(content["states"]) if s["done"] == later)
+    predictor = GoalPredictor.load("shortest-path", scene)
+    goal = scene.item_positions[scene.item_ids.index(content["states"][k]["valid"][0])]
+    requests = [*({"complete": done} for done in later), {"reset": True, "start": scene.start.tolist(), "t": 0.0},
+                {"t": 0.5, "position": (0.7 * scene.start + 0.3 * goal).tolist()}]
+    feed = LiveFeed()
+    for number, request in enumerate(requests, 1):
+        feed.push(json.dumps(handle(predictor, json.dumps(request), number)))
+    assert feed.snapshot()["belief"] is not None and feed.snapshot()["error"] is None
     out = _artefacts(tmp_path)
-    server, thread = _serve(content)
-    try:
-        _screenshot(f"{server.url}?state=0", out / f"viewer-{name}.png")  # the default view, kept to look at
-        shots = {0: _screenshot(f"{server.url}?view=top&hud=0&state=0", out / f"viewer-{name}-top-state0.png"),
-                 1: _screenshot(f"{server.url}?view=top&hud=0&state={k}", out / f"viewer-{name}-top-state{k}.png")}
-    finally:
-        server.close()
-        thread.join(10)
+    shots = {}
+    for live in (False, True):
+        server, thread = _serve(content, feed if live else None)
+        try:
+            if live:
+                _screenshot(server.url, out / f"viewer-{name}-live.png")  # the default view with the belief, to look at
+                shots["live"] = _screenshot(f"{server.url}?view=top&hud=0", out / f"viewer-{name}-top-live.png")
+            else:
+                shots[0] = _screenshot(f"{server.url}?view=top&hud=0&state=0", out / f"viewer-{name}-top-state0.png")
+                shots[1] = _screenshot(f"{server.url}?view=top&hud=0&state={k}", out / f"viewer-{name}-top-state{k}.png")
+        finally:
+            server.close()
+            thread.join(10)
     bounds = content["message"]["bounds"]
-    for shown, img in shots.items():
+    for key, img in shots.items():
+        shown = 1 if key == "live" else key
         assert img.shape[:2] == (SIZE[1], SIZE[0])
         for which, polygons in schedule.items():
             for polygon in polygons:
@@ -368,9 +379,9 @@ def test_the_page_draws_each_states_barriers_in_a_real_browser(name: str, first:
                 cyan, area = _inside(region.buffer(-3), _cyan(img))
                 red, _ = _inside(region.exterior.buffer(2.5), _red(img))
                 perimeter = region.length
-                print(f"{name} state {shown}: barrier of state {which}: cyan {cyan}/{area} px, red {red} px "
+                print(f"{name} {key}: barrier of state {which}: cyan {cyan}/{area} px, red {red} px "
                       f"along {perimeter:.0f} px of outline")
                 if which == shown:
-                    assert cyan > 0.9 * area and red > 0.8 * perimeter, (name, shown, polygon, cyan, area, red)
+                    assert cyan > 0.9 * area and red > 0.8 * perimeter, (name, key, polygon, cyan, area, red)
                 else:
-                    assert cyan < 0.02 * area and red < 0.1 * perimeter, (name, shown, polygon, cyan, area, red)
+                    assert cyan < 0.02 * area and red < 0.1 * perimeter, (name, key, polygon, cyan, area, red)

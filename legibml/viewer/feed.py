@@ -3,7 +3,7 @@
 A :class:`LiveFeed` reads the replies of ``legibml predict`` (one JSON
 object per line, ``legibml/schemas/predictor.schema.json``), from stdin
 (:func:`read_lines`) or from Zenoh (:func:`subscribe`), and keeps a
-snapshot the server pushes to the page:
+snapshot the page polls:
 
 * ``seq`` — a counter of the lines read, and one more once the stream ends
   (the snapshot changes only with it);
@@ -36,7 +36,7 @@ class LiveFeed:
     """The latest state of a predictor's stream; thread-safe."""
 
     def __init__(self) -> None:
-        self._changed = threading.Condition()
+        self._lock = threading.Lock()
         self._seq = 0
         self._belief: dict[str, Any] | None = None
         self._done: list[str] = []
@@ -52,7 +52,7 @@ class LiveFeed:
             reply = {"error": f"not a JSON line: {text.strip()[:80]!r}"}
         if not isinstance(reply, dict):
             reply = {"error": f"not a JSON object: {text.strip()[:80]!r}"}
-        with self._changed:
+        with self._lock:
             self._seq += 1
             if "error" in reply:
                 self._error = str(reply["error"])
@@ -63,26 +63,18 @@ class LiveFeed:
                     self._done.append(str(reply["completed"]))
                 self._goals = [str(goal) for goal in reply["goals"]]
                 self._belief = None
-            self._changed.notify_all()
 
     def end(self) -> None:
         """Mark the stream as ended."""
-        with self._changed:
+        with self._lock:
             self._seq += 1
             self._ended = True
-            self._changed.notify_all()
 
     def snapshot(self) -> dict[str, Any]:
         """The current snapshot (keys in the module docstring)."""
-        with self._changed:
+        with self._lock:
             return {"seq": self._seq, "belief": self._belief, "done": list(self._done), "goals": self._goals,
                     "error": self._error, "ended": self._ended}
-
-    def wait(self, seq: int, timeout: float) -> dict[str, Any]:
-        """The snapshot once its ``seq`` differs from ``seq``, or after ``timeout`` seconds."""
-        with self._changed:
-            self._changed.wait_for(lambda: self._seq != seq, timeout)
-            return self.snapshot()
 
 
 def read_lines(feed: LiveFeed, source: Iterable[str]) -> None:

@@ -8,10 +8,8 @@ Routes (``GET`` only):
   or anything that resolves outside it is answered 404;
 * ``/api/scene`` — :func:`~legibml.viewer.content.view_content`'s dict, with
   ``"live"``: whether a predictor feeds the page;
-* ``/api/events`` — with a :class:`~legibml.viewer.feed.LiveFeed`, Server-Sent
-  Events: one ``data:`` line with the feed's snapshot whenever it changes
-  (and on connecting), a comment every :data:`KEEP_ALIVE` seconds between;
-  404 without a feed.
+* ``/api/live`` — with a :class:`~legibml.viewer.feed.LiveFeed`, its current
+  snapshot (the page polls it every few tenths of a second); 404 without a feed.
 
 It binds to ``127.0.0.1`` unless told otherwise.
 """
@@ -34,9 +32,6 @@ STATIC = Path(__file__).resolve().parent / "static"
 
 #: The default address: this machine only.
 LOCALHOST = "127.0.0.1"
-
-#: Seconds between keep-alive comments on the event stream.
-KEEP_ALIVE = 10.0
 
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".json": "application/json", ".png": "image/png"}
@@ -61,7 +56,6 @@ class ViewerServer(ThreadingHTTPServer):
                  feed: LiveFeed | None = None) -> None:
         self.body = json.dumps({**content, "live": feed is not None}).encode()
         self.feed = feed
-        self.closing = threading.Event()
         self.host = host
         super().__init__((host, port), _Handler)
 
@@ -77,9 +71,6 @@ class ViewerServer(ThreadingHTTPServer):
 
     def close(self) -> None:
         """Stop serving (from another thread than :meth:`serve_forever`'s) and release the socket."""
-        self.closing.set()
-        if self.feed is not None:
-            self.feed.end()  # wakes the event streams, which then see ``closing``
         self.shutdown()
         self.server_close()
 
@@ -110,8 +101,8 @@ class _Handler(BaseHTTPRequestHandler):
         path = urlsplit(self.path).path
         if path == "/api/scene":
             self._send(server.body, "application/json")
-        elif path == "/api/events" and server.feed is not None:
-            self._events(server, server.feed)
+        elif path == "/api/live" and server.feed is not None:
+            self._send(json.dumps(server.feed.snapshot()).encode(), "application/json")
         else:
             file = static_file(path)
             if file is None:
@@ -126,26 +117,6 @@ class _Handler(BaseHTTPRequestHandler):
         self.send_header("Cache-Control", "no-store")
         self.end_headers()
         self.wfile.write(body)
-
-    def _events(self, server: ViewerServer, feed: LiveFeed) -> None:
-        self.send_response(HTTPStatus.OK)
-        self.send_header("Content-Type", "text/event-stream")
-        self.send_header("Cache-Control", "no-store")
-        self.end_headers()
-        seq = -1
-        try:
-            while not server.closing.is_set():
-                snapshot = feed.wait(seq, KEEP_ALIVE)
-                if snapshot["seq"] != seq:
-                    self.wfile.write(f"data: {json.dumps(snapshot)}\n\n".encode())
-                    seq = snapshot["seq"]
-                else:
-                    self.wfile.write(b": keep-alive\n\n")
-                self.wfile.flush()
-                if snapshot["ended"]:
-                    break
-        except (BrokenPipeError, ConnectionResetError):
-            pass  # the page went away
 
     def log_message(self, format: str, *args: Any) -> None:
         """Requests are not logged (the command prints one line when it starts)."""

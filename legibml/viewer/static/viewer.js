@@ -12,6 +12,7 @@ import { ARButton } from './vendor/ARButton.js';
 const SLAB = 0.01;           // thickness of the table slab, metres (as ar.py)
 const DONE_COLOR = 0x8a8a8a; // items whose subtask is done
 const BARRIER_OPACITY = 0.55;
+const POLL_MS = 100;         // how often the page asks for the predictor's latest belief
 
 const params = new URLSearchParams(location.search);
 const data = await (await fetch('api/scene')).json();
@@ -232,7 +233,7 @@ function showBelief() {
     const row = document.createElement('div');
     const bar = document.createElement('span');
     bar.className = 'bar';
-    bar.style.width = `${Math.round(120 * p)}px`;
+    bar.style.width = `${Math.round(80 * p)}px`;
     bar.style.background = `#${item.color.getHexString()}`;
     row.textContent = `${item.label} ${p.toFixed(2)}` + (belief.committed === id ? ' (committed)' : '');
     row.appendChild(bar);
@@ -259,16 +260,22 @@ window.addEventListener('keydown', (event) => {
 });
 showState(Number.parseInt(params.get('state') || '0', 10) || 0);
 
-if (data.live) {
-  const events = new EventSource('api/events');
-  events.onmessage = (event) => {
-    const snapshot = JSON.parse(event.data);
-    belief = snapshot.belief;
-    document.getElementById('error').textContent = snapshot.error || '';
-    showState(liveState(snapshot.done));
-    if (snapshot.ended) events.close();
-  };
+/** Follow the predictor: poll the server's snapshot of its stream until the stream ends. */
+async function follow(seq = -1) {
+  try {
+    const snapshot = await (await fetch('api/live')).json();
+    if (snapshot.seq !== seq) {
+      belief = snapshot.belief;
+      document.getElementById('error').textContent = snapshot.error || '';
+      showState(liveState(snapshot.done));
+    }
+    if (snapshot.ended) return;
+    setTimeout(() => follow(snapshot.seq), POLL_MS);
+  } catch {
+    document.getElementById('error').textContent = 'lost the server; reload the page';
+  }
 }
+if (data.live) follow();
 
 // ---------------------------------------------------------- AR (WebXR)
 // Anchoring, as the AR message's frame.anchor says: touch the first anchor corner of the real workspace with a
