@@ -395,17 +395,21 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from legibml.configfile import read_config_file
-    from legibml.viewer import DEFAULT_CONNECT, serve, view_content
+    from legibml.viewer import DEFAULT_CONNECT, serve, tls_context, view_content
 
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
     scene = Scene.from_file(_scene_or_run(args.scene))
     message = None if args.message is None else read_config_file(args.message)
+    if (args.cert is None) != (args.key is None):
+        raise ConfigError("<command line>", "--cert" if args.cert is None else "--key",
+                          "HTTPS needs both --cert and --key")
+    tls = None if args.cert is None else tls_context(args.cert, args.key)
     content = view_content(scene, message, args.model, args.height, str(args.message or scene.source), log)
     try:
         serve(content, args.host, args.port, args.predict_from, sys.stdin, args.name, args.connect or DEFAULT_CONNECT,
-              args.listen or [], log)
+              args.listen or [], tls, log)
     except OSError as exc:
         raise ConfigError("<command line>", "--port", f"cannot serve on {args.host}:{args.port} "
                           f"({exc.strerror or exc})") from None
@@ -569,6 +573,10 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--host", default="127.0.0.1",
                       help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0: the network too)")
     view.add_argument("--port", type=_port, default=8000, help="port (default 8000; 0: any free one)")
+    view.add_argument("--cert", type=Path, default=None, metavar="PEM",
+                      help="serve HTTPS with this certificate (with --key): a headset's browser offers WebXR only "
+                      "over HTTPS or on localhost")
+    view.add_argument("--key", type=Path, default=None, metavar="PEM", help="the certificate's private key")
     view.add_argument("--predict-from", choices=["stdin", "zenoh"], default=None,
                       help="show the live belief: the replies of legibml predict on stdin, or on Zenoh "
                       "(legibml/NAME/belief)")

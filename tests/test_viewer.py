@@ -8,6 +8,7 @@ import os
 import shutil
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import tempfile
@@ -28,7 +29,8 @@ from legibml.errors import ConfigError
 from legibml.predictor import GoalPredictor
 from legibml.scene import Scene
 from legibml.stream import handle
-from legibml.viewer import LiveFeed, ViewerServer, check_message, read_lines, static_file, subscribe, view_content
+from legibml.viewer import (LiveFeed, ViewerServer, check_message, read_lines, static_file, subscribe, tls_context,
+                            view_content)
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "search" / "scenes"
@@ -39,8 +41,9 @@ CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--en
 SIZE = (1280, 800)
 
 
-def _serve(content: dict[str, Any], feed: LiveFeed | None = None) -> tuple[ViewerServer, threading.Thread]:
-    server = ViewerServer(content, feed=feed)
+def _serve(content: dict[str, Any], feed: LiveFeed | None = None,
+           tls: ssl.SSLContext | None = None) -> tuple[ViewerServer, threading.Thread]:
+    server = ViewerServer(content, feed=feed, tls=tls)
     thread = threading.Thread(target=server.serve_forever)
     thread.start()
     return server, thread
@@ -179,6 +182,32 @@ def test_the_server_binds_to_localhost_and_serves_only_its_own_files(tabletop_ba
         server.close()
         thread.join(10)
     assert static_file("/vendor/VERSION") is not None and static_file("vendor/VERSION") is None
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed (it makes the test certificate)")
+def test_the_server_speaks_https_with_a_certificate(tabletop: Scene, tmp_path: Path) -> None:
+    cert, key = tmp_path / "cert.pem", tmp_path / "key.pem"
+    subprocess.run(["openssl", "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", str(key), "-out", str(cert),
+                    "-days", "1", "-subj", "/CN=127.0.0.1", "-addext", "subjectAltName=IP:127.0.0.1"],
+                   check=True, capture_output=True)
+    with pytest.raises(ConfigError, match="cannot serve HTTPS with it and the key"):
+        tls_context(cert, cert)  # a certificate is no key
+    server, thread = _serve(view_content(tabletop), tls=tls_context(cert, key))
+    stalled = socket.create_connection(("127.0.0.1", server.port))  # connects and says nothing
+    try:
+        assert server.url == f"https://127.0.0.1:{server.port}/"
+        conn = http.client.HTTPSConnection("127.0.0.1", server.port, timeout=10,
+                                           context=ssl.create_default_context(cafile=str(cert)))
+        conn.request("GET", "/api/scene")
+        response = conn.getresponse()
+        assert response.status == 200 and len(json.loads(response.read())["states"]) == 7
+        conn.close()
+        with pytest.raises((http.client.RemoteDisconnected, ConnectionResetError)):
+            _get(server.port, "/")  # plain HTTP is not answered
+    finally:
+        stalled.close()
+        server.close()
+        thread.join(10)
 
 
 def test_a_malformed_scene_or_message_is_refused_before_serving(tmp_path: Path, capsys) -> None:

@@ -10,7 +10,7 @@ the task's progress to the page.
 
 from legibml.viewer.content import check_message, view_content
 from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscribe
-from legibml.viewer.server import LOCALHOST, STATIC, ViewerServer, serve, static_file
+from legibml.viewer.server import LOCALHOST, STATIC, ViewerServer, serve, static_file, tls_context
 
 __all__ = [
     "DEFAULT_CONNECT",
@@ -23,5 +23,6 @@ __all__ = [
     "serve",
     "static_file",
     "subscribe",
+    "tls_context",
     "view_content",
 ]

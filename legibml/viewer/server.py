@@ -11,12 +11,15 @@ Routes (``GET`` only):
 * ``/api/live`` — with a :class:`~legibml.viewer.feed.LiveFeed`, its current
   snapshot (the page polls it every few tenths of a second); 404 without a feed.
 
-It binds to ``127.0.0.1`` unless told otherwise.
+It binds to ``127.0.0.1`` unless told otherwise, and speaks HTTPS when given a
+certificate: browsers offer WebXR only to secure contexts, which on another
+machine (a headset) means HTTPS; ``http://localhost`` counts as secure.
 """
 
 from __future__ import annotations
 
 import json
+import ssl
 import threading
 from collections.abc import Callable, Iterable, Sequence
 from http import HTTPStatus
@@ -25,6 +28,7 @@ from pathlib import Path
 from typing import Any, cast
 from urllib.parse import unquote, urlsplit
 
+from legibml.errors import ConfigError
 from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscribe
 
 #: The page's folder: the only files served.
@@ -32,6 +36,9 @@ STATIC = Path(__file__).resolve().parent / "static"
 
 #: The default address: this machine only.
 LOCALHOST = "127.0.0.1"
+
+#: Seconds a client has to complete the TLS handshake.
+HANDSHAKE_TIMEOUT = 10.0
 
 _TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
           ".json": "application/json", ".png": "image/png"}
@@ -45,6 +52,7 @@ class ViewerServer(ThreadingHTTPServer):
         host: The address to bind; :data:`LOCALHOST` by default.
         port: The port; 0 lets the system choose (:attr:`port` says which).
         feed: The live predictor feed, or ``None``.
+        tls: A context to serve HTTPS with (:func:`tls_context`), or ``None`` (HTTP).
 
     Raises:
         OSError: The address cannot be bound (e.g. the port is taken).
@@ -53,11 +61,26 @@ class ViewerServer(ThreadingHTTPServer):
     daemon_threads = True
 
     def __init__(self, content: dict[str, Any], host: str = LOCALHOST, port: int = 0,
-                 feed: LiveFeed | None = None) -> None:
+                 feed: LiveFeed | None = None, tls: ssl.SSLContext | None = None) -> None:
         self.body = json.dumps({**content, "live": feed is not None}).encode()
         self.feed = feed
         self.host = host
+        self.scheme = "http" if tls is None else "https"
         super().__init__((host, port), _Handler)
+        if tls is not None:
+            # Each connection's handshake runs in its own thread (finish_request), not in the accepting loop.
+            self.socket = tls.wrap_socket(self.socket, server_side=True, do_handshake_on_connect=False)
+
+    def finish_request(self, request: Any, client_address: Any) -> None:
+        """Handle one connection in its thread, after its TLS handshake (dropped when that fails or stalls)."""
+        if isinstance(request, ssl.SSLSocket):
+            request.settimeout(HANDSHAKE_TIMEOUT)
+            try:
+                request.do_handshake()
+            except OSError:  # ssl.SSLError and timeouts included
+                return
+            request.settimeout(None)
+        super().finish_request(request, client_address)
 
     @property
     def port(self) -> int:
@@ -67,12 +90,27 @@ class ViewerServer(ThreadingHTTPServer):
     @property
     def url(self) -> str:
         """The page's address, e.g. ``http://127.0.0.1:8000/``."""
-        return f"http://{self.host}:{self.port}/"
+        return f"{self.scheme}://{self.host}:{self.port}/"
 
     def close(self) -> None:
         """Stop serving (from another thread than :meth:`serve_forever`'s) and release the socket."""
         self.shutdown()
         self.server_close()
+
+
+def tls_context(certificate: str | Path, key: str | Path) -> ssl.SSLContext:
+    """A server's TLS context from PEM files (e.g. ``openssl req -x509 -newkey rsa:2048 -nodes ...``).
+
+    Raises:
+        ConfigError: A file cannot be read, or the key is not the certificate's.
+    """
+    context = ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER)
+    try:
+        context.load_cert_chain(certificate, key)
+    except OSError as exc:  # ssl.SSLError included
+        reason = getattr(exc, "reason", None) or exc.strerror or str(exc)
+        raise ConfigError(certificate, "", f"cannot serve HTTPS with it and the key {key} ({reason})") from None
+    return context
 
 
 def static_file(request_path: str) -> Path | None:
@@ -124,7 +162,8 @@ class _Handler(BaseHTTPRequestHandler):
 
 def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict_from: str | None = None,
           stdin: Iterable[str] = (), name: str = "predictor", connect: Sequence[str] = DEFAULT_CONNECT,
-          listen: Sequence[str] = (), log: Callable[[str], None] = lambda _: None) -> None:
+          listen: Sequence[str] = (), tls: ssl.SSLContext | None = None,
+          log: Callable[[str], None] = lambda _: None) -> None:
     """Serve the page until interrupted (Ctrl-C raises :class:`KeyboardInterrupt` here, after closing).
 
     Args:
@@ -137,6 +176,7 @@ def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict
         name: The predictor's NAME with Zenoh.
         connect: Zenoh endpoints to connect to.
         listen: Zenoh endpoints to listen on.
+        tls: A context to serve HTTPS with (:func:`tls_context`), or ``None`` (HTTP).
         log: Receives the line saying where the page is.
 
     Raises:
@@ -146,7 +186,7 @@ def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict
     if predict_from not in (None, "stdin", "zenoh"):
         raise ValueError(f"predict_from must be 'stdin', 'zenoh' or None, got {predict_from!r}")
     feed = None if predict_from is None else LiveFeed()
-    server = ViewerServer(content, host, port, feed)
+    server = ViewerServer(content, host, port, feed, tls)
     stop = threading.Event()
     if feed is not None and predict_from == "stdin":
         threading.Thread(target=read_lines, args=(feed, stdin), daemon=True).start()
