@@ -42,7 +42,6 @@ renderer.setPixelRatio(window.devicePixelRatio);
 renderer.setSize(window.innerWidth, window.innerHeight);
 renderer.setClearColor(0x1d2026, 1);
 renderer.xr.enabled = true;
-renderer.xr.setReferenceSpaceType('local'); // the origin where the viewer's head starts
 document.body.appendChild(renderer.domElement);
 
 const world = new THREE.Scene();
@@ -310,15 +309,18 @@ controller.addEventListener('select', () => {
 
 renderer.xr.addEventListener('sessionstart', () => {
   renderer.setAnimationLoop(render);
+  renderer.setClearAlpha(0); // the real world shows through
   table.visible = false; // the real table is there
   marked = [];
-  // Until anchored: the workspace's near edge 0.4 m ahead of the viewer and 0.4 m below the eyes.
+  // Until anchored: the workspace's near edge 0.4 m ahead of the viewer and 0.4 m below the eyes (ARButton asks
+  // for the 'local' reference space, whose origin is where the viewer's head starts).
   workspace.rotation.set(0, 0, 0);
   workspace.position.set(-centre.x, -0.4, -0.4 + y0);
   anchorHint();
 });
 renderer.xr.addEventListener('sessionend', () => {
   renderer.setAnimationLoop(null);
+  renderer.setClearAlpha(1);
   requestRender();
   table.visible = true;
   workspace.position.set(0, 0, 0);
@@ -326,7 +328,9 @@ renderer.xr.addEventListener('sessionend', () => {
   document.getElementById('anchor').textContent = '';
 });
 
-if (navigator.xr && await navigator.xr.isSessionSupported('immersive-ar').catch(() => false)) {
+if (!window.isSecureContext) {
+  document.getElementById('anchor').textContent = 'AR needs HTTPS (legibml view --cert/--key) or localhost';
+} else if (navigator.xr && await navigator.xr.isSessionSupported('immersive-ar').catch(() => false)) {
   document.body.appendChild(ARButton.createButton(renderer, { optionalFeatures: ['dom-overlay'],
                                                               domOverlay: { root: hud } }));
 }
