@@ -141,6 +141,7 @@ def test_a_learned_reaching_model_gives_3d_paths(tabletop: Scene) -> None:
 
 @pytest.mark.parametrize("change, field", [
     (lambda m: m.update(version=2), "version"),
+    (lambda m: m["frame"]["anchor"].update(points=[[0, 0]]), "frame.anchor.points[1]"),
     (lambda m: m["virtual_obstacles"].append({"polygon": [[0, 0], [1, 1], [1, 0], [0, 1]], "height": 0.1,
                                               "colors": {"fill": "#00ffff", "edge": "#ff0000"}}),
      "virtual_obstacles[2].polygon"),

@@ -78,6 +78,14 @@ class _Item(_Read):
     color: _Hex
 
 
+class _Anchor(_Read):
+    points: tuple[_Point, _Point]
+
+
+class _Frame(_Read):
+    anchor: _Anchor
+
+
 class _State(_Read):
     done: list[str]
     virtual_obstacles: list[_Barrier]
@@ -85,6 +93,7 @@ class _State(_Read):
 
 class _Message(_Read):
     version: Literal[1]
+    frame: _Frame
     bounds: tuple[_Point, _Point]
     items: list[_Item]
     obstacles: list[_Obstacle]

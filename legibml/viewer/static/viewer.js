@@ -266,7 +266,13 @@ async function follow(seq = -1) {
     if (snapshot.seq !== seq) {
       belief = snapshot.belief;
       document.getElementById('error').textContent = snapshot.error || '';
-      showState(liveState(snapshot.done));
+      const k = liveState(snapshot.done);
+      if (k !== current) {
+        showState(k);
+      } else {
+        showBelief();
+        requestRender();
+      }
     }
     if (snapshot.ended) return;
     setTimeout(() => follow(snapshot.seq), POLL_MS);
