@@ -29,7 +29,7 @@ from legibml.errors import ConfigError
 from legibml.predictor import GoalPredictor
 from legibml.scene import Scene
 from legibml.stream import handle
-from legibml.viewer import (LiveFeed, ViewerServer, check_message, read_lines, static_file, subscribe, tls_context,
+from legibml.viewer import (LiveFeed, ViewerServer, check_message, read_lines, static_file, subscription, tls_context,
                             view_content)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -289,26 +289,22 @@ def test_view_subscribes_to_a_predictor_on_zenoh_on_loopback(tabletop: Scene) ->
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     endpoint = f"tcp/127.0.0.1:{port}"
-    feed, stop, ready = LiveFeed(), threading.Event(), threading.Event()
+    feed = LiveFeed()
     replies = _replies(tabletop)
-    with zenoh.open(zenoh_config(listen=[endpoint])) as predictor_side:
+    with zenoh.open(zenoh_config(listen=[endpoint])) as predictor_side, subscription(feed, "test", [endpoint]):
         publisher = predictor_side.declare_publisher("legibml/test/belief")
-        viewer = threading.Thread(target=subscribe, args=(feed, "test", stop, [endpoint]), kwargs={"ready": ready})
-        viewer.start()
-        try:
-            assert ready.wait(10)
-            deadline = time.monotonic() + 10
-            while not publisher.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.02)  # the route to the viewer's subscriber is set up
-            for line in replies:
-                publisher.put(line)
-            while feed.snapshot()["seq"] < len(replies) and time.monotonic() < deadline:
-                time.sleep(0.02)
-        finally:
-            stop.set()
-            viewer.join(10)
+        deadline = time.monotonic() + 10
+        while not publisher.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.02)  # the route to the viewer's subscriber is set up
+        for line in replies:
+            publisher.put(line)
+        while feed.snapshot()["seq"] < len(replies) and time.monotonic() < deadline:
+            time.sleep(0.02)
     snapshot = feed.snapshot()
     assert snapshot["seq"] == len(replies) and snapshot["done"] == ["red-square"]
+    with pytest.raises(ConfigError, match="--connect: not a Zenoh endpoint"):
+        with subscription(feed, "test", ["nowhere"]):
+            pass
 
 
 # ------------------------------------------------------------------ browser

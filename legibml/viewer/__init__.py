@@ -9,7 +9,7 @@ the task's progress to the page.
 """
 
 from legibml.viewer.content import check_message, view_content
-from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscribe
+from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscription
 from legibml.viewer.server import LOCALHOST, STATIC, ViewerServer, serve, static_file, tls_context
 
 __all__ = [
@@ -22,7 +22,7 @@ __all__ = [
     "read_lines",
     "serve",
     "static_file",
-    "subscribe",
+    "subscription",
     "tls_context",
     "view_content",
 ]

@@ -2,7 +2,7 @@
 
 A :class:`LiveFeed` reads the replies of ``legibml predict`` (one JSON
 object per line, ``legibml/schemas/predictor.schema.json``), from stdin
-(:func:`read_lines`) or from Zenoh (:func:`subscribe`), and keeps a
+(:func:`read_lines`) or from Zenoh (:func:`subscription`), and keeps a
 snapshot the page polls:
 
 * ``seq`` — a counter of the lines read, and one more once the stream ends
@@ -21,9 +21,11 @@ from __future__ import annotations
 
 import json
 import threading
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
+from legibml.errors import ConfigError
 from legibml.stream import zenoh_config
 
 #: Where the viewer's Zenoh peer connects by default: a predictor served on this machine.
@@ -87,22 +89,28 @@ def read_lines(feed: LiveFeed, source: Iterable[str]) -> None:
         feed.end()
 
 
-def subscribe(feed: LiveFeed, name: str, stop: threading.Event, connect: Sequence[str] = DEFAULT_CONNECT,
-              listen: Sequence[str] = (), ready: threading.Event | None = None) -> None:
-    """Push every reply published on ``legibml/NAME/belief`` to ``feed`` until ``stop`` is set.
+@contextmanager
+def subscription(feed: LiveFeed, name: str, connect: Sequence[str] = DEFAULT_CONNECT,
+                 listen: Sequence[str] = ()) -> Iterator[None]:
+    """Push every reply published on ``legibml/NAME/belief`` to ``feed`` while the context is open.
+
+    The Zenoh peer keeps trying to connect until a predictor is there.
 
     Args:
         feed: Receives the replies.
         name: The predictor's NAME (``legibml predict --serve --name NAME``).
-        stop: Set to unsubscribe.
         connect: Zenoh endpoints to connect to (default: a predictor on this machine).
         listen: Zenoh endpoints to listen on (default none).
-        ready: Set once subscribed.
+
+    Raises:
+        ConfigError: An endpoint is malformed.
     """
     import zenoh
 
-    with zenoh.open(zenoh_config(listen, connect)) as session:
+    try:
+        config = zenoh_config(listen, connect)
+    except zenoh.ZError as exc:
+        raise ConfigError("<command line>", "--connect", f"not a Zenoh endpoint ({str(exc).split(' at /')[0]})") from None
+    with zenoh.open(config) as session:
         session.declare_subscriber(f"legibml/{name}/belief", lambda sample: feed.push(sample.payload.to_string()))
-        if ready is not None:
-            ready.set()
-        stop.wait()
+        yield

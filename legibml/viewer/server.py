@@ -9,7 +9,7 @@ Routes (``GET`` only):
 * ``/api/scene`` — :func:`~legibml.viewer.content.view_content`'s dict, with
   ``"live"``: whether a predictor feeds the page;
 * ``/api/live`` — with a :class:`~legibml.viewer.feed.LiveFeed`, its current
-  snapshot (the page polls it every few tenths of a second); 404 without a feed.
+  snapshot (the page polls it ten times a second); 404 without a feed.
 
 It binds to ``127.0.0.1`` unless told otherwise, and speaks HTTPS when given a
 certificate: browsers offer WebXR only to secure contexts, which on another
@@ -18,6 +18,7 @@ machine (a headset) means HTTPS; ``http://localhost`` counts as secure.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import ssl
 import threading
@@ -29,7 +30,7 @@ from typing import Any, cast
 from urllib.parse import unquote, urlsplit
 
 from legibml.errors import ConfigError
-from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscribe
+from legibml.viewer.feed import DEFAULT_CONNECT, LiveFeed, read_lines, subscription
 
 #: The page's folder: the only files served.
 STATIC = Path(__file__).resolve().parent / "static"
@@ -40,8 +41,7 @@ LOCALHOST = "127.0.0.1"
 #: Seconds a client has to complete the TLS handshake.
 HANDSHAKE_TIMEOUT = 10.0
 
-_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
-          ".json": "application/json", ".png": "image/png"}
+_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8"}
 
 
 class ViewerServer(ThreadingHTTPServer):
@@ -181,22 +181,20 @@ def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict
 
     Raises:
         ValueError: ``predict_from`` is not one of those.
+        ConfigError: A Zenoh endpoint is malformed.
         OSError: The address cannot be bound.
     """
     if predict_from not in (None, "stdin", "zenoh"):
         raise ValueError(f"predict_from must be 'stdin', 'zenoh' or None, got {predict_from!r}")
     feed = None if predict_from is None else LiveFeed()
     server = ViewerServer(content, host, port, feed, tls)
-    stop = threading.Event()
-    if feed is not None and predict_from == "stdin":
-        threading.Thread(target=read_lines, args=(feed, stdin), daemon=True).start()
-    elif feed is not None:
-        threading.Thread(target=subscribe, args=(feed, name, stop, connect, listen), daemon=True).start()
-    where = {"stdin": "beliefs from stdin; ", "zenoh": f"beliefs from legibml/{name}/belief via {', '.join(connect)}; ",
-             None: ""}[predict_from]
-    log(f"serving    {server.url} ({where}Ctrl-C stops)")
-    try:
+    with contextlib.ExitStack() as stack:
+        stack.callback(server.server_close)
+        if feed is not None and predict_from == "stdin":
+            threading.Thread(target=read_lines, args=(feed, stdin), daemon=True).start()
+        elif feed is not None:
+            stack.enter_context(subscription(feed, name, connect, listen))
+        where = {"stdin": "beliefs from stdin; ",
+                 "zenoh": f"beliefs from legibml/{name}/belief via {', '.join(connect)}; ", None: ""}[predict_from]
+        log(f"serving    {server.url} ({where}Ctrl-C stops)")
         server.serve_forever()
-    finally:
-        stop.set()
-        server.server_close()
