@@ -366,7 +366,7 @@ def test_the_page_draws_each_states_barriers_in_a_real_browser(name: str, first:
                                                                tmp_path: Path) -> None:
     """Cyan fills and red outlines where the state's barriers are, none where the other state's are.
 
-    The state comes from the URL (``?state=K``) or from a predictor's stream that has completed its subtasks.
+    The state comes from the URL (``?state=K``, from 1) or from a predictor's stream that has completed its subtasks.
     """
     scene = Scene.from_file(SCENES / f"{name}.toml")
     later = view_content(scene)["states"][1]["done"]
@@ -390,8 +390,9 @@ def test_the_page_draws_each_states_barriers_in_a_real_browser(name: str, first:
                 _screenshot(server.url, out / f"viewer-{name}-live.png")  # the default view with the belief, to look at
                 shots["live"] = _screenshot(f"{server.url}?view=top&hud=0", out / f"viewer-{name}-top-live.png")
             else:
-                shots[0] = _screenshot(f"{server.url}?view=top&hud=0&state=0", out / f"viewer-{name}-top-state0.png")
-                shots[1] = _screenshot(f"{server.url}?view=top&hud=0&state={k}", out / f"viewer-{name}-top-state{k}.png")
+                shots[0] = _screenshot(f"{server.url}?view=top&hud=0&state=1", out / f"viewer-{name}-top-state1.png")
+                shots[1] = _screenshot(f"{server.url}?view=top&hud=0&state={k + 1}",
+                                       out / f"viewer-{name}-top-state{k + 1}.png")
         finally:
             server.close()
             thread.join(10)

@@ -3,7 +3,7 @@
 // The workspace frame is metres with x, y on the table (or floor) and z up; three.js, like glTF, has y up:
 // a workspace point (x, y, z) is drawn at (x, z, -y), as `legibml export --format glb` writes it.
 //
-// URL parameters: state=K shows task state K (0-based; default 0), view=top looks straight down with an
+// URL parameters: state=K shows task state K (numbered from 1, as the panel does), view=top looks straight down with an
 // orthographic camera fitted to the workspace, hud=0 hides the panel.
 
 import * as THREE from './vendor/three.module.js';
@@ -45,6 +45,10 @@ renderer.xr.enabled = true;
 document.body.appendChild(renderer.domElement);
 
 const world = new THREE.Scene();
+world.add(new THREE.HemisphereLight(0xffffff, 0x444444, 2.0));
+const sun = new THREE.DirectionalLight(0xffffff, 1.5);
+sun.position.set(-1, 2, 1.5);
+world.add(sun);
 
 // Outside an AR session the page renders when something changes; in one, every frame (setAnimationLoop).
 let pending = false;
@@ -58,10 +62,6 @@ function requestRender() {
     requestAnimationFrame(render);
   }
 }
-world.add(new THREE.HemisphereLight(0xffffff, 0x444444, 2.0));
-const sun = new THREE.DirectionalLight(0xffffff, 1.5);
-sun.position.set(-1, 2, 1.5);
-world.add(sun);
 
 const workspace = new THREE.Group(); // the workspace frame: placed by the two-corner anchoring in AR
 world.add(workspace);
@@ -70,7 +70,7 @@ const table = new THREE.Mesh(prism([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], -SL
                              new THREE.MeshLambertMaterial({ color: 0xd9c8a9 }));
 workspace.add(table);
 
-const items = new Map(); // id -> {mesh, color, height}
+const items = new Map(); // id -> {mesh, bar (the belief's), color, label}
 for (const item of message.items) {
   const [[x, y], [w, d]] = [item.position, item.size];
   const height = Math.min(w, d);
@@ -257,7 +257,7 @@ window.addEventListener('keydown', (event) => {
   if (event.key === 'ArrowLeft') showState(current - 1);
   if (event.key === 'ArrowRight') showState(current + 1);
 });
-showState(Number.parseInt(params.get('state') || '0', 10) || 0);
+showState((Number.parseInt(params.get('state'), 10) || 1) - 1);
 
 /** Follow the predictor: poll the server's snapshot of its stream until the stream ends. */
 async function follow(seq = -1) {
