@@ -569,7 +569,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="an AR message of this scene to draw (legibml export --format json; with \"states\": "
                       "barriers per task state) instead of the scene's own")
     view.add_argument("--model", default=None, help="human model of the paths (default: the scene's [human] model)")
-    view.add_argument("--height", type=_positive, default=0.15, help="barrier height in metres (default 0.15)")
+    view.add_argument("--height", type=_positive, default=0.15,
+                      help="barrier height in metres without --message (default 0.15)")
     view.add_argument("--host", default="127.0.0.1",
                       help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0: the network too)")
     view.add_argument("--port", type=_port, default=8000, help="port (default 8000; 0: any free one)")
