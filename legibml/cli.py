@@ -238,7 +238,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
           + (f", connected to {', '.join(args.connect)}" if args.connect else "") + "; Ctrl-C stops", file=sys.stderr)
     try:
         serve(predictor, args.name, stop, listen, args.connect or [])
-    except KeyboardInterrupt:
+    finally:
         stop.set()
     return 0
 
@@ -636,7 +636,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"legibml: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("legibml: interrupted (a training or search job resumes from its last checkpoint with --resume)",
+        resumable = args.func in (_cmd_train, _cmd_search)
+        print("legibml: interrupted" + (" (resume from the last checkpoint with --resume)" if resumable else ""),
               file=sys.stderr)
         return 130
     finally:

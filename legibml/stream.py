@@ -21,6 +21,7 @@ import threading
 from collections.abc import Iterable, Sequence
 from typing import IO, Any
 
+from legibml.errors import ConfigError
 from legibml.predictor import GoalPredictor
 
 #: Version of the stream's messages.
@@ -61,16 +62,34 @@ def run_lines(predictor: GoalPredictor, source: Iterable[str], sink: IO[str]) ->
 
 
 def zenoh_config(listen: Sequence[str] = DEFAULT_LISTEN, connect: Sequence[str] = ()) -> Any:
-    """A peer-mode Zenoh config on the given endpoints, multicast and gossip scouting off."""
+    """A peer-mode Zenoh config on the given endpoints, multicast and gossip scouting off.
+
+    Raises:
+        ConfigError: An endpoint is malformed (naming ``--listen`` or ``--connect``).
+    """
     import zenoh
 
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(list(listen)))
-    config.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    for option, key, endpoints in (("--listen", "listen/endpoints", listen), ("--connect", "connect/endpoints", connect)):
+        try:
+            config.insert_json5(key, json.dumps(list(endpoints)))
+        except zenoh.ZError as exc:
+            raise ConfigError("<command line>", option, f"not a Zenoh endpoint: {', '.join(endpoints)} "
+                              f"({str(exc).split(' at /')[0]})") from None
     return config
+
+
+def open_session(config: Any) -> Any:
+    """``zenoh.open(config)``, a failure (e.g. an endpoint's port taken) as a :class:`ConfigError`."""
+    import zenoh
+
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise ConfigError("<command line>", "--listen", f"cannot open a Zenoh session ({str(exc).split(' at /')[0]})") from None
 
 
 def serve(predictor: GoalPredictor, name: str, stop: threading.Event, listen: Sequence[str] = DEFAULT_LISTEN,
@@ -80,11 +99,9 @@ def serve(predictor: GoalPredictor, name: str, stop: threading.Event, listen: Se
     Returns:
         The number of requests answered.
     """
-    import zenoh
-
     lock = threading.Lock()
     count = [0]
-    with zenoh.open(zenoh_config(listen, connect)) as session:
+    with open_session(zenoh_config(listen, connect)) as session:
         publisher = session.declare_publisher(f"legibml/{name}/belief")
 
         def on_sample(sample: Any) -> None:

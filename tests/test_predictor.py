@@ -200,3 +200,25 @@ def test_zenoh_round_trip_on_loopback() -> None:
     assert [r["version"] for r in replies] == [1, 1, 1]
     assert replies[0]["reset"] is True and set(replies[1]["probabilities"]) == set(replies[0]["goals"])
     assert replies[2]["error"].startswith("line 3: time must increase")
+
+
+def test_predict_serve_ends_with_one_line_on_a_bad_endpoint_and_130_on_ctrl_c(tmp_path: Path) -> None:
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    pytest.importorskip("zenoh")
+    base = [sys.executable, "-m", "legibml", "predict", "--model", "shortest-path", "--scene", str(TABLETOP), "--serve"]
+    bad = subprocess.run([*base, "--listen", "nonsense"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith(
+        "legibml: error: <command line>: --listen: not a Zenoh endpoint: nonsense"), bad.stderr
+    assert "Traceback" not in bad.stderr
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    job = subprocess.Popen([*base, "--listen", f"tcp/127.0.0.1:{port}"], stderr=subprocess.PIPE, text=True)
+    assert job.stderr is not None and job.stderr.readline().startswith("serving legibml/")
+    job.send_signal(signal.SIGINT)
+    _, err = job.communicate(timeout=60)
+    assert job.returncode == 130 and err.strip() == "legibml: interrupted"

@@ -25,8 +25,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from legibml.errors import ConfigError
-from legibml.stream import zenoh_config
+from legibml.stream import open_session, zenoh_config
 
 #: Where the viewer's Zenoh peer connects by default: a predictor served on this machine.
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
@@ -105,12 +104,6 @@ def subscription(feed: LiveFeed, name: str, connect: Sequence[str] = DEFAULT_CON
     Raises:
         ConfigError: An endpoint is malformed.
     """
-    import zenoh
-
-    try:
-        config = zenoh_config(listen, connect)
-    except zenoh.ZError as exc:
-        raise ConfigError("<command line>", "--connect", f"not a Zenoh endpoint ({str(exc).split(' at /')[0]})") from None
-    with zenoh.open(config) as session:
+    with open_session(zenoh_config(listen, connect)) as session:
         session.declare_subscriber(f"legibml/{name}/belief", lambda sample: feed.push(sample.payload.to_string()))
         yield
