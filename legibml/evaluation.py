@@ -93,16 +93,8 @@ def data_scene(dataset: TrajectoryDataset, margin: float = 1.0) -> SceneBatch:
     points = np.concatenate([goals] + [t.positions[:, :2] for t in dataset])
     lo, hi = points.min(0) - margin, points.max(0) + margin
     rest = np.mean([t.positions[0, :2] for t in dataset], axis=0)
-    return SceneBatch(
-        bounds=torch.tensor(np.stack([lo, hi]))[None],
-        start=torch.tensor(rest)[None],
-        items=torch.tensor(goals)[None],
-        obstacles=torch.zeros((1, 0, 0, 2), dtype=torch.float64),
-        obstacle_mask=torch.zeros((0, 0), dtype=torch.bool),
-        barrier_centers=torch.zeros((1, 0, 2), dtype=torch.float64),
-        barrier_sizes=torch.zeros((1, 0, 2), dtype=torch.float64),
-        barrier_angles=torch.zeros((1, 0), dtype=torch.float64),
-    )
+    return SceneBatch.free(torch.tensor(np.stack([lo, hi]))[None], torch.tensor(rest)[None],
+                           torch.tensor(goals)[None])
 
 
 def recorded_heading(t: np.ndarray, positions: np.ndarray, k: int, window: float, rest_speed: float) -> np.ndarray:

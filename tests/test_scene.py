@@ -187,3 +187,24 @@ def test_repeated_and_collinear_vertices_are_dropped(tabletop) -> None:
     data["obstacles"] = [{"polygon": [[0.1, 0.1], [0.2, 0.1], [0.3, 0.1]]}]
     with pytest.raises(ConfigError, match=r"obstacles\[0\].polygon: .*3 distinct, non-collinear vertices"):
         Scene.from_dict(data)
+
+
+def test_scene_batch_select_expand_repeat_and_free(tabletop_barriers) -> None:
+    import numpy as np
+    import torch
+
+    from legibml.scene import SceneBatch, stack_scenes
+
+    one = tabletop_barriers.to_batch()
+    two = stack_scenes([tabletop_barriers, tabletop_barriers.with_layout(barrier_angles=np.array([10.0, -20.0]))])
+    picked = two.select(torch.tensor([1]))
+    torch.testing.assert_close(picked.barrier_angles, two.barrier_angles[1:])
+    assert picked.obstacle_mask is two.obstacle_mask and picked.size == 1
+    many = one.expand(4)
+    assert many.size == 4 and many.items.data_ptr() == one.items.data_ptr()  # a view
+    torch.testing.assert_close(one.repeat(3).items[2], one.items[0])
+    with pytest.raises(ValueError, match="expand needs a batch of one layout"):
+        two.expand(3)
+    free = SceneBatch.free(one.bounds, one.start, one.items)
+    assert free.obstacles.shape == (1, 0, 0, 2) and free.barrier_centers.shape == (1, 0, 2)
+    assert free.polygons().mask.numel() == 0 or not free.polygons().mask.any()

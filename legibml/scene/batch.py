@@ -12,7 +12,9 @@ angles wherever the merge pattern does not change.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import shapely
@@ -86,21 +88,49 @@ class SceneBatch:
         """Floating dtype of the batch."""
         return self.start.dtype
 
+    @classmethod
+    def free(cls, bounds: Tensor, start: Tensor, items: Tensor) -> SceneBatch:
+        """Layouts without obstacles or virtual obstacles.
+
+        Args:
+            bounds: ``(B, 2, 2)`` workspace bounds, metres.
+            start: ``(B, 2)`` the human's start, metres.
+            items: ``(B, M, 2)`` item centres, metres.
+        """
+        b, dtype = start.shape[0], start.dtype
+        none = torch.zeros((b, 0, 2), dtype=dtype)
+        return cls(bounds=bounds, start=start, items=items, obstacles=torch.zeros((b, 0, 0, 2), dtype=dtype),
+                   obstacle_mask=torch.zeros((0, 0), dtype=torch.bool), barrier_centers=none, barrier_sizes=none,
+                   barrier_angles=torch.zeros((b, 0), dtype=dtype))
+
     def replace(self, **fields: Tensor) -> SceneBatch:
         """A copy with some tensors replaced (e.g. ``items=...`` requiring grad)."""
         return replace(self, **fields)
 
+    def _per_layout(self, fn: Callable[[Tensor], Tensor]) -> SceneBatch:
+        """A copy with ``fn`` applied to every per-layout tensor (the shared ``obstacle_mask`` kept)."""
+        names = ("bounds", "start", "items", "obstacles", "barrier_centers", "barrier_sizes", "barrier_angles")
+        changed: dict[str, Any] = {name: fn(getattr(self, name)) for name in names}
+        changed["barrier_active"] = None if self.barrier_active is None else fn(self.barrier_active)
+        return replace(self, **changed)
+
+    def select(self, rows: Tensor) -> SceneBatch:
+        """The layouts ``rows`` (indices or a boolean mask over ``B``)."""
+        return self._per_layout(lambda x: x[rows])
+
     def repeat(self, count: int) -> SceneBatch:
         """The batch repeated ``count`` times, copy-major: layout ``i·B + b`` is layout ``b``."""
-        def rep(x: Tensor) -> Tensor:
-            return x.repeat(count, *([1] * (x.dim() - 1)))
+        return self._per_layout(lambda x: x.repeat(count, *([1] * (x.dim() - 1))))
 
-        return SceneBatch(
-            bounds=rep(self.bounds), start=rep(self.start), items=rep(self.items), obstacles=rep(self.obstacles),
-            obstacle_mask=self.obstacle_mask, barrier_centers=rep(self.barrier_centers),
-            barrier_sizes=rep(self.barrier_sizes), barrier_angles=rep(self.barrier_angles),
-            barrier_active=None if self.barrier_active is None else rep(self.barrier_active),
-        )
+    def expand(self, count: int) -> SceneBatch:
+        """A one-layout batch as ``count`` identical layouts, without copying (views).
+
+        Raises:
+            ValueError: The batch holds more than one layout.
+        """
+        if self.size != 1:
+            raise ValueError(f"expand needs a batch of one layout, got {self.size}")
+        return self._per_layout(lambda x: x.expand(count, *x.shape[1:]))
 
     def barrier_corners(self) -> Tensor:
         """Corners of every virtual obstacle before merging, ``(B, K, 4, 2)``."""

@@ -227,17 +227,10 @@ class LayoutEncoding:
         angles = bar[..., 2]
         active = x[:, self.switch_slice] > 0
         sizes = torch.as_tensor(self.sizes, dtype=dtype).expand(b, k, 2)
-        return SceneBatch(
-            bounds=base.bounds.to(dtype).expand(b, 2, 2),
-            start=base.start.to(dtype).expand(b, 2),
-            items=items,
-            obstacles=base.obstacles.to(dtype).expand(b, *base.obstacles.shape[1:]),
-            obstacle_mask=base.obstacle_mask,
-            barrier_centers=centers,
-            barrier_sizes=sizes,
-            barrier_angles=angles,
-            barrier_active=active,
-        )
+        fixed = base.expand(b)  # bounds, start and static obstacles: the scene's
+        return fixed.replace(bounds=fixed.bounds.to(dtype), start=fixed.start.to(dtype),
+                             obstacles=fixed.obstacles.to(dtype), items=items, barrier_centers=centers,
+                             barrier_sizes=sizes, barrier_angles=angles, barrier_active=active)
 
     def sample(self, count: int, rng: np.random.Generator | int | None = None, p_on: float = 0.5) -> np.ndarray:
         """Random solution vectors: positions uniform in the workspace, angles uniform, switches on with ``p_on``.
@@ -391,7 +384,7 @@ class LayoutEncoding:
             ok = self.geometric_ok(batch)
             rows = np.flatnonzero(ok)
             if len(rows):
-                ok[rows] = self.reachable(_select(batch, torch.as_tensor(rows)))
+                ok[rows] = self.reachable(batch.select(torch.as_tensor(rows)))
         return ok
 
     # ------------------------------------------------------------ scene files
@@ -487,18 +480,3 @@ def _signed_distance(points: Tensor, vertices: Tensor, mask: Tensor) -> Tensor:
     d = d.min(-1).values
     inside = points_in_polygons(points.detach(), vertices.detach(), mask)
     return torch.where(inside, -d, d)
-
-
-def _select(batch: SceneBatch, rows: Tensor) -> SceneBatch:
-    """Rows of a batch."""
-    return SceneBatch(
-        bounds=batch.bounds[rows],
-        start=batch.start[rows],
-        items=batch.items[rows],
-        obstacles=batch.obstacles[rows],
-        obstacle_mask=batch.obstacle_mask,
-        barrier_centers=batch.barrier_centers[rows],
-        barrier_sizes=batch.barrier_sizes[rows],
-        barrier_angles=batch.barrier_angles[rows],
-        barrier_active=None if batch.barrier_active is None else batch.barrier_active[rows],
-    )
