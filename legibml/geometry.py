@@ -125,7 +125,7 @@ def compact_index(mask: Tensor) -> Tensor:
     return torch.argsort((~mask).to(torch.int8), dim=1, stable=True)[:, :keep]
 
 
-def _cross(o: Tensor, a: Tensor, b: Tensor) -> Tensor:
+def cross(o: Tensor, a: Tensor, b: Tensor) -> Tensor:
     """z of ``(a - o) × (b - o)``, broadcast over leading dimensions."""
     return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
 
@@ -139,10 +139,10 @@ def segments_intersect(p: Tensor, q: Tensor, a: Tensor, b: Tensor) -> Tensor:
     Returns:
         Boolean tensor of the broadcast shape without the trailing 2.
     """
-    d1 = _cross(a, b, p)
-    d2 = _cross(a, b, q)
-    d3 = _cross(p, q, a)
-    d4 = _cross(p, q, b)
+    d1 = cross(a, b, p)
+    d2 = cross(a, b, q)
+    d3 = cross(p, q, a)
+    d4 = cross(p, q, b)
     straddle = (d1 * d2 <= 0) & (d3 * d4 <= 0)
     collinear = (d1 == 0) & (d2 == 0)
     lo_pq, hi_pq = torch.minimum(p, q), torch.maximum(p, q)
@@ -251,6 +251,24 @@ def distances(a: Tensor, b: Tensor) -> Tensor:
 
 
 
+def segment_distances(p: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """Distance from points ``p`` to segments ``ab``, all broadcast, trailing dimension 2; NaN-free gradients.
+
+    Returns:
+        The broadcast shape without the trailing 2, metres.
+    """
+    # Component arithmetic: reductions over a trailing axis of 2 are slow.
+    ax, ay = a[..., 0], a[..., 1]
+    abx, aby = b[..., 0] - ax, b[..., 1] - ay
+    apx, apy = p[..., 0] - ax, p[..., 1] - ay
+    denom = (abx * abx + aby * aby).clamp(min=1e-18)
+    t = ((apx * abx + apy * aby) / denom).clamp(0.0, 1.0)
+    dx, dy = apx - t * abx, apy - t * aby
+    sq = dx * dx + dy * dy
+    positive = sq > 0
+    return torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+
+
 def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor, softness: float = 0.0) -> Tensor:
     """Distance from each point to the nearest of a set of segments.
 
@@ -265,17 +283,7 @@ def distance_to_segments(points: Tensor, a: Tensor, b: Tensor, mask: Tensor, sof
     Returns:
         ``(B, N)`` distances in metres (``inf`` where no segment exists).
     """
-    # Component arithmetic: reductions over a trailing axis of 2 are slow.
-    px, py = points[..., 0:1], points[..., 1:2]  # (B, N, 1)
-    ax, ay = a[:, None, :, 0], a[:, None, :, 1]  # (B, 1, E)
-    abx, aby = (b[..., 0] - a[..., 0])[:, None], (b[..., 1] - a[..., 1])[:, None]
-    apx, apy = px - ax, py - ay  # (B, N, E)
-    denom = (abx * abx + aby * aby).clamp(min=1e-18)
-    t = ((apx * abx + apy * aby) / denom).clamp(0.0, 1.0)
-    dx, dy = apx - t * abx, apy - t * aby
-    sq = dx * dx + dy * dy
-    positive = sq > 0
-    d = torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+    d = segment_distances(points[:, :, None, :], a[:, None], b[:, None])  # (B, N, E)
     d = torch.where(mask[:, None], d, torch.full_like(d, float("inf")))
     if softness > 0:
         return -softness * torch.logsumexp(-d / softness, -1)

@@ -38,7 +38,7 @@ from shapely.geometry import Polygon
 from torch import Tensor
 
 from legibml.errors import ConfigError
-from legibml.geometry import points_in_polygons, polygon_edges
+from legibml.geometry import cross, points_in_polygons, polygon_edges, safe_norm, segment_distances
 from legibml.scene import Scene, SceneBatch
 
 #: Fraction of the sigmoid's range kept off its ends when encoding (so logits stay finite).
@@ -271,7 +271,7 @@ class LayoutEncoding:
             i, j = np.triu_indices(m, 1)
             keep = moving[i] | moving[j]
             i, j = i[keep.numpy()], j[keep.numpy()]
-            d = _norm(items[:, i] - items[:, j])
+            d = safe_norm(items[:, i] - items[:, j])
             slack = (r[i] + r[j]) - d
             terms["items"] = (slack, d >= r[i] + r[j])
         polys = batch.polygons(0.0)
@@ -318,11 +318,11 @@ class LayoutEncoding:
         a = robot
         c = torch.roll(robot, -1, 0)
         p, q = p[..., None, :], q[..., None, :]  # (B, K, V, 1, 2)
-        d1, d2 = _cross(a, c, p), _cross(a, c, q)
-        d3, d4 = _cross(p, q, a), _cross(p, q, c)
+        d1, d2 = cross(a, c, p), cross(a, c, q)
+        d3, d4 = cross(p, q, a), cross(p, q, c)
         crossing = (d1 * d2 < 0) & (d3 * d4 < 0) & bm[..., None]
         depth = torch.stack(
-            [_segment_distance(p, a, c), _segment_distance(q, a, c), _segment_distance(a, p, q), _segment_distance(c, p, q)],
+            [segment_distances(p, a, c), segment_distances(q, a, c), segment_distances(a, p, q), segment_distances(c, p, q)],
             -1,
         ).min(-1).values
         slack = torch.where(crossing, depth, torch.full_like(depth, -1.0))
@@ -443,26 +443,6 @@ def _logit(frac: np.ndarray) -> np.ndarray:
     return np.log(f) - np.log1p(-f)
 
 
-def _norm(v: Tensor) -> Tensor:
-    """Euclidean norm over the last axis with a NaN-free gradient at 0."""
-    sq = (v * v).sum(-1)
-    pos = sq > 0
-    return torch.where(pos, torch.sqrt(torch.where(pos, sq, torch.ones_like(sq))), torch.zeros_like(sq))
-
-
-def _cross(o: Tensor, a: Tensor, b: Tensor) -> Tensor:
-    return (a[..., 0] - o[..., 0]) * (b[..., 1] - o[..., 1]) - (a[..., 1] - o[..., 1]) * (b[..., 0] - o[..., 0])
-
-
-def _segment_distance(p: Tensor, a: Tensor, b: Tensor) -> Tensor:
-    """Distance from points ``p`` to segments ``ab`` (all broadcast, trailing 2)."""
-    ab = b - a
-    ap = p - a
-    denom = (ab * ab).sum(-1).clamp(min=1e-300)
-    t = ((ap * ab).sum(-1) / denom).clamp(0.0, 1.0)
-    return _norm(ap - t[..., None] * ab)
-
-
 def _signed_distance(points: Tensor, vertices: Tensor, mask: Tensor) -> Tensor:
     """Signed distance from points to padded polygons: negative inside, ``inf`` for absent polygons.
 
@@ -475,7 +455,7 @@ def _signed_distance(points: Tensor, vertices: Tensor, mask: Tensor) -> Tensor:
         ``(B, P, O)``.
     """
     a, c = polygon_edges(vertices, mask)  # (B, O, V, 2)
-    d = _segment_distance(points[:, :, None, None, :], a[:, None], c[:, None])  # (B, P, O, V)
+    d = segment_distances(points[:, :, None, None, :], a[:, None], c[:, None])  # (B, P, O, V)
     d = torch.where(mask[:, None], d, torch.full_like(d, math.inf))
     d = d.min(-1).values
     inside = points_in_polygons(points.detach(), vertices.detach(), mask)

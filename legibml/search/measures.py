@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.geometry import safe_norm
 from legibml.scene import SceneBatch
 
 #: Default smoothing temperature of length measures, as a fraction of the workspace diagonal.
@@ -32,20 +33,14 @@ SWITCH_TEMPERATURE = 0.5
 
 def _diagonal(batch: SceneBatch) -> Tensor:
     """``(B,)`` workspace diagonals, metres."""
-    return _norm(batch.bounds[:, 1] - batch.bounds[:, 0])
-
-
-def _norm(v: Tensor) -> Tensor:
-    sq = (v * v).sum(-1)
-    pos = sq > 0
-    return torch.where(pos, torch.sqrt(torch.where(pos, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+    return safe_norm(batch.bounds[:, 1] - batch.bounds[:, 0])
 
 
 def _pair_distances(batch: SceneBatch) -> Tensor:
     """``(B, M(M-1)/2)`` item centre distances over pairs ``i < j``."""
     m = batch.items.shape[1]
     i, j = np.triu_indices(m, 1)
-    return _norm(batch.items[:, i] - batch.items[:, j])
+    return safe_norm(batch.items[:, i] - batch.items[:, j])
 
 
 def min_item_distance(batch: SceneBatch, solutions: Tensor, smooth: bool = False, temperature: float | None = None) -> Tensor:
