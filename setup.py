@@ -23,7 +23,7 @@ class BuildWithShippedFiles(build_py):
         target = Path(self.build_lib) / "legibml" / "shipped"
         for name in SHIPPED_FOLDERS:
             shutil.rmtree(target / name, ignore_errors=True)
-            shutil.copytree(ROOT / name, target / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+            shutil.copytree(ROOT / name, target / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", ".*.lock"))
 
 
 setup(cmdclass={"build_py": BuildWithShippedFiles})

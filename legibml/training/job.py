@@ -57,6 +57,7 @@ from legibml.human.domain import ModelDomain
 from legibml.human.features import FEATURES, trajectory_features
 from legibml.human.frame import ModelFrame
 from legibml.human.learned import LearnedModel, LearnedSettings
+from legibml.lock import FolderLock
 from legibml.scene import SceneBatch
 from legibml.training.config import TrainingConfig, load_training_config
 from legibml.human import smooth_perturbations
@@ -202,36 +203,36 @@ def train(
         raise ConfigError(config_path, "data", f"expected both a training and a held-out split, got "
                           f"{len(train_set)} and {len(test_set)} trajectories")
     out = Path(output) if output is not None else relative_to(config_path, config.output)
-    out.mkdir(parents=True, exist_ok=True)
-    template = _template(config, dataset, train_set, frame)
-    holdout = config.evaluation.beta_holdout
-    fit_set, beta_set = holdout_split(train_set, holdout) if holdout > 0 else (train_set, train_set)
-    log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D"
-        + (f"; IOC on {len(fit_set)}, beta on {len(beta_set)} held out from it" if holdout > 0 else ""))
-    problem = _Demonstrations(template, fit_set, data_scene(dataset), config)
-    ckpt = out / f"{config.model.name}.ckpt"
-    # The data files are part of the digest: a changed file, like a changed config, refuses the resume.
-    fit, resumed_after = _fit_weights(problem, config, ckpt, config_digest(config, files), resume, progress, log)
-    model = template.with_weights(fit.weights, problem.scales)
-    fit_seconds = time.perf_counter() - started
+    with FolderLock(out, f".{config.model.name}.lock"):  # one training of this model at a time
+        template = _template(config, dataset, train_set, frame)
+        holdout = config.evaluation.beta_holdout
+        fit_set, beta_set = holdout_split(train_set, holdout) if holdout > 0 else (train_set, train_set)
+        log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D"
+            + (f"; IOC on {len(fit_set)}, beta on {len(beta_set)} held out from it" if holdout > 0 else ""))
+        problem = _Demonstrations(template, fit_set, data_scene(dataset), config)
+        ckpt = out / f"{config.model.name}.ckpt"
+        # The data files are part of the digest: a changed file, like a changed config, refuses the resume.
+        fit, resumed_after = _fit_weights(problem, config, ckpt, config_digest(config, files), resume, progress, log)
+        model = template.with_weights(fit.weights, problem.scales)
+        fit_seconds = time.perf_counter() - started
 
-    log("calibrating beta and evaluating the held-out split")
-    evaluation = _calibrate_and_evaluate(model, beta_set, train_set, test_set, list(config.evaluation.fractions))
-    seconds = time.perf_counter() - started
-    sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
-    model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
-                      "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-    card = _model_card(config, model, dataset, train_set, test_set, fit, problem, evaluation,
-                      training={"ioc_seconds": fit_seconds, "total_seconds": seconds, "rounds": config.ioc.rounds,
-                                "samples_per_demonstration": config.ioc.samples, "log_likelihood": fit.history,
-                                "resumed_after_round": resumed_after})
-    model_path = out / f"{config.model.name}.pt"
-    card_path = out / f"{config.model.name}.json"
-    model.save(model_path)
-    write_text_atomically(card_path, json.dumps(card, indent=2) + "\n")
-    ckpt.unlink(missing_ok=True)
-    log(f"wrote {model_path} and {card_path} in {seconds:.1f} s")
-    return TrainingResult(model, card, model_path, card_path)
+        log("calibrating beta and evaluating the held-out split")
+        evaluation = _calibrate_and_evaluate(model, beta_set, train_set, test_set, list(config.evaluation.fractions))
+        seconds = time.perf_counter() - started
+        sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
+        model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
+                          "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        card = _model_card(config, model, dataset, train_set, test_set, fit, problem, evaluation,
+                          training={"ioc_seconds": fit_seconds, "total_seconds": seconds, "rounds": config.ioc.rounds,
+                                    "samples_per_demonstration": config.ioc.samples, "log_likelihood": fit.history,
+                                    "resumed_after_round": resumed_after})
+        model_path = out / f"{config.model.name}.pt"
+        card_path = out / f"{config.model.name}.json"
+        model.save(model_path)
+        write_text_atomically(card_path, json.dumps(card, indent=2) + "\n")
+        ckpt.unlink(missing_ok=True)
+        log(f"wrote {model_path} and {card_path} in {seconds:.1f} s")
+        return TrainingResult(model, card, model_path, card_path)
 
 
 def _template(config: TrainingConfig, dataset: TrajectoryDataset, train_set: TrajectoryDataset,
