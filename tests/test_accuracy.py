@@ -183,7 +183,7 @@ def test_observed_hook_identity_leaves_evaluation_unchanged() -> None:
     with torch.no_grad():
         plain = objective.evaluate(batch, model)
         hooked = objective.evaluate(batch, model, observed=lambda paths: paths)
-    for name in ("objective", "posterior", "legibility", "paths_cost", "reachable"):
+    for name in ("objective", "posterior", "legibility", "group_cost", "reachable"):
         assert torch.equal(getattr(plain, name), getattr(hooked, name))
 
 

@@ -100,10 +100,9 @@ def prediction_accuracy(evaluation: Evaluation, task: Task) -> PredictionAccurac
     valid = torch.zeros((k, m), dtype=torch.bool)
     for i, group in enumerate(groups):
         valid[i, list(group.valid)] = True
-    start = torch.tensor([group.start + 1 for group in groups])  # 0: the workspace start
     true = torch.arange(m).view(1, 1, m, 1).expand(b, k, m, f)
     p_true, p_rival = _others_max(post, true, valid[None, :, None, None, :].expand_as(post))
-    reachable = evaluation.paths_cost[:, start].isfinite()[..., None]  # (B, K, m, 1)
+    reachable = evaluation.group_cost.isfinite()[..., None]  # (B, K, m, 1)
     p_true = torch.where(reachable, p_true, torch.zeros_like(p_true))
     correct = (reachable & (p_true > p_rival)).to(post.dtype)
     w = weights[None, :, :, None]

@@ -19,7 +19,7 @@ fractions × goals.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,7 +68,8 @@ class Evaluation:
             ``G'`` (axis 4); zero outside the group's 𝒢.
         legibility: ``(B, K, m, F)``: EnvLegibility (or its surrogate) of
             each true goal at each fraction; zero for goals outside 𝒢.
-        paths_cost: ``(B, S, m)`` optimal cost from each start to each subtask's item.
+        group_cost: ``(B, K, m)`` optimal cost from each group's start to
+            each subtask's item.
         reachable: ``(B,)`` whether every subtask's item is reachable from
             every start used.
     """
@@ -77,8 +78,35 @@ class Evaluation:
     groups: tuple[StateGroup, ...]
     posterior: Tensor
     legibility: Tensor
-    paths_cost: Tensor
+    group_cost: Tensor
     reachable: Tensor
+
+    @staticmethod
+    def concat(parts: Sequence[Evaluation]) -> Evaluation:
+        """One evaluation of parts that score disjoint task states of the same layouts.
+
+        The objectives add, the state groups follow each other in the order
+        of ``parts`` (axis 1 of the per-group tensors), and a layout is
+        reachable when it is in every part.
+
+        Args:
+            parts: At least one evaluation, all of ``B`` layouts.
+        """
+        if not parts:
+            raise ValueError("Evaluation.concat needs at least one part")
+        if len(parts) == 1:
+            return parts[0]
+        reachable = parts[0].reachable
+        for part in parts[1:]:
+            reachable = reachable & part.reachable
+        return Evaluation(
+            objective=sum((part.objective for part in parts[1:]), parts[0].objective),
+            groups=tuple(group for part in parts for group in part.groups),
+            posterior=torch.cat([part.posterior for part in parts], 1),
+            legibility=torch.cat([part.legibility for part in parts], 1),
+            group_cost=torch.cat([part.group_cost for part in parts], 1),
+            reachable=reachable,
+        )
 
     def breakdown(self, names: Sequence[str], fractions: Sequence[float], layout: int = 0) -> list[dict[str, Any]]:
         """One layout's objective by state group, JSON-compatible (what ``legibml score --json`` prints).
@@ -137,6 +165,11 @@ class TaskObjective:
             the previous goal.
         turns: Who takes which step; with turn-taking only the human's
             steps are scored (default: every step the human's).
+        done: Score only the task states whose set of completed subtasks
+            (a bitmask) is one of these (``None``: every state). The
+            objectives of a partition of the sets add up to the whole
+            objective; a schedule of barriers scores each part with its own
+            barriers (:class:`~legibml.legibility.ScheduleObjective`).
     """
 
     def __init__(
@@ -148,6 +181,7 @@ class TaskObjective:
         fractions: list[float],
         start_mode: StartMode | str = StartMode.FIXED,
         turns: TurnTaking | None = None,
+        done: Collection[int] | None = None,
     ) -> None:
         if len(goal_items) != task.size:
             raise ValueError(f"goal_items has {len(goal_items)} entries for {task.size} subtasks")
@@ -162,7 +196,10 @@ class TaskObjective:
         merged: dict[tuple[int, tuple[int, ...]], list[int | float]] = {}
         done_sets: dict[tuple[int, tuple[int, ...]], list[int]] = {}
         self.turns = TurnTaking() if turns is None else turns
+        self.done = None if done is None else frozenset(done)
         for state in task.states(self.start_mode, self.turns):
+            if self.done is not None and state.done not in self.done:
+                continue
             key = (state.last, tuple(mask_indices(state.valid)))
             merged.setdefault(key, []).append(state.weight)
             done_sets.setdefault(key, []).append(state.done)
@@ -172,11 +209,16 @@ class TaskObjective:
         )
         m = task.size
         k = len(self.groups)
-        self._start_index = torch.tensor([g.start + 1 for g in self.groups])  # 0: workspace start
+        self._start_index = torch.tensor([g.start + 1 for g in self.groups], dtype=torch.long)  # 0: workspace start
         self._valid = torch.zeros((k, m), dtype=torch.bool)
         for i, g in enumerate(self.groups):
             self._valid[i, list(g.valid)] = True
         self._weight = torch.tensor([float(g.weight) for g in self.groups], dtype=torch.float64)
+
+    def for_states(self, done: Collection[int] | None) -> TaskObjective:
+        """This objective over the task states whose completed set is in ``done`` only (``None``: all)."""
+        return TaskObjective(self.task, self.goal_items, self.beta, self.penalty, self.fractions, self.start_mode,
+                             self.turns, done)
 
     @classmethod
     def from_scene(cls, scene: Scene, beta: float | None = None) -> TaskObjective:
@@ -290,4 +332,4 @@ class TaskObjective:
         used = torch.zeros(s, dtype=torch.bool)
         used[si] = True
         reachable = paths.cost[:, used].isfinite().all(-1).all(-1)
-        return Evaluation(objective, self.groups, post, leg, paths.cost, reachable)
+        return Evaluation(objective, self.groups, post, leg, cost_s, reachable)
