@@ -17,7 +17,7 @@ import torch
 from legibml import __version__
 from legibml.errors import ConfigError
 from legibml.human import HumanSetup, load_model, resolve_human
-from legibml.legibility import Evaluation, TaskObjective
+from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective
 from legibml.scene import Scene, json_schema
 
 
@@ -53,7 +53,8 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
     ``reachable``, ``model``, ``settings`` (β and the clearance with where
     each came from), ``out_of_domain`` (the share of planned reaches outside
     the model's training domain) and ``states``: one entry per
-    group of task states sharing a start and valid goals, with its weight
+    group of task states sharing a start and valid goals (and, with a
+    ``[[schedule]]``, the barriers shown), with its weight
     (the number of ordering steps it stands for) and, for each valid true
     goal and fraction, the posterior over the valid goals, the margin and
     EnvLegibility.
@@ -108,11 +109,11 @@ def _cmd_score(args: argparse.Namespace) -> int:
     scene = Scene.from_file(args.scene)
     setup = resolve_human(scene, args.model, args.beta, args.clearance)
     model = setup.model
-    objective = TaskObjective.from_scene(scene, setup.beta)
-    batch = scene.to_batch()
+    schedule, batches = ScheduleObjective.from_scene(scene, setup.beta)
+    objective = schedule.objective
     with torch.no_grad():
-        evaluation = objective.evaluate(batch, model)
-    outside = float(objective.outside_domain(batch, model)[0])
+        evaluation = schedule.evaluate(batches, model)
+    outside = max(float(objective.outside_domain(batch, model)[0]) for batch in batches)
     _domain_warning(outside, "the planned reaches")
     report = score_report(scene, setup, evaluation, objective, outside)
     if args.plot:
@@ -332,6 +333,21 @@ def _print_search(report: dict[str, Any], out: Path) -> None:
     print(f"outputs    {out}: best.toml, best.png, heatmap.png, archive.csv, elites/, report.json")
 
 
+def _print_schedule_search(report: dict[str, Any], out: Path) -> None:
+    print(f"algorithm  {report['algorithm']}, then {report['state_algorithm']} per task state, with {report['model']}")
+    print(f"settings   beta {report['beta']:g} ({report['beta_from']}), clearance {report['clearance']:g} m "
+          f"({report['clearance_from']})")
+    for which, share in report["out_of_domain"].items():
+        _domain_warning(share, f"the {which} layout's planned reaches")
+    best, static = report["best_objective"], report["static_objective"]
+    gain = f" ({100 * (best - static) / abs(static):+.1f} % over the static set)" if static else ""
+    print(f"objective  schedule {best:.3f}, static best {static:.3f}{gain}, baseline {report['baseline_objective']:.3f}")
+    print(f"states     {len(report['states'])} searched per state; the others show the static set")
+    print(f"evaluated  {report['evaluations']} layouts ({report['static_evaluations']} static, "
+          f"{report['state_evaluations']} per state) in {report['wall_seconds']:.1f} s")
+    print(f"outputs    {out}: best.toml (with [[schedule]]), report.json; the static phase's in {report['static']}")
+
+
 def _cmd_search(args: argparse.Namespace) -> int:
     from legibml.search import run_search
 
@@ -341,7 +357,10 @@ def _cmd_search(args: argparse.Namespace) -> int:
     except KeyboardInterrupt as exc:
         print(f"legibml: {exc}", file=sys.stderr)
         return 130
-    _print_search(result.report, result.output)
+    if "states" in result.report:
+        _print_schedule_search(result.report, result.output)
+    else:
+        _print_search(result.report, result.output)
     return 0
 
 

@@ -7,6 +7,7 @@ from legibml.legibility.accuracy import (
     true_goal_weights,
 )
 from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
+from legibml.legibility.schedule import ScheduleObjective
 from legibml.legibility.posterior import (
     env_legibility,
     goal_log_posterior,
@@ -18,6 +19,7 @@ from legibml.legibility.posterior import (
 __all__ = [
     "Evaluation",
     "PredictionAccuracy",
+    "ScheduleObjective",
     "StateGroup",
     "TaskObjective",
     "env_legibility",

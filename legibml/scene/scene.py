@@ -25,9 +25,9 @@ from shapely.geometry import Polygon, box
 from legibml.configfile import read_config_file, validate
 from legibml.errors import ConfigError
 from legibml.scene.batch import SceneBatch, merge_barriers
+from legibml.scene.schedule import Schedule
 from legibml.scene.schema import SceneSpec
 from legibml.task import RobotPolicy, Task, Turns, TurnTaking
-
 
 
 class Scene:
@@ -41,13 +41,16 @@ class Scene:
         ConfigError: The task or the geometry is invalid: an unknown item in
             the task, a precedence cycle, items outside the bounds or
             overlapping, an item overlapping an obstacle, the start inside an
-            obstacle, or a goal that no path from the start reaches.
+            obstacle, or a goal that no path from the start reaches; or a
+            bad ``[[schedule]]`` entry (:class:`~legibml.scene.schedule.Schedule`).
 
     Attributes:
         spec: The parsed file.
         source: Its path or description.
         task: The task over the item ids.
         item_ids: Item ids, in file order (``M`` of them).
+        schedule: The virtual obstacles by task state (empty: the top-level
+            ones in every state).
     """
 
     def __init__(self, spec: SceneSpec, source: str | Path = "<scene>") -> None:
@@ -58,6 +61,7 @@ class Scene:
         self.task = Task(spec.task.subtasks, spec.task.precedence, source=self.source, field="task")
         self.turns = TurnTaking(Turns(spec.task.turns), spec.task.first, RobotPolicy(spec.task.robot_policy))
         self._check_geometry()
+        self.schedule = Schedule(self)
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -127,7 +131,7 @@ class Scene:
         return Scene.from_dict(data, source=self.source)
 
     def translated(self, offset: Sequence[float]) -> Scene:
-        """The whole scene (bounds, start, items, obstacles, robot area) moved by ``offset`` metres."""
+        """The whole scene (bounds, start, items, obstacles, virtual obstacles and their schedule, robot area) moved by ``offset`` metres."""
         d = np.asarray(offset, float)
         data = self.to_dict()
         data["workspace"]["bounds"] = (np.asarray(data["workspace"]["bounds"]) + d).tolist()
@@ -136,8 +140,9 @@ class Scene:
             item["position"] = (np.asarray(item["position"]) + d).tolist()
         for ob in data["obstacles"]:
             ob["polygon"] = (np.asarray(ob["polygon"]) + d).tolist()
-        for vo in data["virtual_obstacles"]:
-            vo["center"] = (np.asarray(vo["center"]) + d).tolist()
+        for entry in [data, *data.get("schedule", [])]:
+            for vo in entry["virtual_obstacles"]:
+                vo["center"] = (np.asarray(vo["center"]) + d).tolist()
         if "robot" in data:
             data["robot"]["area"] = (np.asarray(data["robot"]["area"]) + d).tolist()
         return Scene.from_dict(data, source=self.source)

@@ -2,7 +2,8 @@
 
 A scene file describes one workspace: its bounds and the human's start, the
 items (goals), static obstacles, virtual (AR) obstacles, the task over the
-items and the legibility settings. ``legibml schema`` (or
+items and the legibility settings, and optionally a schedule of virtual
+obstacles by task state (``[[schedule]]``, :mod:`legibml.scene.schedule`). ``legibml schema`` (or
 :func:`json_schema`) writes the JSON Schema published as
 ``legibml/schemas/scene.schema.json``. Units: metres and degrees.
 """
@@ -109,6 +110,16 @@ class VirtualObstacleSpec(_Strict):
     angle: Finite = Field(default=0.0, description="rotation about the centre, degrees")
 
 
+class ScheduleEntrySpec(_Strict):
+    """The virtual obstacles shown in one task state: once exactly the subtasks ``done`` are completed."""
+
+    done: list[str] = Field(description="the completed subtasks (item ids of task.subtasks), in any order; "
+                            "[] is the start of the task")
+    virtual_obstacles: list[VirtualObstacleSpec] = Field(
+        default_factory=list, description="the barriers shown in this state, instead of the top-level "
+        "virtual_obstacles")
+
+
 class TaskSpec(_Strict):
     """Subtasks over the items and their precedence."""
 
@@ -173,6 +184,9 @@ class SceneSpec(_Strict):
     legibility: LegibilitySpec = Field(default_factory=LegibilitySpec)
     human: HumanSpec = Field(default_factory=HumanSpec)
     robot: RobotSpec | None = None
+    schedule: list[ScheduleEntrySpec] | None = Field(
+        default=None, description="barriers per task state: a state (a set of completed subtasks) with an "
+        "entry shows that entry's virtual_obstacles, every other state the top-level virtual_obstacles")
 
 
 def json_schema() -> str:
