@@ -21,7 +21,12 @@ scene for any display, and :func:`ar_glb` builds the same as meshes.
 * ``virtual_obstacles`` — each shown barrier after merging overlapping ones
   into their convex hull, as the objective sees them: ``polygon`` ``[[x, y],
   …]`` (counter-clockwise), ``height``, and ``colors`` (``fill`` cyan,
-  ``edge`` red).
+  ``edge`` red). With a schedule, these are shown in the task states
+  without an entry in ``states``.
+* ``states`` — only for a scene with a ``[[schedule]]``: one entry per
+  schedule entry, in file order, ``{"done": [item ids], "virtual_obstacles":
+  [...]}``: once exactly the subtasks ``done`` are completed, the display
+  shows these barriers (merged and formatted as the top-level ones) instead.
 
 **The glTF binary** holds the same in metres with ``y`` up, as glTF
 requires (a scene point ``(x, y, z)`` is the glTF point ``(x, z, −y)``): the
@@ -41,10 +46,10 @@ from matplotlib.colors import to_rgba
 from shapely.geometry import Polygon
 from shapely.geometry.polygon import orient
 
-from legibml.scene import Scene
+from legibml.scene import Scene, done_names
 
-#: Version of the AR message.
-AR_VERSION = 1
+#: Version of the AR message (2: the optional ``states``).
+AR_VERSION = 2
 
 #: Default height of virtual obstacles, metres (tabletop barriers; a floor scene may want more).
 BARRIER_HEIGHT = 0.15
@@ -77,8 +82,7 @@ def ar_message(scene: Scene, height: float = BARRIER_HEIGHT) -> dict[str, Any]:
     (x0, y0), (x1, y1) = scene.bounds
     shapes = scene.obstacle_shapes(0.0)
     statics = shapes[: len(scene.spec.obstacles)]
-    virtual = shapes[len(scene.spec.obstacles):]
-    return {
+    message = {
         "version": AR_VERSION,
         "scene": scene.spec.workspace.name or scene.source,
         "frame": {
@@ -96,9 +100,18 @@ def ar_message(scene: Scene, height: float = BARRIER_HEIGHT) -> dict[str, Any]:
                   for item in scene.spec.items],
         "obstacles": [{"polygon": _ring(p), "height": OBSTACLE_HEIGHT, "label": o.label}
                       for p, o in zip(statics, scene.spec.obstacles)],
-        "virtual_obstacles": [{"polygon": _ring(p), "height": float(height), "colors": dict(BARRIER_COLORS)}
-                              for p in virtual],
+        "virtual_obstacles": _barriers(scene, height),
     }
+    if len(scene.schedule):
+        message["states"] = [{"done": done_names(scene, entry.done), "virtual_obstacles": _barriers(entry.scene, height)}
+                             for entry in scene.schedule.entries]
+    return message
+
+
+def _barriers(scene: Scene, height: float) -> list[dict[str, Any]]:
+    """A scene's virtual obstacles, merged as the objective merges them, as the message lists them."""
+    virtual = scene.obstacle_shapes(0.0)[len(scene.spec.obstacles):]
+    return [{"polygon": _ring(p), "height": float(height), "colors": dict(BARRIER_COLORS)} for p in virtual]
 
 
 def ar_glb(scene: Scene, height: float = BARRIER_HEIGHT) -> bytes:
@@ -120,16 +133,26 @@ def ar_glb(scene: Scene, height: float = BARRIER_HEIGHT) -> bytes:
         name = f"obstacle:{k}"
         world.add_geometry(_prism(Polygon(obstacle["polygon"]), 0.0, obstacle["height"], "#808080"),
                            node_name=name, geom_name=name)
-    for k, barrier in enumerate(message["virtual_obstacles"]):
-        shape = Polygon(barrier["polygon"])
-        name = f"virtual-obstacle:{k}"
-        world.add_geometry(_prism(shape, 0.0, barrier["height"], barrier["colors"]["fill"]),
-                           node_name=name, geom_name=name)
-        rim = shape.exterior.buffer(EDGE_WIDTH, join_style="mitre")
-        name = f"virtual-obstacle-edge:{k}"
-        world.add_geometry(_prism(rim, barrier["height"], barrier["height"] + EDGE_WIDTH, barrier["colors"]["edge"]),
-                           node_name=name, geom_name=name)
+    _add_barriers(world, message["virtual_obstacles"])
+    for k, state in enumerate(message.get("states", [])):
+        group = f"state-{k}"
+        world.graph.update(frame_from=world.graph.base_frame, frame_to=group)
+        _add_barriers(world, state["virtual_obstacles"], group)
     return world.export(file_type="glb")
+
+
+def _add_barriers(world: Any, barriers: list[dict[str, Any]], group: str | None = None) -> None:
+    """Add barrier prisms and rims to a trimesh scene, under node ``group`` (``None``: the root)."""
+    prefix = "" if group is None else f"{group}/"
+    for k, barrier in enumerate(barriers):
+        shape = Polygon(barrier["polygon"])
+        name = f"{prefix}virtual-obstacle:{k}"
+        world.add_geometry(_prism(shape, 0.0, barrier["height"], barrier["colors"]["fill"]),
+                           node_name=name, geom_name=name, parent_node_name=group)
+        rim = shape.exterior.buffer(EDGE_WIDTH, join_style="mitre")
+        name = f"{prefix}virtual-obstacle-edge:{k}"
+        world.add_geometry(_prism(rim, barrier["height"], barrier["height"] + EDGE_WIDTH, barrier["colors"]["edge"]),
+                           node_name=name, geom_name=name, parent_node_name=group)
 
 
 def _ring(polygon: Polygon) -> list[list[float]]:

@@ -57,7 +57,7 @@ def test_export_of_a_search_folder_and_bad_input(tmp_path: Path, capsys) -> None
     assert "no best.toml in this folder" in capsys.readouterr().err
     (folder / "best.toml").write_text((ROOT / "search" / "scenes" / "tabletop-barriers.toml").read_text())
     assert main(["export", str(folder), "--out", str(tmp_path / "x.json")]) == 0
-    assert json.loads((tmp_path / "x.json").read_text())["version"] == 1
+    assert json.loads((tmp_path / "x.json").read_text())["version"] == 2
     bad = tmp_path / "bad.toml"
     bad.write_text("[workspace]\n")
     assert main(["export", str(bad)]) == 2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import io
 import json
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,9 @@ import numpy as np
 import pytest
 import tomli_w
 import torch
+import trimesh
 
+from legibml.ar import ar_glb, ar_message
 from legibml.cli import main
 from legibml.configfile import read_config_file
 from legibml.errors import ConfigError
@@ -148,3 +151,25 @@ def test_bad_schedules_are_one_line_errors_naming_the_file_and_field(tmp_path: P
     assert main(["score", str(path)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"bad.toml: {field}:" in err
+
+
+def test_export_holds_every_state_as_json_and_glb_groups(tmp_path: Path) -> None:
+    jsonschema = pytest.importorskip("jsonschema")
+    scene = Scene.from_dict(warehouse(varied_schedule()))
+    message = ar_message(scene)
+    jsonschema.validate(message, json.loads((ROOT / "legibml" / "schemas" / "ar.schema.json").read_text()))
+    assert message["version"] == 2 and "states" not in ar_message(Scene.from_dict(warehouse()))
+    assert message["virtual_obstacles"] == ar_message(Scene.from_dict(warehouse()))["virtual_obstacles"]
+    assert len(message["states"]) == len(scene.schedule)
+    for state, entry in zip(message["states"], scene.schedule.entries):
+        assert set(state) == {"done", "virtual_obstacles"}
+        assert state["done"] == done_names(scene, entry.done)
+        assert state["virtual_obstacles"] == ar_message(entry.scene)["virtual_obstacles"]  # merged alike
+    back = trimesh.load(io.BytesIO(ar_glb(scene)), file_type="glb")
+    parents = back.graph.transforms.parents
+    for k, state in enumerate(message["states"]):
+        assert parents[f"state-{k}"] == back.graph.base_frame
+        for j in range(len(state["virtual_obstacles"])):
+            assert parents[f"state-{k}/virtual-obstacle:{j}"] == f"state-{k}"
+            assert parents[f"state-{k}/virtual-obstacle-edge:{j}"] == f"state-{k}"
+    assert "virtual-obstacle:0" in back.geometry
