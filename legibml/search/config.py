@@ -31,6 +31,11 @@ class LayoutSpec(_Strict):
     barriers: Annotated[int, Field(ge=0, le=16)] = Field(default=2, description="virtual obstacle slots K")
     barrier_size: tuple[Positive, Positive] = Field(default=(0.2, 0.02), description="[length, thickness], metres")
     move_items: bool = Field(default=True, description="whether movable items move")
+    barriers_per_state: bool = Field(
+        default=False, description="search one barrier set per task state (a schedule, legibml.search.schedule): "
+        "first the items and one barrier set as without it, then each state's barriers with the items fixed")
+    state_share: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = Field(
+        default=0.5, description="with barriers_per_state: the share of the budget spent on the per-state searches")
 
 
 class ArchiveSpec(_Strict):
@@ -136,6 +141,9 @@ def load_search_config(path: str | Path) -> SearchConfig:
         for i, (lo, hi) in enumerate(archive.ranges):
             if not lo < hi:
                 raise ConfigError(path, f"archive.ranges[{i}]", f"expected lo < hi, got [{lo}, {hi}]")
+    if config.layout.barriers_per_state and config.layout.barriers == 0:
+        raise ConfigError(path, "layout.barriers_per_state", "needs barrier slots to search per state (expected "
+                          "layout.barriers >= 1)")
     budget = config.budget
     if budget.iterations is None and budget.evaluations is None and budget.seconds is None:
         raise ConfigError(path, "budget", "expected at least one of iterations, evaluations, seconds")

@@ -23,6 +23,19 @@ exactly the state, and then the result, of an uninterrupted one.
 With ``[distributed]`` enabled, each batch is evaluated on a Dask cluster
 (:mod:`legibml.search.distributed`), which the job closes when it ends, is
 interrupted or fails; replayed batches never reach the cluster.
+
+With ``[layout] barriers_per_state`` the job searches a schedule
+(:mod:`legibml.search.schedule`): the static phase writes the outputs above
+to ``<output>/static/`` (and checkpoints there); the per-state phase (in the
+search's process) writes ``best.toml`` (the static best's items and
+barriers, and a ``[[schedule]]`` entry per searched state) and
+``report.json`` (``best_objective``: the schedule's objective as ``legibml
+score`` computes it, ``static_objective``, ``baseline_objective``,
+``evaluations`` of both phases, and per state its ``done`` set,
+``evaluations``, ``static_objective`` and ``objective``). Its checkpoint,
+``checkpoint.pt``, is written after the static phase and after each
+state's search; ``--resume`` skips what it holds (a state interrupted
+mid-search is searched again, with its own seed, to the same result).
 """
 
 from __future__ import annotations
@@ -47,12 +60,22 @@ from legibml.checkpoint import config_digest, load_checkpoint, record_digest, sa
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.human import HumanSetup, resolve_human
-from legibml.scene import Scene
+from legibml.legibility import ScheduleObjective, TaskObjective
+from legibml.scene import Scene, done_names
 from legibml.search.algorithms import Searcher
 from legibml.search.config import DistributedSpec, SearchConfig, load_search_config
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import MEASURES
 from legibml.search.problem import LayoutProblem
+from legibml.search.schedule import (
+    StateResult,
+    schedule_scene,
+    search_state,
+    searched_states,
+    state_evaluations,
+    state_seed,
+    static_budget,
+)
 
 if TYPE_CHECKING:
     from legibml.search.distributed import DaskEvaluator
@@ -64,12 +87,14 @@ class SearchResult:
 
     Attributes:
         report: The contents of ``report.json``.
-        archive: The result archive.
+        archive: The result archive; ``None`` for a schedule search
+            (``barriers_per_state``), whose static phase's elites are in
+            ``static/archive.csv``.
         output: The output folder.
     """
 
     report: dict[str, Any]
-    archive: GridArchive
+    archive: GridArchive | None
     output: Path
 
 
@@ -83,6 +108,9 @@ def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learn
 
 #: Version of the search checkpoint layout.
 CHECKPOINT_FORMAT = 2
+
+#: Version of the per-state phase's checkpoint layout.
+SCHEDULE_CHECKPOINT_FORMAT = 1
 
 
 class _Stop:
@@ -147,7 +175,8 @@ def run_search(
         log: Where stage messages go.
         resume: Continue from ``<output>/checkpoint.pt`` if it exists.
         stop_after: Checkpoint and raise ``KeyboardInterrupt`` after this
-            many iterations, as a SIGINT would (for tests of ``resume``).
+            many iterations, as a SIGINT would (for tests of ``resume``);
+            with ``barriers_per_state``, after this many states' searches.
         overwrite: Start afresh even though ``<output>/checkpoint.pt`` exists
             (without it, and without ``resume``, that is an error).
 
@@ -158,6 +187,13 @@ def run_search(
     started = time.perf_counter()
     config_path = Path(config_path)
     config = load_search_config(config_path) if config is None else config
+    out = Path(output) if output is not None else relative_to(config_path, config.output)
+    search = _schedule_search if config.layout.barriers_per_state else _static_search
+    return search(config_path, config, out, progress, log, resume, stop_after, overwrite, started)
+
+
+def _setup(config: SearchConfig, config_path: Path, log: Callable[[str], None]) -> tuple[Scene, HumanSetup, str]:
+    """The config's scene, its human model's setup (logged) and the model's name as resolved."""
     scene = Scene.from_file(relative_to(config_path, config.scene))
     model_name = config.model
     if model_name.endswith(".pt"):
@@ -166,9 +202,22 @@ def run_search(
         setup = resolve_human(scene, model_name)
     except ValueError as exc:
         raise ConfigError(config_path, "model", str(exc)) from None
+    log(f"human model {setup.model.name}: {setup.describe()}")
+    return scene, setup, model_name
+
+
+def _digest(config: SearchConfig, scene: Scene, model_name: str) -> str:
+    """The digest a checkpoint of this job carries: the config and the files it reads."""
+    # Where batches are evaluated does not change the search: a checkpoint resumes on or off a cluster.
+    read = [Path(scene.source)] + ([Path(model_name)] if model_name.endswith(".pt") else [])
+    return config_digest(config.model_copy(update={"distributed": DistributedSpec()}), read)
+
+
+def _static_search(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
+                   resume: bool, stop_after: int | None, overwrite: bool, started: float) -> SearchResult:
+    """The search over items and one barrier set (see :func:`run_search`)."""
+    scene, setup, model_name = _setup(config, config_path, log)
     model = setup.model
-    log(f"human model {model.name}: {setup.describe()}")
-    out = Path(output) if output is not None else relative_to(config_path, config.output)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     layout = config.layout
@@ -189,9 +238,7 @@ def run_search(
         baseline = float(problem.objective(scene.to_batch(), model)[0])
     searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
     ckpt = out / "checkpoint.pt"
-    # Where batches are evaluated does not change the search: a checkpoint resumes on or off a cluster.
-    read = [Path(scene.source)] + ([Path(model_name)] if model_name.endswith(".pt") else [])
-    digest = config_digest(config.model_copy(update={"distributed": DistributedSpec()}), read)
+    digest = _digest(config, scene, model_name)
     if not resume and ckpt.exists() and not overwrite:
         raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
                           "afresh with --overwrite")
@@ -247,6 +294,123 @@ def run_search(
     log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
         f"baseline {report['baseline_objective']:.3f})")
     return SearchResult(report, archive, out)
+
+
+def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
+                     resume: bool, stop_after: int | None, overwrite: bool, started: float) -> SearchResult:
+    """The static phase, then one barrier search per task state (see :mod:`legibml.search.schedule`)."""
+    scene, setup, model_name = _setup(config, config_path, log)
+    out.mkdir(parents=True, exist_ok=True)
+    layout = config.layout
+    ckpt = out / "checkpoint.pt"
+    digest = _digest(config, scene, model_name)
+    if not resume and ckpt.exists() and not overwrite:
+        raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
+                          "afresh with --overwrite")
+    loaded = load_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, "search") if resume else None
+    state = None if loaded is None else {key: loaded[key] for key in ("static_solution", "static_report", "states")}
+    static_config = config.model_copy(update={
+        "layout": layout.model_copy(update={"barriers_per_state": False}),
+        "budget": static_budget(config.budget, layout.state_share),
+    })
+    if state is None:
+        static = _static_search(config_path, static_config, out / "static", progress, log, resume, None, overwrite,
+                                started)
+        assert static.archive is not None
+        best = static.archive.best_elite
+        if best is None:
+            raise ConfigError(config_path, "budget", "the static phase found no valid layout, so there are no items "
+                              "to search barriers for per state (raise the budget)")
+        state = {"static_solution": torch.as_tensor(np.asarray(best["solution"], dtype=np.float64)),
+                 "static_report": json.dumps(static.report), "states": []}
+        save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
+    assert state is not None
+    static_report = json.loads(state["static_report"])
+    static_encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size,
+                                     move_items=layout.move_items)
+    fixed = static_encoding.to_scene(state["static_solution"].numpy())
+    states = searched_states(TaskObjective.from_scene(fixed, setup.beta))
+    evaluations = state_evaluations(config.budget, static_report["evaluations"], static_report["iterations"])
+    seconds = None if config.budget.seconds is None else config.budget.seconds * layout.state_share
+    finished = {int(r["done"]): StateResult.from_state(r) for r in state["states"]}
+    if finished:
+        log(f"resuming after {len(finished)} of {len(states)} states' searches")
+    log(f"searching the barriers of {len(states)} task states with "
+        f"{'no limit on' if evaluations is None else evaluations} evaluations")
+    results: list[StateResult] = []
+    run_here = 0
+    bar = tqdm(total=len(states), desc="barriers per state", unit="state", disable=not progress)
+    with _Stop() as stop:
+        for k, done in enumerate(states):
+            if done not in finished:
+                # An even share of what is left, so what a saturated state leaves goes to the later ones.
+                rest = len(states) - k
+                each = None if evaluations is None else (evaluations - sum(r.evaluations for r in results)) // rest
+                time_each = None if seconds is None else (seconds - sum(r.seconds for r in results)) / rest
+                result = search_state(fixed, setup.model, setup.beta, done, layout, config.algorithm, each, time_each,
+                                      state_seed(config.seed, done), lambda: stop.requested,
+                                      config.distributed.chunk_size)
+                finished[done] = result
+                state["states"].append(result.to_state())
+                save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
+                run_here += 1
+            results.append(finished[done])
+            bar.update(1)
+            if stop.requested or (stop_after is not None and run_here >= stop_after and len(results) < len(states)):
+                bar.close()
+                raise KeyboardInterrupt(f"search stopped after {len(finished)} of {len(states)} states' searches; "
+                                        "resume with --resume")
+    bar.close()
+    report = _write_schedule_outputs(config, config_path, fixed, setup, static_report, results, out,
+                                     time.perf_counter() - started)
+    ckpt.unlink(missing_ok=True)
+    log(f"wrote {out} (schedule of {len(results)} states, objective {report['best_objective']:.3f}, static "
+        f"{report['static_objective']:.3f}, baseline {report['baseline_objective']:.3f})")
+    return SearchResult(report, None, out)
+
+
+def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scene, setup: HumanSetup,
+                            static_report: dict[str, Any], results: list[StateResult], out: Path,
+                            wall: float) -> dict[str, Any]:
+    """Write ``best.toml`` (the schedule) and ``report.json`` of a schedule search; return the report."""
+    scheduled = schedule_scene(fixed, config.layout, results)
+    for stale in ("best.toml", "report.json"):
+        (out / stale).unlink(missing_ok=True)
+    scheduled.save(out / "best.toml")
+    written = Scene.from_file(out / "best.toml")  # scored as `legibml score` scores the file
+    objective, batches = ScheduleObjective.from_scene(written, setup.beta)
+    with torch.no_grad():
+        best = float(objective(batches, setup.model)[0])
+    state_evals = sum(r.evaluations for r in results)
+    report = {
+        "best_objective": best,
+        "static_objective": static_report["best_objective"],
+        "baseline_objective": static_report["baseline_objective"],
+        "evaluations": static_report["evaluations"] + state_evals,
+        "static_evaluations": static_report["evaluations"],
+        "state_evaluations": state_evals,
+        "search_seconds": static_report["search_seconds"] + sum(r.seconds for r in results),
+        "wall_seconds": wall,
+        "states": [{"done": done_names(fixed, r.done), "evaluations": r.evaluations,
+                    "static_objective": r.static_objective, "objective": r.objective, "seconds": r.seconds}
+                   for r in results],
+        "algorithm": config.algorithm.name,
+        "state_algorithm": "cma-es",
+        "model": static_report["model"],
+        "beta": setup.beta,
+        "beta_from": setup.origin["beta"],
+        "clearance": setup.clearance,
+        "clearance_from": setup.origin["clearance"],
+        "out_of_domain": static_report["out_of_domain"],
+        "static": str(out / "static"),
+        "scene": static_report["scene"],
+        "config": str(config_path),
+        "settings": config.model_dump(mode="json"),
+    }
+    tmp = out / "report.json.tmp"
+    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(out / "report.json")
+    return report
 
 
 def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup: HumanSetup, problem: LayoutProblem,

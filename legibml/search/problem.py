@@ -37,6 +37,9 @@ class LayoutProblem:
             at once); what a Dask evaluator sends to each task.
         beta: The goal posterior's rationality (a :class:`~legibml.human.HumanSetup`'s);
             ``None`` takes the scene's ``[legibility] beta``.
+        objective: The objective scored (``None``: the scene's whole
+            objective at ``beta``); e.g. one task state's terms
+            (:meth:`~legibml.legibility.TaskObjective.for_states`).
 
     Attributes:
         floor: A value below every feasible objective; infeasible layouts
@@ -63,6 +66,7 @@ class LayoutProblem:
         constraint_weight: float = 100.0,
         chunk_size: int | None = None,
         beta: float | None = None,
+        objective: TaskObjective | None = None,
     ) -> None:
         self.scene = scene
         self.beta = beta
@@ -70,7 +74,7 @@ class LayoutProblem:
         self.gradient_model = model.for_gradients()
         self.encoding = encoding
         self.measures = list(measures)
-        self.objective = TaskObjective.from_scene(scene, beta)
+        self.objective = TaskObjective.from_scene(scene, beta) if objective is None else objective
         self.temperature = float(temperature)
         self.constraint_weight = float(constraint_weight)
         if chunk_size is not None and chunk_size < 1:
@@ -86,7 +90,7 @@ class LayoutProblem:
     def definition(self) -> LayoutProblem:
         """A new problem with this one's definition and no record, replay or evaluator (what Dask workers get)."""
         return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
-                             self.constraint_weight, self.chunk_size, self.beta)
+                             self.constraint_weight, self.chunk_size, self.beta, self.objective)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""

@@ -1,0 +1,259 @@
+"""Searching a schedule: one barrier set per task state (``[layout] barriers_per_state = true``).
+
+A state's barriers change only that state's terms of the objective
+(docs/architecture.md, idea 9), so once the items are placed the search
+over a schedule splits into one small search per task state. The job
+(:func:`legibml.search.run_search`) runs two phases:
+
+1. **Static phase**: the search as without the option (items and one
+   barrier set; the config's algorithm, archive and measures) on
+   ``1 − state_share`` of the budget, in ``<output>/static/`` with its own
+   outputs and checkpoint.
+2. **Per-state phase**: with the static phase's best items fixed, for each
+   set of completed subtasks whose terms barriers can change
+   (:func:`searched_states`: a scored state with at least two valid goals),
+   a CMA-ES search (:func:`search_state`: pyribs' evolution-strategy
+   emitter on a one-cell archive) over the ``K`` barrier slots (positions,
+   angles, switches) maximising that state's weighted terms. It starts at
+   the static best's barriers and scores them first, so no state ends
+   below the static set. States with one valid goal (its posterior is 1
+   whatever the barriers), the finished task and, with turn-taking, the
+   robot's turns keep the top-level barriers: the static best's.
+
+**Budget** (:func:`static_budget`, :func:`state_evaluations`): the unit is
+the layout scored, as for a static search. With ``[budget] evaluations =
+N``, the static phase gets ``round((1 − share) N)`` and the states the rest;
+with ``iterations = I``, the static phase runs ``round((1 − share) I)``
+iterations and the states get what the remaining iterations would have cost
+at the static phase's rate; with ``seconds``, each phase gets its share of
+the time. Each state in turn gets an even share of the per-state phase's evaluations
+(and seconds) still left, so what a saturated state (every term near its
+most, 1) leaves goes to the later ones; it scores the static barriers and
+then whole batches of about ``[algorithm] batch_size`` (:func:`state_batch`),
+at least one.
+
+**States and done-sets**: the objective's state groups (a start and a set
+of valid goals) are made of task states, each a set of completed subtasks
+(and, with ``start_mode = "previous-goal"``, the last one). An AR display
+knows the completed set, so the unit of a schedule is that set: its search
+maximises the terms of every state with that set, and its entry in
+``[[schedule]]`` lists it as ``done``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from ribs.archives import GridArchive
+from ribs.emitters import EvolutionStrategyEmitter
+from ribs.schedulers import Scheduler
+
+from legibml.human import HumanModel
+from legibml.legibility import TaskObjective
+from legibml.scene import Scene, done_names
+from legibml.search.config import AlgorithmSpec, BudgetSpec, LayoutSpec
+from legibml.search.encoding import LayoutEncoding
+from legibml.search.problem import LayoutProblem
+
+#: A state's search stops once its best is within this share of the most its terms can score.
+SATURATED = 1e-4
+
+
+@dataclass(frozen=True)
+class StateResult:
+    """The outcome of one state's barrier search.
+
+    Attributes:
+        done: The set of completed subtasks searched (bitmask).
+        solution: ``(4 K,)`` the best solution vector of :func:`state_encoding`.
+        objective: The state's weighted terms with those barriers.
+        static_objective: The same terms with the static best's barriers.
+        evaluations: Layouts scored.
+        seconds: Wall-clock seconds of the search.
+    """
+
+    done: int
+    solution: np.ndarray
+    objective: float
+    static_objective: float
+    evaluations: int
+    seconds: float
+
+    def to_state(self) -> dict[str, Any]:
+        """Plain values and tensors, as a checkpoint holds them."""
+        return {"done": self.done, "solution": torch.as_tensor(self.solution), "objective": self.objective,
+                "static_objective": self.static_objective, "evaluations": self.evaluations, "seconds": self.seconds}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> StateResult:
+        """The inverse of :meth:`to_state`."""
+        return cls(int(state["done"]), state["solution"].numpy(), float(state["objective"]),
+                   float(state["static_objective"]), int(state["evaluations"]), float(state["seconds"]))
+
+
+def searched_states(objective: TaskObjective) -> list[int]:
+    """The sets of completed subtasks whose barriers can change the objective, in the task's order.
+
+    A set is searched when some scored state with it has at least two valid
+    goals (with one, the posterior is 1 whatever the barriers).
+    """
+    sets = {done for group in objective.groups if len(group.valid) >= 2 for done in group.done}
+    return [done for done in objective.task.down_sets() if done in sets]
+
+
+def static_budget(budget: BudgetSpec, share: float) -> BudgetSpec:
+    """The static phase's budget: ``1 − share`` of each limit (whole iterations and evaluations, at least 1)."""
+    def part(value: float | None) -> int | None:
+        return None if value is None else max(1, round((1 - share) * value))
+
+    return BudgetSpec(iterations=part(budget.iterations), evaluations=part(budget.evaluations),
+                      seconds=None if budget.seconds is None else (1 - share) * budget.seconds)
+
+
+def state_evaluations(budget: BudgetSpec, static_evaluations: int, static_iterations: int) -> int | None:
+    """The evaluations left to the per-state phase, or ``None`` when only time limits the search.
+
+    Args:
+        budget: The whole job's budget.
+        static_evaluations: Layouts the static phase scored.
+        static_iterations: Iterations it ran.
+
+    Returns:
+        The budget's evaluations (an ``evaluations`` limit, or the
+        ``iterations`` at the static phase's evaluations per iteration, the
+        smaller when both are given) less the static phase's.
+    """
+    totals = []
+    if budget.evaluations is not None:
+        totals.append(budget.evaluations)
+    if budget.iterations is not None:
+        totals.append(round(static_evaluations * budget.iterations / max(static_iterations, 1)))
+    if not totals:
+        return None
+    return max(0, min(totals) - static_evaluations)
+
+
+def state_encoding(scene: Scene, layout: LayoutSpec) -> LayoutEncoding:
+    """The barrier-only encoding of a state's search: ``K`` slots, the scene's items fixed, its barriers first."""
+    return LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size, move_items=False)
+
+
+def search_state(
+    scene: Scene,
+    model: HumanModel,
+    beta: float | None,
+    done: int,
+    layout: LayoutSpec,
+    algorithm: AlgorithmSpec,
+    evaluations: int | None,
+    seconds: float | None,
+    seed: int,
+    stop: Callable[[], bool] = lambda: False,
+    chunk_size: int | None = None,
+) -> StateResult:
+    """CMA-ES over one state's barriers, the items fixed, from the scene's own barriers.
+
+    Args:
+        scene: The layout (its items stay; its virtual obstacles are the start).
+        model: The human model.
+        beta: The posterior's rationality (``None``: the scene's).
+        done: The set of completed subtasks (bitmask) whose terms are maximised.
+        layout: The barrier slots and size.
+        algorithm: ``sigma0`` and ``batch_size`` of the evolution strategy,
+            and the constraint weight.
+        evaluations: Layouts to score at most (the scene's barriers, then
+            whole batches of :func:`state_batch`, at least one); ``None``: no limit.
+        seconds: Wall-clock limit, checked between batches (at least one); ``None``: none.
+        seed: Random seed of the strategy.
+        stop: Called between batches; ``True`` stops with ``KeyboardInterrupt``.
+        chunk_size: Layouts per tensor computation (``None``: a batch at once).
+
+    Returns:
+        The best barriers found for the state and their score. The search
+        stops early once every term of the state is within
+        :data:`SATURATED` of its most, 1.
+
+    Raises:
+        KeyboardInterrupt: ``stop()`` returned ``True``.
+    """
+    started = time.perf_counter()
+    encoding = state_encoding(scene, layout)
+    objective = TaskObjective.from_scene(scene, beta).for_states([done])
+    problem = LayoutProblem(scene, model, encoding, [], algorithm.temperature, algorithm.constraint_weight,
+                            chunk_size, beta, objective)
+    archive = GridArchive(solution_dim=encoding.solution_dim, dims=[1], ranges=[(-1.0, 1.0)], learning_rate=1.0,
+                          threshold_min=problem.floor, qd_score_offset=problem.floor, seed=seed)
+    x0 = encoding.encode(scene)
+    first, _, _ = problem.values(x0[None])
+    archive.add(x0[None], first, np.zeros((1, 1)))
+    batch = state_batch(algorithm.batch_size, evaluations)
+    # EnvLegibility is at most 1: a state whose every term is (nearly) 1 has nothing left to gain.
+    ceiling = sum(g.weight * len(g.valid) for g in objective.groups) * len(objective.fractions)
+    emitter = EvolutionStrategyEmitter(archive, x0=x0, sigma0=algorithm.sigma0, ranker="obj", batch_size=batch,
+                                       seed=seed)
+    scheduler = Scheduler(archive, [emitter])
+    while True:
+        searched = problem.evaluations > 1
+        if searched and evaluations is not None and problem.evaluations + batch > evaluations:
+            break
+        if searched and seconds is not None and time.perf_counter() - started >= seconds:
+            break
+        top = archive.stats.obj_max
+        if top is not None and float(top) >= ceiling * (1 - SATURATED):
+            break
+        if stop():
+            raise KeyboardInterrupt("stopped during a state's search")
+        solutions = scheduler.ask()
+        values, _, _ = problem.values(solutions)
+        scheduler.tell(values, np.zeros((len(solutions), 1)))
+    best = archive.best_elite
+    assert best is not None  # the scene's own barriers are feasible and in the archive
+    return StateResult(done, np.asarray(best["solution"], dtype=np.float64), float(best["objective"]),
+                       float(first[0]), problem.evaluations, time.perf_counter() - started)
+
+
+def state_batch(batch_size: int, evaluations: int | None) -> int:
+    """The batch of a state's search: about ``batch_size`` (at least 2), so that whole batches use its evaluations.
+
+    Args:
+        batch_size: ``[algorithm] batch_size``.
+        evaluations: The state's evaluations, one of them the static barriers'
+            (``None``: no limit, ``batch_size``).
+    """
+    if evaluations is None:
+        return batch_size
+    generations = max(1, round((evaluations - 1) / batch_size))
+    return max(2, (evaluations - 1) // generations)
+
+
+def state_seed(seed: int, done: int) -> int:
+    """The seed of one state's search: from the job's seed and the state, so resuming repeats it."""
+    return int(np.random.SeedSequence([seed, done]).generate_state(1)[0])
+
+
+def schedule_scene(scene: Scene, layout: LayoutSpec, results: Sequence[StateResult]) -> Scene:
+    """The scene with a ``[[schedule]]`` entry per searched state, validated.
+
+    Args:
+        scene: The static best (items, and the top-level barriers every other state shows).
+        layout: The barrier slots searched.
+        results: The states' searches.
+
+    Raises:
+        ConfigError: A state's barriers break the search's constraints (not
+            expected: every archived solution is feasible).
+    """
+    encoding = state_encoding(scene, layout)
+    data = scene.to_dict()
+    data["schedule"] = [{"done": done_names(scene, r.done),
+                         "virtual_obstacles": encoding.to_scene(r.solution).to_dict()["virtual_obstacles"]}
+                        for r in results]
+    name = scene.spec.workspace.name
+    if name:
+        data["workspace"]["name"] = f"{name}, barriers per task state"
+    return Scene.from_dict(data, source=scene.source)
