@@ -15,7 +15,14 @@ from legibml.legibility import TaskObjective
 from legibml.scene import Scene
 from legibml.search import load_search_config, run_search
 from legibml.search.config import BudgetSpec
-from legibml.search.schedule import searched_states, state_batch, state_encoding, state_evaluations, static_budget
+from legibml.search.schedule import (
+    gap_share,
+    searched_states,
+    state_batch,
+    state_encoding,
+    state_evaluations,
+    static_budget,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -112,6 +119,7 @@ def test_the_budget_splits_between_the_phases() -> None:
     assert state_evaluations(BudgetSpec(iterations=None, evaluations=400), 208, 13) == 192
     assert state_evaluations(BudgetSpec(iterations=None, seconds=5.0), 100, 10) is None
     assert state_batch(8, 16) == 7 and state_batch(8, 5) == 4 and state_batch(8, None) == 8
+    assert gap_share([3.0, 1.0, 0.0]) == 0.75 and gap_share([0.0, 0.0]) == 0.5
 
 
 def test_states_with_one_valid_goal_are_not_searched() -> None:

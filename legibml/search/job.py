@@ -69,12 +69,16 @@ from legibml.search.measures import MEASURES
 from legibml.search.problem import LayoutProblem
 from legibml.search.schedule import (
     StateResult,
+    gap_share,
     schedule_scene,
     search_state,
     searched_states,
     state_evaluations,
+    state_ceiling,
     state_seed,
     static_budget,
+    static_terms,
+    transplant,
 )
 
 if TYPE_CHECKING:
@@ -308,7 +312,8 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
         raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
                           "afresh with --overwrite")
     loaded = load_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, "search") if resume else None
-    state = None if loaded is None else {key: loaded[key] for key in ("static_solution", "static_report", "states")}
+    state = None if loaded is None else {key: loaded[key] for key in ("static_solution", "static_elites", "static_report",
+                                                                   "states")}
     static_config = config.model_copy(update={
         "layout": layout.model_copy(update={"barriers_per_state": False}),
         "budget": static_budget(config.budget, layout.state_share),
@@ -321,7 +326,10 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
         if best is None:
             raise ConfigError(config_path, "budget", "the static phase found no valid layout, so there are no items "
                               "to search barriers for per state (raise the budget)")
+        data = static.archive.data()
+        order = np.argsort(-np.asarray(data["objective"]))[1:1 + config.algorithm.batch_size]  # the best is x0
         state = {"static_solution": torch.as_tensor(np.asarray(best["solution"], dtype=np.float64)),
+                 "static_elites": torch.as_tensor(np.asarray(data["solution"], dtype=np.float64)[order]),
                  "static_report": json.dumps(static.report), "states": []}
         save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
     assert state is not None
@@ -329,7 +337,9 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
     static_encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size,
                                      move_items=layout.move_items)
     fixed = static_encoding.to_scene(state["static_solution"].numpy())
-    states = searched_states(TaskObjective.from_scene(fixed, setup.beta))
+    starts = transplant(static_encoding, state["static_elites"].numpy(), fixed, layout)
+    whole = TaskObjective.from_scene(fixed, setup.beta)
+    states = searched_states(whole)
     evaluations = state_evaluations(config.budget, static_report["evaluations"], static_report["iterations"])
     seconds = None if config.budget.seconds is None else config.budget.seconds * layout.state_share
     finished = {int(r["done"]): StateResult.from_state(r) for r in state["states"]}
@@ -340,16 +350,21 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
     results: list[StateResult] = []
     run_here = 0
     bar = tqdm(total=len(states), desc="barriers per state", unit="state", disable=not progress)
+    static_values = static_terms(fixed, setup.model, setup.beta, states)
+    gaps = [max(0.0, state_ceiling(whole.for_states([done])) - value) for done, value in zip(states, static_values)]
     with _Stop() as stop:
         for k, done in enumerate(states):
             if done not in finished:
-                # An even share of what is left, so what a saturated state leaves goes to the later ones.
-                rest = len(states) - k
-                each = None if evaluations is None else (evaluations - sum(r.evaluations for r in results)) // rest
-                time_each = None if seconds is None else (seconds - sum(r.seconds for r in results)) / rest
+                # The state's gap's share of what is left, so what a state leaves goes to the later ones; every
+                # state's first evaluation (its static terms, scored above) is its own.
+                share = gap_share(gaps[k:])
+                free = None if evaluations is None else \
+                    evaluations - sum(r.evaluations for r in results) - (len(states) - k)
+                each = None if free is None else 1 + int(share * max(free, 0))
+                time_each = None if seconds is None else (seconds - sum(r.seconds for r in results)) * share
                 result = search_state(fixed, setup.model, setup.beta, done, layout, config.algorithm, each, time_each,
                                       state_seed(config.seed, done), lambda: stop.requested,
-                                      config.distributed.chunk_size)
+                                      config.distributed.chunk_size, static_values[k], starts)
                 finished[done] = result
                 state["states"].append(result.to_state())
                 save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)

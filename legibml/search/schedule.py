@@ -14,23 +14,34 @@ over a schedule splits into one small search per task state. The job
    (:func:`searched_states`: a scored state with at least two valid goals),
    a CMA-ES search (:func:`search_state`: pyribs' evolution-strategy
    emitter on a one-cell archive) over the ``K`` barrier slots (positions,
-   angles, switches) maximising that state's weighted terms. It starts at
-   the static best's barriers and scores them first, so no state ends
-   below the static set. States with one valid goal (its posterior is 1
-   whatever the barriers), the finished task and, with turn-taking, the
-   robot's turns keep the top-level barriers: the static best's.
+   angles, switches) maximising that state's weighted terms. It scores the
+   static best's barriers first, so no state ends below the static set,
+   then the barriers of the static archive's next best elites (up to a
+   batch of them, beside the fixed items: :func:`transplant`), and the
+   strategy starts from the best of those. States with one valid goal (its
+   posterior is 1 whatever the barriers), the finished task and, with
+   turn-taking, the robot's turns keep the top-level barriers: the static
+   best's.
 
 **Budget** (:func:`static_budget`, :func:`state_evaluations`): the unit is
 the layout scored, as for a static search. With ``[budget] evaluations =
 N``, the static phase gets ``round((1 − share) N)`` and the states the rest;
 with ``iterations = I``, the static phase runs ``round((1 − share) I)``
 iterations and the states get what the remaining iterations would have cost
-at the static phase's rate; with ``seconds``, each phase gets its share of
-the time. Each state in turn gets an even share of the per-state phase's evaluations
-(and seconds) still left, so what a saturated state (every term near its
-most, 1) leaves goes to the later ones; it scores the static barriers and
-then whole batches of about ``[algorithm] batch_size`` (:func:`state_batch`),
-at least one.
+at the static phase's mean rate (approximate for algorithms whose first
+iteration scores more, as MAP-Elites' initial layouts; give
+``evaluations`` for an exact budget); with ``seconds``, each phase gets its
+share of the time. The static barriers' score of every state is taken
+first (one layout per state, :func:`static_terms`); then each state in turn
+gets the share of the per-state phase's evaluations (and seconds) still
+left that its gap to its ceiling (every term at its most, 1:
+:func:`state_ceiling`) is of the gaps of the states still to search
+(:func:`gap_share`), so what a state leaves goes to the later ones. It
+searches in whole batches of about ``[algorithm] batch_size``
+(:func:`state_batch`) while they fit in its share, and stops early once it
+reaches its ceiling. So the job scores at most its budget, provided the
+per-state phase has at least one evaluation per state (a seconds budget:
+at least one batch per state).
 
 **States and done-sets**: the objective's state groups (a start and a set
 of valid goals) are made of task states, each a set of completed subtasks
@@ -155,8 +166,10 @@ def search_state(
     seed: int,
     stop: Callable[[], bool] = lambda: False,
     chunk_size: int | None = None,
+    static_objective: float | None = None,
+    starts: np.ndarray | None = None,
 ) -> StateResult:
-    """CMA-ES over one state's barriers, the items fixed, from the scene's own barriers.
+    """CMA-ES over one state's barriers, the items fixed, from the best of the scene's own and ``starts``.
 
     Args:
         scene: The layout (its items stay; its virtual obstacles are the start).
@@ -167,11 +180,18 @@ def search_state(
         algorithm: ``sigma0`` and ``batch_size`` of the evolution strategy,
             and the constraint weight.
         evaluations: Layouts to score at most (the scene's barriers, then
-            whole batches of :func:`state_batch`, at least one); ``None``: no limit.
-        seconds: Wall-clock limit, checked between batches (at least one); ``None``: none.
+            whole batches of :func:`state_batch`); ``None``: no limit.
+        seconds: Wall-clock limit, checked between batches (at least one
+            batch); ``None``: none.
         seed: Random seed of the strategy.
         stop: Called between batches; ``True`` stops with ``KeyboardInterrupt``.
         chunk_size: Layouts per tensor computation (``None``: a batch at once).
+        static_objective: The state's terms with the scene's own barriers,
+            when :func:`static_terms` scored them already (counted as one of
+            the ``evaluations``); ``None``: scored here first.
+        starts: ``(S, 4 K)`` other barrier sets to score next (e.g. the
+            static phase's other elites, :func:`transplant`), as many as
+            the evaluations allow; the strategy starts from the best so far.
 
     Returns:
         The best barriers found for the state and their score. The search
@@ -189,22 +209,35 @@ def search_state(
     archive = GridArchive(solution_dim=encoding.solution_dim, dims=[1], ranges=[(-1.0, 1.0)], learning_rate=1.0,
                           threshold_min=problem.floor, qd_score_offset=problem.floor, seed=seed)
     x0 = encoding.encode(scene)
-    first, _, _ = problem.values(x0[None])
-    archive.add(x0[None], first, np.zeros((1, 1)))
-    batch = state_batch(algorithm.batch_size, evaluations)
-    # EnvLegibility is at most 1: a state whose every term is (nearly) 1 has nothing left to gain.
-    ceiling = sum(g.weight * len(g.valid) for g in objective.groups) * len(objective.fractions)
+    if static_objective is None:
+        first = float(problem.values(x0[None])[0][0])
+    else:
+        first = static_objective
+        problem.evaluations += 1
+    archive.add(x0[None], [first], np.zeros((1, 1)))
+    if starts is not None and len(starts):
+        room = len(starts) if evaluations is None else max(0, evaluations - problem.evaluations)
+        if room:
+            values, _, _ = problem.values(starts[:room])
+            archive.add(starts[:room], values, np.zeros((len(values), 1)))
+    scored_first = problem.evaluations
+    batch = state_batch(algorithm.batch_size, None if evaluations is None else evaluations - problem.evaluations + 1)
+    best = archive.best_elite
+    assert best is not None  # the scene's own barriers are feasible and in the archive
+    x0 = np.asarray(best["solution"], dtype=np.float64)
+    # Restart (from the one elite) only once the strategy has converged: with one cell most generations add
+    # nothing, and pyribs' default rule would restart after each of them, before the step size adapts.
     emitter = EvolutionStrategyEmitter(archive, x0=x0, sigma0=algorithm.sigma0, ranker="obj", batch_size=batch,
-                                       seed=seed)
+                                       seed=seed, restart_rule="basic")
     scheduler = Scheduler(archive, [emitter])
+    ceiling = state_ceiling(objective)
     while True:
-        searched = problem.evaluations > 1
-        if searched and evaluations is not None and problem.evaluations + batch > evaluations:
+        searched = problem.evaluations > scored_first
+        if top_reached(archive, ceiling):
+            break
+        if evaluations is not None and problem.evaluations + batch > evaluations:
             break
         if searched and seconds is not None and time.perf_counter() - started >= seconds:
-            break
-        top = archive.stats.obj_max
-        if top is not None and float(top) >= ceiling * (1 - SATURATED):
             break
         if stop():
             raise KeyboardInterrupt("stopped during a state's search")
@@ -213,8 +246,53 @@ def search_state(
         scheduler.tell(values, np.zeros((len(solutions), 1)))
     best = archive.best_elite
     assert best is not None  # the scene's own barriers are feasible and in the archive
-    return StateResult(done, np.asarray(best["solution"], dtype=np.float64), float(best["objective"]),
-                       float(first[0]), problem.evaluations, time.perf_counter() - started)
+    return StateResult(done, np.asarray(best["solution"], dtype=np.float64), float(best["objective"]), first,
+                       problem.evaluations, time.perf_counter() - started)
+
+
+def top_reached(archive: GridArchive, ceiling: float) -> bool:
+    """Whether an archive's best is within :data:`SATURATED` of ``ceiling``."""
+    top = archive.stats.obj_max
+    return top is not None and float(top) >= ceiling * (1 - SATURATED)
+
+
+def transplant(encoding: LayoutEncoding, solutions: np.ndarray, scene: Scene, layout: LayoutSpec) -> np.ndarray:
+    """Barrier sets of another encoding's solutions, as solutions of a state's search in ``scene``.
+
+    Args:
+        encoding: The static phase's encoding.
+        solutions: ``(S, n)`` its solutions (e.g. its archive's elites).
+        scene: The state's layout, whose items replace the solutions' own.
+        layout: The barrier slots.
+
+    Returns:
+        ``(S, 4 K)`` solutions of :func:`state_encoding`: the same barriers
+        (places, angles, which are shown) beside ``scene``'s items.
+    """
+    with torch.no_grad():
+        batch = encoding.decode(torch.as_tensor(np.asarray(solutions, dtype=np.float64)))
+        items = scene.to_batch().items.expand(batch.size, -1, -1)
+        return state_encoding(scene, layout).encode(batch.replace(items=items))
+
+
+def state_ceiling(objective: TaskObjective) -> float:
+    """The most an objective's terms can score: EnvLegibility is at most 1 per (state, goal, fraction)."""
+    return float(sum(g.weight * len(g.valid) for g in objective.groups) * len(objective.fractions))
+
+
+def static_terms(scene: Scene, model: HumanModel, beta: float | None, states: Sequence[int]) -> list[float]:
+    """Each state's terms of the objective with the scene's own barriers, one layout scored per state.
+
+    Args:
+        scene: The layout.
+        model: The human model.
+        beta: The posterior's rationality (``None``: the scene's).
+        states: Sets of completed subtasks (bitmasks).
+    """
+    whole = TaskObjective.from_scene(scene, beta)
+    batch = scene.to_batch()
+    with torch.no_grad():
+        return [float(whole.for_states([done])(batch, model)[0]) for done in states]
 
 
 def state_batch(batch_size: int, evaluations: int | None) -> int:
@@ -257,3 +335,17 @@ def schedule_scene(scene: Scene, layout: LayoutSpec, results: Sequence[StateResu
     if name:
         data["workspace"]["name"] = f"{name}, barriers per task state"
     return Scene.from_dict(data, source=scene.source)
+
+
+def gap_share(gaps: Sequence[float]) -> float:
+    """The first state's share of what the per-state phase has left: its gap over the states' still to search.
+
+    Args:
+        gaps: The ceiling less the static barriers' score of each state
+            still to search, the first one first.
+
+    Returns:
+        ``gaps[0] / Σ gaps`` (an even share when every gap is 0).
+    """
+    total = sum(gaps)
+    return gaps[0] / total if total > 0 else 1 / len(gaps)
