@@ -87,7 +87,7 @@ def measured_amplitude(model_path: Path) -> tuple[float, str] | None:
     config_path = ROOT / "training" / "reaching.toml"
     try:
         model = load_model(model_path)
-        dataset, _ = load_training_data(load_training_config(config_path), config_path)
+        dataset, _, _ = load_training_data(load_training_config(config_path), config_path)
     except (ConfigError, FileNotFoundError, OSError, ValueError) as exc:
         print(f"no measured amplitude ({type(exc).__name__}: {exc})")
         return None
