@@ -50,6 +50,7 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
     """The ``score`` result as a JSON-compatible dict (the ``--json`` output).
 
     Keys: ``objective`` (the task objective, seed eq. 4), ``orderings``,
+    ``schedule`` (the number of ``[[schedule]]`` entries; 0: static barriers),
     ``reachable``, ``model``, ``settings`` (β and the clearance with where
     each came from), ``out_of_domain`` (the share of planned reaches outside
     the model's training domain) and ``states``: one entry per
@@ -77,6 +78,7 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
             "fractions": list(leg.fractions),
             "start_mode": objective.start_mode.value,
         },
+        "schedule": len(scene.schedule),
         "states": states,
     }
 
@@ -88,6 +90,9 @@ def _print_report(report: dict[str, Any]) -> None:
     print(f"settings   beta {s['beta']:g} ({s['beta_from']}), clearance {s['clearance']:g} m ({s['clearance_from']}), "
           f"penalty {s['penalty']:g}, fractions {s['fractions']}, start {s['start_mode']}")
     print(f"task       {report['orderings']} valid orderings, {len(report['states'])} distinct (start, valid goals) states")
+    if report["schedule"]:
+        print(f"schedule   barriers per task state: {report['schedule']} entries, the other states show the "
+              "top-level virtual obstacles")
     print()
     for k, st in enumerate(report["states"]):
         done = st["done"][0]

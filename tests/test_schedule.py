@@ -117,7 +117,7 @@ def test_score_reads_a_schedule(tmp_path: Path, capsys) -> None:
     objective, batches = ScheduleObjective.from_scene(Scene.from_file(path))
     with torch.no_grad():
         expected = float(objective(batches, ShortestPathModel(0.3))[0])
-    assert report["objective"] == pytest.approx(expected, rel=1e-12)
+    assert report["objective"] == pytest.approx(expected, rel=1e-12) and report["schedule"] == len(varied_schedule())
     assert sum(st["weight"] * st["score"] for st in report["states"]) == pytest.approx(expected, rel=1e-12)
 
 
