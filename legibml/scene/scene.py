@@ -131,7 +131,11 @@ class Scene:
         return Scene.from_dict(data, source=self.source)
 
     def translated(self, offset: Sequence[float]) -> Scene:
-        """The whole scene (bounds, start, items, obstacles, virtual obstacles and their schedule, robot area) moved by ``offset`` metres."""
+        """The whole scene moved by ``offset`` metres.
+
+        Bounds, start, items, obstacles, virtual obstacles (the schedule's
+        too) and the robot's area all move.
+        """
         d = np.asarray(offset, float)
         data = self.to_dict()
         data["workspace"]["bounds"] = (np.asarray(data["workspace"]["bounds"]) + d).tolist()
