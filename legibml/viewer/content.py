@@ -92,7 +92,7 @@ class _State(_Read):
 
 
 class _Message(_Read):
-    version: Literal[1]
+    version: Literal[1, 2]  # 2 adds the optional per-state "states" (legibml.ar.AR_VERSION)
     frame: _Frame
     bounds: tuple[_Point, _Point]
     items: list[_Item]
