@@ -1,4 +1,4 @@
-"""The four conditions of the seed's follow-up study: objective and goal-prediction accuracy of the best layouts.
+"""The four conditions of Tung et al.'s follow-up study: objective and goal-prediction accuracy of the best layouts.
 
 The tabletop job (`search/tabletop.toml`, scene `search/scenes/tabletop.toml`)
 searched with the config's algorithm under a wall-clock budget in three

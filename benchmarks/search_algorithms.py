@@ -5,8 +5,7 @@ archive over min item distance × active barriers) with a human model
 (default: the learned reaching model), each algorithm given the same
 seconds, over several seeds. Prints every seed's QD score, coverage, mean
 elite objective and best objective, then medians over seeds with their
-range, and ratios to the seed's algorithm (Tung et al. 2023, Algorithms 1
-and 2).
+range, and ratios to ``tung2023`` (Tung et al. 2023, Algorithms 1 and 2).
 
     python benchmarks/search_algorithms.py [--model models/reaching.pt] [--seconds 30] [--seeds 3] [--algorithms ...]
 """
@@ -55,9 +54,9 @@ def main() -> None:
                 print(f"  {name} seed {seed}: QD {r['qd_score']:.1f}, coverage {r['coverage']:.3f}, mean elite "
                       f"{r['mean_elite_objective']:.3f}, best {r['best_objective']:.3f} (found at evaluation "
                       f"{r['best_found_at']} of {r['evaluations']})", flush=True)
-    ref = rows.get("seed")
+    ref = rows.get("tung2023")
     print(f"\nbaseline (colour-grouped layout) objective: {next(iter(rows.values()))['baseline']:.3f}")
-    print("| algorithm | QD score (range) | × seed's | coverage | mean elite objective | best objective (range) "
+    print("| algorithm | QD score (range) | × tung2023's | coverage | mean elite objective | best objective (range) "
           "| evaluations | search s |")
     print("|---|---|---|---|---|---|---|---|")
     for name, row in rows.items():

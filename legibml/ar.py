@@ -57,7 +57,7 @@ BARRIER_HEIGHT = 0.15
 #: Height of static obstacles, metres.
 OBSTACLE_HEIGHT = 0.3
 
-#: The seed's colours: cyan barriers with red outlines.
+#: Tung et al.'s colours: cyan barriers with red outlines.
 BARRIER_COLORS = {"fill": "#00ffff", "edge": "#ff0000"}
 
 #: Half-width of a barrier's red rim, metres.

@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     score = sub.add_parser(
         "score",
         help="print a scene's legibility objective and its per-state breakdown",
-        description="Score a scene file: the task objective (seed eq. 4) summed over every valid ordering, "
+        description="Score a scene file: the task objective (Tung et al. 2023, eq. 4) summed over every valid ordering, "
         "with each state's valid goals, posteriors at each fraction and EnvLegibility.",
     )
     score.add_argument("scene", type=Path, help="scene file (.toml or .json)")

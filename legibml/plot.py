@@ -21,7 +21,7 @@ from legibml.human import HumanModel  # noqa: E402
 from legibml.predictor import ReplayResult  # noqa: E402
 from legibml.scene import Scene  # noqa: E402
 
-#: Colours of the AR barriers, as the seed's HoloLens interface shows them.
+#: Colours of the AR barriers, as Tung et al.'s HoloLens interface shows them.
 BARRIER_FACE = "cyan"
 BARRIER_EDGE = "red"
 

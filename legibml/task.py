@@ -3,9 +3,9 @@
 A task ``T`` has ``m`` subtasks ``t_1 … t_m``, each reaching one item, and
 precedence constraints ``t_i -> t_j`` (``t_i`` must be completed before ``t_j``
 begins). At every point of the task the *valid goals* 𝒢 are the subtasks not
-yet done whose predecessors are all done (seed, Sec. 3.2).
+yet done whose predecessors are all done (Tung et al. 2023, Sec. 3.2).
 
-The seed's objective (eq. 4) sums over every valid ordering of the task. This
+Tung et al.'s objective (eq. 4) sums over every valid ordering of the task. This
 module never enumerates orderings for that: a *state* is the set of completed
 subtasks (a down-set of the precedence order, held as a bitmask), and every
 valid ordering passing through a state contributes the same term there. The
@@ -47,8 +47,8 @@ class Turns(str, Enum):
     """Who takes the task's steps.
 
     Attributes:
-        HUMAN: Every step is the human's (the seed's eq. 4 as written).
-        ALTERNATE: The human and the robot take turns (the seed's tabletop
+        HUMAN: Every step is the human's (Tung et al.'s eq. 4 as written).
+        ALTERNATE: The human and the robot take turns (Tung et al.'s tabletop
             study: "leader-follower, turn-taking"); only the human's steps are scored.
     """
 

@@ -113,11 +113,11 @@ def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str)
 
 
 def test_shipped_search_configs_load() -> None:
-    for name in ("tabletop", "tabletop-seed-measures", "warehouse"):
+    for name in ("tabletop", "tabletop-tung2023-measures", "warehouse"):
         load_search_config(ROOT / "search" / f"{name}.toml")
 
 
-@pytest.mark.parametrize("algorithm", ["cma-mega", "seed"])
+@pytest.mark.parametrize("algorithm", ["cma-mega", "tung2023"])
 def test_resume_equals_uninterrupted(tmp_path: Path, algorithm: str) -> None:
     config = tiny_config(tmp_path, algorithm, iterations=4)
     full = run_search(config, output=tmp_path / "full", progress=False, log=lambda _: None)
@@ -251,7 +251,7 @@ def test_tung2023_perturbations_move_every_item_whatever_its_id(tabletop: Scene)
     data["task"]["subtasks"] = ["barrier-" + s for s in data["task"]["subtasks"]]
     data["task"]["precedence"] = [["barrier-" + a, "barrier-" + b] for a, b in data["task"]["precedence"]]
     scene = Scene.from_dict(data, source="renamed tabletop")
-    searcher, _ = _searcher(scene, "seed")
+    searcher, _ = _searcher(scene, "tung2023")
     enc = searcher.problem.encoding
     x = enc.encode(scene)
     moves = searcher._perturbations(x)

@@ -1,4 +1,4 @@
-"""The interface of human motion models (the seed's trajectory generator G_H).
+"""The interface of human motion models (Tung et al.'s trajectory generator G_H).
 
 A human motion model has a cost ``C`` over trajectories and returns, for
 batches of (layout, source, target) triples, the optimal trajectory ``ξ*``

@@ -1,4 +1,4 @@
-"""The shortest-path human model (the seed's G_H baseline), batched in torch.
+"""The shortest-path human model (Tung et al.'s G_H baseline), batched in torch.
 
 The optimal trajectory between two points is the shortest polyline that
 avoids every static and virtual obstacle, each inflated by a clearance, and

@@ -1,4 +1,4 @@
-"""The legibility metric, the task objective (seed, Sec. 3.1–3.2) and goal-prediction accuracy."""
+"""The legibility metric, the task objective (Tung et al. 2023, Sec. 3.1–3.2) and goal-prediction accuracy."""
 
 from legibml.legibility.accuracy import (
     PredictionAccuracy,

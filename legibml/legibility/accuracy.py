@@ -1,6 +1,6 @@
 """Goal-prediction accuracy of layouts: how often the posterior's argmax is the subtask being done.
 
-The objective (seed, eq. 4) scores every valid goal of every step. A
+The objective (Tung et al. 2023, eq. 4) scores every valid goal of every step. A
 prediction study instead watches people doing the task: every step of every
 valid ordering ``T'`` has exactly one true goal, the subtask done at that
 step. :func:`prediction_accuracy` counts over those (ordering, step) pairs:

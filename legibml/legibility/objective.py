@@ -1,6 +1,6 @@
-"""The task legibility objective (seed, eq. 4), by dynamic programming over task states.
+"""The task legibility objective (Tung et al. 2023, eq. 4), by dynamic programming over task states.
 
-The seed's objective sums, over every precedence-valid ordering ``T'`` of the
+Tung et al.'s objective sums, over every precedence-valid ordering ``T'`` of the
 task and every step of it, the EnvLegibility of every valid goal at that
 step. EnvLegibility at a step depends only on where the human starts and on
 the set 𝒢 of valid goals, so the sum over orderings equals a sum over the
@@ -61,7 +61,7 @@ class Evaluation:
     """The objective of a batch with its per-state breakdown.
 
     Attributes:
-        objective: ``(B,)`` the task objective (seed, eq. 4).
+        objective: ``(B,)`` the task objective (Tung et al. 2023, eq. 4).
         groups: The ``K`` state groups, in the order of the breakdown axes.
         posterior: ``(B, K, m, F, m)``: ``P(G' | ξ_{S→Q})`` for true subtask
             ``g`` (axis 2) observed at fraction ``f`` (axis 3), over goals

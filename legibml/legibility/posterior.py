@@ -1,4 +1,4 @@
-"""Dragan's goal posterior, the prediction margin and EnvLegibility (seed, Sec. 3.1).
+"""Dragan's goal posterior, the prediction margin and EnvLegibility (Tung et al. 2023, Sec. 3.1).
 
 For an observed trajectory ``ξ_{S→Q}`` and valid goals 𝒢,
 
@@ -68,7 +68,7 @@ def _others_max(posterior: Tensor, true_goal: Tensor, valid: Tensor) -> tuple[Te
 
 
 def margin(posterior: Tensor, valid: Tensor) -> Tensor:
-    """Difference of the two largest probabilities among the valid goals (the seed's eq. 2).
+    """Difference of the two largest probabilities among the valid goals (Tung et al.'s eq. 2).
 
     Args:
         posterior: ``(..., G)``.
@@ -85,7 +85,7 @@ def margin(posterior: Tensor, valid: Tensor) -> Tensor:
 
 
 def env_legibility(posterior: Tensor, true_goal: Tensor, valid: Tensor, penalty: float) -> Tensor:
-    """EnvLegibility of the true goal (the seed's eq. 3).
+    """EnvLegibility of the true goal (Tung et al.'s eq. 3).
 
     Args:
         posterior: ``(..., G)`` from :func:`goal_posterior`.

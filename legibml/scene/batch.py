@@ -4,7 +4,7 @@ A :class:`SceneBatch` holds ``B`` layouts that share their structure (the
 same items, the same number of static obstacles with the same vertex counts,
 the same number of virtual obstacles) as tensors, so one call scores a whole
 pyribs batch. Virtual obstacles that overlap merge into their convex hull
-(seed, end of Sec. 3.3); the merge decision is combinatorial (made in numpy,
+(Tung et al. 2023, end of Sec. 3.3); the merge decision is combinatorial (made in numpy,
 without gradient) while the hull's vertices are gathered from the
 rectangles' corners in torch, so gradients reach the barriers' centres and
 angles wherever the merge pattern does not change.

@@ -1,6 +1,6 @@
 """Schedules: the virtual obstacles shown in each task state (a scene file's ``[[schedule]]`` table).
 
-AR barriers can be reconfigured as the task progresses (seed, Sec. 4.2:
+AR barriers can be reconfigured as the task progresses (Tung et al. 2023, Sec. 4.2:
 "dynamic virtual obstacles"). What a display knows of the task's progress
 is the set of completed subtasks, so a schedule maps such sets to barrier
 sets: entry ``k`` of ``[[schedule]]`` lists the completed subtasks

@@ -13,7 +13,8 @@ random feasible layouts; each Gaussian emitter gets its own random initial
 layouts.
 * ``map-elites``: pyribs' Gaussian emitters (isotropic mutation of elites).
 * ``random``: random layouts.
-* ``seed``: the seed's Algorithm 1 with Algorithm 2: random initial layouts,
+* ``tung2023``: Algorithms 1 and 2 of Tung et al. (VAM-HRI 2023), the paper
+  this project implements: random initial layouts,
   then from a random elite, greedy hill climbing over perturbations — a
   Gaussian move of each movable item, switching each virtual obstacle on
   (at a random place) or off — until no perturbation improves, and the
@@ -137,7 +138,7 @@ class Searcher:
         """One iteration of the algorithm.
 
         Args:
-            deadline: ``time.perf_counter()`` value after which the seed's
+            deadline: ``time.perf_counter()`` value after which tung2023's
                 hill climbing stops early (the other algorithms do one batch).
         """
         name = self.spec.name
@@ -152,10 +153,10 @@ class Searcher:
         elif name == "random":
             self._add(self._random(self.spec.batch_size * self.spec.emitters))
         else:
-            self._seed_step(deadline)
+            self._tung2023_step(deadline)
 
-    # ------------------------------------------------------ the seed's algorithm
-    def _seed_step(self, deadline: float | None = None) -> None:
+    # --------------------------------------------------- Tung et al.'s algorithm
+    def _tung2023_step(self, deadline: float | None = None) -> None:
         """Algorithm 1: fill with random layouts, then hill-climb from random elites (Algorithm 2)."""
         if self.archive.empty or self.problem.evaluations < self.spec.initial:
             self._add(self._random(self.spec.batch_size))
@@ -173,7 +174,7 @@ class Searcher:
         self._add(current[None])
 
     def _perturbations(self, solution: np.ndarray) -> np.ndarray:
-        """The seed's perturbations of one layout: move each item, toggle each barrier."""
+        """Tung et al.'s perturbations of one layout: move each item, toggle each barrier."""
         enc = self.problem.encoding
         out = []
         extent = float(np.max(enc.scene.bounds[1] - enc.scene.bounds[0]))

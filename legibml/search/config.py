@@ -2,7 +2,7 @@
 
 A search config names the scene, the human model, the layout variables
 (movable items, up to K virtual obstacles), the measures and archive, the
-algorithm, the budget, the seed, the output folder and where batches are
+algorithm, the budget, the random seed, the output folder and where batches are
 evaluated (``[distributed]``: in the search's process, or on Dask);
 ``search/tabletop.toml`` and ``search/warehouse.toml`` are the shipped ones.
 Relative paths are relative to the config file. Errors name the file, the
@@ -22,7 +22,7 @@ from legibml.validation import Finite, Positive
 from legibml.validation import Strict as _Strict
 
 #: The algorithms a config may name.
-ALGORITHMS = ("cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed")
+ALGORITHMS = ("cma-mega", "cma-maega", "cma-me", "map-elites", "random", "tung2023")
 
 
 class LayoutSpec(_Strict):
@@ -49,7 +49,7 @@ class ArchiveSpec(_Strict):
 class AlgorithmSpec(_Strict):
     """The QD algorithm and its settings."""
 
-    name: Literal["cma-mega", "cma-maega", "cma-me", "map-elites", "random", "seed"] = Field(
+    name: Literal["cma-mega", "cma-maega", "cma-me", "map-elites", "random", "tung2023"] = Field(
         default="map-elites",
         description="the QD algorithm; map-elites by default, the best under the learned models in "
                     "benchmarks/RESULTS.md",
@@ -61,8 +61,8 @@ class AlgorithmSpec(_Strict):
     archive_learning_rate: Annotated[float, Field(gt=0, le=1)] = Field(default=0.02, description="cma-maega's alpha")
     temperature: Positive = Field(default=0.05, description="smooth EnvLegibility surrogate for gradients")
     constraint_weight: Positive = Field(default=100.0, description="weight of the constraint penalty in gradients")
-    initial: Annotated[int, Field(ge=1, le=100000)] = Field(default=32, description="random initial layouts (seed, map-elites)")
-    move_sigma: Positive = Field(default=0.07, description="seed's perturbation: item move std, metres")
+    initial: Annotated[int, Field(ge=1, le=100000)] = Field(default=32, description="random initial layouts (tung2023, map-elites)")
+    move_sigma: Positive = Field(default=0.07, description="tung2023's perturbation: item move std, metres")
 
 
 class BudgetSpec(_Strict):

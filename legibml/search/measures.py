@@ -44,7 +44,7 @@ def _pair_distances(batch: SceneBatch) -> Tensor:
 
 
 def min_item_distance(batch: SceneBatch, solutions: Tensor, smooth: bool = False, temperature: float | None = None) -> Tensor:
-    """Minimum distance between item centres, metres (seed, Sec. 3.3).
+    """Minimum distance between item centres, metres (Tung et al. 2023, Sec. 3.3).
 
     Surrogate: the soft minimum ``-τ log Σ exp(-d/τ)`` with ``τ`` =
     ``temperature`` × the workspace diagonal (a lower bound within
@@ -68,7 +68,7 @@ def mean_pairwise_distance(batch: SceneBatch, solutions: Tensor, smooth: bool = 
 
 
 def item_ordering(batch: SceneBatch, solutions: Tensor, smooth: bool = False, temperature: float | None = None) -> Tensor:
-    """How far the items' left-to-right order is from the scene's item order, in ``[0, 1]`` (seed, Sec. 3.3).
+    """How far the items' left-to-right order is from the scene's item order, in ``[0, 1]`` (Tung et al. 2023, Sec. 3.3).
 
     The normalised Kendall-tau distance between the order of the items by
     ``x`` (ties: the larger ``y``, further from the person, first) and their
@@ -99,7 +99,7 @@ ROW_HEIGHT = 0.1
 
 
 def reading_order(batch: SceneBatch, solutions: Tensor, smooth: bool = False, temperature: float | None = None) -> Tensor:
-    """How far the items' reading order is from the scene's item order, in ``[0, 1]`` (the seed's "ordering of
+    """How far the items' reading order is from the scene's item order, in ``[0, 1]`` (Tung et al.'s "ordering of
     the cubes from left to right and top to bottom").
 
     The items are read as text on the table seen by the person: in rows
