@@ -103,6 +103,10 @@ def test_dqd_jacobians_match_finite_differences(tabletop_barriers: Scene) -> Non
         (("ranges = [[0.05, 0.2], [-0.5, 2.5]]", "ranges = [[0.2, 0.05], [-0.5, 2.5]]"),
          r"archive.ranges\[0\]: expected lo < hi"),
         (("iterations = 2", "iterations = 0"), r"budget.iterations: input should be greater than or equal to 1"),
+        (("iterations = 2", 'iterations = "2"'), r"budget.iterations: input should be a valid integer \(got '2'\)"),
+        (("seed = 1", "seed = -1"), r"seed: input should be greater than or equal to 0"),
+        (("seed = 1", "seed = 1e20"), r"seed: input should be a valid integer"),
+        (("barriers = 2", "barriers = true"), r"layout.barriers: input should be a valid integer \(got True\)"),
     ],
 )
 def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str) -> None:

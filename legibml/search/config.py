@@ -18,7 +18,7 @@ from pydantic import Field
 
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
-from legibml.validation import Finite, Positive
+from legibml.validation import Finite, Fraction, Integer, Positive, Seed, Switch
 from legibml.validation import Strict as _Strict
 
 #: The algorithms a config may name.
@@ -28,13 +28,13 @@ ALGORITHMS = ("cma-mega", "cma-maega", "cma-me", "map-elites", "random", "tung20
 class LayoutSpec(_Strict):
     """What search may change."""
 
-    barriers: Annotated[int, Field(ge=0, le=16)] = Field(default=2, description="virtual obstacle slots K")
+    barriers: Annotated[Integer, Field(ge=0, le=16)] = Field(default=2, description="virtual obstacle slots K")
     barrier_size: tuple[Positive, Positive] = Field(default=(0.2, 0.02), description="[length, thickness], metres")
-    move_items: bool = Field(default=True, description="whether movable items move")
-    barriers_per_state: bool = Field(
+    move_items: Switch = Field(default=True, description="whether movable items move")
+    barriers_per_state: Switch = Field(
         default=False, description="search one barrier set per task state (a schedule, legibml.search.schedule): "
         "first the items and one barrier set as without it, then each state's barriers with the items fixed")
-    state_share: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] = Field(
+    state_share: Annotated[Fraction, Field(lt=1)] = Field(
         default=0.5, description="with barriers_per_state: the share of the budget spent on the per-state searches")
 
 
@@ -42,7 +42,7 @@ class ArchiveSpec(_Strict):
     """The measures and the grid archive over them."""
 
     measures: list[str] = Field(min_length=1, max_length=3, description="measure names (legibml.search.measures)")
-    dims: list[Annotated[int, Field(ge=1, le=200)]] = Field(description="cells per measure")
+    dims: list[Annotated[Integer, Field(ge=1, le=200)]] = Field(description="cells per measure")
     ranges: list[tuple[Finite, Finite]] | None = Field(default=None, description="[lo, hi] per measure")
 
 
@@ -54,22 +54,22 @@ class AlgorithmSpec(_Strict):
         description="the QD algorithm; map-elites by default, the best under the learned models in "
                     "benchmarks/RESULTS.md",
     )
-    emitters: Annotated[int, Field(ge=1, le=64)] = 2
-    batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
+    emitters: Annotated[Integer, Field(ge=1, le=64)] = 2
+    batch_size: Annotated[Integer, Field(ge=1, le=4096)] = 16
     sigma0: Positive = Field(default=0.5, description="initial step size in the solution space")
     lr: Positive = Field(default=0.1, description="gradient step (cma-mega, cma-maega)")
-    archive_learning_rate: Annotated[float, Field(gt=0, le=1)] = Field(default=0.02, description="cma-maega's alpha")
+    archive_learning_rate: Fraction = Field(default=0.02, description="cma-maega's alpha")
     temperature: Positive = Field(default=0.05, description="smooth EnvLegibility surrogate for gradients")
     constraint_weight: Positive = Field(default=100.0, description="weight of the constraint penalty in gradients")
-    initial: Annotated[int, Field(ge=1, le=100000)] = Field(default=32, description="random initial layouts (tung2023, map-elites)")
+    initial: Annotated[Integer, Field(ge=1, le=100000)] = Field(default=32, description="random initial layouts (tung2023, map-elites)")
     move_sigma: Positive = Field(default=0.07, description="tung2023's perturbation: item move std, metres")
 
 
 class BudgetSpec(_Strict):
     """When to stop (the first limit reached)."""
 
-    iterations: Annotated[int, Field(ge=1)] | None = 50
-    evaluations: Annotated[int, Field(ge=1)] | None = None
+    iterations: Annotated[Integer, Field(ge=1)] | None = 50
+    evaluations: Annotated[Integer, Field(ge=1)] | None = None
     seconds: Positive | None = None
 
 
@@ -81,14 +81,14 @@ class DistributedSpec(_Strict):
     make a Dask search equal a serial one.
     """
 
-    enabled: bool = Field(default=False, description="evaluate batches on a Dask cluster")
+    enabled: Switch = Field(default=False, description="evaluate batches on a Dask cluster")
     scheduler_address: Annotated[str, Field(min_length=1)] | None = Field(
         default=None, description="join this cluster's scheduler (e.g. 'tcp://10.0.0.5:8786'); implies enabled"
     )
-    workers: Annotated[int, Field(ge=1, le=1024)] = Field(
+    workers: Annotated[Integer, Field(ge=1, le=1024)] = Field(
         default=2, description="worker processes of the LocalCluster started without scheduler_address"
     )
-    chunk_size: Annotated[int, Field(ge=1, le=4096)] | None = Field(
+    chunk_size: Annotated[Integer, Field(ge=1, le=4096)] | None = Field(
         default=None, description="layouts per evaluation call, in process and on the cluster alike (default: "
         "the whole batch in process, one even piece per worker thread on the cluster)"
     )
@@ -105,9 +105,9 @@ class SearchConfig(_Strict):
 
     scene: str = Field(description="scene file, relative to this config")
     model: str = Field(default="shortest-path", description="'shortest-path' or a trained model's .pt path")
-    seed: int = 0
+    seed: Seed = 0
     output: str = Field(default="../out/search", description="output folder, relative to this config")
-    checkpoint_every: Annotated[int, Field(ge=1)] = Field(
+    checkpoint_every: Annotated[Integer, Field(ge=1)] = Field(
         default=10, description="iterations between checkpoints (also written on SIGINT / SIGTERM)"
     )
     layout: LayoutSpec = Field(default_factory=LayoutSpec)
