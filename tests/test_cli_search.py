@@ -93,3 +93,49 @@ def test_the_seconds_budget(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert 1.5 <= report["search_seconds"] < 10.0
     assert 0 < report["iterations"] < 100000
+
+
+def test_a_second_sigint_stops_at_once_and_the_resume_still_equals_an_uninterrupted_search(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # tung2023's hill climbing makes long iterations: the second signal lands inside one.
+    config = _config(tmp_path, "tung2023", budget="iterations = 3")
+    assert main(["search", str(config), "--out", str(tmp_path / "full"), "--quiet"]) == 0
+    cut = tmp_path / "cut"
+
+    def twice() -> None:  # two signals back to back, as a user pressing Ctrl-C twice
+        end = time.monotonic() + 60
+        while not (cut / "checkpoint.pt").exists() and time.monotonic() < end:
+            time.sleep(0.002)
+        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    watcher = threading.Thread(target=twice, daemon=True)
+    watcher.start()
+    assert main(["search", str(config), "--out", str(cut), "--quiet"]) == 130
+    watcher.join()
+    assert "legibml: " in capsys.readouterr().err
+    assert (cut / "checkpoint.pt").exists()
+    assert main(["search", str(config), "--out", str(cut), "--quiet", "--resume"]) == 0
+    pd.testing.assert_frame_equal(_archive(cut), _archive(tmp_path / "full"))
+    full = json.loads((tmp_path / "full" / "report.json").read_text())
+    assert json.loads((cut / "report.json").read_text())["evaluations"] == full["evaluations"]
+
+
+def test_a_second_signal_raises_at_once() -> None:
+    from legibml.search.job import _Abort, _Stop
+
+    stop = _Stop()
+    stop._handle(signal.SIGINT, None)  # the first asks for a stop after the iteration
+    assert stop.requested
+    with pytest.raises(_Abort):
+        stop._handle(signal.SIGINT, None)  # the second stops at once
+
+
+def test_a_second_search_into_a_busy_folder_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from legibml.lock import FolderLock
+
+    config = _config(tmp_path, budget="iterations = 2")
+    with FolderLock(tmp_path / "busy"):  # as a running search holds it
+        assert main(["search", str(config), "--out", str(tmp_path / "busy"), "--quiet"]) == 2
+    assert "another legibml job is writing into this folder" in capsys.readouterr().err
+    assert not (tmp_path / "busy" / "report.json").exists()

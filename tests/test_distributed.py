@@ -183,3 +183,10 @@ def test_an_unreachable_scheduler_ends_the_command_with_one_line(tmp_path: Path)
     assert job.returncode == 2
     lines = job.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot reach a Dask scheduler" in lines[0], job.stderr  # no traceback, even later
+
+
+def test_a_failed_connection_leaves_no_output_folder(tmp_path: Path) -> None:
+    config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), "notaurl")
+    with pytest.raises(ConfigError, match="cannot reach a Dask scheduler"):
+        run_search(config, output=tmp_path / "out", progress=False, log=lambda _: None)
+    assert not (tmp_path / "out").exists()

@@ -23,6 +23,7 @@ from legibml.search.schedule import (
     state_evaluations,
     static_budget,
 )
+from tests.test_search_job import stopping_after
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,8 +88,8 @@ def test_search_per_state_writes_a_schedule_that_score_reads_back(tmp_path: Path
 def test_a_per_state_search_resumes_to_the_same_schedule(tmp_path: Path) -> None:
     path = config_file(tmp_path, "iterations = 4")
     full = run_search(path, output=tmp_path / "full", progress=False, log=lambda _: None)
-    with pytest.raises(KeyboardInterrupt, match="states' searches"):
-        run_search(path, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=2)
+    with stopping_after(states=2), pytest.raises(KeyboardInterrupt, match="states' searches"):
+        run_search(path, output=tmp_path / "cut", progress=False, log=lambda _: None)
     assert (tmp_path / "cut" / "checkpoint.pt").exists()
     with pytest.raises(ConfigError, match="resume it with --resume"):
         run_search(path, output=tmp_path / "cut", progress=False, log=lambda _: None)

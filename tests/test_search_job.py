@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +18,23 @@ from ribs.emitters import GaussianEmitter
 from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
 from legibml.scene import Scene
-from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, load_search_config, run_search
+from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, job, load_search_config, run_search
 from legibml.search.algorithms import Searcher
 from legibml.search.config import AlgorithmSpec
 from tests.differences import central_differences
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@contextmanager
+def stopping_after(iterations: int | None = None, states: int | None = None) -> Iterator[None]:
+    """Searches in the block stop as a first SIGINT would, after this many iterations (or schedule states)."""
+    saved = (job._Stop.after_iterations, job._Stop.after_states)
+    job._Stop.after_iterations, job._Stop.after_states = iterations, states
+    try:
+        yield
+    finally:
+        job._Stop.after_iterations, job._Stop.after_states = saved
 
 
 def tiny_config(tmp_path: Path, algorithm: str, iterations: int = 2) -> Path:
@@ -125,8 +138,8 @@ def test_shipped_search_configs_load() -> None:
 def test_resume_equals_uninterrupted(tmp_path: Path, algorithm: str) -> None:
     config = tiny_config(tmp_path, algorithm, iterations=4)
     full = run_search(config, output=tmp_path / "full", progress=False, log=lambda _: None)
-    with pytest.raises(KeyboardInterrupt):
-        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=2)
+    with stopping_after(iterations=2), pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
     assert (tmp_path / "cut" / "checkpoint.pt").exists()
     resumed = run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
     a, b = full.archive.data(), resumed.archive.data()
@@ -139,8 +152,8 @@ def test_resume_equals_uninterrupted(tmp_path: Path, algorithm: str) -> None:
 
 def test_resume_refuses_another_config(tmp_path: Path) -> None:
     config = tiny_config(tmp_path, "cma-me", iterations=3)
-    with pytest.raises(KeyboardInterrupt):
-        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=1)
+    with stopping_after(iterations=1), pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
     config.write_text(config.read_text().replace("seed = 1", "seed = 2"))
     with pytest.raises(ConfigError, match=r"checkpoint.pt: config_digest: cannot resume"):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
@@ -209,11 +222,11 @@ def test_gradient_search_switches_barriers_and_improves_on_its_start(tabletop: S
 
 def test_a_resume_interrupted_while_replaying_keeps_the_longer_checkpoint(tmp_path: Path) -> None:
     config = tiny_config(tmp_path, "cma-me", iterations=6)
-    with pytest.raises(KeyboardInterrupt):
-        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=4)
+    with stopping_after(iterations=4), pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
     ckpt = tmp_path / "cut" / "checkpoint.pt"
-    with pytest.raises(KeyboardInterrupt):  # stopped again after 1 replayed iteration
-        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True, stop_after=1)
+    with stopping_after(iterations=1), pytest.raises(KeyboardInterrupt):  # stopped again after 1 replayed iteration
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
     assert int(torch.load(ckpt, weights_only=True)["iterations"]) == 4
 
 
@@ -223,8 +236,8 @@ def test_resume_refuses_a_changed_scene_or_an_altered_record(tmp_path: Path) -> 
     config = tiny_config(tmp_path, "cma-me", iterations=3)
     config.write_text(config.read_text().replace((ROOT / "search" / "scenes" / "tabletop.toml").as_posix(),
                                                  scene.as_posix()))
-    with pytest.raises(KeyboardInterrupt):
-        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, stop_after=1)
+    with stopping_after(iterations=1), pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
     with pytest.raises(ConfigError, match="checkpoint of an earlier run is here"):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
     ckpt = tmp_path / "cut" / "checkpoint.pt"

@@ -45,10 +45,10 @@ import shutil
 import signal
 import time
 from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
+from contextlib import AbstractContextManager, closing, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pandas as pd
@@ -56,10 +56,12 @@ import torch
 from ribs.archives import GridArchive
 from tqdm import tqdm
 
+from legibml.atomic import write_text_atomically
 from legibml.checkpoint import config_digest, load_checkpoint, record_digest, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.human import HumanSetup, resolve_human
+from legibml.lock import FolderLock
 from legibml.legibility import ScheduleObjective, TaskObjective
 from legibml.scene import Scene, done_names
 from legibml.search.algorithms import Searcher
@@ -117,8 +119,28 @@ CHECKPOINT_FORMAT = 2
 SCHEDULE_CHECKPOINT_FORMAT = 1
 
 
+class _Abort(KeyboardInterrupt):
+    """A second SIGINT / SIGTERM: stop at once, inside the current iteration."""
+
+
 class _Stop:
-    """Turns SIGINT / SIGTERM into a request to checkpoint and stop after the current iteration."""
+    """SIGINT / SIGTERM while a search runs.
+
+    The first asks the search to checkpoint and stop after the current
+    iteration (or state); a second raises :class:`_Abort` at once, and the
+    search checkpoints what it has evaluated so far before it stops (a
+    resume replays those evaluations and redoes the rest of that
+    iteration).
+
+    Attributes:
+        after_iterations: Stop as a first signal would after this many
+            iterations of a search that is not a schedule's static phase
+            (``None``: only on a signal); tests of ``--resume`` set it.
+        after_states: Likewise, after this many states of a schedule search.
+    """
+
+    after_iterations: ClassVar[int | None] = None
+    after_states: ClassVar[int | None] = None
 
     def __init__(self) -> None:
         self.requested = False
@@ -133,6 +155,8 @@ class _Stop:
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise _Abort()
         self.requested = True
 
     def __exit__(self, *exc: object) -> None:
@@ -166,7 +190,6 @@ def run_search(
     config: SearchConfig | None = None,
     log: Callable[[str], None] = print,
     resume: bool = False,
-    stop_after: int | None = None,
     overwrite: bool = False,
 ) -> SearchResult:
     """Run a search job and write its outputs.
@@ -178,22 +201,22 @@ def run_search(
         config: An already loaded config (e.g. with a changed budget).
         log: Where stage messages go.
         resume: Continue from ``<output>/checkpoint.pt`` if it exists.
-        stop_after: Checkpoint and raise ``KeyboardInterrupt`` after this
-            many iterations, as a SIGINT would (for tests of ``resume``);
-            with ``barriers_per_state``, after this many states' searches.
         overwrite: Start afresh even though ``<output>/checkpoint.pt`` exists
             (without it, and without ``resume``, that is an error).
 
     Raises:
-        KeyboardInterrupt: After SIGINT / SIGTERM (or ``stop_after``),
-            once the checkpoint is written.
+        KeyboardInterrupt: After SIGINT / SIGTERM, once the checkpoint is
+            written: after the current iteration, or at once on a second
+            signal.
+        ConfigError: A bad config, scene or model; an unreachable Dask
+            scheduler; an output folder another job is writing into.
     """
     started = time.perf_counter()
     config_path = Path(config_path)
     config = load_search_config(config_path) if config is None else config
     out = Path(output) if output is not None else relative_to(config_path, config.output)
     search = _schedule_search if config.layout.barriers_per_state else _static_search
-    return search(config_path, config, out, progress, log, resume, stop_after, overwrite, started)
+    return search(config_path, config, out, progress, log, resume, overwrite, started)
 
 
 def _setup(config: SearchConfig, config_path: Path, log: Callable[[str], None]) -> tuple[Scene, HumanSetup, str]:
@@ -218,49 +241,102 @@ def _digest(config: SearchConfig, scene: Scene, model_name: str) -> str:
 
 
 def _static_search(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
-                   resume: bool, stop_after: int | None, overwrite: bool, started: float) -> SearchResult:
-    """The search over items and one barrier set (see :func:`run_search`)."""
+                   resume: bool, overwrite: bool, started: float, phase: bool = False) -> SearchResult:
+    """The search over items and one barrier set (see :func:`run_search`; ``phase``: a schedule's static phase).
+
+    Its stages: the problem (:func:`_problem`), a cluster if the config asks
+    for one, the output folder's lock, the checkpoint to resume
+    (:func:`_resumed`), the loop (:func:`_loop`) and the outputs.
+    """
     scene, setup, model_name = _setup(config, config_path, log)
-    model = setup.model
-    out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(config.seed)
-    layout = config.layout
+    encoding, problem = _problem(config, config_path, scene, setup)
+    alg = config.algorithm
+    archive = _archive(config, encoding, problem.floor, 1.0, config.seed)
+    train_archive = None
+    if alg.name == "cma-maega":
+        train_archive = _archive(config, encoding, problem.floor, alg.archive_learning_rate, config.seed)
+    # The cluster first, then the output folder: a failed connection leaves nothing behind.
+    with _evaluator(config, config_path, problem) as evaluator, FolderLock(out):
+        problem.evaluator = evaluator
+        ckpt = out / "checkpoint.pt"
+        digest = _digest(config, scene, model_name)
+        replayed, before = _resumed(problem, ckpt, digest, resume, overwrite, log)
+        with torch.no_grad():
+            baseline = float(problem.objective(scene.to_batch(), setup.model)[0])
+        searcher = Searcher(alg, problem, archive, encoding.encode(scene), config.seed, train_archive)
+        iteration, searched = _loop(config, searcher, problem, archive, ckpt, digest, replayed, before, progress,
+                                    None if phase else _Stop.after_iterations)
+        report = _write_outputs(config, config_path, scene, setup, problem, archive, out, baseline, iteration,
+                                searched, time.perf_counter() - started)
+        ckpt.unlink(missing_ok=True)
+    log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
+        f"baseline {report['baseline_objective']:.3f})")
+    return SearchResult(report, archive, out)
+
+
+def _problem(config: SearchConfig, config_path: Path, scene: Scene,
+             setup: HumanSetup) -> tuple[LayoutEncoding, LayoutProblem]:
+    """The layout encoding and the search problem of a static search.
+
+    Raises:
+        ConfigError: The layout leaves nothing to search.
+    """
+    layout, alg = config.layout, config.algorithm
     encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size,
                               move_items=layout.move_items)
     if encoding.solution_dim == 0:
         raise ConfigError(config_path, "layout", "nothing to search: no barrier slots (barriers = 0) and no items "
                           "to move (move_items = false, or no movable items in the scene)")
-    alg = config.algorithm
-    problem = LayoutProblem(scene, model, encoding, list(config.archive.measures), alg.temperature,
+    problem = LayoutProblem(scene, setup.model, encoding, list(config.archive.measures), alg.temperature,
                             alg.constraint_weight, config.distributed.chunk_size, setup.beta)
-    archive = _archive(config, encoding, problem.floor, 1.0, config.seed)
-    train_archive = None
-    if alg.name == "cma-maega":
-        train_archive = _archive(config, encoding, problem.floor, alg.archive_learning_rate, config.seed)
-    x0 = encoding.encode(scene)
-    with torch.no_grad():
-        baseline = float(problem.objective(scene.to_batch(), model)[0])
-    searcher = Searcher(alg, problem, archive, x0, config.seed, train_archive)
-    ckpt = out / "checkpoint.pt"
-    digest = _digest(config, scene, model_name)
+    return encoding, problem
+
+
+def _resumed(problem: LayoutProblem, ckpt: Path, digest: str, resume: bool, overwrite: bool,
+             log: Callable[[str], None]) -> tuple[int, float]:
+    """Load the checkpoint to resume into the problem's replay; returns its iterations and seconds (0, 0 without).
+
+    Raises:
+        ConfigError: A checkpoint is there but neither ``resume`` nor
+            ``overwrite`` was given; or it is of another job, or altered.
+    """
     if not resume and ckpt.exists() and not overwrite:
         raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
                           "afresh with --overwrite")
     state = load_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, "search") if resume else None
-    before = 0.0
-    replayed = 0
-    if state is not None:
-        if state.get("calls_digest") != record_digest(state["calls"]):
-            raise ConfigError(ckpt, "calls", "cannot resume: the record of evaluations does not match its digest "
-                              "(the file was altered or damaged)")
-        problem.replay = list(state["calls"])
-        replayed, before = int(state["iterations"]), float(state["seconds"])
-        log(f"resuming from {ckpt} after {replayed} iterations")
+    if state is None:
+        return 0, 0.0
+    if state.get("calls_digest") != record_digest(state["calls"]):
+        raise ConfigError(ckpt, "calls", "cannot resume: the record of evaluations does not match its digest "
+                          "(the file was altered or damaged)")
+    problem.replay = list(state["calls"])
+    replayed = int(state["iterations"])
+    log(f"resuming from {ckpt} after {replayed} iterations")
+    return replayed, float(state["seconds"])
+
+
+def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, archive: GridArchive, ckpt: Path,
+          digest: str, replayed: int, before: float, progress: bool, after: int | None) -> tuple[int, float]:
+    """Search until the budget is spent; returns the iterations run and the search's seconds (resumed ones included).
+
+    Checkpoints every ``checkpoint_every`` iterations and on a signal
+    (:class:`_Stop`); while a resume replays its checkpoint (``replayed``
+    iterations) the longer checkpoint on disk is kept.
+
+    Raises:
+        KeyboardInterrupt: After a signal (or ``after`` iterations), once checkpointed.
+        ConfigError: The checkpoint holds more evaluations than the budget.
+    """
     budget = config.budget
-    bar = tqdm(total=budget.iterations, desc=f"search {alg.name}", unit="it", disable=not progress)
     iteration = 0
-    with _evaluator(config, config_path, problem) as evaluator, _Stop() as stop:
-        problem.evaluator = evaluator
+
+    def save(done: int) -> None:
+        save_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, iterations=done,
+                        seconds=before + time.perf_counter() - clock, calls=problem.log,
+                        calls_digest=record_digest(problem.log))
+
+    bar = tqdm(total=budget.iterations, desc=f"search {config.algorithm.name}", unit="it", disable=not progress)
+    with _Stop() as stop, closing(bar):
         # The time budget is the search's: loading, the baseline's score and a cluster's start are outside it.
         clock = time.perf_counter()
         while True:
@@ -271,40 +347,43 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
                 break
             if budget.seconds is not None and elapsed >= budget.seconds and iteration >= replayed:
                 break
-            deadline = None if budget.seconds is None else clock + budget.seconds - before
-            searcher.step(deadline)
+            try:
+                searcher.step(None if budget.seconds is None else clock + budget.seconds - before)
+            except _Abort:
+                if iteration >= replayed:  # what this iteration evaluated so far is replayed on resume
+                    save(iteration)
+                raise KeyboardInterrupt(f"search stopped at once in iteration {iteration + 1}, after "
+                                        f"{problem.evaluations} evaluations; resume with --resume") from None
             iteration += 1
             stats = archive.stats
             bar.set_postfix(evals=problem.evaluations, qd=f"{float(stats.qd_score):.1f}",
                             coverage=f"{float(stats.coverage):.3f}",
                             best=f"{float(stats.obj_max):.2f}" if stats.obj_max is not None else "-")
             bar.update(1)
-            interrupted = stop.requested or (stop_after is not None and iteration >= stop_after)
+            interrupted = stop.requested or (after is not None and iteration >= after)
             # While replaying, the checkpoint on disk holds more than this run has redone: keep it.
             if (interrupted or iteration % config.checkpoint_every == 0) and iteration >= replayed:
-                save_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, iterations=iteration,
-                                seconds=before + time.perf_counter() - clock, calls=problem.log,
-                                calls_digest=record_digest(problem.log))
+                save(iteration)
             if interrupted:
-                bar.close()
                 raise KeyboardInterrupt(f"search stopped after {iteration} iterations; resume with --resume")
-    bar.close()
     if problem.replay:
         raise ConfigError(ckpt, "calls", "cannot resume: the checkpoint holds more evaluations than this budget")
-    searched = before + time.perf_counter() - clock
-    report = _write_outputs(config, config_path, scene, setup, problem, archive, out, baseline, iteration,
-                            searched, time.perf_counter() - started)
-    ckpt.unlink(missing_ok=True)
-    log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
-        f"baseline {report['baseline_objective']:.3f})")
-    return SearchResult(report, archive, out)
+    return iteration, before + time.perf_counter() - clock
 
 
 def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
-                     resume: bool, stop_after: int | None, overwrite: bool, started: float) -> SearchResult:
+                     resume: bool, overwrite: bool, started: float) -> SearchResult:
     """The static phase, then one barrier search per task state (see :mod:`legibml.search.schedule`)."""
     scene, setup, model_name = _setup(config, config_path, log)
-    out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out):
+        return _schedule_phases(config_path, config, out, progress, log, resume, overwrite, started, scene, setup,
+                                model_name)
+
+
+def _schedule_phases(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
+                     resume: bool, overwrite: bool, started: float, scene: Scene, setup: HumanSetup,
+                     model_name: str) -> SearchResult:
+    """:func:`_schedule_search` in its locked output folder."""
     layout = config.layout
     ckpt = out / "checkpoint.pt"
     digest = _digest(config, scene, model_name)
@@ -319,8 +398,8 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
         "budget": static_budget(config.budget, layout.state_share),
     })
     if state is None:
-        static = _static_search(config_path, static_config, out / "static", progress, log, resume, None, overwrite,
-                                started)
+        static = _static_search(config_path, static_config, out / "static", progress, log, resume, overwrite,
+                                started, phase=True)
         assert static.archive is not None
         best = static.archive.best_elite
         if best is None:
@@ -362,16 +441,22 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
                     evaluations - sum(r.evaluations for r in results) - (len(states) - k)
                 each = None if free is None else 1 + int(share * max(free, 0))
                 time_each = None if seconds is None else (seconds - sum(r.seconds for r in results)) * share
-                result = search_state(fixed, setup.model, setup.beta, done, layout, config.algorithm, each, time_each,
-                                      state_seed(config.seed, done), lambda: stop.requested,
-                                      config.distributed.chunk_size, static_values[k], starts)
+                try:
+                    result = search_state(fixed, setup.model, setup.beta, done, layout, config.algorithm, each,
+                                          time_each, state_seed(config.seed, done), lambda: stop.requested,
+                                          config.distributed.chunk_size, static_values[k], starts)
+                except _Abort:  # the finished states are in the checkpoint; this one is redone on resume
+                    bar.close()
+                    raise KeyboardInterrupt(f"search stopped at once after {len(finished)} of {len(states)} "
+                                            "states' searches; resume with --resume") from None
                 finished[done] = result
                 state["states"].append(result.to_state())
                 save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
                 run_here += 1
             results.append(finished[done])
             bar.update(1)
-            if stop.requested or (stop_after is not None and run_here >= stop_after and len(results) < len(states)):
+            due = stop.requested or (_Stop.after_states is not None and run_here >= _Stop.after_states)
+            if due and len(results) < len(states):
                 bar.close()
                 raise KeyboardInterrupt(f"search stopped after {len(finished)} of {len(states)} states' searches; "
                                         "resume with --resume")
@@ -422,9 +507,7 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
         "config": str(config_path),
         "settings": config.model_dump(mode="json"),
     }
-    tmp = out / "report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(out / "report.json")
+    write_text_atomically(out / "report.json", json.dumps(report, indent=2) + "\n")
     return report
 
 
@@ -488,9 +571,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "config": str(config_path),
         "settings": config.model_dump(mode="json"),
     }
-    tmp = out / "report.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(out / "report.json")
+    write_text_atomically(out / "report.json", json.dumps(report, indent=2) + "\n")
     return report
 
 
