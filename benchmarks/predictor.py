@@ -8,8 +8,8 @@ and the figures are compared with ``legibml evaluate``'s. From the stored
 beliefs, each trajectory's first commitment is recomputed for a sweep of
 commit thresholds (a first commitment is the first time a goal's
 probability reaches the threshold). Latency: ``update`` on the shipped
-tabletop scene with the reaching model, 1 thread, median and 99th
-percentile over a few hundred updates. Writes
+tabletop scene with the reaching model and 3, 6, 10 and 20 goals, 1
+thread, median and 99th percentile over ``--updates`` updates each. Writes
 ``benchmarks/results/predictor.json``.
 
     python benchmarks/predictor.py
@@ -17,6 +17,7 @@ percentile over a few hundred updates. Writes
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import time
@@ -30,10 +31,12 @@ from legibml.datasets import load_dataset
 from legibml.evaluation import evaluate_goal_prediction
 from legibml.human import LearnedModel
 from legibml.predictor import GoalPredictor, replay
+from legibml.scene import Scene
 
 ROOT = Path(__file__).resolve().parents[1]
 FRACTIONS = [0.1, 0.2, 0.3, 0.4]
 THRESHOLDS = [0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95]
+GOAL_COUNTS = (3, 6, 10, 20)
 
 
 def sweep(result, dataset) -> list[dict]:
@@ -57,13 +60,24 @@ def sweep(result, dataset) -> list[dict]:
     return rows
 
 
-def latency(updates: int = 300) -> dict:
+def latency(goals: int, updates: int) -> dict:
+    """``update`` latency with ``goals`` goals on the shipped tabletop (the reaching model, every goal valid).
+
+    The goals are the tabletop's cubes, and beyond six, points drawn on the
+    table in reach (seeded); the hand starts at the rest and drifts towards
+    the far edge.
+    """
     model = LearnedModel.load(ROOT / "models" / "reaching.pt")
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
+    points = [np.asarray(p) for p in scene.item_positions]
+    rng = np.random.default_rng(goals)
+    (x0, y0), (x1, y1) = scene.bounds
+    while len(points) < goals:
+        points.append(rng.uniform([x0 + 0.05, y0 + 0.15], [x1 - 0.05, y1 - 0.03]))
     t0 = time.perf_counter()
-    predictor = GoalPredictor.load(model, ROOT / "search" / "scenes" / "tabletop.toml")
+    predictor = GoalPredictor(model, {f"goal-{i}": p for i, p in enumerate(points[:goals])}, scene.to_batch())
     load = time.perf_counter() - t0
     predictor.reset([0.2, 0.04, 0.0], 0.0)
-    rng = np.random.default_rng(0)
     times = []
     position = np.array([0.2, 0.04, 0.0])
     for k in range(updates):
@@ -72,12 +86,16 @@ def latency(updates: int = 300) -> dict:
         t1 = time.perf_counter()
         predictor.update(0.05 * (k + 1), position)
         times.append(time.perf_counter() - t1)
-    times = np.array(times) * 1e6
-    return {"goals": len(predictor.goals), "load_seconds": load, "median_us": float(np.median(times)),
-            "p99_us": float(np.percentile(times, 99)), "updates": updates}
+    micros = np.array(times) * 1e6
+    return {"goals": goals, "load_seconds": load, "median_us": float(np.median(micros)),
+            "p99_us": float(np.percentile(micros, 99)), "updates": updates}
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=100,
+                        help="updates timed per goal count (the issue's 10,000 take hours at today's latency)")
+    args = parser.parse_args()
     torch.set_num_threads(1)
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "domains": {}}
     print(f"machine: {out['machine']}; load average {out['load_average']:.2f}")
@@ -104,10 +122,10 @@ def main() -> None:
             print(f"  threshold {row['threshold']:.2f}: {row['correct']} correct, {row['wrong']} wrong, "
                   f"{row['none']} none; median fraction at a correct commitment "
                   f"{row['median_fraction_at_correct_commit']}")
-    out["latency"] = latency()
-    lat = out["latency"]
-    print(f"\nlatency (reaching model, tabletop, {lat['goals']} valid goals, 1 thread): median "
-          f"{lat['median_us']:.0f} us, p99 {lat['p99_us']:.0f} us; load {lat['load_seconds']:.2f} s")
+    out["latency"] = [latency(goals, args.updates) for goals in GOAL_COUNTS]
+    for lat in out["latency"]:
+        print(f"latency (reaching model, tabletop, {lat['goals']} goals, 1 thread, {lat['updates']} updates): "
+              f"median {lat['median_us']:.0f} us, p99 {lat['p99_us']:.0f} us; load {lat['load_seconds']:.3f} s")
     results = ROOT / "benchmarks" / "results"
     results.mkdir(exist_ok=True)
     (results / "predictor.json").write_text(json.dumps(out, indent=2) + "\n")

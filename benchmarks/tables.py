@@ -136,12 +136,23 @@ def threads() -> str:
     return "\n".join(lines)
 
 
+def predictor_latency() -> str:
+    """``GoalPredictor.update`` latency by number of goals (reaching model, one thread)."""
+    data = _load("predictor.json")
+    lines = [_header(["goals", "updates", "median µs", "99th percentile µs", "load s"])]
+    for r in data["latency"]:
+        lines.append(_row([str(r["goals"]), str(r["updates"]), f"{r['median_us']:,.0f}", f"{r['p99_us']:,.0f}",
+                           _num(r["load_seconds"])]))
+    return "\n".join(lines) + f"\n\n{data['machine']}; load average {data['load_average']:.2f} at the start."
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "block-validation": block_validation,
     "calibration": calibration,
     "predictor-replay": predictor_replay,
     "predictor-commitments": predictor_commitments,
     "peer-commitments": lambda: predictor_commitments("peer_intent_rule.json"),
+    "predictor-latency": predictor_latency,
     "gradient-check": gradient_check,
     "threads": threads,
 }
