@@ -146,7 +146,18 @@ def predictor_latency() -> str:
     return "\n".join(lines) + f"\n\n{data['machine']}; load average {data['load_average']:.2f} at the start."
 
 
+def objective_throughput() -> str:
+    """Scenes per second of the batched objective and of the literal reference, timed alike."""
+    data = _load("objective_throughput.json")
+    lines = [_header(["", "scenes / s", "ratio to the reference"])]
+    for r in data["rows"]:
+        lines.append(_row([r["what"], f"{r['scenes_per_second']:,.1f}", f"{r['ratio']:,.0f}×"]))
+    return "\n".join(lines) + (f"\n\n{data['machine']}; load {data['load_1min']:.2f}; scene {data['scene']}; "
+                               f"batched and reference agree to {data['max_difference']:.1e}.")
+
+
 TABLES: dict[str, Callable[[], str]] = {
+    "objective-throughput": objective_throughput,
     "block-validation": block_validation,
     "calibration": calibration,
     "predictor-replay": predictor_replay,
