@@ -16,7 +16,8 @@ scene for any display, and :func:`ar_glb` builds the same as meshes.
   corners on the real table: the first gives the origin offset, the second
   the direction of ``x``.
 * ``bounds`` — the workspace rectangle.
-* ``items`` — ``id``, ``position`` ``[x, y]``, ``size``, ``shape``, ``color``, ``label``.
+* ``items`` — ``id``, ``position`` ``[x, y]``, ``size``, ``shape``, ``angle``
+  (degrees, counter-clockwise seen from above), ``color``, ``label``.
 * ``obstacles`` — static obstacles: ``polygon`` and ``height``.
 * ``virtual_obstacles`` — each shown barrier after merging overlapping ones
   into their convex hull, as the objective sees them: ``polygon`` ``[[x, y],
@@ -96,7 +97,8 @@ def ar_message(scene: Scene, height: float = BARRIER_HEIGHT) -> dict[str, Any]:
         },
         "bounds": [[float(x0), float(y0)], [float(x1), float(y1)]],
         "items": [{"id": item.id, "position": [float(v) for v in item.position], "size": [float(v) for v in item.size],
-                   "shape": item.shape, "color": _hex(item.color), "label": item.label or item.id}
+                   "shape": item.shape, "angle": float(item.angle), "color": _hex(item.color),
+                   "label": item.label or item.id}
                   for item in scene.spec.items],
         "obstacles": [{"polygon": _ring(p), "height": OBSTACLE_HEIGHT, "label": o.label}
                       for p, o in zip(statics, scene.spec.obstacles)],
@@ -123,12 +125,11 @@ def ar_glb(scene: Scene, height: float = BARRIER_HEIGHT) -> bytes:
     (x0, y0), (x1, y1) = message["bounds"]
     table = Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
     world.add_geometry(_prism(table, -SLAB, 0.0, "#d9c8a9"), node_name="table", geom_name="table")
-    for item in message["items"]:
-        (x, y), (w, h) = item["position"], item["size"]
-        footprint = shapely.Point(x, y).buffer(w / 2, 32) if item["shape"] == "circle" else \
-            Polygon([(x - w / 2, y - h / 2), (x + w / 2, y - h / 2), (x + w / 2, y + h / 2), (x - w / 2, y + h / 2)])
+    for i, item in enumerate(message["items"]):
+        w, h = item["size"]
         name = f"item:{item['id']}"
-        world.add_geometry(_prism(footprint, 0.0, min(w, h), item["color"]), node_name=name, geom_name=name)
+        world.add_geometry(_prism(scene.item_footprint(i), 0.0, min(w, h), item["color"]), node_name=name,
+                           geom_name=name)
     for k, obstacle in enumerate(message["obstacles"]):
         name = f"obstacle:{k}"
         world.add_geometry(_prism(Polygon(obstacle["polygon"]), 0.0, obstacle["height"], "#808080"),

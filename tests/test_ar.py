@@ -65,3 +65,20 @@ def test_export_of_a_search_folder_and_bad_input(tmp_path: Path, capsys) -> None
     with pytest.raises(ValueError, match="height must be a positive number"):
         ar_message(Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml"), height=0.0)
     assert ar_glb(Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml"))[:4] == b"glTF"
+
+
+def test_a_rotated_item_is_exported_rotated(tmp_path: Path) -> None:
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
+    data = scene.to_dict()
+    data["items"][0].update(shape="rectangle", size=[0.06, 0.02], angle=30.0)
+    rotated = Scene.from_dict(data)
+    message = ar_message(rotated)
+    assert message["items"][0]["angle"] == 30.0
+    glb = tmp_path / "rotated.glb"
+    glb.write_bytes(ar_glb(rotated))
+    mesh = trimesh.load(glb, file_type="glb").geometry["item:red-square"]
+    lo, hi = mesh.bounds
+    footprint = rotated.item_footprint(0)  # the rotated rectangle, as the objective sees it
+    fx0, fy0, fx1, fy1 = footprint.bounds
+    np.testing.assert_allclose([lo[0], -hi[2], hi[0], -lo[2]], [fx0, fy0, fx1, fy1], atol=1e-6)
+    assert mesh.volume / 0.02 == pytest.approx(footprint.area, rel=1e-5)  # glTF stores float32

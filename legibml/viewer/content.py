@@ -75,6 +75,7 @@ class _Item(_Read):
     position: _Point
     size: tuple[Positive, Positive]
     shape: Literal["square", "rectangle", "circle"]
+    angle: float = 0.0
     color: _Hex
 
 

@@ -79,6 +79,7 @@ for (const item of message.items) {
     : new THREE.BoxGeometry(w, height, d).translate(0, height / 2, 0);
   const mesh = new THREE.Mesh(geometry, new THREE.MeshLambertMaterial({ color: item.color, transparent: true }));
   mesh.position.copy(at(x, y));
+  mesh.rotation.y = ((item.angle || 0) * Math.PI) / 180; // about the workspace's z, counter-clockwise from above
   workspace.add(mesh);
   const bar = new THREE.Mesh(new THREE.BoxGeometry(w / 3, 1, w / 3).translate(0, 0.5, 0),
                              new THREE.MeshLambertMaterial({ color: item.color }));
