@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -249,9 +250,10 @@ def test_train_into_a_closed_pipe_still_writes_its_model(tmp_path: Path) -> None
 def test_ctrl_c_is_one_line_and_status_130(tmp_path: Path) -> None:
     from tests.test_learned import small_config
 
-    config = small_config(tmp_path, rounds=2)
-    job = subprocess.Popen(_command("train", str(config), "--out", str(tmp_path / "out")),
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    config = small_config(tmp_path, rounds=3)
+    # Unbuffered, so that the first line arrives when it is printed, not when the job ends.
+    job = subprocess.Popen(_command("train", str(config), "--out", str(tmp_path / "out")), stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert job.stdout.readline().startswith("data:")  # started: the data are loaded
     job.send_signal(signal.SIGINT)
     _, err = job.communicate(timeout=120)
