@@ -79,6 +79,19 @@ CONDITIONS = {
 }
 
 
+def noise_amplitude(model_path: Path, given: float | None, parser: argparse.ArgumentParser) -> tuple[float, str]:
+    """The noise amplitude measured on the Kinect reaches (:func:`measured_amplitude`), else ``--amplitude``.
+
+    Exits through ``parser.error`` when neither is there.
+    """
+    measured = measured_amplitude(model_path)
+    if measured is not None:
+        return measured
+    if given is not None:
+        return given, "--amplitude (not measured: Kinect data or learned model missing)"
+    parser.error("the Kinect data or the learned model are missing: give the noise amplitude with --amplitude")
+
+
 def measured_amplitude(model_path: Path) -> tuple[float, str] | None:
     """The noise amplitude of the Kinect held-out reaches about the learned model's optima, and what it came from.
 
@@ -149,13 +162,7 @@ def main() -> None:
     print(f"job: {path.name}, algorithm {base.algorithm.name}, model {Path(args.model).name}, "
           f"{args.seconds:g} s per search, {args.seeds} seeds")
     learned = Path(model_name) if model_name.endswith(".pt") else ROOT / "models" / "reaching.pt"
-    measured = measured_amplitude(learned)
-    if measured is not None:
-        amplitude, source = measured
-    elif args.amplitude is not None:
-        amplitude, source = args.amplitude, "--amplitude (not measured: Kinect data or learned model missing)"
-    else:
-        parser.error("the Kinect data or the learned model are missing: give the noise amplitude with --amplitude")
+    amplitude, source = noise_amplitude(learned, args.amplitude, parser)
     print(f"noise amplitude {amplitude:.4f} ({source}); {args.samples} noisy reaches per (state, goal), "
           f"seed {args.noise_seed}")
 

@@ -32,12 +32,11 @@ from pathlib import Path
 import numpy as np
 
 from _common import machine
-from legibml.datasets import Trajectory, TrajectoryDataset, load_dataset
-from legibml.human import LearnedModel
+from predictor import held_out_domains, sweep
+from legibml.datasets import Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-THRESHOLDS = [0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95]
 BETA = 25.0
 WINDOW = 1.2  # seconds
 ONSET = 0.03  # m/s
@@ -64,28 +63,6 @@ def peer_beliefs(traj: Trajectory, goals: np.ndarray) -> np.ndarray:
         w = np.exp(score)
         beliefs[k] = w / w.sum()
     return beliefs
-
-
-def sweep(beliefs: list[np.ndarray], dataset: TrajectoryDataset) -> list[dict]:
-    """First commitments per threshold, as ``benchmarks/predictor.py`` counts them."""
-    goals = list(dataset.goal_ids)
-    rows = []
-    for threshold in THRESHOLDS:
-        right, wrong, none = [], 0, 0
-        for probs, traj in zip(beliefs, dataset):
-            hits = np.flatnonzero(probs.max(1) >= threshold)
-            if not len(hits):
-                none += 1
-                continue
-            k = int(hits[0])
-            if goals[int(probs[k].argmax())] == traj.goal:
-                right.append(k / (len(traj) - 1))
-            else:
-                wrong += 1
-        rows.append({"threshold": threshold, "correct": len(right), "wrong": wrong, "none": none,
-                     "wrong_share": wrong / len(dataset),
-                     "median_fraction_at_correct_commit": float(np.median(right)) if right else None})
-    return rows
 
 
 def plot(out: dict, path: Path) -> None:
@@ -117,13 +94,7 @@ def main() -> None:
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "rule": {
         "beta": BETA, "window_seconds": WINDOW, "onset_speed": ONSET, "normalised_by": "start-to-goal distance"},
         "domains": {}}
-    for domain, name, path in (("walking", "thor-magni", "walking.pt"), ("reaching", "kinect", "reaching.pt")):
-        try:
-            raw = load_dataset(name, split="test")
-        except FileNotFoundError as exc:
-            print(f"{domain}: skipped ({exc})")
-            continue
-        data = LearnedModel.load(ROOT / "models" / path).frame.map(raw)
+    for domain, _, data in held_out_domains():
         goals = np.stack([data.goals[g] for g in data.goal_ids])
         if goals.shape[1] < data.dim:  # planar goals of a 3-D frame lie on the table
             goals = np.concatenate([goals, np.zeros((len(goals), data.dim - goals.shape[1]))], 1)

@@ -42,7 +42,7 @@ from typing import Any
 
 import torch
 from _common import machine, model_argument, warm_up
-from four_conditions import FRACTIONS, measured_amplitude
+from four_conditions import FRACTIONS, noise_amplitude
 
 from legibml.configfile import relative_to
 from legibml.human import HumanModel, resolve_human
@@ -94,13 +94,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "per_state_barriers.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    measured = measured_amplitude(ROOT / "models" / "reaching.pt")
-    if measured is not None:
-        amplitude, source = measured
-    elif args.amplitude is not None:
-        amplitude, source = args.amplitude, "--amplitude (not measured: Kinect data or learned model missing)"
-    else:
-        parser.error("the Kinect data or the learned model are missing: give the noise amplitude with --amplitude")
+    amplitude, source = noise_amplitude(ROOT / "models" / "reaching.pt", args.amplitude, parser)
     model_name = model_argument(args.model)
     load = os.getloadavg()[0]
     print(f"machine: {machine()}; load {load:.2f}")

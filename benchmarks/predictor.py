@@ -21,13 +21,14 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from _common import machine
-from legibml.datasets import load_dataset
+from legibml.datasets import TrajectoryDataset, load_dataset
 from legibml.evaluation import evaluate_goal_prediction
 from legibml.human import LearnedModel
 from legibml.predictor import GoalPredictor, replay
@@ -39,12 +40,19 @@ THRESHOLDS = [0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95]
 GOAL_COUNTS = (3, 6, 10, 20)
 
 
-def sweep(result, dataset) -> list[dict]:
+def sweep(beliefs: list[np.ndarray], dataset, thresholds=THRESHOLDS) -> list[dict]:
+    """Each trajectory's first commitment per threshold: correct / wrong / none and the median fraction at a correct one.
+
+    Args:
+        beliefs: Per trajectory, ``(samples, goals)`` beliefs in ``dataset.goal_ids`` order.
+        dataset: The trajectories.
+        thresholds: Commit thresholds (a first commitment: the first sample whose best goal reaches it).
+    """
     goals = list(dataset.goal_ids)
     rows = []
-    for threshold in THRESHOLDS:
+    for threshold in thresholds:
         right, wrong, none = [], 0, 0
-        for (_, probs), traj in zip(result.beliefs, dataset):
+        for probs, traj in zip(beliefs, dataset):
             hits = np.flatnonzero(probs.max(1) >= threshold)
             if not len(hits):
                 none += 1
@@ -58,6 +66,18 @@ def sweep(result, dataset) -> list[dict]:
                      "wrong_share": wrong / len(dataset),
                      "median_fraction_at_correct_commit": float(np.median(right)) if right else None})
     return rows
+
+
+def held_out_domains() -> Iterator[tuple[str, LearnedModel, TrajectoryDataset]]:
+    """``(domain, shipped model, held-out data in its frame)`` for walking and reaching (skipped without data)."""
+    for domain, name, path in (("walking", "thor-magni", "walking.pt"), ("reaching", "kinect", "reaching.pt")):
+        try:
+            raw = load_dataset(name, split="test")
+        except FileNotFoundError as exc:
+            print(f"{domain}: skipped ({exc})")
+            continue
+        model = LearnedModel.load(ROOT / "models" / path)
+        yield domain, model, model.frame.map(raw)
 
 
 def latency(goals: int, updates: int) -> dict:
@@ -99,19 +119,12 @@ def main() -> None:
     torch.set_num_threads(1)
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "domains": {}}
     print(f"machine: {out['machine']}; load average {out['load_average']:.2f}")
-    for domain, name, path in (("walking", "thor-magni", "walking.pt"), ("reaching", "kinect", "reaching.pt")):
-        try:
-            raw = load_dataset(name, split="test")
-        except FileNotFoundError as exc:
-            print(f"{domain}: skipped ({exc})")
-            continue
-        model = LearnedModel.load(ROOT / "models" / path)
-        data = model.frame.map(raw)
+    for domain, model, data in held_out_domains():
         t0 = time.perf_counter()
         result = replay(GoalPredictor.for_dataset(model, data, detect_end=False), data, FRACTIONS)
         seconds = time.perf_counter() - t0
         exact = evaluate_goal_prediction(data, model, FRACTIONS)
-        rows = sweep(result, data)
+        rows = sweep([probs for _, probs in result.beliefs], data)
         out["domains"][domain] = {"replay": result.to_json(), "evaluate": [r.accuracy for r in exact],
                                   "sweep": rows, "seconds": seconds}
         print(f"\n{domain}: {result.n} held-out trajectories, replay {seconds:.0f} s")

@@ -326,12 +326,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_search(report: dict[str, Any], out: Path) -> None:
-    print(f"algorithm  {report['algorithm']} with {report['model']}")
+def _print_settings(report: dict[str, Any]) -> None:
+    """A search report's β and clearance with where they came from, and its domain warnings."""
     print(f"settings   beta {report['beta']:g} ({report['beta_from']}), clearance {report['clearance']:g} m "
           f"({report['clearance_from']})")
     for which, share in report["out_of_domain"].items():
         _domain_warning(share, f"the {which} layout's planned reaches")
+
+
+def _print_search(report: dict[str, Any], out: Path) -> None:
+    print(f"algorithm  {report['algorithm']} with {report['model']}")
+    _print_settings(report)
     print(f"archive    {report['elites']} elites, coverage {report['coverage']:.3f}, QD score {report['qd_score']:.1f}")
     best = report["best_objective"]
     print(f"objective  best {best if best is None else format(best, '.3f')}, "
@@ -344,10 +349,7 @@ def _print_search(report: dict[str, Any], out: Path) -> None:
 
 def _print_schedule_search(report: dict[str, Any], out: Path) -> None:
     print(f"algorithm  {report['algorithm']}, then {report['state_algorithm']} per task state, with {report['model']}")
-    print(f"settings   beta {report['beta']:g} ({report['beta_from']}), clearance {report['clearance']:g} m "
-          f"({report['clearance_from']})")
-    for which, share in report["out_of_domain"].items():
-        _domain_warning(share, f"the {which} layout's planned reaches")
+    _print_settings(report)
     best, static = report["best_objective"], report["static_objective"]
     gain = f" ({100 * (best - static) / abs(static):+.1f} % over the static set)" if static else ""
     print(f"objective  schedule {best:.3f}, static best {static:.3f}{gain}, baseline {report['baseline_objective']:.3f}")
