@@ -410,3 +410,19 @@ def test_metric_is_the_autograd_hessian_of_the_smoothness_terms(heading: bool) -
     bend = ridge_free(length.metric(torch.tensor([chord], dtype=torch.float64), segs, False)[0])
     normal = torch.stack([-direction[1], direction[0]])
     torch.testing.assert_close(bend, hessian(length, normal), rtol=1e-3, atol=1e-6)
+
+
+def test_legibml_train_through_main_resumes_to_the_uninterrupted_model(tmp_path: Path, monkeypatch,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    from legibml.cli import main
+
+    config = small_config(tmp_path)
+    assert main(["train", str(config), "--out", str(tmp_path / "full"), "--quiet"]) == 0
+    _interrupt_in_round_2(monkeypatch, config, tmp_path / "cut")
+    capsys.readouterr()
+    assert main(["train", str(config), "--out", str(tmp_path / "cut"), "--quiet", "--resume"]) == 0
+    assert "resuming from" in capsys.readouterr().out
+    full, resumed = LearnedModel.load(tmp_path / "full" / "tiny.pt"), LearnedModel.load(tmp_path / "cut" / "tiny.pt")
+    torch.testing.assert_close(resumed.weights, full.weights, rtol=0, atol=1e-10)
+    cards = [json.loads((tmp_path / where / "tiny.json").read_text()) for where in ("full", "cut")]
+    assert cards[0]["evaluation"] == cards[1]["evaluation"] and cards[1]["training"]["resumed_after_round"] == 1
