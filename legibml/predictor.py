@@ -110,6 +110,10 @@ class GoalPredictor:
         scene: The layout the person moves in: one layout (its bounds,
             obstacles and start; for reaching, the hand rest that places the
             shoulder).
+        states: For a scene whose barriers change with the task (a
+            ``[[schedule]]``): the layout shown once exactly the subtasks in
+            a bitmask (over ``task.subtasks``) are done; states without one
+            show ``scene``.
         task: The task whose state decides the valid goals (``None``: every
             goal is always valid).
         beta: The rationality at the centre of the β grid (default the model's).
@@ -141,6 +145,7 @@ class GoalPredictor:
         hold: float = 0.1,
         max_distance: float = 0.5,
         detect_end: bool = True,
+        states: Mapping[int, SceneBatch] | None = None,
     ) -> None:
         if not goals:
             raise ValueError("a predictor needs at least one goal")
@@ -155,7 +160,8 @@ class GoalPredictor:
         if points.shape[1] != self.dim:
             raise ValueError(f"goals are {points.shape[1]}-D, the model is {self.dim}-D")
         self.goal_points = torch.as_tensor(points)
-        self.scene = scene
+        self._base = scene
+        self._states = dict(states or {})
         if task is not None and set(task.subtasks) - set(self.goal_ids):
             raise ValueError(f"the task's subtasks {sorted(set(task.subtasks) - set(self.goal_ids))} are not goals")
         self.task = task
@@ -177,6 +183,9 @@ class GoalPredictor:
     def load(cls, model: str | Path | HumanModel, scene: str | Path | Scene, **options: object) -> GoalPredictor:
         """A predictor for a scene file: its items as goals, its task's precedence, the scene's β policy.
 
+        With a ``[[schedule]]`` the predictor plans in each task state's
+        barriers (they change as :meth:`complete` reports subtasks done).
+
         Args:
             model: A trained model's path, ``"shortest-path"``, or a model.
             scene: The scene file (or scene).
@@ -186,7 +195,8 @@ class GoalPredictor:
         setup = resolve_human(scene, model if isinstance(model, HumanModel) else load_model(model))
         goals = {name: scene.item_positions[i] for i, name in enumerate(scene.item_ids)}
         options.setdefault("beta", setup.beta)
-        return cls(setup.model, goals, scene.to_batch(), scene.task, **options)  # type: ignore[arg-type]
+        states = {entry.done: entry.scene.to_batch() for entry in scene.schedule.entries}
+        return cls(setup.model, goals, scene.to_batch(), scene.task, states=states, **options)  # type: ignore[arg-type]
 
     @classmethod
     def for_dataset(cls, model: HumanModel, dataset: TrajectoryDataset, **options: object) -> GoalPredictor:
@@ -199,12 +209,21 @@ class GoalPredictor:
 
     # ------------------------------------------------------------------- task
     @property
+    def scene(self) -> SceneBatch:
+        """The layout shown now: the current task state's (a schedule's) or the scene's."""
+        return self._states.get(self._done_mask(), self._base) if self._states else self._base
+
+    def _done_mask(self) -> int:
+        if self.task is None:
+            return 0
+        return sum(1 << i for i, name in enumerate(self.task.subtasks) if name in self._done)
+
+    @property
     def goals(self) -> tuple[str, ...]:
         """The goals valid now: the task's subtasks whose predecessors are done (every goal without a task)."""
         if self.task is None:
             return self.goal_ids
-        done = sum(1 << i for i, name in enumerate(self.task.subtasks) if name in self._done)
-        valid = self.task.valid_goals(done)
+        valid = self.task.valid_goals(self._done_mask())
         return tuple(name for i, name in enumerate(self.task.subtasks) if (valid >> i) & 1)
 
     def complete(self, goal: str) -> None:

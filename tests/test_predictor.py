@@ -222,3 +222,24 @@ def test_predict_serve_ends_with_one_line_on_a_bad_endpoint_and_130_on_ctrl_c(tm
     job.send_signal(signal.SIGINT)
     _, err = job.communicate(timeout=60)
     assert job.returncode == 130 and err.strip() == "legibml: interrupted"
+
+
+def test_a_schedule_gives_the_predictor_each_states_barriers() -> None:
+    from legibml.scene import Scene
+
+    data = Scene.from_file(TABLETOP).to_dict()
+    data["schedule"] = [{"done": ["red-square"], "virtual_obstacles": [{"center": [0.3, 0.17], "size": [0.1, 0.02]}]}]
+    scheduled = Scene.from_dict(data)
+    predictor = GoalPredictor.load("shortest-path", scheduled)
+    plain = GoalPredictor.load("shortest-path", TABLETOP)
+    assert predictor.scene.barrier_centers.shape[1] == 0  # the start shows the top-level barriers (none)
+    predictor.complete("red-square")
+    plain.complete("red-square")
+    assert predictor.scene.barrier_centers.shape[1] == 1
+    assert predictor.scene.barrier_centers[0, 0].tolist() == [0.3, 0.17]
+    beliefs = []
+    for p in (predictor, plain):
+        p.reset([0.2, 0.04], 0.0)
+        p.update(0.1, [0.23, 0.08])
+        beliefs.append(p.update(0.2, [0.27, 0.12]).probabilities)
+    assert beliefs[0] != beliefs[1]  # the barrier changes the paths the posterior compares
