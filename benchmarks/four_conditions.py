@@ -114,7 +114,7 @@ def layout_figures(scene: Scene, model: HumanModel, amplitude: float, samples: i
     """The objective, noisy-reach accuracy, exact-path mean P(true) at each fraction, and active barriers."""
     leg = scene.spec.legibility
     prediction = TaskObjective(scene.task, scene.goal_indices(), leg.beta, leg.penalty, FRACTIONS,
-                               scene.spec.task.start_mode)
+                               scene.spec.task.start_mode, scene.turns)  # with turn-taking, the human's steps only
     batch = scene.to_batch()
     with torch.no_grad():
         objective = float(TaskObjective.from_scene(scene)(batch, model)[0])
