@@ -81,7 +81,7 @@ def test_problem_uses_evaluator_and_replays_locally(tabletop: Scene, cluster: Da
     problem = tabletop_problem(tabletop)
     x = layouts(problem, 6)
     serial = problem.compute(x, jacobian=True)
-    problem.evaluator = cluster  # the fixture's problem has the same definition
+    problem = problem.running(evaluator=cluster)  # the fixture's problem has the same definition
     objective, measures, jacobian, feasible = problem.values_and_jacobians(x)
     np.testing.assert_allclose(objective, serial["objective"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(jacobian, serial["jacobian"], rtol=0, atol=1e-12)
@@ -91,7 +91,7 @@ def test_problem_uses_evaluator_and_replays_locally(tabletop: Scene, cluster: Da
         raise AssertionError("a replayed call reached the evaluator")
 
     resumed = tabletop_problem(tabletop)
-    resumed.replay, resumed.evaluator = list(problem.log), unreachable
+    resumed = resumed.running(list(problem.log), unreachable)
     replayed = resumed.values_and_jacobians(x)
     for got, want in zip(replayed, (objective, measures, jacobian, feasible)):
         np.testing.assert_array_equal(got, want)

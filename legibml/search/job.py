@@ -249,18 +249,18 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
     (:func:`_resumed`), the loop (:func:`_loop`) and the outputs.
     """
     scene, setup, model_name = _setup(config, config_path, log)
-    encoding, problem = _problem(config, config_path, scene, setup)
+    encoding, definition = _problem(config, config_path, scene, setup)
     alg = config.algorithm
-    archive = _archive(config, encoding, problem.floor, 1.0, config.seed)
+    archive = _archive(config, encoding, definition.floor, 1.0, config.seed)
     train_archive = None
     if alg.name == "cma-maega":
-        train_archive = _archive(config, encoding, problem.floor, alg.archive_learning_rate, config.seed)
+        train_archive = _archive(config, encoding, definition.floor, alg.archive_learning_rate, config.seed)
     # The cluster first, then the output folder: a failed connection leaves nothing behind.
-    with _evaluator(config, config_path, problem) as evaluator, FolderLock(out):
-        problem.evaluator = evaluator
+    with _evaluator(config, config_path, definition) as evaluator, FolderLock(out):
         ckpt = out / "checkpoint.pt"
         digest = _digest(config, scene, model_name)
-        replayed, before = _resumed(problem, ckpt, digest, resume, overwrite, log)
+        calls, replayed, before = _resumed(ckpt, digest, resume, overwrite, log)
+        problem = definition.running(calls, evaluator)
         with torch.no_grad():
             baseline = float(problem.objective(scene.to_batch(), setup.model)[0])
         searcher = Searcher(alg, problem, archive, encoding.encode(scene), config.seed, train_archive)
@@ -292,9 +292,9 @@ def _problem(config: SearchConfig, config_path: Path, scene: Scene,
     return encoding, problem
 
 
-def _resumed(problem: LayoutProblem, ckpt: Path, digest: str, resume: bool, overwrite: bool,
-             log: Callable[[str], None]) -> tuple[int, float]:
-    """Load the checkpoint to resume into the problem's replay; returns its iterations and seconds (0, 0 without).
+def _resumed(ckpt: Path, digest: str, resume: bool, overwrite: bool,
+             log: Callable[[str], None]) -> tuple[list[dict[str, torch.Tensor]], int, float]:
+    """The checkpoint to resume: its record of calls, iterations and seconds (nothing, 0, 0 without one).
 
     Raises:
         ConfigError: A checkpoint is there but neither ``resume`` nor
@@ -305,14 +305,13 @@ def _resumed(problem: LayoutProblem, ckpt: Path, digest: str, resume: bool, over
                           "afresh with --overwrite")
     state = load_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, "search") if resume else None
     if state is None:
-        return 0, 0.0
+        return [], 0, 0.0
     if state.get("calls_digest") != record_digest(state["calls"]):
         raise ConfigError(ckpt, "calls", "cannot resume: the record of evaluations does not match its digest "
                           "(the file was altered or damaged)")
-    problem.replay = list(state["calls"])
     replayed = int(state["iterations"])
     log(f"resuming from {ckpt} after {replayed} iterations")
-    return replayed, float(state["seconds"])
+    return list(state["calls"]), replayed, float(state["seconds"])
 
 
 def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, archive: GridArchive, ckpt: Path,

@@ -11,7 +11,7 @@ never stored (docs/architecture.md, idea 5).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -40,6 +40,10 @@ class LayoutProblem:
         objective: The objective scored (``None``: the scene's whole
             objective at ``beta``); e.g. one task state's terms
             (:meth:`~legibml.legibility.TaskObjective.for_states`).
+        replay: Recorded calls to serve, in order, instead of evaluating
+            them (a resumed search's checkpoint record).
+        evaluator: Evaluates the calls that are not replayed instead of
+            this process (see the attribute).
 
     Attributes:
         floor: A value below every feasible objective; infeasible layouts
@@ -67,6 +71,8 @@ class LayoutProblem:
         chunk_size: int | None = None,
         beta: float | None = None,
         objective: TaskObjective | None = None,
+        replay: Sequence[dict[str, torch.Tensor]] = (),
+        evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None,
     ) -> None:
         self.scene = scene
         self.beta = beta
@@ -84,13 +90,18 @@ class LayoutProblem:
         self.floor = -self.objective.penalty * worst - 1.0
         self.evaluations = 0
         self.log: list[dict[str, torch.Tensor]] = []
-        self.replay: list[dict[str, torch.Tensor]] = []
-        self.evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None
+        self.replay: list[dict[str, torch.Tensor]] = list(replay)
+        self.evaluator = evaluator
 
     def definition(self) -> LayoutProblem:
         """A new problem with this one's definition and no record, replay or evaluator (what Dask workers get)."""
+        return self.running()
+
+    def running(self, replay: Sequence[dict[str, torch.Tensor]] = (),
+                evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None) -> LayoutProblem:
+        """A new problem with this one's definition, an empty record, and the given replay and evaluator."""
         return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
-                             self.constraint_weight, self.chunk_size, self.beta, self.objective)
+                             self.constraint_weight, self.chunk_size, self.beta, self.objective, replay, evaluator)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
