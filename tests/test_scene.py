@@ -208,3 +208,16 @@ def test_scene_batch_select_expand_repeat_and_free(tabletop_barriers) -> None:
     free = SceneBatch.free(one.bounds, one.start, one.items)
     assert free.obstacles.shape == (1, 0, 0, 2) and free.barrier_centers.shape == (1, 0, 2)
     assert free.polygons().mask.numel() == 0 or not free.polygons().mask.any()
+
+
+def test_a_saved_scene_leaves_defaults_unset(tmp_path: Path) -> None:
+    """β and the clearance a scene leaves to the model stay left to it in the file it is saved to."""
+    from legibml.human import load_model, resolve_human
+
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")  # sets the clearance, not β
+    scene.with_layout(item_positions=scene.item_positions).save(tmp_path / "best.toml")
+    again = Scene.from_file(tmp_path / "best.toml")
+    assert "beta" not in again.to_dict()["legibility"] and again.to_dict()["human"]["clearance"] == 0.02
+    setup = resolve_human(again, load_model(ROOT / "models" / "reaching.pt"))
+    assert setup.origin["beta"] == "model" and setup.origin["clearance"] == "scene"
+    assert again.to_dict() == scene.to_dict()

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -35,3 +37,12 @@ def test_an_installed_wheel_runs_the_demo_and_loads_its_data(tmp_path: Path) -> 
     assert "baseline 589.863" in demo.stdout
     report = json.loads((work / "demo" / "report.json").read_text())
     assert report["evaluations"] >= 64 and (work / "demo" / "best.toml").is_file()
+    # The best layout, scored with the demo's model, is the best the search reported: the saved scene leaves β
+    # to the model, as the shipped scene does.
+    model = site / "legibml" / "shipped" / "models" / "reaching.pt"
+    score = subprocess.run([sys.executable, "-m", "legibml", "score", "demo/best.toml", "--model", str(model), "--json"],
+                           cwd=work, env=env, capture_output=True, text=True, timeout=300)
+    assert score.returncode == 0, score.stderr
+    scored = json.loads(score.stdout)
+    assert scored["settings"]["beta_from"] == "model"
+    assert scored["objective"] == pytest.approx(report["best_objective"], rel=1e-6)

@@ -76,8 +76,12 @@ class Scene:
         return cls(validate(SceneSpec, data, source), source)
 
     def to_dict(self) -> dict[str, Any]:
-        """The scene as the contents of a scene file (JSON-compatible)."""
-        return self.spec.model_dump(mode="json", exclude_none=True)
+        """The scene as the contents of a scene file (JSON-compatible): the fields it sets, not the defaults.
+
+        Settings left to their defaults stay unset, so that a saved scene (a search's ``best.toml``) leaves β
+        and the clearance to the human model as the scene it came from did.
+        """
+        return self.spec.model_dump(mode="json", exclude_none=True, exclude_unset=True)
 
     def save(self, path: str | Path) -> None:
         """Write the scene as a JSON or TOML file (by suffix), atomically."""
@@ -115,17 +119,17 @@ class Scene:
             for item, pos in zip(data["items"], np.asarray(item_positions, float)):
                 item["position"] = [float(pos[0]), float(pos[1])]
         if barrier_centers is not None:
-            for vo, c in zip(data["virtual_obstacles"], np.asarray(barrier_centers, float)):
+            for vo, c in zip(data.get("virtual_obstacles", []), np.asarray(barrier_centers, float)):
                 vo["center"] = [float(c[0]), float(c[1])]
         if barrier_angles is not None:
-            for vo, a in zip(data["virtual_obstacles"], np.asarray(barrier_angles, float)):
+            for vo, a in zip(data.get("virtual_obstacles", []), np.asarray(barrier_angles, float)):
                 vo["angle"] = float(a)
         if start is not None:
             data["workspace"]["start"] = [float(start[0]), float(start[1])]
         if bounds is not None:
             data["workspace"]["bounds"] = np.asarray(bounds, float).tolist()
         if obstacles is not None:
-            for ob, poly in zip(data["obstacles"], obstacles):
+            for ob, poly in zip(data.get("obstacles", []), obstacles):
                 ob["polygon"] = np.asarray(poly, float).tolist()
         return Scene.from_dict(data, source=self.source)
 
@@ -141,10 +145,10 @@ class Scene:
         data["workspace"]["start"] = (np.asarray(data["workspace"]["start"]) + d).tolist()
         for item in data["items"]:
             item["position"] = (np.asarray(item["position"]) + d).tolist()
-        for ob in data["obstacles"]:
+        for ob in data.get("obstacles", []):
             ob["polygon"] = (np.asarray(ob["polygon"]) + d).tolist()
         for entry in [data, *data.get("schedule", [])]:
-            for vo in entry["virtual_obstacles"]:
+            for vo in entry.get("virtual_obstacles", []):
                 vo["center"] = (np.asarray(vo["center"]) + d).tolist()
         if "robot" in data:
             data["robot"]["area"] = (np.asarray(data["robot"]["area"]) + d).tolist()
