@@ -2,10 +2,10 @@
 
 Two searches (or trainings) into one folder would interleave their
 checkpoints and outputs. A job holds an exclusive ``flock`` on
-``<folder>/.legibml.lock`` (or a lock file of its own name) while it runs; a
-second job into the same folder is refused at once with a clear error. The operating system releases the
-lock when the process ends, however it ends, so a crashed job never leaves
-the folder locked.
+``<folder>/.legibml.lock`` (or a lock file of its own name) while it runs;
+a second job into the same folder is refused at once with a clear error.
+The operating system releases the lock when the process ends, however it
+ends, so a crashed job never leaves the folder locked.
 """
 
 from __future__ import annotations

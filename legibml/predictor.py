@@ -110,10 +110,6 @@ class GoalPredictor:
         scene: The layout the person moves in: one layout (its bounds,
             obstacles and start; for reaching, the hand rest that places the
             shoulder).
-        states: For a scene whose barriers change with the task (a
-            ``[[schedule]]``): the layout shown once exactly the subtasks in
-            a bitmask (over ``task.subtasks``) are done; states without one
-            show ``scene``.
         task: The task whose state decides the valid goals (``None``: every
             goal is always valid).
         beta: The rationality at the centre of the β grid (default the model's).
@@ -127,6 +123,10 @@ class GoalPredictor:
             observation is flagged and ignored.
         detect_end: Whether a reach ends by itself when the hand comes to rest
             (a replay of segmented recordings turns it off).
+        states: For a scene whose barriers change with the task (a
+            ``[[schedule]]``): the layout shown once exactly the subtasks in
+            a bitmask (over ``task.subtasks``) are done; states without one
+            show ``scene``.
     """
 
     _last_t: float | None  # time of the last used observation (set by _reset_state)
@@ -211,7 +211,7 @@ class GoalPredictor:
     @property
     def scene(self) -> SceneBatch:
         """The layout shown now: the current task state's (a schedule's) or the scene's."""
-        return self._states.get(self._done_mask(), self._base) if self._states else self._base
+        return self._states.get(self._done_mask(), self._base)
 
     def _done_mask(self) -> int:
         if self.task is None:
