@@ -35,7 +35,7 @@ def random_layouts(scene: Scene, count: int, rng: np.random.Generator, margin: f
     any angle; invalid draws (overlaps, unreachable goals) are redrawn.
     """
     (x0, y0), (x1, y1) = scene.bounds
-    m, k = len(scene.item_ids), len(scene.spec.virtual_obstacles)
+    m, k = len(scene.item_ids), len(scene.spec.barriers)
     out: list[Scene] = []
     while len(out) < count:
         try:

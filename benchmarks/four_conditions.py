@@ -4,7 +4,7 @@ The tabletop job (`search/tabletop.toml`, scene `search/scenes/tabletop.toml`)
 searched with the config's algorithm under a wall-clock budget in three
 conditions, by overriding its `[layout]`:
 
-* Placement Optimized: the cubes move, no virtual obstacles;
+* Placement Optimized: the cubes move, no barriers;
 * Virtual Obstacle Optimized: the cubes stay, up to two AR barriers;
 * Both Optimized: the cubes move and up to two AR barriers;
 
@@ -120,7 +120,7 @@ def layout_figures(scene: Scene, model: HumanModel, amplitude: float, samples: i
         objective = float(TaskObjective.from_scene(scene)(batch, model)[0])
         exact = prediction_accuracy(prediction.evaluate(batch, model), scene.task)
     noisy = sampled_prediction_accuracy(prediction, batch, model, amplitude, samples, torch.Generator().manual_seed(seed))
-    out = {"objective": objective, "barriers": float(len(scene.spec.virtual_obstacles))}
+    out = {"objective": objective, "barriers": float(len(scene.spec.barriers))}
     for j, f in enumerate(FRACTIONS):
         out[f"accuracy@{f:g}"] = float(noisy.accuracy[0, j])
         out[f"noisy_p_true@{f:g}"] = float(noisy.p_true[0, j])

@@ -49,7 +49,7 @@ def main() -> None:
 
     base = Scene.from_file(ROOT / "search" / "scenes" / "warehouse.toml")
     data = base.to_dict()
-    data["virtual_obstacles"] = [{"center": [3.0, 2.5], "size": [1.5, 0.1]}, {"center": [9.0, 2.5], "size": [1.5, 0.1]}]
+    data["barriers"] = [{"center": [3.0, 2.5], "size": [1.5, 0.1]}, {"center": [9.0, 2.5], "size": [1.5, 0.1]}]
     scene = Scene.from_dict(data, source="warehouse with two barriers")
     layouts = []
     while len(layouts) < 512:  # the bins stay; the barriers move anywhere with any angle

@@ -36,7 +36,7 @@ def twelve_item_scene(rng: np.random.Generator, start_mode: str) -> Scene:
             "workspace": {"bounds": [[0.0, 0.0], [1.2, 0.8]], "start": [0.6, 0.05]},
             "items": [{"id": n, "position": rng.uniform([0.05, 0.25], [1.15, 0.75]).tolist(), "size": [0.05, 0.05]}
                       for n in names],
-            "virtual_obstacles": [{"center": rng.uniform([0.2, 0.15], [1.0, 0.4]).tolist(), "size": [0.2, 0.02],
+            "barriers": [{"center": rng.uniform([0.2, 0.15], [1.0, 0.4]).tolist(), "size": [0.2, 0.02],
                                    "angle": float(rng.uniform(-90, 90))} for _ in range(2)],
             "task": {"subtasks": names, "precedence": [names[0:4], names[4:8], names[8:12]], "start_mode": start_mode},
             "human": {"clearance": 0.02},

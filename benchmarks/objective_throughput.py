@@ -1,6 +1,6 @@
 """Scenes per second of the batched objective against the literal reference.
 
-The tabletop scene (6 cubes, 2 virtual obstacles, 36 valid orderings) with
+The tabletop scene (6 cubes, 2 barriers, 36 valid orderings) with
 random valid layouts, the shortest-path human model. The batched objective
 (DP over task states, one tensor call per batch) is timed at batch 1, 64 and
 512; the reference (`enumerated_objective`: a Python loop over scenes, every
@@ -50,7 +50,7 @@ def main() -> None:
     rng = np.random.default_rng(0)
     layouts = random_layouts(scene, 512, rng)
     print(f"machine: {machine()}")
-    print(f"scene: {SCENE.name}: {len(scene.item_ids)} items, {len(scene.spec.virtual_obstacles)} virtual obstacles, "
+    print(f"scene: {SCENE.name}: {len(scene.item_ids)} items, {len(scene.spec.barriers)} barriers, "
           f"{scene.task.count_orderings()} valid orderings, {len(objective.groups)} state groups")
 
     ref_scenes = layouts[: args.reference_scenes]

@@ -1,6 +1,6 @@
 """legibml: legible human–robot workspaces.
 
-Arrange a shared workspace and place augmented-reality virtual obstacles so
+Arrange a shared workspace and place augmented-reality barriers ("virtual obstacles") so
 that a person's motion reveals their goal early (Tung et al., VAM-HRI 2023),
 with human motion models and an online goal predictor.
 """

@@ -1,6 +1,6 @@
-"""Virtual obstacles for an AR headset: a versioned JSON message and a glTF binary scene.
+"""Barriers for an AR headset: a versioned JSON message and a glTF binary scene.
 
-The seed shows the optimised virtual obstacles to the person through a
+The seed shows the optimised barriers to the person through a
 HoloLens 2 as cyan barriers with red outlines. :func:`ar_message` describes a
 scene for any display, and :func:`ar_glb` builds the same as meshes.
 
@@ -19,22 +19,22 @@ scene for any display, and :func:`ar_glb` builds the same as meshes.
 * ``items`` — ``id``, ``position`` ``[x, y]``, ``size``, ``shape``, ``angle``
   (degrees, counter-clockwise seen from above), ``color``, ``label``.
 * ``obstacles`` — static obstacles: ``polygon`` and ``height``.
-* ``virtual_obstacles`` — each shown barrier after merging overlapping ones
+* ``barriers`` — each shown barrier after merging overlapping ones
   into their convex hull, as the objective sees them: ``polygon`` ``[[x, y],
   …]`` (counter-clockwise), ``height``, and ``colors`` (``fill`` cyan,
   ``edge`` red). With a schedule, these are shown in the task states
   without an entry in ``states``.
 * ``states`` — only for a scene with a ``[[schedule]]``: one entry per
-  schedule entry, in file order, ``{"done": [item ids], "virtual_obstacles":
+  schedule entry, in file order, ``{"done": [item ids], "barriers":
   [...]}``: once exactly the subtasks ``done`` are completed, the display
   shows these barriers (merged and formatted as the top-level ones) instead.
 
 **The glTF binary** holds the same in metres with ``y`` up, as glTF
 requires (a scene point ``(x, y, z)`` is the glTF point ``(x, z, −y)``): the
 table or floor as a thin slab, the items as boxes or cylinders in their
-colours, each virtual obstacle as a cyan prism with a red rim along its
+colours, each barrier as a cyan prism with a red rim along its
 top edges, static obstacles grey. Node names: ``table``, ``item:<id>``,
-``virtual-obstacle:<k>``, ``virtual-obstacle-edge:<k>``, ``obstacle:<k>``.
+``barrier:<k>``, ``barrier-edge:<k>``, ``obstacle:<k>``.
 """
 
 from __future__ import annotations
@@ -50,9 +50,9 @@ from shapely.geometry.polygon import orient
 from legibml.scene import Scene, done_names
 
 #: Version of the AR message (2: the optional ``states``).
-AR_VERSION = 2
+AR_VERSION = 3
 
-#: Default height of virtual obstacles, metres (tabletop barriers; a floor scene may want more).
+#: Default height of barriers, metres (tabletop barriers; a floor scene may want more).
 BARRIER_HEIGHT = 0.15
 
 #: Height of static obstacles, metres.
@@ -72,8 +72,8 @@ def ar_message(scene: Scene, height: float = BARRIER_HEIGHT) -> dict[str, Any]:
     """The AR message of a scene (see the module docstring).
 
     Args:
-        scene: The scene (its shown virtual obstacles are exported).
-        height: Height of the virtual obstacles, metres.
+        scene: The scene (its shown barriers are exported).
+        height: Height of the barriers, metres.
 
     Raises:
         ValueError: ``height`` is not a positive finite number.
@@ -102,16 +102,16 @@ def ar_message(scene: Scene, height: float = BARRIER_HEIGHT) -> dict[str, Any]:
                   for item in scene.spec.items],
         "obstacles": [{"polygon": _ring(p), "height": OBSTACLE_HEIGHT, "label": o.label}
                       for p, o in zip(statics, scene.spec.obstacles)],
-        "virtual_obstacles": _barriers(scene, height),
+        "barriers": _barriers(scene, height),
     }
     if len(scene.schedule):
-        message["states"] = [{"done": done_names(scene, entry.done), "virtual_obstacles": _barriers(entry.scene, height)}
+        message["states"] = [{"done": done_names(scene, entry.done), "barriers": _barriers(entry.scene, height)}
                              for entry in scene.schedule.entries]
     return message
 
 
 def _barriers(scene: Scene, height: float) -> list[dict[str, Any]]:
-    """A scene's virtual obstacles, merged as the objective merges them, as the message lists them."""
+    """A scene's barriers, merged as the objective merges them, as the message lists them."""
     virtual = scene.obstacle_shapes(0.0)[len(scene.spec.obstacles):]
     return [{"polygon": _ring(p), "height": float(height), "colors": dict(BARRIER_COLORS)} for p in virtual]
 
@@ -134,11 +134,11 @@ def ar_glb(scene: Scene, height: float = BARRIER_HEIGHT) -> bytes:
         name = f"obstacle:{k}"
         world.add_geometry(_prism(Polygon(obstacle["polygon"]), 0.0, obstacle["height"], "#808080"),
                            node_name=name, geom_name=name)
-    _add_barriers(world, message["virtual_obstacles"])
+    _add_barriers(world, message["barriers"])
     for k, state in enumerate(message.get("states", [])):
         group = f"state-{k}"
         world.graph.update(frame_from=world.graph.base_frame, frame_to=group)
-        _add_barriers(world, state["virtual_obstacles"], group)
+        _add_barriers(world, state["barriers"], group)
     return world.export(file_type="glb")
 
 
@@ -147,11 +147,11 @@ def _add_barriers(world: Any, barriers: list[dict[str, Any]], group: str | None 
     prefix = "" if group is None else f"{group}/"
     for k, barrier in enumerate(barriers):
         shape = Polygon(barrier["polygon"])
-        name = f"{prefix}virtual-obstacle:{k}"
+        name = f"{prefix}barrier:{k}"
         world.add_geometry(_prism(shape, 0.0, barrier["height"], barrier["colors"]["fill"]),
                            node_name=name, geom_name=name, parent_node_name=group)
         rim = shape.exterior.buffer(EDGE_WIDTH, join_style="mitre")
-        name = f"{prefix}virtual-obstacle-edge:{k}"
+        name = f"{prefix}barrier-edge:{k}"
         world.add_geometry(_prism(rim, barrier["height"], barrier["height"] + EDGE_WIDTH, barrier["colors"]["edge"]),
                            node_name=name, geom_name=name, parent_node_name=group)
 

@@ -95,7 +95,7 @@ def _print_report(report: dict[str, Any]) -> None:
     print(f"task       {report['orderings']} valid orderings, {len(report['states'])} distinct (start, valid goals) states")
     if report["schedule"]:
         print(f"schedule   barriers per task state: {report['schedule']} entries, the other states show the "
-              "top-level virtual obstacles")
+              "top-level barriers")
     print()
     for k, st in enumerate(report["states"]):
         done = st["done"][0]
@@ -549,7 +549,7 @@ def build_parser() -> argparse.ArgumentParser:
     search = sub.add_parser(
         "search",
         help="search layouts and AR barriers for legibility (MAP-Elites family, pyribs)",
-        description="Run a quality-diversity search over a scene's layouts (movable items, virtual obstacles) "
+        description="Run a quality-diversity search over a scene's layouts (movable items, barriers) "
         "with the algorithm a config names; write the archive, the best scene and each cell's elite as scene "
         "files, a heatmap, a picture of the best layout and report.json.",
     )
@@ -571,9 +571,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser(
         "export",
-        help="virtual obstacles for an AR display: a versioned JSON message or a glTF binary",
+        help="barriers for an AR display: a versioned JSON message or a glTF binary",
         description="Export a scene (or a search output folder's best.toml): the workspace frame and how to anchor "
-        "it, the items, and the virtual obstacles merged as the objective sees them, as JSON "
+        "it, the items, and the barriers merged as the objective sees them, as JSON "
         "(legibml/schemas/ar.schema.json) or as glTF binary meshes (cyan barriers with red rims, y up).",
     )
     export.add_argument("scene", type=Path, help="scene file, or a search output folder")
@@ -585,7 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     view = sub.add_parser(
         "view",
         help="serve a 3-D view of a scene in a browser, or an AR session on a headset (WebXR)",
-        description="Serve a local web page that draws the workspace in 3-D: the items, the virtual obstacles as "
+        description="Serve a local web page that draws the workspace in 3-D: the items, the barriers as "
         "cyan barriers with red outlines, the human model's optimal paths to the valid goals in each task state "
         "(planned once at start), and with --predict-from the predictor's live belief. Browsers that support "
         "WebXR immersive-ar offer an AR session. Binds to 127.0.0.1 unless --host says otherwise.",

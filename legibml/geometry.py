@@ -164,15 +164,27 @@ def points_in_polygons(points: Tensor, vertices: Tensor, mask: Tensor) -> Tensor
         (boundary points may fall either way).
     """
     a, b = polygon_edges(vertices, mask)  # (B, O, V, 2)
-    pt = points[:, :, None, None, :]  # (B, P, 1, 1, 2)
-    a = a[:, None]
-    b = b[:, None]
-    ay, by, py = a[..., 1], b[..., 1], pt[..., 1]
+    hits = ray_crossings(points[:, :, None, None, :], a[:, None], b[:, None]) & mask[:, None]  # (B, P, O, V)
+    return (hits.sum(-1) % 2) == 1
+
+
+def ray_crossings(points: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """Whether the ray from each point towards ``+x`` crosses edge ``ab``: the even–odd rule's count.
+
+    Args:
+        points: Shape ``(..., 2)``.
+        a: Edge starts, ``(..., 2)``, broadcastable against ``points``.
+        b: Edge ends, ``(..., 2)``, likewise.
+
+    Returns:
+        Boolean, the broadcast shape without the last axis. An edge counts
+        when it spans the point's ``y`` (half-open: its upper end excluded)
+        and crosses that line to the point's right.
+    """
+    ay, by, py = a[..., 1], b[..., 1], points[..., 1]
     spans = (ay > py) != (by > py)
     t = (py - ay) / torch.where(by == ay, torch.ones_like(by), by - ay)
-    x_cross = a[..., 0] + t * (b[..., 0] - a[..., 0])
-    hits = spans & (pt[..., 0] < x_cross) & mask[:, None]
-    return (hits.sum(-1) % 2) == 1
+    return spans & (points[..., 0] < a[..., 0] + t * (b[..., 0] - a[..., 0]))
 
 
 def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, Tensor]:

@@ -1,4 +1,4 @@
-"""Figures: scenes (items, obstacles, virtual obstacles, optimal paths) and goal-prediction curves."""
+"""Figures: scenes (items, obstacles, barriers, optimal paths) and goal-prediction curves."""
 
 from __future__ import annotations
 

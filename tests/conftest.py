@@ -20,7 +20,7 @@ def tabletop() -> Scene:
 
 @pytest.fixture(scope="session")
 def tabletop_barriers() -> Scene:
-    """The shipped tabletop scene with two virtual obstacles."""
+    """The shipped tabletop scene with two barriers."""
     return Scene.from_file(SCENES / "tabletop-barriers.toml")
 
 

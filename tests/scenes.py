@@ -18,7 +18,7 @@ def random_scene_dict(rng: np.random.Generator, m: int, barriers: int, precedenc
         "items": [
             {"id": f"t{i}", "position": rng.uniform(0.05, 0.95, 2).tolist(), "size": [0.04, 0.04]} for i in range(m)
         ],
-        "virtual_obstacles": [
+        "barriers": [
             {"center": rng.uniform(0.1, 0.9, 2).tolist(), "size": [0.25, 0.02], "angle": float(rng.uniform(-90, 90))}
             for _ in range(barriers)
         ],

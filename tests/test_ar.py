@@ -27,16 +27,16 @@ def test_json_and_glb_exports_agree_with_the_scene(path: Path, tmp_path: Path, c
     message = json.loads(out.read_text())
     jsonschema.validate(message, json.loads((ROOT / "legibml" / "schemas" / "ar.schema.json").read_text()))
     expected = scene.obstacle_shapes(0.0)[len(scene.spec.obstacles):]
-    assert len(message["virtual_obstacles"]) == len(expected)
-    for barrier, shape in zip(message["virtual_obstacles"], expected):
+    assert len(message["barriers"]) == len(expected)
+    for barrier, shape in zip(message["barriers"], expected):
         assert Polygon(barrier["polygon"]).area == pytest.approx(shape.area, abs=1e-9)
         assert Polygon(barrier["polygon"]).exterior.is_ccw
     assert [i["id"] for i in message["items"]] == list(scene.item_ids)
     glb = tmp_path / "scene.glb"
     assert main(["export", str(path), "--format", "glb", "--out", str(glb)]) == 0
     back = trimesh.load(glb, file_type="glb")
-    for k, barrier in enumerate(message["virtual_obstacles"]):
-        mesh = back.geometry[f"virtual-obstacle:{k}"]
+    for k, barrier in enumerate(message["barriers"]):
+        mesh = back.geometry[f"barrier:{k}"]
         assert mesh.is_watertight
         assert mesh.volume / barrier["height"] == pytest.approx(Polygon(barrier["polygon"]).area, abs=1e-6)
         # glTF is y up: the scene's (x, y) is glTF's (x, -z); positions within 1 mm.
@@ -44,7 +44,7 @@ def test_json_and_glb_exports_agree_with_the_scene(path: Path, tmp_path: Path, c
         poly = np.asarray(barrier["polygon"])
         np.testing.assert_allclose([lo[0], -hi[2], hi[0], -lo[2]], [*poly.min(0), *poly.max(0)], atol=1e-3)
         assert lo[1] == pytest.approx(0.0, abs=1e-6) and hi[1] == pytest.approx(barrier["height"], abs=1e-6)
-        assert f"virtual-obstacle-edge:{k}" in back.geometry
+        assert f"barrier-edge:{k}" in back.geometry
     for item in message["items"]:
         lo, hi = back.geometry[f"item:{item['id']}"].bounds
         np.testing.assert_allclose([(lo[0] + hi[0]) / 2, -(lo[2] + hi[2]) / 2], item["position"], atol=1e-3)
@@ -57,7 +57,7 @@ def test_export_of_a_search_folder_and_bad_input(tmp_path: Path, capsys) -> None
     assert "no best.toml in this folder" in capsys.readouterr().err
     (folder / "best.toml").write_text((ROOT / "search" / "scenes" / "tabletop-barriers.toml").read_text())
     assert main(["export", str(folder), "--out", str(tmp_path / "x.json")]) == 0
-    assert json.loads((tmp_path / "x.json").read_text())["version"] == 2
+    assert json.loads((tmp_path / "x.json").read_text())["version"] == 3
     bad = tmp_path / "bad.toml"
     bad.write_text("[workspace]\n")
     assert main(["export", str(bad)]) == 2

@@ -1,4 +1,4 @@
-"""Merging of virtual obstacles (barriers) into convex hulls, against shapely."""
+"""Merging of barriers into convex hulls, against shapely."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def scene(barriers, items=((0.3, 0.7), (0.9, 0.7)), clearance=0.0) -> Scene:
             "workspace": {"bounds": [[0, 0], [1.2, 0.8]], "start": [0.6, 0.05]},
             "items": [{"id": f"i{k}", "position": list(p), "size": [0.05, 0.05]} for k, p in enumerate(items)],
             "obstacles": [{"polygon": [[0.5, 0.1], [0.7, 0.1], [0.7, 0.15], [0.5, 0.15]]}],
-            "virtual_obstacles": list(barriers),
+            "barriers": list(barriers),
             "task": {"subtasks": [f"i{k}" for k in range(len(items))]},
             "human": {"clearance": clearance},
         }
@@ -146,7 +146,7 @@ def test_item_under_the_merged_hull_is_rejected():
     # inside the hull of the L.
     fp = box(0.315, 0.335, 0.365, 0.385)
     assert not fp.intersects(rect(A)) and not fp.intersects(rect(B)) and hull(A, B).contains(fp)
-    with pytest.raises(ConfigError, match=r"virtual_obstacles\[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"barriers\[0, 1\]"):
         scene([A, B], items=((0.34, 0.36), (0.9, 0.7)))
     scene([A, B], items=((0.2, 0.6), (0.9, 0.7)))  # fine elsewhere
 

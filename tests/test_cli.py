@@ -156,7 +156,7 @@ id = "b"
 position = [5.0, 3.0]
 size = [0.4, 0.4]
 
-[[virtual_obstacles]]
+[[barriers]]
 center = [3.0, 2.0]
 size = [1.0, 0.1]
 

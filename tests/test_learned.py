@@ -120,7 +120,7 @@ def test_cost_to_go_gradient_matches_finite_differences(walker: LearnedModel) ->
         "workspace": {"bounds": [[0.0, 0.0], [1.2, 0.8]], "start": [0.6, 0.05]},
         "items": [{"id": "goal", "position": [0.35, 0.6], "size": [0.04, 0.04]},
                   {"id": "other", "position": [0.52, 0.36], "size": [0.04, 0.04]}],
-        "virtual_obstacles": [{"center": [0.38, 0.3], "size": [0.12, 0.02], "angle": 60.0}],
+        "barriers": [{"center": [0.38, 0.3], "size": [0.12, 0.02], "angle": 60.0}],
         "task": {"subtasks": ["goal", "other"]},
     }
     batch = Scene.from_dict(data).to_batch()

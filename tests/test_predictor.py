@@ -228,7 +228,7 @@ def test_a_schedule_gives_the_predictor_each_states_barriers() -> None:
     from legibml.scene import Scene
 
     data = Scene.from_file(TABLETOP).to_dict()
-    data["schedule"] = [{"done": ["red-square"], "virtual_obstacles": [{"center": [0.3, 0.17], "size": [0.1, 0.02]}]}]
+    data["schedule"] = [{"done": ["red-square"], "barriers": [{"center": [0.3, 0.17], "size": [0.1, 0.02]}]}]
     scheduled = Scene.from_dict(data)
     predictor = GoalPredictor.load("shortest-path", scheduled)
     plain = GoalPredictor.load("shortest-path", TABLETOP)

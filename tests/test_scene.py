@@ -23,7 +23,7 @@ BASE: dict[str, Any] = {
         {"id": "yellow-square", "position": [0.9, 0.5], "size": [0.05, 0.05]},
     ],
     "obstacles": [{"polygon": [[0.5, 0.3], [0.7, 0.3], [0.7, 0.35], [0.5, 0.35]]}],
-    "virtual_obstacles": [{"center": [0.45, 0.4], "size": [0.2, 0.02], "angle": 30.0}],
+    "barriers": [{"center": [0.45, 0.4], "size": [0.2, 0.02], "angle": 30.0}],
     "task": {"subtasks": ["red-square", "blue-circle", "yellow-square"], "precedence": [["red-square", "yellow-square"]]},
     "legibility": {"beta": 10.0, "penalty": 1.0, "fractions": [0.2, 0.4, 0.6]},
 }
@@ -60,7 +60,7 @@ def test_base_loads_from_json_and_toml(tmp_path: Path) -> None:
 
 def test_shipped_scenes_load(tabletop, tabletop_barriers, warehouse) -> None:
     assert tabletop.task.count_orderings() == 36
-    assert len(tabletop_barriers.spec.virtual_obstacles) == 2
+    assert len(tabletop_barriers.spec.barriers) == 2
     assert warehouse.spec.robot is not None
 
 
@@ -70,7 +70,7 @@ def test_published_schema_is_current() -> None:
 
 
 def test_overlapping_barriers_merge() -> None:
-    data = edited(virtual_obstacles=[{"center": [0.45, 0.4], "size": [0.2, 0.02], "angle": 30.0},
+    data = edited(barriers=[{"center": [0.45, 0.4], "size": [0.2, 0.02], "angle": 30.0},
                                      {"center": [0.5, 0.42], "size": [0.2, 0.02], "angle": -30.0},
                                      {"center": [1.0, 0.2], "size": [0.2, 0.02]}])
     scene = Scene.from_dict(data)
@@ -86,7 +86,7 @@ BAD = [
     (edited(**{"items.0.position": [1.19, 0.5]}), r"items\[0\]: item 'red-square' lies \(partly\) outside workspace.bounds"),
     (edited(**{"items.1.position": [0.32, 0.51]}), r"items\[1\]: item 'blue-circle' overlaps item 'red-square'"),
     (edited(**{"items.1.position": [0.6, 0.32]}), r"items\[1\]: item 'blue-circle' lies inside obstacles\[0\]"),
-    (edited(**{"items.1.position": [0.45, 0.4]}), r"items\[1\]: item 'blue-circle' lies under virtual_obstacles\[0\]"),
+    (edited(**{"items.1.position": [0.45, 0.4]}), r"items\[1\]: item 'blue-circle' lies under barriers\[0\]"),
     (edited(**{"items.0.position": [float("nan"), 0.5]}), r"items\[0\].position\[0\]: .*finite number"),
     (edited(**{"legibility.beta": float("inf")}), r"legibility.beta: .*finite number"),
     (edited(**{"workspace.start": [0.6, 0.325]}), r"workspace.start: \[0.6, 0.325\] lies inside obstacles\[0\]"),
@@ -109,14 +109,14 @@ BAD = [
     (edited(**{"items.0.colour": "red"}), r"items\[0\].colour: unknown field"),
     (edited(obstacles=[{"polygon": [[0.8, 0.2], [1.0, 0.3], [1.0, 0.2], [0.8, 0.3]]}]), r"obstacles\[0\].polygon: expected a simple polygon"),
     (edited(obstacles=[{"polygon": [[2.0, 2.0], [3.0, 2.0], [3.0, 3.0]]}]), r"obstacles\[0\].polygon: lies wholly outside workspace.bounds"),
-    (edited(virtual_obstacles=[{"center": [50.0, 50.0], "size": [0.2, 0.02]}]), r"virtual_obstacles\[0\]: lies wholly outside workspace.bounds"),
+    (edited(barriers=[{"center": [50.0, 50.0], "size": [0.2, 0.02]}]), r"barriers\[0\]: lies wholly outside workspace.bounds"),
     (edited(**{"workspace.start": ["0.6", 0.1]}), r"workspace.start\[0\]: input should be a valid number \(got '0.6'\)"),
     (edited(**{"items.0.position": [True, 0.5]}), r"items\[0\].position\[0\]: input should be a valid number \(got True\)"),
     (edited(**{"items.0.movable": "yes"}), r"items\[0\].movable: input should be a valid boolean"),
     (edited(**{"items.0.color": "tab:reddish"}), r"items\[0\].color: unknown colour 'tab:reddish' \(expected a matplotlib"),
     (edited(obstacles=[{"polygon": [[0.8 + 0.1 * math.cos(a / 40 * math.tau), 0.3 + 0.1 * math.sin(a / 40 * math.tau)]
                                     for a in range(40)]}] * 7),
-     r"obstacles and virtual_obstacles have 284 corners in all \(limit 256"),
+     r"obstacles and barriers have 284 corners in all \(limit 256"),
 ]
 
 
@@ -151,9 +151,9 @@ def test_an_obstacle_cutting_a_corner_with_every_vertex_outside_the_bounds_score
     from legibml.human import ShortestPathModel
     from legibml.legibility import TaskObjective
 
-    plain = Scene.from_dict(edited(obstacles=[], virtual_obstacles=[]))
+    plain = Scene.from_dict(edited(obstacles=[], barriers=[]))
     corner = Scene.from_dict(edited(obstacles=[{"polygon": [[-0.1, 0.6], [0.2, 0.9], [-0.1, 0.9]]}],
-                                    virtual_obstacles=[]))
+                                    barriers=[]))
     model = ShortestPathModel(0.0)
     objective = TaskObjective.from_scene(plain)
     # No corner of it is in the workspace, so no path bends at one: the same paths as without it.

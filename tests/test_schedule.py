@@ -37,7 +37,7 @@ BARRIERS = [
 
 def warehouse(schedule: list[dict[str, Any]] | None = None, barriers: list[dict[str, Any]] | None = None) -> dict[str, Any]:
     data = read_config_file(WAREHOUSE)
-    data["virtual_obstacles"] = BARRIERS[0] if barriers is None else barriers
+    data["barriers"] = BARRIERS[0] if barriers is None else barriers
     if schedule is not None:
         data["schedule"] = schedule
     return data
@@ -50,7 +50,7 @@ def every_state(scene: Scene) -> list[list[str]]:
 def varied_schedule() -> list[dict[str, Any]]:
     """Entries for most warehouse states, cycling through the barrier sets (the top-level one included)."""
     plain = Scene.from_dict(warehouse())
-    return [{"done": done, "virtual_obstacles": BARRIERS[k % len(BARRIERS)]}
+    return [{"done": done, "barriers": BARRIERS[k % len(BARRIERS)]}
             for k, done in enumerate(every_state(plain)) if k % 5 != 4]
 
 
@@ -66,13 +66,13 @@ def test_schedule_round_trips_through_toml_json_and_the_schema(tmp_path: Path) -
         assert [e.done for e in back.schedule.entries] == [e.done for e in scene.schedule.entries]
     assert "[[schedule]]" in (tmp_path / "s.toml").read_text()
     moved = scene.translated([1.0, -2.0])
-    np.testing.assert_allclose(moved.schedule.entries[1].scene.spec.virtual_obstacles[0].center, [10.0, 0.0])
+    np.testing.assert_allclose(moved.schedule.entries[1].scene.spec.barriers[0].center, [10.0, 0.0])
 
 
 def test_a_schedule_of_one_barrier_set_is_the_static_objective_exactly() -> None:
     model = ShortestPathModel(0.3)
     static = Scene.from_dict(warehouse())
-    scene = Scene.from_dict(warehouse([{"done": d, "virtual_obstacles": BARRIERS[0]} for d in every_state(static)]))
+    scene = Scene.from_dict(warehouse([{"done": d, "barriers": BARRIERS[0]} for d in every_state(static)]))
     objective, batches = ScheduleObjective.from_scene(scene)
     assert len(batches) == 1
     with torch.no_grad():
@@ -81,7 +81,7 @@ def test_a_schedule_of_one_barrier_set_is_the_static_objective_exactly() -> None
     for mode in ("fixed", "previous-goal"):
         other = random_scene(rng, 4, barriers=2, precedence=[["t0", "t2"]], start_mode=mode)
         data = other.to_dict()
-        data["schedule"] = [{"done": d, "virtual_obstacles": data["virtual_obstacles"]} for d in every_state(other)[::2]]
+        data["schedule"] = [{"done": d, "barriers": data["barriers"]} for d in every_state(other)[::2]]
         scheduled, batches = ScheduleObjective.from_scene(Scene.from_dict(data))
         model = ShortestPathModel(other.clearance)
         with torch.no_grad():
@@ -126,22 +126,22 @@ BAD = [
     (lambda s: s.append({"done": ["bin-C"]}), "schedule[4].done", "{bin-C} is not a reachable task state"),
     (lambda s: s.append({"done": ["bin-B", "bin-A"]}), "schedule[4].done", "already has an entry, schedule[3]"),
     (lambda s: s[1]["done"].append("bin-A"), "schedule[1].done[1]", "subtask 'bin-A' is listed twice"),
-    (lambda s: s[2]["virtual_obstacles"].append({"center": [30.0, 3.0], "size": [1.5, 0.1]}),
-     "schedule[2].virtual_obstacles[0]", "lies wholly outside workspace.bounds"),
-    (lambda s: s[2]["virtual_obstacles"].append({"center": [2.0, 3.6], "size": [1.5, 0.1]}),
-     "schedule[2].virtual_obstacles", "items[0]: item 'bin-A' lies under virtual_obstacles[0]"),
-    (lambda s: s[2]["virtual_obstacles"].append({"center": [6.0, 0.6], "size": [1.5, 0.1]}),
-     "schedule[2].virtual_obstacles", "workspace.start"),
-    (lambda s: s[2].update(barriers=[]), "schedule[2].barriers", "unknown field"),
+    (lambda s: s[2]["barriers"].append({"center": [30.0, 3.0], "size": [1.5, 0.1]}),
+     "schedule[2].barriers[0]", "lies wholly outside workspace.bounds"),
+    (lambda s: s[2]["barriers"].append({"center": [2.0, 3.6], "size": [1.5, 0.1]}),
+     "schedule[2].barriers", "items[0]: item 'bin-A' lies under barriers[0]"),
+    (lambda s: s[2]["barriers"].append({"center": [6.0, 0.6], "size": [1.5, 0.1]}),
+     "schedule[2].barriers", "workspace.start"),
+    (lambda s: s[2].update(virtual_obstacles=[]), "schedule[2].virtual_obstacles", "unknown field"),
 ]
 
 
 @pytest.mark.parametrize("change, field, message", BAD, ids=[b[1] + ":" + b[2][:20] for b in BAD])
 def test_bad_schedules_are_one_line_errors_naming_the_file_and_field(tmp_path: Path, capsys, change: Any, field: str,
                                                                     message: str) -> None:
-    schedule: list[dict[str, Any]] = [{"done": [], "virtual_obstacles": []}, {"done": ["bin-A"]},
-                                      {"done": ["bin-E"], "virtual_obstacles": []},
-                                      {"done": ["bin-A", "bin-B"], "virtual_obstacles": copy.deepcopy(BARRIERS[1])}]
+    schedule: list[dict[str, Any]] = [{"done": [], "barriers": []}, {"done": ["bin-A"]},
+                                      {"done": ["bin-E"], "barriers": []},
+                                      {"done": ["bin-A", "bin-B"], "barriers": copy.deepcopy(BARRIERS[1])}]
     change(schedule)
     path = tmp_path / "bad.toml"
     path.write_text(tomli_w.dumps(warehouse(schedule)))
@@ -158,18 +158,18 @@ def test_export_holds_every_state_as_json_and_glb_groups(tmp_path: Path) -> None
     scene = Scene.from_dict(warehouse(varied_schedule()))
     message = ar_message(scene)
     jsonschema.validate(message, json.loads((ROOT / "legibml" / "schemas" / "ar.schema.json").read_text()))
-    assert message["version"] == 2 and "states" not in ar_message(Scene.from_dict(warehouse()))
-    assert message["virtual_obstacles"] == ar_message(Scene.from_dict(warehouse()))["virtual_obstacles"]
+    assert message["version"] == 3 and "states" not in ar_message(Scene.from_dict(warehouse()))
+    assert message["barriers"] == ar_message(Scene.from_dict(warehouse()))["barriers"]
     assert len(message["states"]) == len(scene.schedule)
     for state, entry in zip(message["states"], scene.schedule.entries):
-        assert set(state) == {"done", "virtual_obstacles"}
+        assert set(state) == {"done", "barriers"}
         assert state["done"] == done_names(scene, entry.done)
-        assert state["virtual_obstacles"] == ar_message(entry.scene)["virtual_obstacles"]  # merged alike
+        assert state["barriers"] == ar_message(entry.scene)["barriers"]  # merged alike
     back = trimesh.load(io.BytesIO(ar_glb(scene)), file_type="glb")
     parents = back.graph.transforms.parents
     for k, state in enumerate(message["states"]):
         assert parents[f"state-{k}"] == back.graph.base_frame
-        for j in range(len(state["virtual_obstacles"])):
-            assert parents[f"state-{k}/virtual-obstacle:{j}"] == f"state-{k}"
-            assert parents[f"state-{k}/virtual-obstacle-edge:{j}"] == f"state-{k}"
-    assert "virtual-obstacle:0" in back.geometry
+        for j in range(len(state["barriers"])):
+            assert parents[f"state-{k}/barrier:{j}"] == f"state-{k}"
+            assert parents[f"state-{k}/barrier-edge:{j}"] == f"state-{k}"
+    assert "barrier:0" in back.geometry

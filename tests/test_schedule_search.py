@@ -82,7 +82,7 @@ def test_search_per_state_writes_a_schedule_that_score_reads_back(tmp_path: Path
         assert state_encoding(entry.scene, config.layout).violated(entry.scene.to_batch()) == [[]]
         for shape in entry.scene.obstacle_shapes(0.0)[len(best.spec.obstacles):]:
             assert shapely.intersection(shape, robot).area == 0
-        assert len(entry.scene.spec.virtual_obstacles) <= config.layout.barriers
+        assert len(entry.scene.spec.barriers) <= config.layout.barriers
 
 
 def test_a_per_state_search_resumes_to_the_same_schedule(tmp_path: Path) -> None:

@@ -52,8 +52,8 @@ def test_round_trip(table_enc: LayoutEncoding, tabletop_barriers: Scene) -> None
     assert table_enc.feasible(x[None]).tolist() == [True]
     back = table_enc.to_scene(x)
     np.testing.assert_allclose(back.item_positions, sc.item_positions, atol=1e-12)
-    assert len(back.spec.virtual_obstacles) == 2
-    for got, want in zip(back.spec.virtual_obstacles, sc.spec.virtual_obstacles):
+    assert len(back.spec.barriers) == 2
+    for got, want in zip(back.spec.barriers, sc.spec.barriers):
         np.testing.assert_allclose(got.center, want.center, atol=1e-12)
         np.testing.assert_allclose(got.size, want.size)
         assert got.angle == pytest.approx(want.angle, abs=1e-9)
@@ -170,7 +170,7 @@ def test_feasible_agrees_with_to_scene(which: str, table_enc: LayoutEncoding, wa
     for b, sol in enumerate(x):
         if feasible[b]:
             scene = enc.to_scene(sol)  # never raises
-            assert len(scene.spec.virtual_obstacles) == int((sol[enc.switch_slice] > 0).sum())
+            assert len(scene.spec.barriers) == int((sol[enc.switch_slice] > 0).sum())
         else:
             with pytest.raises(ConfigError):
                 enc.to_scene(sol)
@@ -220,4 +220,4 @@ def test_encode_switches_off_empty_slots(tabletop: Scene) -> None:
     x = enc.encode(tabletop)
     assert (x[enc.switch_slice] < 0).all()
     assert enc.decode(torch.as_tensor(x)).barrier_active.sum() == 0
-    assert enc.to_scene(x).spec.virtual_obstacles == []
+    assert enc.to_scene(x).spec.barriers == []

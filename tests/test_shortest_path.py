@@ -28,7 +28,7 @@ def scene_dict(obstacles=(), barriers=(), items=((0.9, 0.9),), start=(0.05, 0.05
         "workspace": {"bounds": [list(b) for b in bounds], "start": list(start)},
         "items": [{"id": f"i{k}", "position": list(p), "size": [0.02, 0.02]} for k, p in enumerate(items)],
         "obstacles": [{"polygon": [list(v) for v in poly]} for poly in obstacles],
-        "virtual_obstacles": list(barriers),
+        "barriers": list(barriers),
         "task": {"subtasks": [f"i{k}" for k in range(len(items))]},
         "human": {"clearance": clearance},
     }
@@ -80,7 +80,7 @@ def assert_shapes_independent(scene: Scene, clearance: float) -> None:
     for group in scene.barrier_groups():
         rects = []
         for k in group:
-            vo = scene.spec.virtual_obstacles[k]
+            vo = scene.spec.barriers[k]
             (cx, cy), (w, h) = vo.center, vo.size
             rects.append(affinity.rotate(box(cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), vo.angle, origin=(cx, cy)))
         hull = unary_union(rects).convex_hull

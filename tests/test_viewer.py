@@ -86,7 +86,7 @@ def _with_states(scene: Scene, schedule: list[tuple[list[str], list[list[list[fl
     """The scene's AR message with a per-state barrier schedule: (done, barrier polygons) per state."""
     message = ar_message(scene)
     colors = {"fill": "#00ffff", "edge": "#ff0000"}
-    message["states"] = [{"done": done, "virtual_obstacles": [{"polygon": p, "height": 0.15, "colors": colors}
+    message["states"] = [{"done": done, "barriers": [{"polygon": p, "height": 0.15, "colors": colors}
                                                              for p in polygons]}
                          for done, polygons in schedule]
     return message
@@ -109,9 +109,9 @@ def test_states_paths_and_barriers_of_the_tabletop(tabletop_barriers: Scene) -> 
     assert len(states) == 7 and [len(s["done"]) for s in states] == [0, 2, 2, 2, 4, 4, 4]
     first = states[0]
     assert first["valid"] == ["red-square", "blue-circle", "yellow-square"] and first["start"] == [0.2, 0.04]
-    assert first["barriers_from"] == "message" and len(first["virtual_obstacles"]) == 2
+    assert first["barriers_from"] == "message" and len(first["barriers"]) == 2
     assert set(first["paths"]) == set(first["valid"])
-    barriers = [Polygon(b["polygon"]) for b in first["virtual_obstacles"]]
+    barriers = [Polygon(b["polygon"]) for b in first["barriers"]]
     for goal, path in first["paths"].items():
         assert path[0] == first["start"]
         assert path[-1] == pytest.approx(list(tabletop_barriers.item_positions[tabletop_barriers.item_ids.index(goal)]))
@@ -124,13 +124,13 @@ def test_a_state_schedule_replaces_the_barriers_and_the_paths_follow_it(tabletop
     wall = _rectangle((0.12, 0.16), (0.14, 0.02), 0.0)
     message = _with_states(tabletop, [([], [wall]), (["red-square", "blue-circle"], [])])
     states = view_content(tabletop, message)["states"]
-    assert states[0]["barriers_from"] == "state" and states[0]["virtual_obstacles"][0]["polygon"] == wall
+    assert states[0]["barriers_from"] == "state" and states[0]["barriers"][0]["polygon"] == wall
     around = states[0]["paths"]["red-square"]
     assert len(around) > 2 and not shapely.LineString(around).intersects(Polygon(wall))
     later = next(s for s in states if s["done"] == ["red-square", "blue-circle"])
-    assert later["barriers_from"] == "state" and later["virtual_obstacles"] == []
+    assert later["barriers_from"] == "state" and later["barriers"] == []
     other = next(s for s in states if s["done"] == ["red-square", "yellow-square"])
-    assert other["barriers_from"] == "message" and other["virtual_obstacles"] == []
+    assert other["barriers_from"] == "message" and other["barriers"] == []
 
 
 def test_a_learned_reaching_model_gives_3d_paths(tabletop: Scene) -> None:
@@ -140,16 +140,16 @@ def test_a_learned_reaching_model_gives_3d_paths(tabletop: Scene) -> None:
 
 
 @pytest.mark.parametrize("change, field", [
-    (lambda m: m.update(version=3), "version"),
+    (lambda m: m.update(version=2), "version"),
     (lambda m: m["frame"]["anchor"].update(points=[[0, 0]]), "frame.anchor.points[1]"),
-    (lambda m: m["virtual_obstacles"].append({"polygon": [[0, 0], [1, 1], [1, 0], [0, 1]], "height": 0.1,
+    (lambda m: m["barriers"].append({"polygon": [[0, 0], [1, 1], [1, 0], [0, 1]], "height": 0.1,
                                               "colors": {"fill": "#00ffff", "edge": "#ff0000"}}),
-     "virtual_obstacles[2].polygon"),
+     "barriers[2].polygon"),
     (lambda m: m["items"][0].update(position=[0.5, 0.1]), "items"),
-    (lambda m: m.update(states=[{"done": ["nope"], "virtual_obstacles": []}]), "states[0].done"),
-    (lambda m: m.update(states=[{"done": ["red-circle"], "virtual_obstacles": []}]), "states[0].done"),
-    (lambda m: m.update(states=[{"done": [], "virtual_obstacles": [{"polygon": [[0, 0]], "height": 1}]}]),
-     "states[0].virtual_obstacles[0].polygon"),
+    (lambda m: m.update(states=[{"done": ["nope"], "barriers": []}]), "states[0].done"),
+    (lambda m: m.update(states=[{"done": ["red-circle"], "barriers": []}]), "states[0].done"),
+    (lambda m: m.update(states=[{"done": [], "barriers": [{"polygon": [[0, 0]], "height": 1}]}]),
+     "states[0].barriers[0].polygon"),
 ])
 def test_a_malformed_message_is_refused_naming_the_field(tabletop_barriers: Scene, change: Any, field: str) -> None:
     message = ar_message(tabletop_barriers)

@@ -15,7 +15,7 @@ cost learned in one room applies to any layout:
                           ``x_{−1} = x_0 − h |x_L − x_0| / L``: turning away from
                           the incoming unit heading ``h`` (0 when at rest)
 ``obstacle``              ``Σ ℓ_k exp(−d_k / σ_o)``: nearness of waypoints to
-                          obstacles and virtual obstacles (``d`` = distance to
+                          obstacles and barriers (``d`` = distance to
                           the nearest edge)
 ``item``                  ``Σ ℓ_k exp(−|x_k − c|² / σ_i²)`` over non-goal items
 ``progress``              ``Σ max(0, |x_{k+1} − g| − |x_k − g|)``: moving away
@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from legibml.geometry import compact_index, distance_to_segments, polygon_edges, safe_norm
+from legibml.geometry import compact_index, distance_to_segments, polygon_edges, ray_crossings, safe_norm
 from legibml.scene import Polygons
 
 #: All feature names, in the order of the cost's weight vector.
@@ -102,7 +102,7 @@ class Context:
     """The scene geometry that trajectories of ``B`` layouts see.
 
     Attributes:
-        polygons: Obstacles and merged virtual obstacles, already inflated by
+        polygons: Obstacles and merged barriers, already inflated by
             the clearance, or ``None`` for free space.
         bounds: ``(B, 2, 2)`` workspace bounds, or ``None`` for unbounded.
         items: ``(B, M, D)`` item positions (``z = 0`` on the table for 3-D),
@@ -319,11 +319,7 @@ def obstacle_distance(waypoints: Tensor, context: Context) -> tuple[Tensor, Tens
     points = xy.reshape(b, r * n, 2)
     dist = distance_to_segments(points, a, e, mask, softness=SMOOTHING)
     with torch.no_grad():
-        px, py = points[..., 0:1], points[..., 1:2]  # (B, N, 1)
-        ax, ay, ex, ey = a[:, None, :, 0], a[:, None, :, 1], e[:, None, :, 0], e[:, None, :, 1]  # (B, 1, E)
-        spans = (ay > py) != (ey > py)
-        t = (py - ay) / torch.where(ey == ay, torch.ones_like(ey), ey - ay)
-        hits = spans & (px < ax + t * (ex - ax)) & mask[:, None]  # (B, N, E)
+        hits = ray_crossings(points[:, :, None], a[:, None], e[:, None]) & mask[:, None]  # (B, N, E)
         owner = torch.nn.functional.one_hot(torch.div(order, v, rounding_mode="floor"), o).to(points.dtype)
         crossings = hits.to(points.dtype) @ owner  # (B, N, O): edges of each polygon crossed by the ray
         inside = (torch.remainder(crossings, 2) > 0.5).any(-1)

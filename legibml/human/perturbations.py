@@ -112,7 +112,7 @@ def densify(waypoints: Tensor, extra: int) -> tuple[Tensor, Tensor]:
 def leaves_free_space(batch: SceneBatch, waypoints: Tensor) -> Tensor:
     """Whether planar trajectories cross an obstacle's edge or leave the workspace.
 
-    Obstacles are the batch's static and (merged) virtual obstacles, not
+    Obstacles are the batch's static and (merged) barriers, not
     inflated (shrunk by 1 µm, so that paths along an edge do not count);
     only the first two coordinates count (a reach's height is ignored).
 

@@ -1,7 +1,7 @@
 """The shortest-path human model (Tung et al.'s G_H baseline), batched in torch.
 
 The optimal trajectory between two points is the shortest polyline that
-avoids every static and virtual obstacle, each inflated by a clearance, and
+avoids every static and barrier, each inflated by a clearance, and
 stays inside the workspace; its cost is its length in metres. It is found on
 the visibility graph over the inflated obstacles' vertices:
 

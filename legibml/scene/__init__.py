@@ -1,4 +1,4 @@
-"""Scenes: workspace, items, obstacles, virtual obstacles and their schedule, task; file format and tensor view."""
+"""Scenes: workspace, items, obstacles, barriers and their schedule, task; file format and tensor view."""
 
 from legibml.scene.batch import Polygons, SceneBatch, merge_barriers
 from legibml.scene.schedule import Schedule, ScheduleEntry, done_names

@@ -2,8 +2,8 @@
 
 A :class:`SceneBatch` holds ``B`` layouts that share their structure (the
 same items, the same number of static obstacles with the same vertex counts,
-the same number of virtual obstacles) as tensors, so one call scores a whole
-pyribs batch. Virtual obstacles that overlap merge into their convex hull
+the same number of barriers) as tensors, so one call scores a whole
+pyribs batch. Barriers that overlap merge into their convex hull
 (Tung et al. 2023, end of Sec. 3.3); the merge decision is combinatorial (made in numpy,
 without gradient) while the hull's vertices are gathered from the
 rectangles' corners in torch, so gradients reach the barriers' centres and
@@ -61,10 +61,10 @@ class SceneBatch:
         items: ``(B, M, 2)``: item centres (the goal points), metres.
         obstacles: ``(B, S, V, 2)``: static obstacle vertices, counter-clockwise, padded.
         obstacle_mask: ``(S, V)``: valid static vertices (shared by the batch).
-        barrier_centers: ``(B, K, 2)``: virtual obstacle centres, metres.
-        barrier_sizes: ``(B, K, 2)``: virtual obstacle (length, thickness), metres.
-        barrier_angles: ``(B, K)``: virtual obstacle rotations, radians.
-        barrier_active: ``(B, K)`` boolean: which virtual obstacles are shown
+        barrier_centers: ``(B, K, 2)``: barrier centres, metres.
+        barrier_sizes: ``(B, K, 2)``: barrier (length, thickness), metres.
+        barrier_angles: ``(B, K)``: barrier rotations, radians.
+        barrier_active: ``(B, K)`` boolean: which barriers are shown
             (``None``: all). Search switches barriers on and off with it.
     """
 
@@ -90,7 +90,7 @@ class SceneBatch:
 
     @classmethod
     def free(cls, bounds: Tensor, start: Tensor, items: Tensor) -> SceneBatch:
-        """Layouts without obstacles or virtual obstacles.
+        """Layouts without obstacles or barriers.
 
         Args:
             bounds: ``(B, 2, 2)`` workspace bounds, metres.
@@ -133,18 +133,18 @@ class SceneBatch:
         return self._per_layout(lambda x: x.expand(count, *x.shape[1:]))
 
     def barrier_corners(self) -> Tensor:
-        """Corners of every virtual obstacle before merging, ``(B, K, 4, 2)``."""
+        """Corners of every barrier before merging, ``(B, K, 4, 2)``."""
         return rectangle_corners(self.barrier_centers, self.barrier_sizes, self.barrier_angles)
 
     def polygons(self, clearance: float = 0.0) -> Polygons:
-        """Static obstacles and merged virtual obstacles, inflated by ``clearance``.
+        """Static obstacles and merged barriers, inflated by ``clearance``.
 
         Args:
             clearance: Metres by which every obstacle grows (mitre joins).
 
         Returns:
             Polygons with ``O = S + K`` rows: the ``S`` static obstacles, then
-            one row per merge group of virtual obstacles (rows left empty
+            one row per merge group of barriers (rows left empty
             where barriers merged).
         """
         b, s, v = self.obstacles.shape[:3]

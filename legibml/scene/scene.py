@@ -1,4 +1,4 @@
-"""Scenes: a validated workspace, its items, obstacles, virtual obstacles and task.
+"""Scenes: a validated workspace, its items, obstacles, barriers and task.
 
 :class:`Scene` is built from a scene file (TOML or JSON, see
 :mod:`legibml.scene.schema`) or a dict, checks the geometry exactly with
@@ -50,7 +50,7 @@ class Scene:
         source: Its path or description.
         task: The task over the item ids.
         item_ids: Item ids, in file order (``M`` of them).
-        schedule: The virtual obstacles by task state (empty: the top-level
+        schedule: The barriers by task state (empty: the top-level
             ones in every state).
     """
 
@@ -108,8 +108,8 @@ class Scene:
 
         Args:
             item_positions: ``(M, 2)`` item centres, metres.
-            barrier_centers: ``(K, 2)`` virtual obstacle centres, metres.
-            barrier_angles: ``(K,)`` virtual obstacle angles, degrees.
+            barrier_centers: ``(K, 2)`` barrier centres, metres.
+            barrier_angles: ``(K,)`` barrier angles, degrees.
             start: The human's start, metres.
             bounds: ``(2, 2)`` workspace bounds, metres.
             obstacles: One ``(n, 2)`` vertex array per static obstacle.
@@ -119,10 +119,10 @@ class Scene:
             for item, pos in zip(data["items"], np.asarray(item_positions, float)):
                 item["position"] = [float(pos[0]), float(pos[1])]
         if barrier_centers is not None:
-            for vo, c in zip(data.get("virtual_obstacles", []), np.asarray(barrier_centers, float)):
+            for vo, c in zip(data.get("barriers", []), np.asarray(barrier_centers, float)):
                 vo["center"] = [float(c[0]), float(c[1])]
         if barrier_angles is not None:
-            for vo, a in zip(data.get("virtual_obstacles", []), np.asarray(barrier_angles, float)):
+            for vo, a in zip(data.get("barriers", []), np.asarray(barrier_angles, float)):
                 vo["angle"] = float(a)
         if start is not None:
             data["workspace"]["start"] = [float(start[0]), float(start[1])]
@@ -136,7 +136,7 @@ class Scene:
     def translated(self, offset: Sequence[float]) -> Scene:
         """The whole scene moved by ``offset`` metres.
 
-        Bounds, start, items, obstacles, virtual obstacles (the schedule's
+        Bounds, start, items, obstacles, barriers (the schedule's
         too) and the robot's area all move.
         """
         d = np.asarray(offset, float)
@@ -148,7 +148,7 @@ class Scene:
         for ob in data.get("obstacles", []):
             ob["polygon"] = (np.asarray(ob["polygon"]) + d).tolist()
         for entry in [data, *data.get("schedule", [])]:
-            for vo in entry.get("virtual_obstacles", []):
+            for vo in entry.get("barriers", []):
                 vo["center"] = (np.asarray(vo["center"]) + d).tolist()
         if "robot" in data:
             data["robot"]["area"] = (np.asarray(data["robot"]["area"]) + d).tolist()
@@ -200,7 +200,7 @@ class Scene:
         return out
 
     def barrier_groups(self) -> list[list[int]]:
-        """Which virtual obstacles merge together (indices into ``virtual_obstacles``)."""
+        """Which barriers merge together (indices into ``barriers``)."""
         corners = self.to_batch().barrier_corners()[0].numpy()
         return [sorted(members) for members, _ in merge_barriers(corners)]
 
@@ -209,7 +209,7 @@ class Scene:
         return stack_scenes([self], dtype)
 
     def obstacle_shapes(self, clearance: float | None = None) -> list[Polygon]:
-        """Static and merged virtual obstacles as shapely polygons, inflated by ``clearance``.
+        """Static and merged barriers as shapely polygons, inflated by ``clearance``.
 
         Args:
             clearance: Metres; defaults to :attr:`clearance`.
@@ -263,7 +263,7 @@ class Scene:
         corners = self.to_batch().barrier_corners()[0].numpy()
         for k, rect in enumerate(corners):
             if Polygon(rect).intersection(area).area <= 0:
-                raise ConfigError(src, f"virtual_obstacles[{k}]", "lies wholly outside workspace.bounds")
+                raise ConfigError(src, f"barriers[{k}]", "lies wholly outside workspace.bounds")
         footprints = [self.item_footprint(i) for i in range(len(self.item_ids))]
         for i, fp in enumerate(footprints):
             field = f"items[{i}]"
@@ -286,7 +286,7 @@ class Scene:
                     raise ConfigError(
                         src,
                         f"items[{i}]",
-                        f"item {self.item_ids[i]!r} lies under virtual_obstacles{members} (expected free space)",
+                        f"item {self.item_ids[i]!r} lies under barriers{members} (expected free space)",
                     )
         if self.spec.robot is not None:
             robot = Polygon(self.spec.robot.area)
@@ -298,7 +298,7 @@ class Scene:
         src = self.source
         c = self.clearance
         grown = self.obstacle_shapes(c)
-        names = [f"obstacles[{k}]" for k in range(len(statics))] + [f"virtual_obstacles{g}" for g in groups]
+        names = [f"obstacles[{k}]" for k in range(len(statics))] + [f"barriers{g}" for g in groups]
         how = f" inflated by human.clearance = {c:g} m" if c > 0 else ""
         start = ShapelyPoint(self.start)
         for name, poly in zip(names, grown):
@@ -339,11 +339,11 @@ def stack_scenes(scenes: Iterable[Scene], dtype: torch.dtype = torch.float64) ->
     statics0 = first.static_polygons()
     counts = [len(p) for p in statics0]
     vmax = max(counts, default=0)
-    k = len(first.spec.virtual_obstacles)
+    k = len(first.spec.barriers)
     bounds, starts, items, obstacles, centers, sizes, angles = [], [], [], [], [], [], []
     for sc in scenes:
         statics = sc.static_polygons()
-        if sc.item_ids != first.item_ids or [len(p) for p in statics] != counts or len(sc.spec.virtual_obstacles) != k:
+        if sc.item_ids != first.item_ids or [len(p) for p in statics] != counts or len(sc.spec.barriers) != k:
             raise ValueError(f"scene {sc.source} differs in structure from {first.source}")
         bounds.append(sc.bounds)
         starts.append(sc.start)
@@ -352,7 +352,7 @@ def stack_scenes(scenes: Iterable[Scene], dtype: torch.dtype = torch.float64) ->
         for o, poly in enumerate(statics):
             padded[o, : len(poly)] = poly
         obstacles.append(padded)
-        vos = sc.spec.virtual_obstacles
+        vos = sc.spec.barriers
         centers.append(np.array([v.center for v in vos], float).reshape(k, 2))
         sizes.append(np.array([v.size for v in vos], float).reshape(k, 2))
         angles.append(np.radians(np.array([v.angle for v in vos], float)).reshape(k))

@@ -1,12 +1,12 @@
-"""Schedules: the virtual obstacles shown in each task state (a scene file's ``[[schedule]]`` table).
+"""Schedules: the barriers shown in each task state (a scene file's ``[[schedule]]`` table).
 
 AR barriers can be reconfigured as the task progresses (Tung et al. 2023, Sec. 4.2:
-"dynamic virtual obstacles"). What a display knows of the task's progress
+"dynamic barriers"). What a display knows of the task's progress
 is the set of completed subtasks, so a schedule maps such sets to barrier
 sets: entry ``k`` of ``[[schedule]]`` lists the completed subtasks
-``done`` (item ids) and the ``virtual_obstacles`` shown from the moment
+``done`` (item ids) and the ``barriers`` shown from the moment
 exactly those are completed until the next one is. A state without an entry
-shows the scene's top-level ``virtual_obstacles``, so a scene without a
+shows the scene's top-level ``barriers``, so a scene without a
 schedule is the static case.
 
 Each entry must name a reachable task state (a down-set of the precedence
@@ -35,7 +35,7 @@ class ScheduleEntry:
     Attributes:
         done: Bitmask of the completed subtasks (bit ``i``: ``task.subtasks[i]``).
         scene: The scene as it looks in this state: its
-            ``virtual_obstacles`` are the entry's, and it has no schedule.
+            ``barriers`` are the entry's, and it has no schedule.
     """
 
     done: int
@@ -77,7 +77,7 @@ class Schedule:
                                   "(expected one entry per task state)")
             seen[done] = k
             entries.append(ScheduleEntry(done, self._state_scene(k, [v.model_dump(mode="json")
-                                                                      for v in spec.virtual_obstacles])))
+                                                                      for v in spec.barriers])))
         self.entries: tuple[ScheduleEntry, ...] = tuple(entries)
 
     def _done(self, k: int, names: list[str]) -> int:
@@ -95,18 +95,18 @@ class Schedule:
             mask |= 1 << index[name]
         return mask
 
-    def _state_scene(self, k: int, virtual_obstacles: list[dict[str, Any]]) -> Scene:
+    def _state_scene(self, k: int, barriers: list[dict[str, Any]]) -> Scene:
         """The scene showing entry ``k``'s barriers, its errors renamed to the entry's fields."""
         scene = self._scene
         data = scene.to_dict()
         data.pop("schedule", None)
-        data["virtual_obstacles"] = virtual_obstacles
+        data["barriers"] = barriers
         try:
             return type(scene).from_dict(data, source=scene.source)
         except ConfigError as exc:
-            if exc.field.startswith("virtual_obstacles"):
+            if exc.field.startswith("barriers"):
                 raise ConfigError(scene.source, f"schedule[{k}].{exc.field}", exc.message) from None
-            raise ConfigError(scene.source, f"schedule[{k}].virtual_obstacles",
+            raise ConfigError(scene.source, f"schedule[{k}].barriers",
                               f"in this state, {exc.field}: {exc.message}") from None
 
     def __len__(self) -> int:
@@ -125,7 +125,7 @@ class Schedule:
         Returns:
             ``(done sets, scene)`` pairs that partition the task's reachable
             sets of completed subtasks (bitmasks): first the sets showing the
-            top-level virtual obstacles (those without an entry, and entries
+            top-level barriers (those without an entry, and entries
             with the same barriers), then one pair per other distinct barrier
             set in file order. Each scene shows that pair's barriers. A
             schedule whose every entry repeats the top-level barriers is one
@@ -158,5 +158,5 @@ def _names(scene: Scene, done: int) -> str:
 
 
 def _barrier_key(scene: Scene) -> tuple[Any, ...]:
-    """The virtual obstacles of a scene as a hashable value (equal exactly when the barriers are)."""
-    return tuple((tuple(v.center), tuple(v.size), v.angle) for v in scene.spec.virtual_obstacles)
+    """The barriers of a scene as a hashable value (equal exactly when the barriers are)."""
+    return tuple((tuple(v.center), tuple(v.size), v.angle) for v in scene.spec.barriers)

@@ -19,7 +19,7 @@ from legibml.task import StartMode
 from legibml.validation import Finite, Fraction, NonNegative, Positive, Switch
 from legibml.validation import Strict as _Strict
 
-#: Corners of obstacles and virtual obstacles (4 each) a scene may have in all. The shortest-path model's
+#: Corners of obstacles and barriers (4 each) a scene may have in all. The shortest-path model's
 #: visibility graph grows with their square: one layout with 256 corners scores in about 8 s on one core,
 #: 512 in about 27 s.
 MAX_OBSTACLE_VERTICES = 256
@@ -117,7 +117,7 @@ def normalise_polygon(polygon: list[tuple[float, float]], tolerance: float = 1e-
     return points
 
 
-class VirtualObstacleSpec(_Strict):
+class BarrierSpec(_Strict):
     """A fixed-size AR barrier: a rotated rectangle the human's path avoids."""
 
     center: Point = Field(description="centre, metres")
@@ -126,13 +126,13 @@ class VirtualObstacleSpec(_Strict):
 
 
 class ScheduleEntrySpec(_Strict):
-    """The virtual obstacles shown in one task state: once exactly the subtasks ``done`` are completed."""
+    """The barriers shown in one task state: once exactly the subtasks ``done`` are completed."""
 
     done: list[str] = Field(description="the completed subtasks (item ids of task.subtasks), in any order; "
                             "[] is the start of the task")
-    virtual_obstacles: list[VirtualObstacleSpec] = Field(
+    barriers: list[BarrierSpec] = Field(
         default_factory=list, description="the barriers shown in this state, instead of the top-level "
-        "virtual_obstacles")
+        "barriers")
 
 
 class TaskSpec(_Strict):
@@ -182,7 +182,7 @@ class HumanSpec(_Strict):
 
 
 class RobotSpec(_Strict):
-    """The robot's working area (plotted; search keeps virtual obstacles out of it)."""
+    """The robot's working area (plotted; search keeps barriers out of it)."""
 
     area: list[Point] = Field(min_length=3, description="polygon in metres")
     label: str | None = Field(default=None, description="text for plots")
@@ -194,22 +194,22 @@ class SceneSpec(_Strict):
     workspace: WorkspaceSpec
     items: list[ItemSpec] = Field(min_length=1)
     obstacles: list[ObstacleSpec] = Field(default_factory=list)
-    virtual_obstacles: list[VirtualObstacleSpec] = Field(default_factory=list)
+    barriers: list[BarrierSpec] = Field(default_factory=list)
     task: TaskSpec
     legibility: LegibilitySpec = Field(default_factory=LegibilitySpec)
     human: HumanSpec = Field(default_factory=HumanSpec)
     robot: RobotSpec | None = None
     schedule: list[ScheduleEntrySpec] | None = Field(
         default=None, description="barriers per task state: a state (a set of completed subtasks) with an "
-        "entry shows that entry's virtual_obstacles, every other state the top-level virtual_obstacles")
+        "entry shows that entry's barriers, every other state the top-level barriers")
 
     @model_validator(mode="after")
     def _within_the_vertex_limit(self) -> SceneSpec:
         """At most :data:`MAX_OBSTACLE_VERTICES` obstacle and barrier corners in all, in any one task state."""
-        barriers = max([len(self.virtual_obstacles), *(len(e.virtual_obstacles) for e in self.schedule or [])])
+        barriers = max([len(self.barriers), *(len(e.barriers) for e in self.schedule or [])])
         count = sum(len(o.polygon) for o in self.obstacles) + 4 * barriers
         if count > MAX_OBSTACLE_VERTICES:
-            raise ValueError(f"obstacles and virtual_obstacles have {count} corners in all (limit "
+            raise ValueError(f"obstacles and barriers have {count} corners in all (limit "
                              f"{MAX_OBSTACLE_VERTICES}: the visibility graph of shortest paths grows with their "
                              "square); simplify the polygons, e.g. with shapely's simplify()")
         return self

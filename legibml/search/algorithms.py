@@ -16,7 +16,7 @@ layouts.
 * ``tung2023``: Algorithms 1 and 2 of Tung et al. (VAM-HRI 2023), the paper
   this project implements: random initial layouts,
   then from a random elite, greedy hill climbing over perturbations — a
-  Gaussian move of each movable item, switching each virtual obstacle on
+  Gaussian move of each movable item, switching each barrier on
   (at a random place) or off — until no perturbation improves, and the
   result goes into the archive.
 

@@ -1,7 +1,7 @@
 """Search job configs (TOML), validated with pydantic.
 
 A search config names the scene, the human model, the layout variables
-(movable items, up to K virtual obstacles), the measures and archive, the
+(movable items, up to K barriers), the measures and archive, the
 algorithm, the budget, the random seed, the output folder and where batches are
 evaluated (``[distributed]``: in the search's process, or on Dask);
 ``search/tabletop.toml`` and ``search/warehouse.toml`` are the shipped ones.
@@ -28,7 +28,7 @@ ALGORITHMS = ("cma-mega", "cma-maega", "cma-me", "map-elites", "random", "tung20
 class LayoutSpec(_Strict):
     """What search may change."""
 
-    barriers: Annotated[Integer, Field(ge=0, le=16)] = Field(default=2, description="virtual obstacle slots K")
+    barriers: Annotated[Integer, Field(ge=0, le=16)] = Field(default=2, description="barrier slots K")
     barrier_size: tuple[Positive, Positive] = Field(default=(0.2, 0.02), description="[length, thickness], metres")
     move_items: Switch = Field(default=True, description="whether movable items move")
     barriers_per_state: Switch = Field(

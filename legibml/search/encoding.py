@@ -9,7 +9,7 @@ vector decodes to a layout inside the workspace:
 * a movable item's centre is ``lo + m + (hi - lo - 2 m) · sigmoid(u)`` per
   axis, with ``m`` the item's margin (by default its circumscribed radius,
   so its whole footprint stays inside the bounds);
-* a virtual obstacle (barrier) of fixed size has its centre
+* a barrier of fixed size has its centre
   ``lo + (hi - lo) · sigmoid(u)`` per axis, its angle the variable itself in
   radians (angles are periodic, every real is fine), and is shown iff its
   switch variable is positive.
@@ -68,7 +68,7 @@ class LayoutEncoding:
             ``None``: each item's circumscribed radius.
 
     Raises:
-        ValueError: The scene has more virtual obstacles than ``barriers``,
+        ValueError: The scene has more barriers than ``barriers``,
             or a margin leaves no room.
 
     Attributes:
@@ -87,11 +87,11 @@ class LayoutEncoding:
         move_items: bool = True,
         margin: float | None = None,
     ) -> None:
-        own = scene.spec.virtual_obstacles
+        own = scene.spec.barriers
         if barriers < 0:
             raise ValueError(f"barriers must be >= 0, got {barriers}")
         if len(own) > barriers:
-            raise ValueError(f"the scene has {len(own)} virtual obstacles, more than barriers={barriers}")
+            raise ValueError(f"the scene has {len(own)} barriers, more than barriers={barriers}")
         if len(barrier_size) != 2 or min(barrier_size) <= 0:
             raise ValueError(f"barrier_size must be two positive lengths, got {barrier_size}")
         self.scene = scene
@@ -155,7 +155,7 @@ class LayoutEncoding:
 
         Args:
             layout: A scene of the same structure (its items and its
-                virtual obstacles, which fill the first barrier slots; the
+                barriers, which fill the first barrier slots; the
                 rest are switched off), or a batch of ``B`` layouts.
 
         Returns:
@@ -175,7 +175,7 @@ class LayoutEncoding:
             col += 2
         k_in = layout.barrier_centers.shape[1]
         if k_in > self.barriers:
-            raise ValueError(f"the layout has {k_in} virtual obstacles, more than barriers={self.barriers}")
+            raise ValueError(f"the layout has {k_in} barriers, more than barriers={self.barriers}")
         centers = layout.barrier_centers.detach().cpu().numpy().astype(float)
         angles = layout.barrier_angles.detach().cpu().numpy().astype(float)
         active = (
@@ -413,7 +413,7 @@ class LayoutEncoding:
         data = self.scene.to_dict()
         for item, pos in zip(data["items"], items):
             item["position"] = [float(pos[0]), float(pos[1])]
-        data["virtual_obstacles"] = [
+        data["barriers"] = [
             {
                 "center": [float(centers[k, 0]), float(centers[k, 1])],
                 "size": [float(self.sizes[k, 0]), float(self.sizes[k, 1])],
@@ -424,12 +424,12 @@ class LayoutEncoding:
         ]
         source = f"{self.scene.source} (search layout)"
         scene = Scene.from_dict(data, source=source)
-        if self._robot is not None and data["virtual_obstacles"]:
+        if self._robot is not None and data["barriers"]:
             robot = Polygon(self._robot)
             statics = len(scene.spec.obstacles)
             for poly, members in zip(scene.obstacle_shapes(0.0)[statics:], scene.barrier_groups()):
                 if shapely.intersection(poly, robot).area > 0:
-                    raise ConfigError(source, f"virtual_obstacles{members}", "overlaps robot.area (expected outside it)")
+                    raise ConfigError(source, f"barriers{members}", "overlaps robot.area (expected outside it)")
         if strict:
             broken = self.violated(batch)[0]
             if broken:

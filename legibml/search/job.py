@@ -6,7 +6,7 @@ Outputs in the output folder:
 * ``best.toml`` and ``elites/cell-<index>.toml`` — scene files that
   ``legibml score`` reads;
 * ``heatmap.png`` — the archive (``ribs.visualize``);
-* ``best.png`` — the best layout, its virtual obstacles and the model's paths;
+* ``best.png`` — the best layout, its barriers and the model's paths;
 * ``report.json`` — ``qd_score``, ``coverage``, ``best_objective``,
   ``baseline_objective`` (the scene's own layout under the same model),
   ``evaluations``, ``search_seconds`` (the budgeted search loop), ``wall_seconds``

@@ -172,7 +172,7 @@ def search_state(
     """CMA-ES over one state's barriers, the items fixed, from the best of the scene's own and ``starts``.
 
     Args:
-        scene: The layout (its items stay; its virtual obstacles are the start).
+        scene: The layout (its items stay; its barriers are the start).
         model: The human model.
         beta: The posterior's rationality (``None``: the scene's).
         done: The set of completed subtasks (bitmask) whose terms are maximised.
@@ -329,7 +329,7 @@ def schedule_scene(scene: Scene, layout: LayoutSpec, results: Sequence[StateResu
     encoding = state_encoding(scene, layout)
     data = scene.to_dict()
     data["schedule"] = [{"done": done_names(scene, r.done),
-                         "virtual_obstacles": encoding.to_scene(r.solution).to_dict()["virtual_obstacles"]}
+                         "barriers": encoding.to_scene(r.solution).to_dict()["barriers"]}
                         for r in results]
     name = scene.spec.workspace.name
     if name:

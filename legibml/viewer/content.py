@@ -10,10 +10,10 @@ the human's), in order of subtasks done, each with
   human starts from it with ``start_mode = "previous-goal"``), or ``None``;
 * ``valid`` — the goals valid now, and ``start`` — where the human starts,
   ``[x, y]`` metres;
-* ``virtual_obstacles`` — the barriers shown in this state: the message's
+* ``barriers`` — the barriers shown in this state: the message's
   per-state entry with the same ``done`` when the message has ``"states"``
-  (each ``{"done": [ids], "virtual_obstacles": [...]}``; they replace the
-  top-level barriers), else the top-level ``virtual_obstacles``;
+  (each ``{"done": [ids], "barriers": [...]}``; they replace the
+  top-level barriers), else the top-level ``barriers``;
   ``barriers_from`` says which (``"state"`` or ``"message"``);
 * ``paths`` — goal id to the human model's optimal path from ``start`` to
   it with those barriers, ``[[x, y], ...]`` (``[x, y, z]`` for a reaching
@@ -89,16 +89,16 @@ class _Frame(_Read):
 
 class _State(_Read):
     done: list[str]
-    virtual_obstacles: list[_Barrier]
+    barriers: list[_Barrier]
 
 
 class _Message(_Read):
-    version: Literal[1, 2]  # 2 adds the optional per-state "states" (legibml.ar.AR_VERSION)
+    version: Literal[3]  # legibml.ar.AR_VERSION: "barriers", and the optional per-state "states"
     frame: _Frame
     bounds: tuple[_Point, _Point]
     items: list[_Item]
     obstacles: list[_Obstacle]
-    virtual_obstacles: list[_Barrier]
+    barriers: list[_Barrier]
     states: list[_State] | None = None
 
 
@@ -117,9 +117,9 @@ def check_message(message: Any, scene: Scene, source: str) -> None:
             which the human chooses a subtask, or repeats one.
     """
     parsed = validate(_Message, message, source)
-    polygons = [(f"virtual_obstacles[{j}]", b.polygon) for j, b in enumerate(parsed.virtual_obstacles)]
-    polygons += [(f"states[{k}].virtual_obstacles[{j}]", b.polygon)
-                 for k, state in enumerate(parsed.states or []) for j, b in enumerate(state.virtual_obstacles)]
+    polygons = [(f"barriers[{j}]", b.polygon) for j, b in enumerate(parsed.barriers)]
+    polygons += [(f"states[{k}].barriers[{j}]", b.polygon)
+                 for k, state in enumerate(parsed.states or []) for j, b in enumerate(state.barriers)]
     polygons += [(f"obstacles[{j}]", o.polygon) for j, o in enumerate(parsed.obstacles)]
     for field, polygon in polygons:
         shape = Polygon(polygon)
@@ -179,7 +179,7 @@ def view_content(
     check_message(message, scene, source)
     setup = resolve_human(scene, model)
     task = scene.task
-    schedule = {sum(1 << task.index[name] for name in entry["done"]): entry["virtual_obstacles"]
+    schedule = {sum(1 << task.index[name] for name in entry["done"]): entry["barriers"]
                 for entry in message.get("states") or []}
     positions = dict(zip(scene.item_ids, scene.item_positions))
     states = []
@@ -191,7 +191,7 @@ def view_content(
             "last": None if state.last < 0 else task.subtasks[state.last],
             "valid": [task.subtasks[i] for i in mask_indices(state.valid)],
             "start": [float(v) for v in start],
-            "virtual_obstacles": schedule[state.done] if own else message["virtual_obstacles"],
+            "barriers": schedule[state.done] if own else message["barriers"],
             "barriers_from": "state" if own else "message",
         })
     log(f"planning   {setup.model.name}: paths to the valid goals of {len(states)} task states")
@@ -208,10 +208,10 @@ def _add_paths(states: list[dict[str, Any]], scene: Scene, message: dict[str, An
     targets = torch.tensor([[positions[g] for g in goals]], dtype=torch.float64)
     groups: dict[str, list[dict[str, Any]]] = {}
     for state in states:
-        groups.setdefault(json.dumps(state["virtual_obstacles"]), []).append(state)
+        groups.setdefault(json.dumps(state["barriers"]), []).append(state)
     for members in groups.values():
         starts = sorted({tuple(s["start"]) for s in members})
-        batch = _with_barriers(scene, [b["polygon"] for b in members[0]["virtual_obstacles"]],
+        batch = _with_barriers(scene, [b["polygon"] for b in members[0]["barriers"]],
                                [o["polygon"] for o in message["obstacles"]])
         with torch.no_grad():
             paths = model.plan(batch, torch.tensor([starts], dtype=torch.float64), targets)

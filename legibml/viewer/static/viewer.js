@@ -204,7 +204,7 @@ function showState(k) {
     child.geometry.dispose();
     child.material.dispose();
   }
-  addBarriers(state.virtual_obstacles);
+  addBarriers(state.barriers);
   addPaths(state);
   for (const [id, item] of items) {
     const done = state.done.includes(id);
