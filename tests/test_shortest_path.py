@@ -314,7 +314,7 @@ def test_enclosed_goal_is_unreachable_with_zero_gradient():
 
 
 # --------------------------------------------------------------- batching
-def test_batched_equals_one_by_one(monkeypatch):
+def test_batched_equals_one_by_one():
     base = make_scene(
         obstacles=[
             [[0.2, 0.3], [0.45, 0.3], [0.45, 0.4], [0.2, 0.4]],
@@ -358,9 +358,6 @@ def test_batched_equals_one_by_one(monkeypatch):
         mine, alone = paths.waypoints[k : k + 1], one_paths.waypoints
         pad = alone[..., -1:, :].expand(*alone.shape[:-2], mine.shape[-2] - alone.shape[-2], 2)
         assert torch.allclose(mine, torch.cat([alone, pad], -2), atol=1e-12)
-    # Chunking the visibility test changes nothing.
-    monkeypatch.setattr("legibml.human.shortest_path._CHUNK", 100_000)
-    assert torch.equal(model.cost_to_go(batch, sources, batch.items), cost)
 
 
 # --------------------------------------------------------- finite differences

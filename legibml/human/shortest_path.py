@@ -7,9 +7,12 @@ the visibility graph over the inflated obstacles' vertices:
 
 1. Nodes are the obstacles' vertices that lie inside the bounds and outside
    every other obstacle.
-2. Two points see each other when the segment between them meets no edge of
-   any obstacle shrunk by ``eps`` (so a path may run along an inflated edge or
-   touch an inflated corner, but never pass through an interior).
+2. Two points see each other when the segment between them passes through
+   no obstacle shrunk by ``eps`` (so a path may run along an inflated edge or
+   touch an inflated corner, but never pass through an interior). Convex
+   obstacles (every barrier, and most static ones) clip the segment against
+   their edges' half-planes, a few operations per segment and edge; a
+   non-convex one blocks a segment that meets any of its edges.
 3. All-pairs shortest paths among the nodes come from Floyd–Warshall, run
    without gradient; the costs are then recomputed along the chosen paths
    from the vertex coordinates, so they are differentiable with respect to
@@ -27,7 +30,6 @@ points (hand positions) always go straight.
 from __future__ import annotations
 
 import weakref
-
 from dataclasses import dataclass
 
 import torch
@@ -38,16 +40,13 @@ from legibml.geometry import (
     distances,
     points_at_arc_length,
     points_in_polygons,
-    polygon_edges,
     tangent_at_arc_length,
     safe_norm,
-    segments_intersect,
 )
 from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.visibility import Blockers
 from legibml.scene import SceneBatch
 
-#: Elements per chunk of the (pairs × edges) visibility test, bounding memory.
-_CHUNK = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -57,10 +56,9 @@ class _Graph:
     Attributes:
         nodes: ``(B, N, 2)`` vertex positions (differentiable).
         valid: ``(B, N)`` usable vertices.
-        edge_a, edge_b: ``(B, E, 2)`` blocking edges (obstacles shrunk by eps).
-        edge_mask: ``(B, E)`` real edges.
-        polygons: ``(B, O, V, 2)`` shrunk polygons and ``poly_mask`` ``(B, O, V)``,
-            for inside tests.
+        polygons: ``(B, O, V, 2)`` obstacles shrunk by eps and ``poly_mask``
+            ``(B, O, V)``, for inside tests.
+        blockers: The same obstacles, for visibility tests.
         next_hop: ``(B, N, N)`` next node on the shortest path ``i → j``
             (``-1`` where unreachable).
         dist: ``(B, N, N)`` differentiable shortest-path lengths between nodes.
@@ -68,11 +66,9 @@ class _Graph:
 
     nodes: Tensor
     valid: Tensor
-    edge_a: Tensor
-    edge_b: Tensor
-    edge_mask: Tensor
     polygons: Tensor
     poly_mask: Tensor
+    blockers: Blockers
     next_hop: Tensor
     dist: Tensor
 
@@ -128,23 +124,18 @@ class ShortestPathModel(HumanModel):
         b, o, v, _ = polys.vertices.shape
         nodes = polys.vertices.reshape(b, o * v, 2)
         shrunk = polys.offset(-self.eps)
-        a, e = polygon_edges(shrunk.vertices, shrunk.mask)
-        edge_a, edge_b = a.reshape(b, o * v, 2), e.reshape(b, o * v, 2)
-        edge_mask = shrunk.mask.reshape(b, o * v)
+        blockers = Blockers(shrunk.vertices, shrunk.mask)
         lo, hi = scene.bounds[:, :1, :], scene.bounds[:, 1:, :]
         valid = polys.mask.reshape(b, o * v) & ((nodes >= lo) & (nodes <= hi)).all(-1)
         if o:
             inside = points_in_polygons(nodes.detach(), shrunk.vertices.detach(), shrunk.mask)  # (B, N, O)
             valid = valid & ~inside.any(-1)
-        # Only as many nodes and edges as the fullest layout has: padding (merged barriers, short
-        # polygons, corners inside other obstacles) would cost visibility tests and relaxations.
+        # Only as many nodes as the fullest layout has: padding (merged barriers, short polygons,
+        # corners inside other obstacles) would cost visibility tests and relaxations.
         keep = compact_index(valid)
         nodes, valid = torch.gather(nodes, 1, keep[..., None].expand(-1, -1, 2)), torch.gather(valid, 1, keep)
-        keep = compact_index(edge_mask)
-        edge_a, edge_b = (torch.gather(x, 1, keep[..., None].expand(-1, -1, 2)) for x in (edge_a, edge_b))
-        edge_mask = torch.gather(edge_mask, 1, keep)
         with torch.no_grad():
-            see = self._visible(nodes, nodes, edge_a, edge_b, edge_mask) & valid[:, :, None] & valid[:, None, :]
+            see = blockers.visible(nodes, nodes) & valid[:, :, None] & valid[:, None, :]
             d = torch.where(see, distances(nodes, nodes), torch.full_like(see, float("inf"), dtype=nodes.dtype))
             n = nodes.shape[1]
             idx = torch.arange(n)
@@ -156,21 +147,7 @@ class ShortestPathModel(HumanModel):
                 d = torch.where(better, alt, d)
                 hop = torch.where(better, hop[:, :, k : k + 1].expand(b, n, n), hop)
         dist = self._path_lengths(nodes, hop, d.isfinite())
-        return _Graph(nodes, valid, edge_a, edge_b, edge_mask, shrunk.vertices, shrunk.mask, hop, dist)
-
-    def _visible(self, p: Tensor, q: Tensor, a: Tensor, c: Tensor, mask: Tensor) -> Tensor:
-        """``(B, P, Q)``: segment ``p_i q_j`` meets no edge ``a_e c_e`` (chunked over ``P``)."""
-        b, np_, nq, ne = p.shape[0], p.shape[1], q.shape[1], a.shape[1]
-        if ne == 0 or np_ == 0 or nq == 0:  # no edges to block, or no segments (no corner inside the bounds)
-            return torch.ones((b, np_, nq), dtype=torch.bool)
-        rows = max(1, _CHUNK // max(1, b * nq * ne))
-        out = []
-        for s in range(0, np_, rows):
-            pp = p[:, s : s + rows, None, None, :].detach()
-            qq = q[:, None, :, None, :].detach()
-            hit = segments_intersect(pp, qq, a[:, None, None].detach(), c[:, None, None].detach())
-            out.append(~(hit & mask[:, None, None]).any(-1))
-        return torch.cat(out, 1)
+        return _Graph(nodes, valid, shrunk.vertices, shrunk.mask, blockers, hop, dist)
 
     @staticmethod
     def _path_lengths(nodes: Tensor, hop: Tensor, reachable: Tensor) -> Tensor:
@@ -228,14 +205,14 @@ class ShortestPathModel(HumanModel):
         inf = torch.tensor(float("inf"), dtype=g.nodes.dtype)
         free_s = self._free(g, sources)
         free_t = self._free(g, targets)
-        direct_ok = self._visible(sources, targets, g.edge_a, g.edge_b, g.edge_mask) & free_s[:, :, None] & free_t[:, None, :]
+        direct_ok = g.blockers.visible(sources, targets) & free_s[:, :, None] & free_t[:, None, :]
         direct = torch.where(direct_ok, distances(sources, targets), inf)
         if n == 0:
             cost = direct
             head = tail = None
         else:
-            s_ok = self._visible(sources, g.nodes, g.edge_a, g.edge_b, g.edge_mask) & g.valid[:, None, :] & free_s[:, :, None]
-            t_ok = self._visible(g.nodes, targets, g.edge_a, g.edge_b, g.edge_mask) & g.valid[:, :, None] & free_t[:, None, :]
+            s_ok = g.blockers.visible(sources, g.nodes) & g.valid[:, None, :] & free_s[:, :, None]
+            t_ok = g.blockers.visible(g.nodes, targets) & g.valid[:, :, None] & free_t[:, None, :]
             d_sv = torch.where(s_ok, distances(sources, g.nodes), inf)  # (B, P, N)
             d_ut = torch.where(t_ok, distances(g.nodes, targets), inf)  # (B, N, T)
             # Cost from each node v to each target through its last node u.
