@@ -261,3 +261,29 @@ def test_merge_barriers_matches_a_shapely_fixed_point(seed):
     for i in range(len(shapes)):
         for j in range(i + 1, len(shapes)):
             assert not shapes[i].intersects(shapes[j])
+
+
+def test_batch_merging_equals_merge_barriers_on_random_layouts() -> None:
+    """The batch's compiled merge gives exactly the groups and hull indices of the shapely-tested one."""
+    from legibml.geometry import rectangle_corners
+    from legibml.scene.batch import _merge_index
+
+    rng = np.random.default_rng(1)
+    b, k = 400, 4
+    corners = rectangle_corners(torch.as_tensor(rng.uniform(0, 0.6, (b, k, 2))),
+                                torch.as_tensor(rng.uniform(0.05, 0.3, (b, k, 2))),
+                                torch.as_tensor(rng.uniform(-3, 3, (b, k)))).numpy().reshape(b, 4 * k, 2)
+    active = rng.uniform(size=(b, k)) < 0.8
+    index, mask = _merge_index(corners, k, active)
+    merged = 0
+    for row in range(b):
+        present = np.flatnonzero(active[row])
+        want_index, want_mask = np.zeros((k, 4 * k), np.int64), np.zeros((k, 4 * k), bool)
+        if len(present):
+            flat_of = np.concatenate([np.arange(4 * p, 4 * p + 4) for p in present])
+            groups = merge_barriers(corners[row].reshape(k, 4, 2)[present])
+            merged += len(groups) < len(present)
+            for g, (_, hull) in enumerate(groups):
+                want_index[g, : len(hull)], want_mask[g, : len(hull)] = flat_of[hull], True
+        assert np.array_equal(index[row], want_index) and np.array_equal(mask[row], want_mask), row
+    assert merged > 100  # the layouts exercise merging, chains of it included

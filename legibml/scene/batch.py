@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numba
 import numpy as np
 import shapely
 import torch
@@ -202,6 +203,11 @@ def merge_barriers(corners: np.ndarray) -> list[tuple[list[int], np.ndarray]]:
 def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Gather indices and masks of merged barrier polygons for a batch.
 
+    The same merging as :func:`merge_barriers` (which the scene's exact
+    geometry uses), as one compiled loop over the batch: two polygons touch
+    unless one of their edges' normals separates them (the separating axis
+    theorem), and hulls come from the same monotone chain.
+
     Args:
         corners: ``(B, 4K, 2)`` barrier corners.
         k: Number of barriers ``K``.
@@ -212,27 +218,97 @@ def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) 
         lists the hull vertices of merge group ``g`` (padded with 0); rows of
         inactive or merged-away barriers are empty.
     """
-    b = corners.shape[0]
-    index = np.zeros((b, k, 4 * k), dtype=np.int64)
-    mask = np.zeros((b, k, 4 * k), dtype=bool)
-    on = np.ones((b, k), dtype=bool) if active is None else active
-    for g in range(k):
-        index[:, g, :4] = np.arange(4 * g, 4 * g + 4)
-        mask[:, g, :4] = on[:, g, None]
-    if k < 2:
-        return index, mask
-    rects = shapely.polygons(corners.reshape(b, k, 4, 2))  # (B, K)
-    i, j = np.triu_indices(k, 1)
-    touching = (shapely.intersects(rects[:, i], rects[:, j]) & on[:, i] & on[:, j]).any(-1)
-    for row in np.flatnonzero(touching):
-        index[row] = 0
-        mask[row] = False
-        present = np.flatnonzero(on[row])
-        local = corners[row].reshape(k, 4, 2)[present]
-        flat_of = np.concatenate([np.arange(4 * p, 4 * p + 4) for p in present])
-        for g, (_, hull) in enumerate(merge_barriers(local)):
-            index[row, g, : len(hull)] = flat_of[hull]
-            mask[row, g, : len(hull)] = True
+    on = np.ones((corners.shape[0], k), dtype=bool) if active is None else active
+    return _merge_kernel(np.ascontiguousarray(corners, dtype=np.float64), np.ascontiguousarray(on))
+
+
+@numba.njit(cache=True)
+def _hull(points: np.ndarray, members: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover (compiled)
+    """Andrew's monotone chain over ``points[members]`` as :func:`convex_hull_indices`; writes indices, returns count."""
+    n = len(members)
+    order = members[np.argsort(points[members, 1], kind="mergesort")]
+    order = order[np.argsort(points[order, 0], kind="mergesort")]  # by x, ties by y
+    chain = np.empty(2 * n, dtype=np.int64)
+    size = 0
+    for sweep in range(2):
+        start = size
+        for r in range(n):
+            p = order[r] if sweep == 0 else order[n - 1 - r]
+            while size - start >= 2:
+                o, a = chain[size - 2], chain[size - 1]
+                turn = ((points[a, 0] - points[o, 0]) * (points[p, 1] - points[o, 1])
+                        - (points[a, 1] - points[o, 1]) * (points[p, 0] - points[o, 0]))
+                if turn > 0:
+                    break
+                size -= 1
+            chain[size] = p
+            size += 1
+        size -= 1  # each half's last point starts the other
+    out[:size] = chain[:size]
+    return size
+
+
+@numba.njit(cache=True)
+def _separated(points: np.ndarray, a: np.ndarray, na: int, b: np.ndarray, nb: int) -> bool:  # pragma: no cover
+    """Whether convex polygons ``points[a[:na]]`` and ``points[b[:nb]]`` are apart (touching is not apart)."""
+    for side in range(2):
+        poly, n, other, m = (a, na, b, nb) if side == 0 else (b, nb, a, na)
+        for e in range(n):
+            p, q = poly[e], poly[(e + 1) % n]
+            nx, ny = points[q, 1] - points[p, 1], points[p, 0] - points[q, 0]
+            lo_own, hi_own, lo_other, hi_other = np.inf, -np.inf, np.inf, -np.inf
+            for r in range(n):
+                v = nx * points[poly[r], 0] + ny * points[poly[r], 1]
+                lo_own, hi_own = min(lo_own, v), max(hi_own, v)
+            for r in range(m):
+                v = nx * points[other[r], 0] + ny * points[other[r], 1]
+                lo_other, hi_other = min(lo_other, v), max(hi_other, v)
+            if hi_own < lo_other or hi_other < lo_own:
+                return True
+    return False
+
+
+@numba.njit(cache=True)
+def _merge_kernel(corners: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """The loop behind :func:`_merge_index`: :func:`merge_barriers` per layout, in its order."""
+    n_batch, k = on.shape
+    index = np.zeros((n_batch, k, 4 * k), dtype=np.int64)
+    mask = np.zeros((n_batch, k, 4 * k), dtype=np.bool_)
+    hulls = np.zeros((k, 4 * k), dtype=np.int64)
+    sizes = np.zeros(k, dtype=np.int64)
+    groups = np.zeros((k, k), dtype=np.int64)  # members of each group
+    counts = np.zeros(k, dtype=np.int64)
+    for b in range(n_batch):
+        points = corners[b]
+        n = 0
+        for g in range(k):
+            if on[b, g]:
+                groups[n, 0], counts[n], sizes[n] = g, 1, 4
+                hulls[n, :4] = np.arange(4 * g, 4 * g + 4)
+                n += 1
+        merged = True
+        while merged:
+            merged = False
+            for i in range(n):
+                for j in range(i + 1, n):
+                    if _separated(points, hulls[i], sizes[i], hulls[j], sizes[j]):
+                        continue
+                    groups[i, counts[i] : counts[i] + counts[j]] = groups[j, : counts[j]]
+                    counts[i] += counts[j]
+                    for r in range(j, n - 1):  # drop group j, keeping the others' order
+                        groups[r], counts[r], hulls[r], sizes[r] = groups[r + 1], counts[r + 1], hulls[r + 1], sizes[r + 1]
+                    n -= 1
+                    members = np.empty(4 * counts[i], dtype=np.int64)
+                    for r in range(counts[i]):
+                        members[4 * r : 4 * r + 4] = np.arange(4 * groups[i, r], 4 * groups[i, r] + 4)
+                    sizes[i] = _hull(points, members, hulls[i])
+                    merged = True
+                    break
+                if merged:
+                    break
+        for g in range(n):
+            index[b, g, : sizes[g]] = hulls[g, : sizes[g]]
+            mask[b, g, : sizes[g]] = True
     return index, mask
 
 
