@@ -73,3 +73,16 @@ def test_visibility_grazing_and_degenerate_segments() -> None:
 def test_visibility_without_obstacles_sees_everything() -> None:
     vertices, mask = torch.zeros((2, 0, 0, 2), dtype=T), torch.zeros((2, 0, 0), dtype=torch.bool)
     assert Blockers(vertices, mask).visible(torch.zeros((2, 3, 2), dtype=T), torch.ones((2, 4, 2), dtype=T)).all()
+
+
+@pytest.mark.parametrize("convex", [True, False])
+def test_free_matches_shapely_on_random_polygons(convex: bool) -> None:
+    rng = np.random.default_rng(11 + convex)
+    layouts = [[_star(rng, int(rng.integers(3, 8)), convex) for _ in range(int(rng.integers(1, 4)))] for _ in range(6)]
+    vertices, mask = _padded(layouts)
+    points = torch.as_tensor(rng.uniform(-1.2, 1.2, (6, 40, 2)))
+    got = Blockers(vertices, mask).free(points)
+    for b, layout in enumerate(layouts):
+        for i in range(40):
+            ref = not any(Polygon(poly).contains(Point(points[b, i].numpy())) for poly in layout)
+            assert bool(got[b, i]) == ref, (b, i)

@@ -39,7 +39,6 @@ from legibml.geometry import (
     compact_index,
     distances,
     points_at_arc_length,
-    points_in_polygons,
     tangent_at_arc_length,
     safe_norm,
 )
@@ -56,18 +55,15 @@ class _Graph:
     Attributes:
         nodes: ``(B, N, 2)`` vertex positions (differentiable).
         valid: ``(B, N)`` usable vertices.
-        polygons: ``(B, O, V, 2)`` obstacles shrunk by eps and ``poly_mask``
-            ``(B, O, V)``, for inside tests.
-        blockers: The same obstacles, for visibility tests.
+        blockers: The obstacles shrunk by eps, for visibility and inside tests.
         next_hop: ``(B, N, N)`` next node on the shortest path ``i → j``
             (``-1`` where unreachable).
-        dist: ``(B, N, N)`` differentiable shortest-path lengths between nodes.
+        dist: ``(B, N, N)`` shortest-path lengths between nodes, differentiable in the
+            nodes when a gradient is wanted.
     """
 
     nodes: Tensor
     valid: Tensor
-    polygons: Tensor
-    poly_mask: Tensor
     blockers: Blockers
     next_hop: Tensor
     dist: Tensor
@@ -128,8 +124,7 @@ class ShortestPathModel(HumanModel):
         lo, hi = scene.bounds[:, :1, :], scene.bounds[:, 1:, :]
         valid = polys.mask.reshape(b, o * v) & ((nodes >= lo) & (nodes <= hi)).all(-1)
         if o:
-            inside = points_in_polygons(nodes.detach(), shrunk.vertices.detach(), shrunk.mask)  # (B, N, O)
-            valid = valid & ~inside.any(-1)
+            valid = valid & blockers.free(nodes)
         # Only as many nodes as the fullest layout has: padding (merged barriers, short polygons,
         # corners inside other obstacles) would cost visibility tests and relaxations.
         keep = compact_index(valid)
@@ -146,8 +141,9 @@ class ShortestPathModel(HumanModel):
                 better = alt < d
                 d = torch.where(better, alt, d)
                 hop = torch.where(better, hop[:, :, k : k + 1].expand(b, n, n), hop)
-        dist = self._path_lengths(nodes, hop, d.isfinite())
-        return _Graph(nodes, valid, shrunk.vertices, shrunk.mask, blockers, hop, dist)
+        # Differentiable lengths only where a gradient is wanted; else the relaxation's own sums.
+        dist = self._path_lengths(nodes, hop, d.isfinite()) if torch.is_grad_enabled() and nodes.requires_grad else d
+        return _Graph(nodes, valid, blockers, hop, dist)
 
     @staticmethod
     def _path_lengths(nodes: Tensor, hop: Tensor, reachable: Tensor) -> Tensor:
@@ -245,9 +241,7 @@ class ShortestPathModel(HumanModel):
 
     def _free(self, g: _Graph, points: Tensor) -> Tensor:
         """``(B, P)``: points outside every (shrunk) obstacle."""
-        if g.polygons.shape[1] == 0:
-            return torch.ones(points.shape[:2], dtype=torch.bool)
-        return ~points_in_polygons(points.detach(), g.polygons.detach(), g.poly_mask).any(-1)
+        return g.blockers.free(points)
 
     @staticmethod
     def _node_chain(hop: Tensor, first: Tensor, last: Tensor) -> Tensor:

@@ -1,4 +1,6 @@
-"""Which segments pass clear of a batch's obstacles: the shortest-path model's visibility test.
+"""Which segments pass clear of a batch's obstacles, and which points lie outside them.
+
+These are the shortest-path model's visibility and free-space tests.
 
 The test is combinatorial (no gradient flows through it), and it dominates
 the shortest-path objective: every layout asks it about every pair of graph
@@ -14,6 +16,8 @@ expression evaluates every (segment, edge) pair in full.
   running along an edge does not block.
 * A **non-convex** obstacle blocks a segment that meets any of its edges,
   touching included (:func:`legibml.geometry.segments_intersect`).
+* A point is inside a convex obstacle when it lies strictly left of every
+  edge, and inside a non-convex one by the even–odd rule.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from legibml.geometry import compact_index, convex_polygons, polygon_edges
+from legibml.geometry import compact_index, convex_polygons
 
 
 class Blockers:
@@ -36,19 +40,19 @@ class Blockers:
 
     def __init__(self, polygons: Tensor, mask: Tensor) -> None:
         vertices = polygons.detach().to(torch.float64)
-        b, o, v = mask.shape
         convex = convex_polygons(vertices, mask)  # (B, O)
-        keep = mask & convex[..., None]
-        rows = compact_index(keep.any(-1))  # only the rows some layout has, as many vertices as the fullest
-        width = int(keep.sum(-1).max()) if keep.numel() else 0
-        self.convex = torch.gather(vertices[:, :, :width], 1, rows[:, :, None, None].expand(-1, -1, width, 2))
-        self.counts = torch.gather(keep.sum(-1), 1, rows)  # (B, C)
-        a, e = polygon_edges(vertices, mask)
-        edge_mask = (mask & ~convex[..., None]).reshape(b, o * v)
-        order = compact_index(edge_mask)  # each layout's edges first
-        self.edge_a, self.edge_b = (torch.gather(x.reshape(b, o * v, 2), 1, order[..., None].expand(-1, -1, 2))
-                                    for x in (a, e))
-        self.edge_counts = edge_mask.sum(1)  # (B,)
+        self.convex, self.counts = _compact(vertices, mask & convex[..., None])
+        self.concave, self.concave_counts = _compact(vertices, mask & ~convex[..., None])
+
+    def free(self, points: Tensor) -> Tensor:
+        """``(B, P)``: points inside no obstacle (boundary points may fall either way).
+
+        Args:
+            points: ``(B, P, 2)``, metres.
+        """
+        _threads()
+        return torch.from_numpy(_free(_array(points), _array(self.convex), self.counts.numpy(),
+                                      _array(self.concave), self.concave_counts.numpy()))
 
     def visible(self, p: Tensor, q: Tensor) -> Tensor:
         """``(B, P, Q)``: segment ``p_i q_j`` enters no convex obstacle and meets no non-convex one's edge.
@@ -57,18 +61,70 @@ class Blockers:
             p: ``(B, P, 2)`` segment starts, metres.
             q: ``(B, Q, 2)`` segment ends, metres.
         """
-        numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
-        out = _visible(*(np.ascontiguousarray(x.detach().to(torch.float64).numpy())
-                         for x in (p, q, self.convex)),
-                       self.counts.numpy().astype(np.int64),
-                       *(np.ascontiguousarray(x.numpy()) for x in (self.edge_a, self.edge_b)),
-                       self.edge_counts.numpy().astype(np.int64))
-        return torch.from_numpy(out)
+        _threads()
+        return torch.from_numpy(_visible(_array(p), _array(q), _array(self.convex), self.counts.numpy(),
+                                         _array(self.concave), self.concave_counts.numpy()))
+
+
+def _compact(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    """The rows some layout has and as many vertices as the fullest: ``(B, O', V', 2)`` and counts ``(B, O')``."""
+    rows = compact_index(mask.any(-1))
+    width = int(mask.sum(-1).max()) if mask.numel() else 0
+    kept = torch.gather(vertices[:, :, :width], 1, rows[:, :, None, None].expand(-1, -1, width, 2))
+    return kept, torch.gather(mask.sum(-1), 1, rows).to(torch.int64)
+
+
+def _array(x: Tensor) -> np.ndarray:
+    """A float64, C-contiguous array of a tensor's values."""
+    return np.ascontiguousarray(x.detach().to(torch.float64).numpy())
+
+
+def _threads() -> None:
+    """The compiled loops use as many threads as torch does."""
+    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
 
 
 @numba.njit(cache=True, parallel=True)
-def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarray, edge_a: np.ndarray,
-             edge_b: np.ndarray, edge_counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
+def _free(points: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
+          concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
+    """The loop behind :meth:`Blockers.free`: half-planes for convex obstacles, even–odd for the rest."""
+    n_batch, n_p = points.shape[0], points.shape[1]
+    out = np.ones((n_batch, n_p), dtype=np.bool_)
+    for b in numba.prange(n_batch):
+        for i in range(n_p):
+            px, py = points[b, i, 0], points[b, i, 1]
+            for c in range(convex.shape[1]):
+                n = counts[b, c]
+                inside = n > 0
+                for k in range(n):
+                    ax, ay = convex[b, c, k, 0], convex[b, c, k, 1]
+                    nxt = k + 1 if k + 1 < n else 0
+                    if (ay - convex[b, c, nxt, 1]) * (px - ax) + (convex[b, c, nxt, 0] - ax) * (py - ay) <= 0.0:
+                        inside = False
+                        break
+                if inside:
+                    out[b, i] = False
+                    break
+            for c in range(concave.shape[1] if out[b, i] else 0):
+                n = concave_counts[b, c]
+                odd = False
+                for k in range(n):
+                    ax, ay = concave[b, c, k, 0], concave[b, c, k, 1]
+                    nxt = k + 1 if k + 1 < n else 0
+                    bx, by = concave[b, c, nxt, 0], concave[b, c, nxt, 1]
+                    if (ay > py) != (by > py):  # the rule of legibml.geometry.ray_crossings
+                        t = (py - ay) / (by - ay)
+                        if px < ax + t * (bx - ax):
+                            odd = not odd
+                if odd:
+                    out[b, i] = False
+                    break
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
+             concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
     """The loop behind :meth:`Blockers.visible` (arrays as there, in float64 and int64)."""
     n_batch, n_p, n_q = p.shape[0], p.shape[1], q.shape[1]
     n_c = convex.shape[1]
@@ -110,19 +166,23 @@ def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarra
                     if enter < leave:
                         clear = False
                         break
-                for e in range(edge_counts[b] if clear else 0):
-                    ax, ay, bx, by = edge_a[b, e, 0], edge_a[b, e, 1], edge_b[b, e, 0], edge_b[b, e, 1]
-                    d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-                    d2 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
-                    d3 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
-                    d4 = (qx - px) * (by - py) - (qy - py) * (bx - px)
-                    if d1 * d2 <= 0.0 and d3 * d4 <= 0.0:
-                        if not (d1 == 0.0 and d2 == 0.0):
+                for c in range(concave.shape[1] if clear else 0):
+                    n = concave_counts[b, c]
+                    for k in range(n):
+                        ax, ay = concave[b, c, k, 0], concave[b, c, k, 1]
+                        nxt = k + 1 if k + 1 < n else 0
+                        bx, by = concave[b, c, nxt, 0], concave[b, c, nxt, 1]
+                        d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+                        d2 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+                        d3 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
+                        d4 = (qx - px) * (by - py) - (qy - py) * (bx - px)
+                        if d1 * d2 <= 0.0 and d3 * d4 <= 0.0 and (
+                                not (d1 == 0.0 and d2 == 0.0)
+                                or (min(px, qx) <= max(ax, bx) and min(ax, bx) <= max(px, qx)
+                                    and min(py, qy) <= max(ay, by) and min(ay, by) <= max(py, qy))):
                             clear = False
                             break
-                        if (min(px, qx) <= max(ax, bx) and min(ax, bx) <= max(px, qx)
-                                and min(py, qy) <= max(ay, by) and min(ay, by) <= max(py, qy)):
-                            clear = False
-                            break
+                    if not clear:
+                        break
                 out[b, i, j] = clear
     return out

@@ -65,7 +65,8 @@ class Evaluation:
         groups: The ``K`` state groups, in the order of the breakdown axes.
         posterior: ``(B, K, m, F, m)``: ``P(G' | ξ_{S→Q})`` for true subtask
             ``g`` (axis 2) observed at fraction ``f`` (axis 3), over goals
-            ``G'`` (axis 4); zero outside the group's 𝒢.
+            ``G'`` (axis 4); zero outside the group's 𝒢, and for true
+            subtasks outside it.
         legibility: ``(B, K, m, F)``: EnvLegibility (or its surrogate) of
             each true goal at each fraction; zero for goals outside 𝒢.
         group_cost: ``(B, K, m)`` optimal cost from each group's start to
@@ -214,6 +215,7 @@ class TaskObjective:
         for i, g in enumerate(self.groups):
             self._valid[i, list(g.valid)] = True
         self._weight = torch.tensor([float(g.weight) for g in self.groups], dtype=torch.float64)
+        self._pair_group, self._pair_goal = self._valid.nonzero(as_tuple=True)  # the (group, true goal) pairs scored
 
     def for_states(self, done: Collection[int] | None) -> TaskObjective:
         """This objective over the task states whose completed set is in ``done`` only (``None``: all)."""
@@ -307,29 +309,32 @@ class TaskObjective:
         from_q = model.cost_to_go(
             batch, obs.points.reshape(b, s * m * f, d), goals, heading=obs.heading.reshape(b, s * m * f, d)
         ).reshape(b, s, m, f, m)
-        si = self._start_index
-        cost_s = paths.cost[:, si]  # (B, K, m) over G'
-        valid = self._valid  # (K, m)
-        # Axes: (B, K, g_true, F, G').
+        # Only the (group, true goal) pairs that occur: axes (B, P, F, G').
+        pk, pg = self._pair_group, self._pair_goal
+        n_pairs = len(pk)
+        sp = self._start_index[pk]
+        valid = self._valid[pk][None, :, None, :].expand(b, n_pairs, f, m)
         post = goal_posterior(
-            obs.cost[:, si],  # (B, K, m, F)
-            from_q[:, si],
-            cost_s[:, :, None, None, :].expand(b, len(self.groups), m, f, m),
-            valid[None, :, None, None, :].expand(b, -1, m, f, m),
+            obs.cost[:, sp, pg],  # (B, P, F)
+            from_q[:, sp, pg],
+            paths.cost[:, sp, None, :].expand(b, n_pairs, f, m),
+            valid,
             self.beta,
         )
-        true = torch.arange(m).view(1, 1, m, 1).expand(b, len(self.groups), m, f)
-        vmask = valid[None, :, None, None, :].expand_as(post)
+        true = pg.view(1, n_pairs, 1).expand(b, n_pairs, f)
         if temperature is None:
-            leg = env_legibility(post, true, vmask, self.penalty)
+            leg = env_legibility(post, true, valid, self.penalty)
         else:
-            leg = smooth_env_legibility(post, true, vmask, self.penalty, temperature)
-        true_ok = paths.cost[:, si].isfinite()[..., None]  # (B, K, m, 1)
+            leg = smooth_env_legibility(post, true, valid, self.penalty, temperature)
+        true_ok = paths.cost[:, sp, pg].isfinite()[..., None]  # (B, P, 1)
         leg = torch.where(true_ok, leg, torch.full_like(leg, -self.penalty))
-        leg = torch.where(valid[None, :, :, None], leg, torch.zeros_like(leg))
-        per_group = leg.sum((2, 3))  # (B, K)
+        per_group = leg.new_zeros((b, len(self.groups))).index_add(1, pk, leg.sum(-1))  # (B, K)
         objective = (per_group * self._weight.to(dtype)).sum(-1)
+        full_post = post.new_zeros((b, len(self.groups), m, f, m))
+        full_post[:, pk, pg] = post
+        full_leg = leg.new_zeros((b, len(self.groups), m, f))
+        full_leg[:, pk, pg] = leg
         used = torch.zeros(s, dtype=torch.bool)
-        used[si] = True
+        used[self._start_index] = True
         reachable = paths.cost[:, used].isfinite().all(-1).all(-1)
-        return Evaluation(objective, self.groups, post, leg, cost_s, reachable)
+        return Evaluation(objective, self.groups, full_post, full_leg, paths.cost[:, self._start_index], reachable)
