@@ -263,6 +263,8 @@ def tangent_at_arc_length(waypoints: Tensor, fractions: Tensor) -> Tensor:
 def safe_norm(v: Tensor) -> Tensor:
     """Euclidean norm over the last axis, with zero (not NaN) gradient at the origin."""
     sq = (v * v).sum(-1)
+    if not (v.requires_grad and torch.is_grad_enabled()):
+        return torch.sqrt(sq)  # the same values, without the guards the gradient needs
     positive = sq > 0
     return torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
 

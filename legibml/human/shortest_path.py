@@ -32,6 +32,8 @@ from __future__ import annotations
 import weakref
 from dataclasses import dataclass
 
+import numba
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -212,10 +214,8 @@ class ShortestPathModel(HumanModel):
             d_sv = torch.where(s_ok, distances(sources, g.nodes), inf)  # (B, P, N)
             d_ut = torch.where(t_ok, distances(g.nodes, targets), inf)  # (B, N, T)
             # Cost from each node v to each target through its last node u.
-            h_all = g.dist[:, :, :, None] + d_ut[:, None, :, :]  # (B, N(v), N(u), T)
-            h, tail = h_all.min(2)  # (B, N, T)
-            via_all = d_sv[:, :, :, None] + h[:, None, :, :]  # (B, P, N(v), T)
-            via, head = via_all.min(2)  # (B, P, T)
+            h, tail = _min_plus(g.dist, d_ut)  # (B, N(v), T), through node u = tail
+            via, head = _min_plus(d_sv, h)  # (B, P, T), entering the graph at node v = head
             cost = torch.minimum(direct, via)
             use_direct = direct <= via
             # An infinite cost may still pick a finite source leg (finite + inf);
@@ -268,6 +268,43 @@ class ShortestPathModel(HumanModel):
             done = done | (nxt == end) | (nxt < 0)
             cur = torch.where(nxt < 0, cur, nxt)
         return torch.stack(out, -1).reshape(*shape, n)
+
+
+def _min_plus(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
+    """The min-plus product ``min_k a[:, i, k] + b[:, k, j]`` and its first minimising ``k``.
+
+    Args:
+        a: ``(B, I, K)``.
+        b: ``(B, K, J)``.
+
+    Returns:
+        ``(values, index)``, each ``(B, I, J)``: the values are the sums at
+        ``index`` (differentiable in ``a`` and ``b``); the search for it, in
+        a compiled loop, is not. Where every sum is infinite the index is 0.
+    """
+    index = torch.from_numpy(_argmin_plus(np.ascontiguousarray(a.detach().numpy()),
+                                          np.ascontiguousarray(b.detach().numpy())))
+    j = b.shape[2]
+    left = torch.gather(a, 2, index)  # a[:, i, index[:, i, j]]
+    right = torch.gather(b.reshape(b.shape[0], -1), 1, (index * j + torch.arange(j)).reshape(b.shape[0], -1))
+    return left + right.reshape(index.shape), index
+
+
+@numba.njit(cache=True, parallel=True)
+def _argmin_plus(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
+    """The loop behind :func:`_min_plus`."""
+    n_batch, n_i, n_k = a.shape
+    n_j = b.shape[2]
+    out = np.zeros((n_batch, n_i, n_j), dtype=np.int64)
+    for r in numba.prange(n_batch):
+        for i in range(n_i):
+            for j in range(n_j):
+                best = np.inf
+                for k in range(n_k):
+                    v = a[r, i, k] + b[r, k, j]
+                    if v < best:
+                        best, out[r, i, j] = v, k
+    return out
 
 
 def _gather_tail(tail: Tensor, head: Tensor) -> Tensor:
