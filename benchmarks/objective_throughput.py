@@ -6,7 +6,10 @@ random valid layouts, the shortest-path human model. The batched objective
 512; the reference (`enumerated_objective`: a Python loop over scenes, every
 valid ordering enumerated, the model called once per step) is timed the same
 way on a few layouts in the same run: after a warm-up call, the median of
-several runs. Prints the figures and their ratios, and writes them to
+several runs. A cProfile of batch 512 then gives the time of each stage
+(planning, observing, the cost-to-go from the observed points, the
+posterior, EnvLegibility; inside them the compiled visibility loop and the
+barrier merging). Prints the figures and their ratios, and writes them to
 ``benchmarks/results/objective_throughput.json`` (``RESULTS.md``'s table is
 generated from it: ``python benchmarks/tables.py``).
 
@@ -16,8 +19,10 @@ generated from it: ``python benchmarks/tables.py``).
 from __future__ import annotations
 
 import argparse
+import cProfile
 import json
 import os
+import pstats
 import sys
 from pathlib import Path
 
@@ -33,6 +38,32 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the test suite's
 from tests.reference import enumerated_objective  # noqa: E402
 
 SCENE = Path(__file__).resolve().parents[1] / "search" / "scenes" / "tabletop-barriers.toml"
+
+#: The stages profiled: (label, source file ending, function name).
+STAGES = [
+    ("plan (ξ* from the starts)", "shortest_path.py", "plan"),
+    ("observe (Q at the fractions)", "shortest_path.py", "observe"),
+    ("cost-to-go from Q", "shortest_path.py", "cost_to_go"),
+    ("goal posterior", "posterior.py", "goal_posterior"),
+    ("EnvLegibility", "posterior.py", "env_legibility"),
+    ("inside plan and cost-to-go: visibility loop", "visibility.py", "visible"),
+    ("inside plan: barrier merging", "batch.py", "_merge_index"),
+]
+
+
+def stage_profile(objective: TaskObjective, batch, model, calls: int = 5) -> tuple[float, list[dict]]:
+    """Seconds per call of the whole objective and of each stage, under cProfile."""
+    profiler = cProfile.Profile()
+    with torch.no_grad():
+        profiler.enable()
+        for _ in range(calls):
+            objective(batch, model)
+        profiler.disable()
+    stats = pstats.Stats(profiler).stats  # {(file, line, name): (calls, primitive, tottime, cumtime, callers)}
+    cumulative = {(Path(f).name, name): row[3] for (f, _, name), row in stats.items()}
+    total = sum(t for (f, name), t in cumulative.items() if f == "objective.py" and name == "evaluate")
+    return total / calls, [{"stage": label, "seconds": cumulative.get((f, name), 0.0) / calls}
+                           for label, f, name in STAGES]
 
 
 def main() -> None:
@@ -83,9 +114,14 @@ def main() -> None:
               f"{rate / ref_rate:8.1f}x reference")
         rows.append({"what": f"batched, batch {size}", "batch": size, "scenes_per_second": rate,
                      "ratio": rate / ref_rate})
+    total, stages = stage_profile(objective, stack_scenes(layouts), model)
+    print(f"profile of batch 512 (cProfile, {total * 1e3:.1f} ms a call under it):")
+    for row in stages:
+        print(f"  {row['stage']:45s} {row['seconds'] * 1e3:7.1f} ms  {row['seconds'] / total:5.0%}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"machine": machine(), "load_1min": os.getloadavg()[0], "scene": SCENE.name,
-                                    "max_difference": agreement, "rows": rows}, indent=2) + "\n")
+                                    "max_difference": agreement, "rows": rows,
+                                    "profile": {"seconds": total, "stages": stages}}, indent=2) + "\n")
     print(f"wrote {args.out}")
 
 

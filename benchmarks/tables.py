@@ -156,8 +156,18 @@ def objective_throughput() -> str:
                                f"batched and reference agree to {data['max_difference']:.1e}.")
 
 
+def objective_profile() -> str:
+    """Time of each stage of one batch of 512, from the same run's cProfile."""
+    data = _load("objective_throughput.json")["profile"]
+    lines = [_header(["stage", "ms per batch", "share"])]
+    for r in data["stages"]:
+        lines.append(_row([r["stage"], f"{r['seconds'] * 1e3:.1f}", f"{r['seconds'] / data['seconds']:.0%}"]))
+    return "\n".join(lines) + f"\n\nThe whole objective: {data['seconds'] * 1e3:.1f} ms per batch under cProfile."
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "objective-throughput": objective_throughput,
+    "objective-profile": objective_profile,
     "block-validation": block_validation,
     "calibration": calibration,
     "predictor-replay": predictor_replay,

@@ -459,8 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"legibml {__version__}")
     parser.add_argument("--threads", type=_positive_int, default=None, metavar="N",
-                        help=f"torch threads of this process (default ${THREADS_ENV} or 1: the batched tensor work "
-                        "is small, and more threads than free cores slow it down many times)")
+                        help=f"torch threads of this process, and of the shortest-path model's compiled loops "
+                        f"(default ${THREADS_ENV} or 1: the batched tensor work is small, and more threads than "
+                        "free cores slow it down many times)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     score = sub.add_parser(
