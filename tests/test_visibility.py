@@ -34,6 +34,12 @@ def _padded(polygons: list[list[np.ndarray]]) -> tuple[torch.Tensor, torch.Tenso
     return vertices, mask
 
 
+def _random_blockers(rng: np.random.Generator, convex: bool) -> tuple[list[list[np.ndarray]], Blockers]:
+    """Six layouts of one to three random star polygons, and their blockers."""
+    layouts = [[_star(rng, int(rng.integers(3, 8)), convex) for _ in range(int(rng.integers(1, 4)))] for _ in range(6)]
+    return layouts, Blockers(*_padded(layouts))
+
+
 def _blocked(p: np.ndarray, q: np.ndarray, poly: np.ndarray) -> bool:
     """The reference: a convex polygon blocks a segment through its interior, a non-convex one any contact."""
     shape = Polygon(poly)
@@ -46,11 +52,10 @@ def _blocked(p: np.ndarray, q: np.ndarray, poly: np.ndarray) -> bool:
 @pytest.mark.parametrize("convex", [True, False])
 def test_visibility_matches_shapely_on_random_polygons(convex: bool) -> None:
     rng = np.random.default_rng(7 + convex)
-    layouts = [[_star(rng, int(rng.integers(3, 8)), convex) for _ in range(int(rng.integers(1, 4)))] for _ in range(6)]
-    vertices, mask = _padded(layouts)
+    layouts, blockers = _random_blockers(rng, convex)
     p = torch.as_tensor(rng.uniform(-1.2, 1.2, (6, 9, 2)))
     q = torch.as_tensor(rng.uniform(-1.2, 1.2, (6, 7, 2)))
-    got = Blockers(vertices, mask).visible(p, q)
+    got = blockers.visible(p, q)
     for b, layout in enumerate(layouts):
         for i in range(9):
             for j in range(7):
@@ -78,10 +83,9 @@ def test_visibility_without_obstacles_sees_everything() -> None:
 @pytest.mark.parametrize("convex", [True, False])
 def test_free_matches_shapely_on_random_polygons(convex: bool) -> None:
     rng = np.random.default_rng(11 + convex)
-    layouts = [[_star(rng, int(rng.integers(3, 8)), convex) for _ in range(int(rng.integers(1, 4)))] for _ in range(6)]
-    vertices, mask = _padded(layouts)
+    layouts, blockers = _random_blockers(rng, convex)
     points = torch.as_tensor(rng.uniform(-1.2, 1.2, (6, 40, 2)))
-    got = Blockers(vertices, mask).free(points)
+    got = blockers.free(points)
     for b, layout in enumerate(layouts):
         for i in range(40):
             ref = not any(Polygon(poly).contains(Point(points[b, i].numpy())) for poly in layout)
