@@ -221,3 +221,13 @@ def test_encode_switches_off_empty_slots(tabletop: Scene) -> None:
     assert (x[enc.switch_slice] < 0).all()
     assert enc.decode(torch.as_tensor(x)).barrier_active.sum() == 0
     assert enc.to_scene(x).spec.barriers == []
+
+
+def test_more_barriers_than_slots_is_refused(tabletop_barriers: Scene) -> None:
+    with pytest.raises(ValueError, match="the scene has 2 barriers, more than the 1 barrier slots"):
+        LayoutEncoding(tabletop_barriers, barriers=1)
+    with pytest.raises(ValueError, match="barriers must be >= 0"):
+        LayoutEncoding(tabletop_barriers, barriers=-1)
+    narrow = LayoutEncoding(Scene.from_dict({**tabletop_barriers.to_dict(), "barriers": []}), barriers=1)
+    with pytest.raises(ValueError, match="the layout has 2 barriers, more than the 1 barrier slots"):
+        narrow.encode(tabletop_barriers)

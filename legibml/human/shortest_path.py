@@ -1,7 +1,7 @@
 """The shortest-path human model (Tung et al.'s G_H baseline), batched in torch.
 
 The optimal trajectory between two points is the shortest polyline that
-avoids every static and barrier, each inflated by a clearance, and
+avoids every static obstacle and barrier, each inflated by a clearance, and
 stays inside the workspace; its cost is its length in metres. It is found on
 the visibility graph over the inflated obstacles' vertices:
 
@@ -47,7 +47,6 @@ from legibml.geometry import (
 from legibml.human.model import HumanModel, Observation, Paths
 from legibml.human.visibility import Blockers
 from legibml.scene import SceneBatch
-
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,7 @@ class LayoutEncoding:
         if barriers < 0:
             raise ValueError(f"barriers must be >= 0, got {barriers}")
         if len(own) > barriers:
-            raise ValueError(f"the scene has {len(own)} barriers, more than barriers={barriers}")
+            raise ValueError(f"the scene has {len(own)} barriers, more than the {barriers} barrier slots")
         if len(barrier_size) != 2 or min(barrier_size) <= 0:
             raise ValueError(f"barrier_size must be two positive lengths, got {barrier_size}")
         self.scene = scene
@@ -175,7 +175,7 @@ class LayoutEncoding:
             col += 2
         k_in = layout.barrier_centers.shape[1]
         if k_in > self.barriers:
-            raise ValueError(f"the layout has {k_in} barriers, more than barriers={self.barriers}")
+            raise ValueError(f"the layout has {k_in} barriers, more than the {self.barriers} barrier slots")
         centers = layout.barrier_centers.detach().cpu().numpy().astype(float)
         angles = layout.barrier_angles.detach().cpu().numpy().astype(float)
         active = (
