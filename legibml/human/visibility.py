@@ -41,8 +41,11 @@ class Blockers:
     def __init__(self, polygons: Tensor, mask: Tensor) -> None:
         vertices = polygons.detach().to(torch.float64)
         convex = convex_polygons(vertices, mask)  # (B, O)
-        self.convex, self.counts = _compact(vertices, mask & convex[..., None])
-        self.concave, self.concave_counts = _compact(vertices, mask & ~convex[..., None])
+        convex_vertices, convex_counts = _compact(vertices, mask & convex[..., None])
+        concave_vertices, concave_counts = _compact(vertices, mask & ~convex[..., None])
+        # The compiled loops' arrays, made once for the many calls a graph's queries make.
+        self._obstacles = (_array(convex_vertices), convex_counts.numpy(), _array(concave_vertices),
+                           concave_counts.numpy())
 
     def free(self, points: Tensor) -> Tensor:
         """``(B, P)``: points inside no obstacle (boundary points may fall either way).
@@ -51,8 +54,7 @@ class Blockers:
             points: ``(B, P, 2)``, metres.
         """
         _threads()
-        return torch.from_numpy(_free(_array(points), _array(self.convex), self.counts.numpy(),
-                                      _array(self.concave), self.concave_counts.numpy()))
+        return torch.from_numpy(_free(_array(points), *self._obstacles))
 
     def visible(self, p: Tensor, q: Tensor) -> Tensor:
         """``(B, P, Q)``: segment ``p_i q_j`` enters no convex obstacle and meets no non-convex one's edge.
@@ -62,8 +64,7 @@ class Blockers:
             q: ``(B, Q, 2)`` segment ends, metres.
         """
         _threads()
-        return torch.from_numpy(_visible(_array(p), _array(q), _array(self.convex), self.counts.numpy(),
-                                         _array(self.concave), self.concave_counts.numpy()))
+        return torch.from_numpy(_visible(_array(p), _array(q), *self._obstacles))
 
 
 def _compact(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
