@@ -200,8 +200,8 @@ class ShortestPathModel(HumanModel):
         g = self._graph(scene, reuse=not want_paths)
         b, n = g.nodes.shape[:2]
         inf = torch.tensor(float("inf"), dtype=g.nodes.dtype)
-        free_s = self._free(g, sources)
-        free_t = self._free(g, targets)
+        free_s = g.blockers.free(sources)  # (B, P): outside every (shrunk) obstacle
+        free_t = g.blockers.free(targets)
         direct_ok = g.blockers.visible(sources, targets) & free_s[:, :, None] & free_t[:, None, :]
         direct = torch.where(direct_ok, distances(sources, targets), inf)
         if n == 0:
@@ -229,7 +229,7 @@ class ShortestPathModel(HumanModel):
             waypoints = torch.cat([src, dst], 3)
         else:
             assert tail is not None and head is not None  # set above whenever there are nodes
-            last = _gather_tail(tail, head)
+            last = _gather_columns(tail, head)  # the last graph node of each chosen path
             chain = self._node_chain(g.next_hop, head, last)  # (B, P, T, N) node ids or -1
             chain = torch.where((use_direct | ~cost.isfinite())[..., None], -1, chain)
             pts = _gather_points(g.nodes, chain.clamp(min=0).reshape(b, p * t * n)).reshape(b, p, t, n, 2)
@@ -237,10 +237,6 @@ class ShortestPathModel(HumanModel):
             waypoints = torch.cat([src, pts, dst], 3)
         waypoints = torch.where(cost.isfinite()[..., None, None], waypoints, src.expand_as(waypoints))
         return cost, waypoints
-
-    def _free(self, g: _Graph, points: Tensor) -> Tensor:
-        """``(B, P)``: points outside every (shrunk) obstacle."""
-        return g.blockers.free(points)
 
     @staticmethod
     def _node_chain(hop: Tensor, first: Tensor, last: Tensor) -> Tensor:
@@ -283,10 +279,7 @@ def _min_plus(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
     """
     index = torch.from_numpy(_argmin_plus(np.ascontiguousarray(a.detach().numpy()),
                                           np.ascontiguousarray(b.detach().numpy())))
-    j = b.shape[2]
-    left = torch.gather(a, 2, index)  # a[:, i, index[:, i, j]]
-    right = torch.gather(b.reshape(b.shape[0], -1), 1, (index * j + torch.arange(j)).reshape(b.shape[0], -1))
-    return left + right.reshape(index.shape), index
+    return torch.gather(a, 2, index) + _gather_columns(b, index), index  # a[:, i, index] + b[:, index, j]
 
 
 @numba.njit(cache=True, parallel=True)
@@ -306,13 +299,11 @@ def _argmin_plus(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cove
     return out
 
 
-def _gather_tail(tail: Tensor, head: Tensor) -> Tensor:
-    """``tail[b, head[b, p, t], t]``: the last graph node of each chosen path, ``(B, P, T)``."""
-    b, p, t = head.shape
-    n = tail.shape[1]
-    flat = tail.reshape(b, n * t)
-    index = head * t + torch.arange(t)
-    return torch.gather(flat, 1, index.reshape(b, p * t)).reshape(b, p, t)
+def _gather_columns(table: Tensor, index: Tensor) -> Tensor:
+    """``table[b, index[b, i, j], j]`` for ``table`` ``(B, K, J)`` and ``index`` ``(B, I, J)``; ``(B, I, J)``."""
+    b, i, j = index.shape
+    flat = table.reshape(b, -1)
+    return torch.gather(flat, 1, (index * j + torch.arange(j)).reshape(b, i * j)).reshape(b, i, j)
 
 
 def _gather_points(nodes: Tensor, index: Tensor) -> Tensor:

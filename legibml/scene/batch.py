@@ -4,8 +4,8 @@ A :class:`SceneBatch` holds ``B`` layouts that share their structure (the
 same items, the same number of static obstacles with the same vertex counts,
 the same number of barriers) as tensors, so one call scores a whole
 pyribs batch. Barriers that overlap merge into their convex hull
-(Tung et al. 2023, end of Sec. 3.3); the merge decision is combinatorial (made in numpy,
-without gradient) while the hull's vertices are gathered from the
+(Tung et al. 2023, end of Sec. 3.3); the merge decision is combinatorial (made in a
+compiled loop, without gradient) while the hull's vertices are gathered from the
 rectangles' corners in torch, so gradients reach the barriers' centres and
 angles wherever the merge pattern does not change.
 """
@@ -224,7 +224,7 @@ def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) 
 
 @numba.njit(cache=True)
 def _hull(points: np.ndarray, members: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover (compiled)
-    """Andrew's monotone chain over ``points[members]`` as :func:`convex_hull_indices`; writes indices, returns count."""
+    """:func:`convex_hull_indices` of ``points[members]``, as indices into ``points`` written to ``out``; returns their count."""
     n = len(members)
     order = members[np.argsort(points[members, 1], kind="mergesort")]
     order = order[np.argsort(points[order, 0], kind="mergesort")]  # by x, ties by y
@@ -321,22 +321,9 @@ def convex_hull_indices(points: np.ndarray) -> np.ndarray:
         points: Shape ``(N, 2)``, ``N >= 3``.
 
     Returns:
-        Integer array of hull vertex indices, counter-clockwise.
+        Integer array of hull vertex indices, counter-clockwise, starting at
+        the leftmost (then lowest) point.
     """
-    order = np.lexsort((points[:, 1], points[:, 0]))
-
-    def cross(o: int, a: int, b: int) -> float:
-        (ox, oy), (ax, ay), (bx, by) = points[o], points[a], points[b]
-        return (ax - ox) * (by - oy) - (ay - oy) * (bx - ox)
-
-    lower: list[int] = []
-    for p in order:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 0:
-            lower.pop()
-        lower.append(int(p))
-    upper: list[int] = []
-    for p in order[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 0:
-            upper.pop()
-        upper.append(int(p))
-    return np.array(lower[:-1] + upper[:-1], dtype=np.int64)
+    out = np.empty(len(points), dtype=np.int64)
+    size = _hull(np.ascontiguousarray(points, dtype=np.float64), np.arange(len(points)), out)
+    return out[:size]
