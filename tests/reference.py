@@ -47,9 +47,8 @@ def step_legibility(
         obs = model.observe(batch, paths, fractions)
         n, f = len(valid), len(leg.fractions)
         d = obs.points.shape[-1]
-        from_q = model.cost_to_go(
-            batch, obs.points.reshape(1, n * f, d), goals, heading=obs.heading.reshape(1, n * f, d)
-        ).reshape(n, f, n)
+        heading = None if obs.heading is None else obs.heading.reshape(1, n * f, d)
+        from_q = model.cost_to_go(batch, obs.points.reshape(1, n * f, d), goals, heading=heading).reshape(n, f, n)
     cost_s = paths.cost[0, 0].tolist()
     total = 0.0
     for g in range(n):

@@ -63,8 +63,8 @@ def step_predictions(scene: Scene, model: HumanModel, start: tuple[float, float]
         paths = model.plan(batch, src, goals)
         obs = model.observe(batch, paths, torch.tensor(FRACTIONS, dtype=torch.float64))
         n, d = len(valid), obs.points.shape[-1]
-        from_q = model.cost_to_go(batch, obs.points[0, 0, t].reshape(1, -1, d), goals,
-                                  heading=obs.heading[0, 0, t].reshape(1, -1, d))[0]  # (F, n)
+        heading = None if obs.heading is None else obs.heading[0, 0, t].reshape(1, -1, d)
+        from_q = model.cost_to_go(batch, obs.points[0, 0, t].reshape(1, -1, d), goals, heading=heading)[0]  # (F, n)
     cost_s = paths.cost[0, 0].tolist()
     out = []
     for j in range(len(FRACTIONS)):

@@ -60,12 +60,13 @@ class Observation:
     Attributes:
         points: ``(B, P, T, F, D)`` the point ``Q`` at each fraction, metres.
         cost: ``(B, P, T, F)`` the cost ``C(ξ_{S→Q})`` of the part up to ``Q``.
-        heading: ``(B, P, T, F, D)`` unit tangent of the trajectory at ``Q``.
+        heading: ``(B, P, T, F, D)`` unit tangent of the trajectory at ``Q``,
+            or ``None`` from a model whose cost-to-go takes no heading.
     """
 
     points: Tensor
     cost: Tensor
-    heading: Tensor
+    heading: Tensor | None
 
 
 class HumanModel(ABC):

@@ -29,6 +29,7 @@ points (hand positions) always go straight.
 
 from __future__ import annotations
 
+import math
 import weakref
 from dataclasses import dataclass
 
@@ -41,11 +42,17 @@ from legibml.geometry import (
     compact_index,
     distances,
     points_at_arc_length,
-    tangent_at_arc_length,
     safe_norm,
 )
 from legibml.human.model import HumanModel, Observation, Paths
-from legibml.human.visibility import Blockers
+from legibml.human.visibility import (
+    Blockers,
+    bounding_boxes,
+    float64_array,
+    point_free,
+    segment_clear,
+    use_torch_threads,
+)
 from legibml.scene import SceneBatch
 
 
@@ -130,18 +137,9 @@ class ShortestPathModel(HumanModel):
         # corners inside other obstacles) would cost visibility tests and relaxations.
         keep = compact_index(valid)
         nodes, valid = torch.gather(nodes, 1, keep[..., None].expand(-1, -1, 2)), torch.gather(valid, 1, keep)
-        with torch.no_grad():
-            see = blockers.visible(nodes, nodes) & valid[:, :, None] & valid[:, None, :]
-            d = torch.where(see, distances(nodes, nodes), torch.full_like(see, float("inf"), dtype=nodes.dtype))
-            n = nodes.shape[1]
-            idx = torch.arange(n)
-            d[:, idx, idx] = torch.where(valid, 0.0, float("inf")).to(d.dtype)
-            hop = torch.where(d.isfinite(), idx.expand(b, n, n), -1)
-            for k in range(n):
-                alt = d[:, :, k : k + 1] + d[:, k : k + 1, :]
-                better = alt < d
-                d = torch.where(better, alt, d)
-                hop = torch.where(better, hop[:, :, k : k + 1].expand(b, n, n), hop)
+        use_torch_threads()
+        d, hop = (torch.from_numpy(a) for a in _connect(float64_array(nodes), np.ascontiguousarray(valid.numpy()),
+                                                           *blockers.arrays))
         # Differentiable lengths only where a gradient is wanted; else the relaxation's own sums.
         dist = self._path_lengths(nodes, hop, d.isfinite()) if torch.is_grad_enabled() and nodes.requires_grad else d
         return _Graph(nodes, valid, blockers, hop, dist)
@@ -187,8 +185,9 @@ class ShortestPathModel(HumanModel):
         return Paths(cost, waypoints)
 
     def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
+        """Points at fractions of arc length; the prefix cost is the arc length; no heading (lengths take none)."""
         points, arc = points_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype))
-        return Observation(points, arc, tangent_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype)))
+        return Observation(points, arc, None)
 
     def trajectory_cost(self, scene: SceneBatch | None, waypoints: Tensor) -> Tensor:
         """Length of each trajectory, ``(B, P)`` metres (obstacles do not change it)."""
@@ -199,111 +198,165 @@ class ShortestPathModel(HumanModel):
     ) -> tuple[Tensor, Tensor | None]:
         g = self._graph(scene, reuse=not want_paths)
         b, n = g.nodes.shape[:2]
-        inf = torch.tensor(float("inf"), dtype=g.nodes.dtype)
-        free_s = g.blockers.free(sources)  # (B, P): outside every (shrunk) obstacle
-        free_t = g.blockers.free(targets)
-        direct_ok = g.blockers.visible(sources, targets) & free_s[:, :, None] & free_t[:, None, :]
-        direct = torch.where(direct_ok, distances(sources, targets), inf)
-        if n == 0:
-            cost = direct
-            head = tail = None
-        else:
-            s_ok = g.blockers.visible(sources, g.nodes) & g.valid[:, None, :] & free_s[:, :, None]
-            t_ok = g.blockers.visible(g.nodes, targets) & g.valid[:, :, None] & free_t[:, None, :]
-            d_sv = torch.where(s_ok, distances(sources, g.nodes), inf)  # (B, P, N)
-            d_ut = torch.where(t_ok, distances(g.nodes, targets), inf)  # (B, N, T)
-            # Cost from each node v to each target through its last node u.
-            h, tail = _min_plus(g.dist, d_ut)  # (B, N(v), T), through node u = tail
-            via, head = _min_plus(d_sv, h)  # (B, P, T), entering the graph at node v = head
-            cost = torch.minimum(direct, via)
-            use_direct = direct <= via
-            # An infinite cost may still pick a finite source leg (finite + inf);
-            # cut it off so unreachable targets get a zero gradient.
-            cost = torch.where(cost.isfinite(), cost, inf)
+        p, t = sources.shape[1], targets.shape[1]
+        use_torch_threads()
+        direct, via, head, last, chain = (torch.from_numpy(a) for a in _route(
+            float64_array(sources), float64_array(targets), float64_array(g.nodes), np.ascontiguousarray(g.valid.numpy()),
+            float64_array(g.dist), np.ascontiguousarray(g.next_hop.numpy()), want_paths, *g.blockers.arrays))
+        cost = torch.minimum(direct, via).to(sources.dtype)  # (B, P, T); inf where unreachable
+        reachable = cost.isfinite()
+        use_direct = direct <= via
+        if _records(sources, targets, g):
+            # The same choices, their lengths recomputed from the coordinates for the gradient.
+            lengths = safe_norm(sources[:, :, None, :] - targets[:, None, :, :])
+            if n:
+                enter = _gather_points(g.nodes, head)  # (B, P, T, 2)
+                leave = _gather_points(g.nodes, last)
+                inside = torch.gather(g.dist.reshape(b, n * n), 1, (head * n + last).reshape(b, p * t)).reshape(b, p, t)
+                through = safe_norm(sources[:, :, None, :] - enter) + inside + safe_norm(leave - targets[:, None, :, :])
+                lengths = torch.where(use_direct, lengths, through)
+            cost = torch.where(reachable, lengths, torch.full_like(lengths, math.inf))
         if not want_paths:
             return cost, None
-        p, t = sources.shape[1], targets.shape[1]
         src = sources[:, :, None, None, :].expand(b, p, t, 1, 2)
         dst = targets[:, None, :, None, :].expand(b, p, t, 1, 2)
         if n == 0:
             waypoints = torch.cat([src, dst], 3)
         else:
-            assert tail is not None and head is not None  # set above whenever there are nodes
-            last = _gather_columns(tail, head)  # the last graph node of each chosen path
-            chain = self._node_chain(g.next_hop, head, last)  # (B, P, T, N) node ids or -1
-            chain = torch.where((use_direct | ~cost.isfinite())[..., None], -1, chain)
             pts = _gather_points(g.nodes, chain.clamp(min=0).reshape(b, p * t * n)).reshape(b, p, t, n, 2)
             pts = torch.where((chain >= 0)[..., None], pts, dst)
             waypoints = torch.cat([src, pts, dst], 3)
-        waypoints = torch.where(cost.isfinite()[..., None, None], waypoints, src.expand_as(waypoints))
+        waypoints = torch.where(reachable[..., None, None], waypoints, src.expand_as(waypoints))
         return cost, waypoints
 
-    @staticmethod
-    def _node_chain(hop: Tensor, first: Tensor, last: Tensor) -> Tensor:
-        """Node ids along the graph path ``first → last``, padded with ``-1``.
 
-        Args:
-            hop: ``(B, N, N)`` next-hop table.
-            first, last: ``(B, P, T)`` end nodes.
-
-        Returns:
-            ``(B, P, T, N)``.
-        """
-        b, n = hop.shape[:2]
-        shape = first.shape
-        flat_hop = hop.reshape(b, n * n)
-        cur = first.reshape(b, -1)
-        end = last.reshape(b, -1)
-        out = [cur]
-        done = cur == end
-        for _ in range(n - 1):
-            nxt = torch.gather(flat_hop, 1, cur.clamp(min=0) * n + end)
-            nxt = torch.where(done, torch.full_like(nxt, -1), nxt)
-            out.append(nxt)
-            done = done | (nxt == end) | (nxt < 0)
-            cur = torch.where(nxt < 0, cur, nxt)
-        return torch.stack(out, -1).reshape(*shape, n)
-
-
-def _min_plus(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor]:
-    """The min-plus product ``min_k a[:, i, k] + b[:, k, j]`` and its first minimising ``k``.
-
-    Args:
-        a: ``(B, I, K)``.
-        b: ``(B, K, J)``.
-
-    Returns:
-        ``(values, index)``, each ``(B, I, J)``: the values are the sums at
-        ``index`` (differentiable in ``a`` and ``b``); the search for it, in
-        a compiled loop, is not. Where every sum is infinite the index is 0.
-    """
-    index = torch.from_numpy(_argmin_plus(np.ascontiguousarray(a.detach().numpy()),
-                                          np.ascontiguousarray(b.detach().numpy())))
-    return torch.gather(a, 2, index) + _gather_columns(b, index), index  # a[:, i, index] + b[:, index, j]
+def _records(sources: Tensor, targets: Tensor, graph: _Graph) -> bool:
+    """Whether autograd records the problem: on, and the sources, targets or the graph's nodes need a gradient."""
+    return torch.is_grad_enabled() and any(x.requires_grad for x in (sources, targets, graph.nodes, graph.dist))
 
 
 @numba.njit(cache=True, parallel=True)
-def _argmin_plus(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
-    """The loop behind :func:`_min_plus`."""
-    n_batch, n_i, n_k = a.shape
-    n_j = b.shape[2]
-    out = np.zeros((n_batch, n_i, n_j), dtype=np.int64)
-    for r in numba.prange(n_batch):
-        for i in range(n_i):
-            for j in range(n_j):
-                best = np.inf
-                for k in range(n_k):
-                    v = a[r, i, k] + b[r, k, j]
-                    if v < best:
-                        best, out[r, i, j] = v, k
-    return out
+def _connect(nodes: np.ndarray, valid: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
+             concave_counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
+    """The visibility graph's shortest paths: lengths ``(B, N, N)`` and next hops (``-1``: unreachable).
+
+    An edge joins two valid nodes that see each other (each direction tested
+    as :meth:`Blockers.visible` does); Floyd–Warshall then relaxes through
+    every node in turn, a path taking a detour only when strictly shorter.
+    """
+    n_batch, n = valid.shape
+    dist = np.full((n_batch, n, n), np.inf)
+    hop = np.full((n_batch, n, n), -1, dtype=np.int64)
+    for b in numba.prange(n_batch):
+        box = bounding_boxes(b, convex, counts)
+        for i in range(n):
+            if not valid[b, i]:
+                continue
+            xi, yi = nodes[b, i, 0], nodes[b, i, 1]
+            for j in range(n):
+                if i == j:
+                    dist[b, i, i], hop[b, i, i] = 0.0, i
+                elif valid[b, j] and segment_clear(b, xi, yi, nodes[b, j, 0], nodes[b, j, 1], convex, counts, box,
+                                                   concave, concave_counts):
+                    dx, dy = xi - nodes[b, j, 0], yi - nodes[b, j, 1]
+                    dist[b, i, j], hop[b, i, j] = math.sqrt(dx * dx + dy * dy), j
+        for k in range(n):
+            for i in range(n):
+                dik = dist[b, i, k]
+                if dik == np.inf:
+                    continue
+                for j in range(n):
+                    alt = dik + dist[b, k, j]
+                    if alt < dist[b, i, j]:
+                        dist[b, i, j], hop[b, i, j] = alt, hop[b, i, k]
+    return dist, hop
 
 
-def _gather_columns(table: Tensor, index: Tensor) -> Tensor:
-    """``table[b, index[b, i, j], j]`` for ``table`` ``(B, K, J)`` and ``index`` ``(B, I, J)``; ``(B, I, J)``."""
-    b, i, j = index.shape
-    flat = table.reshape(b, -1)
-    return torch.gather(flat, 1, (index * j + torch.arange(j)).reshape(b, i * j)).reshape(b, i, j)
+@numba.njit(cache=True, parallel=True)
+def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: np.ndarray, dist: np.ndarray,
+           hop: np.ndarray, chains: bool, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
+           concave_counts: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
+    """Shortest routes from every source to every target of each layout (the loop behind ``_solve``).
+
+    A route is the direct segment, when both ends are free and see each
+    other, or enters the graph at a node ``v`` that the source sees and
+    leaves it at a node ``u`` that sees the target (the first minimising
+    ``u`` for each ``v``, then the first minimising ``v``).
+
+    Returns:
+        ``direct`` and ``via`` lengths ``(B, P, T)`` (inf where impossible),
+        the entry and exit nodes ``(B, P, T)`` (0 where there is no route
+        through the graph), and with ``chains`` the nodes along each route
+        that goes through the graph ``(B, P, T, N)``, padded with ``-1``
+        (``(B, P, T, 0)`` without).
+    """
+    n_batch, n_s, n_t = sources.shape[0], sources.shape[1], targets.shape[1]
+    n = nodes.shape[1]
+    direct = np.full((n_batch, n_s, n_t), np.inf)
+    via = np.full((n_batch, n_s, n_t), np.inf)
+    head = np.zeros((n_batch, n_s, n_t), dtype=np.int64)
+    last = np.zeros((n_batch, n_s, n_t), dtype=np.int64)
+    chain = np.full((n_batch, n_s, n_t, n if chains else 0), -1, dtype=np.int64)
+    for b in numba.prange(n_batch):
+        box = bounding_boxes(b, convex, counts)
+        free_t = np.empty(n_t, dtype=np.bool_)
+        for t in range(n_t):
+            free_t[t] = point_free(b, targets[b, t, 0], targets[b, t, 1], convex, counts, concave, concave_counts)
+        leg = np.full((n, n_t), np.inf)  # node u → target t
+        for u in range(n):
+            if not valid[b, u]:
+                continue
+            for t in range(n_t):
+                if free_t[t] and segment_clear(b, nodes[b, u, 0], nodes[b, u, 1], targets[b, t, 0], targets[b, t, 1],
+                                               convex, counts, box, concave, concave_counts):
+                    dx, dy = nodes[b, u, 0] - targets[b, t, 0], nodes[b, u, 1] - targets[b, t, 1]
+                    leg[u, t] = math.sqrt(dx * dx + dy * dy)
+        onward = np.full((n, n_t), np.inf)  # node v → target t through the graph, leaving it at tail[v, t]
+        tail = np.zeros((n, n_t), dtype=np.int64)
+        for v in range(n):
+            for t in range(n_t):
+                best, arg = np.inf, 0
+                for u in range(n):
+                    x = dist[b, v, u] + leg[u, t]
+                    if x < best:
+                        best, arg = x, u
+                onward[v, t], tail[v, t] = best, arg
+        entry = np.empty(n)
+        for s in range(n_s):
+            sx, sy = sources[b, s, 0], sources[b, s, 1]
+            free_s = point_free(b, sx, sy, convex, counts, concave, concave_counts)
+            for v in range(n):
+                entry[v] = np.inf
+                if free_s and valid[b, v] and segment_clear(b, sx, sy, nodes[b, v, 0], nodes[b, v, 1], convex, counts,
+                                                            box, concave, concave_counts):
+                    dx, dy = sx - nodes[b, v, 0], sy - nodes[b, v, 1]
+                    entry[v] = math.sqrt(dx * dx + dy * dy)
+            for t in range(n_t):
+                tx, ty = targets[b, t, 0], targets[b, t, 1]
+                if free_s and free_t[t] and segment_clear(b, sx, sy, tx, ty, convex, counts, box, concave,
+                                                          concave_counts):
+                    dx, dy = sx - tx, sy - ty
+                    direct[b, s, t] = math.sqrt(dx * dx + dy * dy)
+                best, first = np.inf, 0
+                for v in range(n):
+                    x = entry[v] + onward[v, t]
+                    if x < best:
+                        best, first = x, v
+                via[b, s, t], head[b, s, t] = best, first
+                end = tail[first, t] if n else 0
+                last[b, s, t] = end
+                if chains and best < direct[b, s, t]:
+                    cur = first
+                    chain[b, s, t, 0] = cur
+                    k = 1
+                    while cur != end and k < n:
+                        cur = hop[b, cur, end]
+                        if cur < 0:
+                            break
+                        chain[b, s, t, k] = cur
+                        k += 1
+    return direct, via, head, last, chain
 
 
 def _gather_points(nodes: Tensor, index: Tensor) -> Tensor:

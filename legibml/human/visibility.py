@@ -44,8 +44,10 @@ class Blockers:
         convex_vertices, convex_counts = _compact(vertices, mask & convex[..., None])
         concave_vertices, concave_counts = _compact(vertices, mask & ~convex[..., None])
         # The compiled loops' arrays, made once for the many calls a graph's queries make.
-        self._obstacles = (_array(convex_vertices), convex_counts.numpy(), _array(concave_vertices),
-                           concave_counts.numpy())
+        self.arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
+            float64_array(convex_vertices), convex_counts.numpy(), float64_array(concave_vertices), concave_counts.numpy())
+        """``(convex (B, O, V, 2), counts (B, O), concave (B, O', V', 2), counts (B, O'))``, float64 and
+        int64: the obstacles as compiled loops take them (:func:`segment_clear`, :func:`point_free`)."""
 
     def free(self, points: Tensor) -> Tensor:
         """``(B, P)``: points inside no obstacle (boundary points may fall either way).
@@ -53,8 +55,8 @@ class Blockers:
         Args:
             points: ``(B, P, 2)``, metres.
         """
-        _threads()
-        return torch.from_numpy(_free(_array(points), *self._obstacles))
+        use_torch_threads()
+        return torch.from_numpy(_free(float64_array(points), *self.arrays))
 
     def visible(self, p: Tensor, q: Tensor) -> Tensor:
         """``(B, P, Q)``: segment ``p_i q_j`` enters no convex obstacle and meets no non-convex one's edge.
@@ -63,8 +65,8 @@ class Blockers:
             p: ``(B, P, 2)`` segment starts, metres.
             q: ``(B, Q, 2)`` segment ends, metres.
         """
-        _threads()
-        return torch.from_numpy(_visible(_array(p), _array(q), *self._obstacles))
+        use_torch_threads()
+        return torch.from_numpy(_visible(float64_array(p), float64_array(q), *self.arrays))
 
 
 def _compact(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
@@ -75,14 +77,107 @@ def _compact(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
     return kept, torch.gather(mask.sum(-1), 1, rows).to(torch.int64)
 
 
-def _array(x: Tensor) -> np.ndarray:
+def float64_array(x: Tensor) -> np.ndarray:
     """A float64, C-contiguous array of a tensor's values."""
     return np.ascontiguousarray(x.detach().to(torch.float64).numpy())
 
 
-def _threads() -> None:
+def use_torch_threads() -> None:
     """The compiled loops use as many threads as torch does."""
     numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+
+
+@numba.njit(cache=True, inline="always")
+def bounding_boxes(b: int, convex: np.ndarray, counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
+    """``(O, 4)``: x_min, y_min, x_max, y_max of layout ``b``'s convex polygons (for :func:`segment_clear`)."""
+    n_c = convex.shape[1]
+    box = np.empty((n_c, 4))
+    for c in range(n_c):
+        box[c, 0], box[c, 1], box[c, 2], box[c, 3] = np.inf, np.inf, -np.inf, -np.inf
+        for k in range(counts[b, c]):
+            x, y = convex[b, c, k, 0], convex[b, c, k, 1]
+            box[c, 0], box[c, 1] = min(box[c, 0], x), min(box[c, 1], y)
+            box[c, 2], box[c, 3] = max(box[c, 2], x), max(box[c, 3], y)
+    return box
+
+
+@numba.njit(cache=True, inline="always")
+def point_free(b: int, px: float, py: float, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
+               concave_counts: np.ndarray) -> bool:  # pragma: no cover (compiled)
+    """Whether ``(px, py)`` lies inside none of layout ``b``'s obstacles (:meth:`Blockers.free`)."""
+    for c in range(convex.shape[1]):
+        n = counts[b, c]
+        inside = n > 0
+        for k in range(n):
+            ax, ay = convex[b, c, k, 0], convex[b, c, k, 1]
+            nxt = k + 1 if k + 1 < n else 0
+            if (ay - convex[b, c, nxt, 1]) * (px - ax) + (convex[b, c, nxt, 0] - ax) * (py - ay) <= 0.0:
+                inside = False
+                break
+        if inside:
+            return False
+    for c in range(concave.shape[1]):
+        n = concave_counts[b, c]
+        odd = False
+        for k in range(n):
+            ax, ay = concave[b, c, k, 0], concave[b, c, k, 1]
+            nxt = k + 1 if k + 1 < n else 0
+            bx, by = concave[b, c, nxt, 0], concave[b, c, nxt, 1]
+            if (ay > py) != (by > py):  # the rule of legibml.geometry.ray_crossings
+                t = (py - ay) / (by - ay)
+                if px < ax + t * (bx - ax):
+                    odd = not odd
+        if odd:
+            return False
+    return True
+
+
+@numba.njit(cache=True, inline="always")
+def segment_clear(b: int, px: float, py: float, qx: float, qy: float, convex: np.ndarray, counts: np.ndarray,
+                  box: np.ndarray, concave: np.ndarray, concave_counts: np.ndarray) -> bool:  # pragma: no cover
+    """Whether segment ``p q`` passes clear of layout ``b``'s obstacles (:meth:`Blockers.visible`).
+
+    ``box`` is :func:`bounding_boxes` of the layout.
+    """
+    for c in range(convex.shape[1]):
+        n = counts[b, c]
+        if (n == 0 or max(px, qx) <= box[c, 0] or min(px, qx) >= box[c, 2]
+                or max(py, qy) <= box[c, 1] or min(py, qy) >= box[c, 3]):
+            continue
+        enter, leave = 0.0, 1.0
+        for k in range(n):
+            ax, ay = convex[b, c, k, 0], convex[b, c, k, 1]
+            nxt = k + 1 if k + 1 < n else 0
+            nx, ny = ay - convex[b, c, nxt, 1], convex[b, c, nxt, 0] - ax  # inward normal
+            fp = nx * (px - ax) + ny * (py - ay)  # > 0 inside the edge's half-plane
+            fq = nx * (qx - ax) + ny * (qy - ay)
+            if fp <= 0.0 and fq <= 0.0:  # this edge separates segment and polygon
+                enter = leave
+                break
+            if fq > fp:
+                enter = max(enter, fp / (fp - fq))
+            elif fq < fp:
+                leave = min(leave, fp / (fp - fq))
+            if enter >= leave:
+                break
+        if enter < leave:
+            return False
+    for c in range(concave.shape[1]):
+        n = concave_counts[b, c]
+        for k in range(n):
+            ax, ay = concave[b, c, k, 0], concave[b, c, k, 1]
+            nxt = k + 1 if k + 1 < n else 0
+            bx, by = concave[b, c, nxt, 0], concave[b, c, nxt, 1]
+            d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+            d2 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+            d3 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
+            d4 = (qx - px) * (by - py) - (qy - py) * (bx - px)
+            if d1 * d2 <= 0.0 and d3 * d4 <= 0.0 and (
+                    not (d1 == 0.0 and d2 == 0.0)
+                    or (min(px, qx) <= max(ax, bx) and min(ax, bx) <= max(px, qx)
+                        and min(py, qy) <= max(ay, by) and min(ay, by) <= max(py, qy))):
+                return False
+    return True
 
 
 @numba.njit(cache=True, parallel=True)
@@ -93,33 +188,7 @@ def _free(points: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: n
     out = np.ones((n_batch, n_p), dtype=np.bool_)
     for b in numba.prange(n_batch):
         for i in range(n_p):
-            px, py = points[b, i, 0], points[b, i, 1]
-            for c in range(convex.shape[1]):
-                n = counts[b, c]
-                inside = n > 0
-                for k in range(n):
-                    ax, ay = convex[b, c, k, 0], convex[b, c, k, 1]
-                    nxt = k + 1 if k + 1 < n else 0
-                    if (ay - convex[b, c, nxt, 1]) * (px - ax) + (convex[b, c, nxt, 0] - ax) * (py - ay) <= 0.0:
-                        inside = False
-                        break
-                if inside:
-                    out[b, i] = False
-                    break
-            for c in range(concave.shape[1] if out[b, i] else 0):
-                n = concave_counts[b, c]
-                odd = False
-                for k in range(n):
-                    ax, ay = concave[b, c, k, 0], concave[b, c, k, 1]
-                    nxt = k + 1 if k + 1 < n else 0
-                    bx, by = concave[b, c, nxt, 0], concave[b, c, nxt, 1]
-                    if (ay > py) != (by > py):  # the rule of legibml.geometry.ray_crossings
-                        t = (py - ay) / (by - ay)
-                        if px < ax + t * (bx - ax):
-                            odd = not odd
-                if odd:
-                    out[b, i] = False
-                    break
+            out[b, i] = point_free(b, points[b, i, 0], points[b, i, 1], convex, counts, concave, concave_counts)
     return out
 
 
@@ -128,62 +197,11 @@ def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarra
              concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
     """The loop behind :meth:`Blockers.visible` (arrays as there, in float64 and int64)."""
     n_batch, n_p, n_q = p.shape[0], p.shape[1], q.shape[1]
-    n_c = convex.shape[1]
     out = np.ones((n_batch, n_p, n_q), dtype=np.bool_)
     for b in numba.prange(n_batch):
-        box = np.empty((n_c, 4))  # x_min, y_min, x_max, y_max of each convex polygon
-        for c in range(n_c):
-            box[c, 0], box[c, 1], box[c, 2], box[c, 3] = np.inf, np.inf, -np.inf, -np.inf
-            for k in range(counts[b, c]):
-                x, y = convex[b, c, k, 0], convex[b, c, k, 1]
-                box[c, 0], box[c, 1] = min(box[c, 0], x), min(box[c, 1], y)
-                box[c, 2], box[c, 3] = max(box[c, 2], x), max(box[c, 3], y)
+        box = bounding_boxes(b, convex, counts)
         for i in range(n_p):
-            px, py = p[b, i, 0], p[b, i, 1]
             for j in range(n_q):
-                qx, qy = q[b, j, 0], q[b, j, 1]
-                clear = True
-                for c in range(n_c):
-                    n = counts[b, c]
-                    if (n == 0 or max(px, qx) <= box[c, 0] or min(px, qx) >= box[c, 2]
-                            or max(py, qy) <= box[c, 1] or min(py, qy) >= box[c, 3]):
-                        continue
-                    enter, leave = 0.0, 1.0
-                    for k in range(n):
-                        ax, ay = convex[b, c, k, 0], convex[b, c, k, 1]
-                        nxt = k + 1 if k + 1 < n else 0
-                        nx, ny = ay - convex[b, c, nxt, 1], convex[b, c, nxt, 0] - ax  # inward normal
-                        fp = nx * (px - ax) + ny * (py - ay)  # > 0 inside the edge's half-plane
-                        fq = nx * (qx - ax) + ny * (qy - ay)
-                        if fp <= 0.0 and fq <= 0.0:  # this edge separates segment and polygon
-                            enter = leave
-                            break
-                        if fq > fp:
-                            enter = max(enter, fp / (fp - fq))
-                        elif fq < fp:
-                            leave = min(leave, fp / (fp - fq))
-                        if enter >= leave:
-                            break
-                    if enter < leave:
-                        clear = False
-                        break
-                for c in range(concave.shape[1] if clear else 0):
-                    n = concave_counts[b, c]
-                    for k in range(n):
-                        ax, ay = concave[b, c, k, 0], concave[b, c, k, 1]
-                        nxt = k + 1 if k + 1 < n else 0
-                        bx, by = concave[b, c, nxt, 0], concave[b, c, nxt, 1]
-                        d1 = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
-                        d2 = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
-                        d3 = (qx - px) * (ay - py) - (qy - py) * (ax - px)
-                        d4 = (qx - px) * (by - py) - (qy - py) * (bx - px)
-                        if d1 * d2 <= 0.0 and d3 * d4 <= 0.0 and (
-                                not (d1 == 0.0 and d2 == 0.0)
-                                or (min(px, qx) <= max(ax, bx) and min(ax, bx) <= max(px, qx)
-                                    and min(py, qy) <= max(ay, by) and min(ay, by) <= max(py, qy))):
-                            clear = False
-                            break
-                    if not clear:
-                        break
-                out[b, i, j] = clear
+                out[b, i, j] = segment_clear(b, p[b, i, 0], p[b, i, 1], q[b, j, 0], q[b, j, 1], convex, counts, box,
+                                             concave, concave_counts)
     return out

@@ -306,9 +306,8 @@ class TaskObjective:
         watched = paths if observed is None else observed(paths)
         obs = model.observe(batch, watched, fractions)  # points (B, S, m, F, 2)
         d = obs.points.shape[-1]  # 3 for a reaching model, which plans above the table
-        from_q = model.cost_to_go(
-            batch, obs.points.reshape(b, s * m * f, d), goals, heading=obs.heading.reshape(b, s * m * f, d)
-        ).reshape(b, s, m, f, m)
+        heading = None if obs.heading is None else obs.heading.reshape(b, s * m * f, d)
+        from_q = model.cost_to_go(batch, obs.points.reshape(b, s * m * f, d), goals, heading=heading).reshape(b, s, m, f, m)
         # Only the (group, true goal) pairs that occur: axes (B, P, F, G').
         pk, pg = self._pair_group, self._pair_goal
         n_pairs = len(pk)
