@@ -10,6 +10,7 @@ from legibml.human import ShortestPathModel
 from legibml.legibility import (
     TaskObjective,
     env_legibility,
+    exact_env_legibility,
     goal_posterior,
     margin,
     smooth_env_legibility,
@@ -113,6 +114,36 @@ def test_tie_is_wrong_and_unreachable_goal_has_zero_probability() -> None:
     assert float(env_legibility(p, torch.tensor(0), torch.tensor([True, True, True]), 1.0)) == -1.0
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_compiled_env_legibility_equals_the_tensor_functions(seed: int) -> None:
+    # Random costs with unreachable goals, infinite prefixes, lone valid goals and exact ties.
+    rng = np.random.default_rng(seed)
+    b, p, f, g = 40, 9, 3, 5
+    from_q = rng.uniform(0, 1, (b, p, f, g))
+    from_q[rng.uniform(size=from_q.shape) < 0.1] = np.inf
+    from_s = rng.uniform(0.5, 1.5, (b, p, g))
+    from_s[rng.uniform(size=from_s.shape) < 0.1] = np.inf
+    prefix = rng.uniform(0, 0.5, (b, p, f))
+    prefix[rng.uniform(size=prefix.shape) < 0.05] = np.inf
+    from_q[:4, :, :, 1] = from_q[:4, :, :, 0]  # ties between goals 0 and 1 in the first layouts
+    from_s[:4, :, 1] = from_s[:4, :, 0]
+    valid = torch.as_tensor(rng.uniform(size=(p, g)) < 0.6)
+    true = torch.as_tensor(rng.integers(0, g, p))
+    valid[torch.arange(p), true] = True
+    valid[0] = False
+    valid[0, true[0]] = True  # a lone valid goal
+    args = [torch.as_tensor(x) for x in (prefix, from_q, from_s)]
+    post, leg = exact_env_legibility(*args, valid, true, 3.0, 0.7)
+    full_valid = valid[None, :, None, :].expand(b, p, f, g)
+    expected = goal_posterior(args[0], args[1], args[2][:, :, None, :].expand(b, p, f, g), full_valid, 3.0)
+    expected_leg = env_legibility(expected, true.view(1, p, 1).expand(b, p, f), full_valid, 0.7)
+    unreachable = ~torch.isfinite(args[2].gather(2, true.view(1, p, 1).expand(b, p, 1)))
+    expected_leg = torch.where(unreachable, torch.full_like(expected_leg, -0.7), expected_leg)
+    torch.testing.assert_close(post, expected, rtol=0, atol=1e-13)
+    torch.testing.assert_close(leg, expected_leg, rtol=0, atol=1e-13)
+    assert (leg[:4] == -0.7).any()  # ties count as wrong in both
+
+
 def test_smooth_surrogate_limits() -> None:
     torch.manual_seed(0)
     logits = torch.randn(200, 4, dtype=torch.float64) * 3
@@ -189,3 +220,30 @@ def test_breakdown_sums_to_the_objective(tabletop_barriers: Scene) -> None:
                     assert set(row["posterior"]) == set(st["valid"])
                     assert sum(row["posterior"].values()) == pytest.approx(1.0)
                     assert -1.0 <= row["margin"] <= 1.0
+
+
+def test_exact_objective_is_the_same_with_and_without_gradient(tabletop_barriers) -> None:
+    # Without gradient the routes' lengths come from a compiled loop; with one, from the tensor expressions
+    # that autograd follows. Both must give the same evaluation (the exact EnvLegibility, a step function,
+    # is values only either way).
+    scene = tabletop_barriers
+    obj = TaskObjective.from_scene(scene)
+    model = ShortestPathModel(scene.clearance)
+    rng = np.random.default_rng(3)
+    layouts = []
+    while len(layouts) < 24:
+        try:
+            layouts.append(scene.with_layout(item_positions=rng.uniform([0.05, 0.1], [0.55, 0.3], (6, 2)),
+                                             barrier_centers=rng.uniform([0.05, 0.05], [0.55, 0.3], (2, 2)),
+                                             barrier_angles=rng.uniform(-90, 90, 2)))
+        except Exception:  # an invalid draw (overlaps, unreachable goals)
+            continue
+    batch = stack_scenes(layouts)
+    with torch.no_grad():
+        fast = obj.evaluate(batch, model)
+    tracked = batch.replace(items=batch.items.clone().requires_grad_(True))
+    slow = obj.evaluate(tracked, model)
+    assert slow.group_cost.requires_grad and not slow.objective.requires_grad
+    for name in ("objective", "posterior", "legibility", "group_cost"):
+        torch.testing.assert_close(getattr(fast, name), getattr(slow, name).detach(), rtol=0, atol=1e-12)
+    assert torch.equal(fast.reachable, slow.reachable)

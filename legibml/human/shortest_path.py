@@ -207,7 +207,7 @@ class ShortestPathModel(HumanModel):
         reachable = cost.isfinite()
         use_direct = direct <= via
         if _records(sources, targets, g):
-            # The same choices, their lengths recomputed from the coordinates for the gradient.
+            # The gradient of the same routes' lengths, recomputed from the coordinates; the values stay the loop's.
             lengths = safe_norm(sources[:, :, None, :] - targets[:, None, :, :])
             if n:
                 enter = _gather_points(g.nodes, head)  # (B, P, T, 2)
@@ -215,7 +215,8 @@ class ShortestPathModel(HumanModel):
                 inside = torch.gather(g.dist.reshape(b, n * n), 1, (head * n + last).reshape(b, p * t)).reshape(b, p, t)
                 through = safe_norm(sources[:, :, None, :] - enter) + inside + safe_norm(leave - targets[:, None, :, :])
                 lengths = torch.where(use_direct, lengths, through)
-            cost = torch.where(reachable, lengths, torch.full_like(lengths, math.inf))
+            lengths = torch.where(reachable, lengths, torch.zeros_like(lengths))
+            cost = cost + (lengths - lengths.detach())
         if not want_paths:
             return cost, None
         src = sources[:, :, None, None, :].expand(b, p, t, 1, 2)

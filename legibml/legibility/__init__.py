@@ -10,6 +10,7 @@ from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
 from legibml.legibility.schedule import ScheduleObjective
 from legibml.legibility.posterior import (
     env_legibility,
+    exact_env_legibility,
     goal_log_posterior,
     goal_posterior,
     margin,
@@ -23,6 +24,7 @@ __all__ = [
     "StateGroup",
     "TaskObjective",
     "env_legibility",
+    "exact_env_legibility",
     "goal_log_posterior",
     "goal_posterior",
     "margin",

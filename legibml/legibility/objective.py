@@ -28,7 +28,7 @@ from torch import Tensor
 
 from legibml.human import HumanModel, Paths
 from legibml.legibility.posterior import (
-    env_legibility,
+    exact_env_legibility,
     goal_posterior,
     margin,
     smooth_env_legibility,
@@ -278,9 +278,10 @@ class TaskObjective:
         Args:
             batch: ``B`` layouts of the scene structure this objective was made for.
             model: The human motion model (trajectory generator G_H).
-            temperature: ``None`` for the exact objective; a positive τ for
-                the smooth surrogate (:func:`smooth_env_legibility`) used for
-                gradients.
+            temperature: ``None`` for the exact objective (a step function of
+                the layout, computed by :func:`exact_env_legibility`: its values
+                carry no gradient); a positive τ for the smooth surrogate
+                (:func:`smooth_env_legibility`), which gives the gradients.
             observed: Maps the planned optima ``ξ*`` to the trajectories the
                 observer watches (``Q``, its heading and ``C(ξ_{S→Q})`` come
                 from them; any number of waypoints), e.g. noisy human reaches
@@ -312,21 +313,18 @@ class TaskObjective:
         pk, pg = self._pair_group, self._pair_goal
         n_pairs = len(pk)
         sp = self._start_index[pk]
-        valid = self._valid[pk][None, :, None, :].expand(b, n_pairs, f, m)
-        post = goal_posterior(
-            obs.cost[:, sp, pg],  # (B, P, F)
-            from_q[:, sp, pg],
-            paths.cost[:, sp, None, :].expand(b, n_pairs, f, m),
-            valid,
-            self.beta,
-        )
-        true = pg.view(1, n_pairs, 1).expand(b, n_pairs, f)
-        if temperature is None:
-            leg = env_legibility(post, true, valid, self.penalty)
+        prefix = obs.cost[:, sp, pg]  # (B, P, F)
+        from_q = from_q[:, sp, pg]  # (B, P, F, m)
+        from_s = paths.cost[:, sp]  # (B, P, m)
+        if temperature is None:  # the exact objective, a step function of the layout: values only
+            post, leg = exact_env_legibility(prefix, from_q, from_s, self._valid[pk], pg, self.beta, self.penalty)
         else:
+            valid = self._valid[pk][None, :, None, :].expand(b, n_pairs, f, m)
+            post = goal_posterior(prefix, from_q, from_s[:, :, None, :].expand(b, n_pairs, f, m), valid, self.beta)
+            true = pg.view(1, n_pairs, 1).expand(b, n_pairs, f)
             leg = smooth_env_legibility(post, true, valid, self.penalty, temperature)
-        true_ok = paths.cost[:, sp, pg].isfinite()[..., None]  # (B, P, 1)
-        leg = torch.where(true_ok, leg, torch.full_like(leg, -self.penalty))
+            true_ok = from_s.gather(2, pg.view(1, n_pairs, 1).expand(b, n_pairs, 1)).isfinite()  # (B, P, 1)
+            leg = torch.where(true_ok, leg, torch.full_like(leg, -self.penalty))
         per_group = leg.new_zeros((b, len(self.groups))).index_add(1, pk, leg.sum(-1))  # (B, K)
         objective = (per_group * self._weight.to(dtype)).sum(-1)
         full_post = post.new_zeros((b, len(self.groups), m, f, m))

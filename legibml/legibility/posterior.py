@@ -12,10 +12,17 @@ probabilities (1 for a lone valid goal), and
                             −c       otherwise (c = the penalty).
 
 All functions work on the last axis (the goals) and broadcast over the rest.
+:func:`exact_env_legibility` computes the posterior and EnvLegibility
+together in one compiled loop: the exact objective, a step function of the
+layout, which needs no gradient (the surrogate gives the gradients).
 """
 
 from __future__ import annotations
 
+import math
+
+import numba
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -142,3 +149,78 @@ def smooth_env_legibility(
     d = p_true - smax
     s = torch.sigmoid(d / temperature)
     return s * d - (1.0 - s) * penalty
+
+
+def exact_env_legibility(
+    prefix_cost: Tensor, cost_from_q: Tensor, cost_from_s: Tensor, valid: Tensor, true_goal: Tensor, beta: float,
+    penalty: float,
+) -> tuple[Tensor, Tensor]:
+    """:func:`goal_posterior` and :func:`env_legibility` in one compiled loop, without gradient.
+
+    The same values as the two functions (to rounding), for ``P`` scored
+    (state, true goal) pairs of ``B`` layouts; a true goal whose own cost
+    from the start is infinite (unreachable) scores ``-penalty``.
+
+    Args:
+        prefix_cost: ``(B, P, F)`` ``C(ξ_{S→Q})`` at each fraction.
+        cost_from_q: ``(B, P, F, G)`` ``C(ξ*_{Q→G})``.
+        cost_from_s: ``(B, P, G)`` ``C(ξ*_{S→G})``.
+        valid: ``(P, G)`` the goals in each pair's 𝒢.
+        true_goal: ``(P,)`` each pair's true goal (in its 𝒢).
+        beta: Rationality, per unit of cost.
+        penalty: The cost ``c`` of a wrong prediction.
+
+    Returns:
+        ``(posterior (B, P, F, G), legibility (B, P, F))``, detached.
+    """
+    post, leg = _env_legibility_loop(
+        np.ascontiguousarray(prefix_cost.detach().to(torch.float64).numpy()),
+        np.ascontiguousarray(cost_from_q.detach().to(torch.float64).numpy()),
+        np.ascontiguousarray(cost_from_s.detach().to(torch.float64).numpy()),
+        np.ascontiguousarray(valid.numpy()), np.ascontiguousarray(true_goal.to(torch.int64).numpy()),
+        float(beta), float(penalty))
+    return torch.from_numpy(post).to(prefix_cost.dtype), torch.from_numpy(leg).to(prefix_cost.dtype)
+
+
+@numba.njit(cache=True, parallel=True)
+def _env_legibility_loop(prefix: np.ndarray, from_q: np.ndarray, from_s: np.ndarray, valid: np.ndarray,
+                         true: np.ndarray, beta: float, penalty: float
+                         ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
+    """The loop behind :func:`exact_env_legibility`."""
+    n_b, n_p, n_f, n_g = from_q.shape
+    post = np.zeros((n_b, n_p, n_f, n_g))
+    leg = np.empty((n_b, n_p, n_f))
+    for b in numba.prange(n_b):
+        logits = np.empty(n_g)
+        ok = np.empty(n_g, dtype=np.bool_)
+        for p in range(n_p):
+            for f in range(n_f):
+                pre = prefix[b, p, f]
+                top = -np.inf
+                for g in range(n_g):
+                    ok[g] = (valid[p, g] and math.isfinite(from_q[b, p, f, g]) and math.isfinite(from_s[b, p, g])
+                             and math.isfinite(pre))
+                    if ok[g]:
+                        logits[g] = -beta * (pre + from_q[b, p, f, g] - from_s[b, p, g])
+                        top = max(top, logits[g])
+                if not math.isfinite(top):
+                    top = 0.0
+                total = 0.0
+                for g in range(n_g):
+                    if ok[g]:
+                        total += math.exp(logits[g] - top)
+                log_total = math.log(total) if total > 0.0 else -np.inf
+                for g in range(n_g):
+                    if ok[g]:
+                        post[b, p, f, g] = math.exp(logits[g] - top - log_total)
+                t = true[p]
+                other = 0.0
+                for g in range(n_g):
+                    if valid[p, g] and g != t:
+                        other = max(other, post[b, p, f, g])
+                mine = post[b, p, f, t]
+                if not math.isfinite(from_s[b, p, t]):
+                    leg[b, p, f] = -penalty
+                else:
+                    leg[b, p, f] = mine - other if mine > other else -penalty
+    return post, leg
