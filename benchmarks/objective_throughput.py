@@ -8,8 +8,8 @@ valid ordering enumerated, the model called once per step) is timed the same
 way on a few layouts in the same run: after a warm-up call, the median of
 several runs. A cProfile of batch 512 then gives the time of each stage
 (planning, observing, the cost-to-go from the observed points, the
-posterior, EnvLegibility; inside them the compiled visibility loop and the
-barrier merging). Prints the figures and their ratios, and writes them to
+posterior with EnvLegibility; inside them the compiled loops of the graph
+and the routes, and the barrier merging). Prints the figures and their ratios, and writes them to
 ``benchmarks/results/objective_throughput.json`` (``RESULTS.md``'s table is
 generated from it: ``python benchmarks/tables.py``).
 
@@ -44,9 +44,9 @@ STAGES = [
     ("plan (ξ* from the starts)", "shortest_path.py", "plan"),
     ("observe (Q at the fractions)", "shortest_path.py", "observe"),
     ("cost-to-go from Q", "shortest_path.py", "cost_to_go"),
-    ("goal posterior", "posterior.py", "goal_posterior"),
-    ("EnvLegibility", "posterior.py", "env_legibility"),
-    ("inside plan and cost-to-go: visibility loop", "visibility.py", "visible"),
+    ("goal posterior and EnvLegibility", "posterior.py", "exact_env_legibility"),
+    ("inside plan: the visibility graph (compiled)", "shortest_path.py", "_connect"),
+    ("inside plan and cost-to-go: the routes (compiled)", "shortest_path.py", "_route"),
     ("inside plan: barrier merging", "batch.py", "_merge_index"),
 ]
 

@@ -281,14 +281,15 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
     """Shortest routes from every source to every target of each layout (the loop behind ``_solve``).
 
     A route is the direct segment, when both ends are free and see each
-    other, or enters the graph at a node ``v`` that the source sees and
-    leaves it at a node ``u`` that sees the target (the first minimising
-    ``u`` for each ``v``, then the first minimising ``v``).
+    other; otherwise it enters the graph at a node ``v`` that the source
+    sees and leaves it at a node ``u`` that sees the target (the first
+    minimising ``u`` for each ``v``, then the first minimising ``v``).
 
     Returns:
-        ``direct`` and ``via`` lengths ``(B, P, T)`` (inf where impossible),
-        the entry and exit nodes ``(B, P, T)`` (0 where there is no route
-        through the graph), and with ``chains`` the nodes along each route
+        ``direct`` and ``via`` lengths ``(B, P, T)`` (inf where impossible;
+        ``via`` is searched only where ``direct`` is), the entry and exit
+        nodes ``(B, P, T)`` (0 where there is no route through the graph),
+        and with ``chains`` the nodes along each route
         that goes through the graph ``(B, P, T, N)``, padded with ``-1``
         (``(B, P, T, 0)`` without).
     """
@@ -305,49 +306,61 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
         for t in range(n_t):
             free_t[t] = point_free(b, targets[b, t, 0], targets[b, t, 1], convex, counts, concave, concave_counts)
         leg = np.full((n, n_t), np.inf)  # node u → target t
-        for u in range(n):
-            if not valid[b, u]:
-                continue
-            for t in range(n_t):
-                if free_t[t] and segment_clear(b, nodes[b, u, 0], nodes[b, u, 1], targets[b, t, 0], targets[b, t, 1],
-                                               convex, counts, box, concave, concave_counts):
-                    dx, dy = nodes[b, u, 0] - targets[b, t, 0], nodes[b, u, 1] - targets[b, t, 1]
-                    leg[u, t] = math.sqrt(dx * dx + dy * dy)
         onward = np.full((n, n_t), np.inf)  # node v → target t through the graph, leaving it at tail[v, t]
         tail = np.zeros((n, n_t), dtype=np.int64)
-        for v in range(n):
-            for t in range(n_t):
-                best, arg = np.inf, 0
-                for u in range(n):
-                    x = dist[b, v, u] + leg[u, t]
-                    if x < best:
-                        best, arg = x, u
-                onward[v, t], tail[v, t] = best, arg
+        graph_ready = False
         entry = np.empty(n)
         for s in range(n_s):
             sx, sy = sources[b, s, 0], sources[b, s, 1]
             free_s = point_free(b, sx, sy, convex, counts, concave, concave_counts)
-            for v in range(n):
-                entry[v] = np.inf
-                if free_s and valid[b, v] and segment_clear(b, sx, sy, nodes[b, v, 0], nodes[b, v, 1], convex, counts,
-                                                            box, concave, concave_counts):
-                    dx, dy = sx - nodes[b, v, 0], sy - nodes[b, v, 1]
-                    entry[v] = math.sqrt(dx * dx + dy * dy)
+            blocked = False
             for t in range(n_t):
                 tx, ty = targets[b, t, 0], targets[b, t, 1]
                 if free_s and free_t[t] and segment_clear(b, sx, sy, tx, ty, convex, counts, box, concave,
                                                           concave_counts):
                     dx, dy = sx - tx, sy - ty
                     direct[b, s, t] = math.sqrt(dx * dx + dy * dy)
+                else:
+                    blocked = True
+            # A clear direct segment is never longer than a route through the graph (the triangle
+            # inequality): the graph is searched only for the targets the source cannot see.
+            if not (blocked and free_s and n):
+                continue
+            if not graph_ready:
+                for u in range(n):
+                    if not valid[b, u]:
+                        continue
+                    for t in range(n_t):
+                        if free_t[t] and segment_clear(b, nodes[b, u, 0], nodes[b, u, 1], targets[b, t, 0],
+                                                       targets[b, t, 1], convex, counts, box, concave, concave_counts):
+                            dx, dy = nodes[b, u, 0] - targets[b, t, 0], nodes[b, u, 1] - targets[b, t, 1]
+                            leg[u, t] = math.sqrt(dx * dx + dy * dy)
+                for v in range(n):
+                    for t in range(n_t):
+                        best, arg = np.inf, 0
+                        for u in range(n):
+                            x = dist[b, v, u] + leg[u, t]
+                            if x < best:
+                                best, arg = x, u
+                        onward[v, t], tail[v, t] = best, arg
+                graph_ready = True
+            for v in range(n):
+                entry[v] = np.inf
+                if valid[b, v] and segment_clear(b, sx, sy, nodes[b, v, 0], nodes[b, v, 1], convex, counts, box,
+                                                 concave, concave_counts):
+                    dx, dy = sx - nodes[b, v, 0], sy - nodes[b, v, 1]
+                    entry[v] = math.sqrt(dx * dx + dy * dy)
+            for t in range(n_t):
+                if direct[b, s, t] < np.inf:
+                    continue
                 best, first = np.inf, 0
                 for v in range(n):
                     x = entry[v] + onward[v, t]
                     if x < best:
                         best, first = x, v
-                via[b, s, t], head[b, s, t] = best, first
-                end = tail[first, t] if n else 0
-                last[b, s, t] = end
-                if chains and best < direct[b, s, t]:
+                end = tail[first, t]
+                via[b, s, t], head[b, s, t], last[b, s, t] = best, first, end
+                if chains and best < np.inf:
                     cur = first
                     chain[b, s, t, 0] = cur
                     k = 1
