@@ -8,6 +8,11 @@ closing repeat). All lengths are in metres.
 
 from __future__ import annotations
 
+import math
+
+import numba
+import numpy as np
+
 import torch
 from torch import Tensor
 
@@ -81,8 +86,12 @@ def offset_polygons(vertices: Tensor, mask: Tensor, distance: float) -> Tensor:
     Returns:
         Offset vertices, shape ``(..., V, 2)``; padded entries unchanged.
     """
-    if distance == 0.0:
+    if distance == 0.0 or vertices.numel() == 0:
         return vertices
+    if not (torch.is_grad_enabled() and vertices.requires_grad):
+        flat = np.ascontiguousarray(vertices.detach().to(torch.float64).reshape(-1, *vertices.shape[-2:]).numpy())
+        out = _offset_loop(flat, np.ascontiguousarray(mask.reshape(-1, mask.shape[-1]).numpy()), float(distance))
+        return torch.from_numpy(out).reshape(vertices.shape).to(vertices.dtype)
     prv, nxt = neighbours(mask)
     p = gather_vertices(vertices, prv)
     n = gather_vertices(vertices, nxt)
@@ -91,6 +100,28 @@ def offset_polygons(vertices: Tensor, mask: Tensor, distance: float) -> Tensor:
     denom = (1.0 + (n_in * n_out).sum(-1, keepdim=True)).clamp(min=1e-6)
     shifted = vertices + distance * (n_in + n_out) / denom
     return torch.where(mask.unsqueeze(-1), shifted, vertices)
+
+
+@numba.njit(cache=True)
+def _offset_loop(vertices: np.ndarray, mask: np.ndarray, distance: float) -> np.ndarray:  # pragma: no cover
+    """:func:`offset_polygons` without gradient, for polygons ``(R, V, 2)`` and masks ``(R, V)`` (compiled)."""
+    out = vertices.copy()
+    for r in range(vertices.shape[0]):
+        count = 0
+        for k in range(vertices.shape[1]):
+            count += mask[r, k]
+        for k in range(count):
+            prv, nxt = (k - 1) % count, (k + 1) % count
+            ex, ey = vertices[r, k, 0] - vertices[r, prv, 0], vertices[r, k, 1] - vertices[r, prv, 1]
+            norm = max(math.sqrt(ey * ey + ex * ex), 1e-12)
+            ix, iy = ey / norm, -ex / norm  # outward normal of the incoming edge
+            ex, ey = vertices[r, nxt, 0] - vertices[r, k, 0], vertices[r, nxt, 1] - vertices[r, k, 1]
+            norm = max(math.sqrt(ey * ey + ex * ex), 1e-12)
+            ox, oy = ey / norm, -ex / norm  # and of the outgoing one
+            denom = max(1.0 + (ix * ox + iy * oy), 1e-6)
+            out[r, k, 0] = vertices[r, k, 0] + distance * (ix + ox) / denom
+            out[r, k, 1] = vertices[r, k, 1] + distance * (iy + oy) / denom
+    return out
 
 
 def _unit_normal(edge: Tensor) -> Tensor:
@@ -217,6 +248,15 @@ def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, 
         ``(points, arc)``: points of shape ``(..., F, D)`` and the arc length
         from the first waypoint to each, shape ``(..., F)``, metres.
     """
+    fast_points, fast_arc = _arc_length_loop(
+        np.ascontiguousarray(waypoints.detach().to(torch.float64).reshape(-1, *waypoints.shape[-2:]).numpy()),
+        np.ascontiguousarray(fractions.detach().to(torch.float64).numpy()))
+    shape = (*waypoints.shape[:-2], fractions.shape[0])
+    fast_points = torch.from_numpy(fast_points).reshape(*shape, waypoints.shape[-1]).to(waypoints.dtype)
+    fast_arc = torch.from_numpy(fast_arc).reshape(shape).to(waypoints.dtype)
+    if not (torch.is_grad_enabled() and (waypoints.requires_grad or fractions.requires_grad)):
+        return fast_points, fast_arc
+    # With a gradient: the tensor expressions below give it; the values stay the loop's.
     seg = waypoints[..., 1:, :] - waypoints[..., :-1, :]
     seg_len = safe_norm(seg)  # (..., L-1)
     cum = torch.cumsum(seg_len, -1)
@@ -238,7 +278,48 @@ def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, 
     origin = torch.gather(waypoints[..., :-1, :], -2, idx)
     step = torch.gather(seg, -2, idx)
     points = origin + local.unsqueeze(-1) * step
-    return points, target
+    return fast_points + (points - points.detach()), fast_arc + (target - target.detach())
+
+
+@numba.njit(cache=True)
+def _arc_length_loop(waypoints: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
+    """:func:`points_at_arc_length` for polylines ``(R, L, D)`` (compiled): points ``(R, F, D)``, arcs ``(R, F)``."""
+    n_r, n_l, n_d = waypoints.shape
+    n_f = fractions.shape[0]
+    points = np.empty((n_r, n_f, n_d))
+    arcs = np.zeros((n_r, n_f))
+    if n_l == 1:  # a lone waypoint: every fraction is at it
+        for f in range(n_f):
+            points[:, f] = waypoints[:, 0]
+    seg_len = np.empty(max(n_l - 1, 0))
+    before = np.empty(max(n_l - 1, 0))
+    for r in range(n_r if n_l > 1 else 0):
+        total = 0.0
+        last_real = 0
+        for k in range(n_l - 1):
+            sq = 0.0
+            for d in range(n_d):
+                step = waypoints[r, k + 1, d] - waypoints[r, k, d]
+                sq += step * step
+            seg_len[k] = math.sqrt(sq)
+            before[k] = total
+            total += seg_len[k]
+            if seg_len[k] > 0:
+                last_real = k
+        for f in range(n_f):
+            target = fractions[f] * total
+            arcs[r, f] = target
+            index = -1
+            for k in range(n_l - 1):
+                if before[k] <= target:
+                    index += 1
+            index = min(max(index, 0), n_l - 2)
+            if seg_len[index] <= 0:  # a zero-length padding segment: step back to the last real one
+                index = min(index, last_real)
+            local = min(max((target - before[index]) / max(seg_len[index], 1e-12), 0.0), 1.0)
+            for d in range(n_d):
+                points[r, f, d] = waypoints[r, index, d] + local * (waypoints[r, index + 1, d] - waypoints[r, index, d])
+    return points, arcs
 
 
 def tangent_at_arc_length(waypoints: Tensor, fractions: Tensor) -> Tensor:

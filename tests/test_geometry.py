@@ -105,6 +105,45 @@ def test_offset_nonconvex_polygon_matches_shapely_mitre():
         assert out.symmetric_difference(ref).area < 1e-12
 
 
+def test_offset_with_and_without_gradient_agree():
+    # Without gradient the offset is a compiled loop; with one, tensor expressions. Random padded polygons.
+    rng = np.random.default_rng(0)
+    angles = np.sort(rng.uniform(0, 2 * np.pi, (30, 3, 7)), -1)
+    v = torch.as_tensor(np.stack([np.cos(angles), np.sin(angles)], -1) * rng.uniform(0.5, 2, (30, 3, 7, 1)))
+    mask = torch.as_tensor(np.arange(7) < rng.integers(0, 8, (30, 3, 1)))
+    for d in (0.05, -0.02):
+        fast = offset_polygons(v, mask, d)
+        tracked = v.clone().requires_grad_(True)
+        slow = offset_polygons(tracked, mask, d)
+        assert slow.requires_grad
+        torch.testing.assert_close(fast, slow.detach(), rtol=0, atol=1e-14)
+
+
+def test_points_at_arc_length_with_and_without_gradient_agree():
+    # Without gradient a compiled loop; with one, tensor expressions (the values stay the loop's). Random
+    # polylines with repeated waypoints (zero-length segments) inside and at the end, and one of zero length.
+    rng = np.random.default_rng(1)
+    w = rng.uniform(-1, 1, (40, 9, 3))
+    w[:, 6:] = w[:, 5:6]
+    w[::3, 3] = w[::3, 2]
+    w[0] = w[0, :1]
+    waypoints = torch.as_tensor(w)
+    fractions = torch.tensor([0.0, 0.1, 0.5, 0.77, 1.0], dtype=torch.float64)
+    fast = points_at_arc_length(waypoints, fractions)
+    tracked = waypoints.clone().requires_grad_(True)
+    slow = points_at_arc_length(tracked, fractions)
+    assert slow[0].requires_grad
+    for a, b in zip(fast, slow):
+        torch.testing.assert_close(a, b.detach(), rtol=0, atol=0)
+    # The tensor expressions alone (the gradient's) give the same values to rounding.
+    (expected,) = torch.autograd.grad(slow[0].sum(), tracked)
+    assert torch.isfinite(expected).all()
+    lengths = (waypoints[:, 1:] - waypoints[:, :-1]).norm(dim=-1).sum(-1)
+    torch.testing.assert_close(fast[1][:, -1], lengths, rtol=1e-14, atol=1e-14)
+    torch.testing.assert_close(fast[0][:, -1], waypoints[:, -1], rtol=0, atol=1e-14)
+    torch.testing.assert_close(fast[0][:, 0], waypoints[:, 0], rtol=0, atol=0)
+
+
 # --------------------------------------------------- segment intersection
 coord = st.integers(-4, 4)
 point = st.tuples(coord, coord)

@@ -27,7 +27,6 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from legibml.geometry import compact_index, convex_polygons
 
 
 class Blockers:
@@ -39,13 +38,9 @@ class Blockers:
     """
 
     def __init__(self, polygons: Tensor, mask: Tensor) -> None:
-        vertices = polygons.detach().to(torch.float64)
-        convex = convex_polygons(vertices, mask)  # (B, O)
-        convex_vertices, convex_counts = _compact(vertices, mask & convex[..., None])
-        concave_vertices, concave_counts = _compact(vertices, mask & ~convex[..., None])
         # The compiled loops' arrays, made once for the many calls a graph's queries make.
-        self.arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
-            float64_array(convex_vertices), convex_counts.numpy(), float64_array(concave_vertices), concave_counts.numpy())
+        self.arrays: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = _pack(
+            float64_array(polygons), np.ascontiguousarray(mask.numpy()))
         """``(convex (B, O, V, 2), counts (B, O), concave (B, O', V', 2), counts (B, O'))``, float64 and
         int64: the obstacles as compiled loops take them (:func:`segment_clear`, :func:`point_free`)."""
 
@@ -69,12 +64,55 @@ class Blockers:
         return torch.from_numpy(_visible(float64_array(p), float64_array(q), *self.arrays))
 
 
-def _compact(vertices: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
-    """The rows some layout has and as many vertices as the fullest: ``(B, O', V', 2)`` and counts ``(B, O')``."""
-    rows = compact_index(mask.any(-1))
-    width = int(mask.sum(-1).max()) if mask.numel() else 0
-    kept = torch.gather(vertices[:, :, :width], 1, rows[:, :, None, None].expand(-1, -1, width, 2))
-    return kept, torch.gather(mask.sum(-1), 1, rows).to(torch.int64)
+@numba.njit(cache=True)
+def _pack(vertices: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                            np.ndarray]:  # pragma: no cover (compiled)
+    """Each layout's present polygons, split into convex and non-convex ones, packed first (:class:`Blockers`).
+
+    A polygon is convex when no vertex turns right by more than the
+    rounding of its coordinates (the rule of :func:`legibml.geometry.convex_polygons`).
+    """
+    n_b, n_o, n_v = mask.shape
+    counts = np.zeros((n_b, n_o), dtype=np.int64)
+    convex = np.zeros((n_b, n_o), dtype=np.bool_)
+    for b in range(n_b):
+        for o in range(n_o):
+            n = 0
+            scale = 1.0
+            for k in range(n_v):
+                n += mask[b, o, k]
+                scale = max(scale, abs(vertices[b, o, k, 0]), abs(vertices[b, o, k, 1]))
+            counts[b, o] = n
+            flat = True
+            for k in range(n):
+                ox, oy = vertices[b, o, (k - 1) % n, 0], vertices[b, o, (k - 1) % n, 1]
+                ax, ay = vertices[b, o, k, 0], vertices[b, o, k, 1]
+                bx, by = vertices[b, o, (k + 1) % n, 0], vertices[b, o, (k + 1) % n, 1]
+                if (ax - ox) * (by - oy) - (ay - oy) * (bx - ox) < -1e-12 * scale * scale:
+                    flat = False
+                    break
+            convex[b, o] = flat
+    arrays = []
+    for kind in (True, False):
+        rows, width = 0, 0
+        for b in range(n_b):
+            here = 0
+            for o in range(n_o):
+                if counts[b, o] and convex[b, o] == kind:
+                    here += 1
+                    width = max(width, counts[b, o])
+            rows = max(rows, here)
+        packed = np.zeros((n_b, rows, width, 2))
+        packed_counts = np.zeros((n_b, rows), dtype=np.int64)
+        for b in range(n_b):
+            r = 0
+            for o in range(n_o):
+                if counts[b, o] and convex[b, o] == kind:
+                    packed[b, r, : counts[b, o]] = vertices[b, o, : counts[b, o]]
+                    packed_counts[b, r] = counts[b, o]
+                    r += 1
+        arrays.append((packed, packed_counts))
+    return arrays[0][0], arrays[0][1], arrays[1][0], arrays[1][1]
 
 
 def float64_array(x: Tensor) -> np.ndarray:
