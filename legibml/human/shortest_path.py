@@ -200,34 +200,35 @@ class ShortestPathModel(HumanModel):
         b, n = g.nodes.shape[:2]
         p, t = sources.shape[1], targets.shape[1]
         use_torch_threads()
-        direct, via, head, last, chain = (torch.from_numpy(a) for a in _route(
+        cost, direct, head, last, chain, waypoints = (torch.from_numpy(a) for a in _route(
             float64_array(sources), float64_array(targets), float64_array(g.nodes), np.ascontiguousarray(g.valid.numpy()),
             float64_array(g.dist), np.ascontiguousarray(g.next_hop.numpy()), want_paths, *g.blockers.arrays))
-        cost = torch.minimum(direct, via).to(sources.dtype)  # (B, P, T); inf where unreachable
-        reachable = cost.isfinite()
-        use_direct = direct <= via
-        if _records(sources, targets, g):
+        cost = cost.to(sources.dtype)  # (B, P, T); inf where unreachable
+        records = _records(sources, targets, g)
+        if records:
             # The gradient of the same routes' lengths, recomputed from the coordinates; the values stay the loop's.
+            reachable = cost.isfinite()
             lengths = safe_norm(sources[:, :, None, :] - targets[:, None, :, :])
             if n:
                 enter = _gather_points(g.nodes, head)  # (B, P, T, 2)
                 leave = _gather_points(g.nodes, last)
                 inside = torch.gather(g.dist.reshape(b, n * n), 1, (head * n + last).reshape(b, p * t)).reshape(b, p, t)
                 through = safe_norm(sources[:, :, None, :] - enter) + inside + safe_norm(leave - targets[:, None, :, :])
-                lengths = torch.where(use_direct, lengths, through)
+                lengths = torch.where(direct, lengths, through)
             lengths = torch.where(reachable, lengths, torch.zeros_like(lengths))
             cost = cost + (lengths - lengths.detach())
         if not want_paths:
             return cost, None
-        src = sources[:, :, None, None, :].expand(b, p, t, 1, 2)
-        dst = targets[:, None, :, None, :].expand(b, p, t, 1, 2)
-        if n == 0:
-            waypoints = torch.cat([src, dst], 3)
-        else:
-            pts = _gather_points(g.nodes, chain.clamp(min=0).reshape(b, p * t * n)).reshape(b, p, t, n, 2)
-            pts = torch.where((chain >= 0)[..., None], pts, dst)
-            waypoints = torch.cat([src, pts, dst], 3)
-        waypoints = torch.where(reachable[..., None, None], waypoints, src.expand_as(waypoints))
+        waypoints = waypoints.to(sources.dtype)
+        if records:  # the same polylines from the differentiable coordinates, for the gradient
+            src = sources[:, :, None, None, :].expand(b, p, t, 1, 2)
+            dst = targets[:, None, :, None, :].expand(b, p, t, 1, 2)
+            tracked = torch.cat([src, dst], 3)
+            if n:
+                pts = _gather_points(g.nodes, chain.clamp(min=0).reshape(b, p * t * n)).reshape(b, p, t, n, 2)
+                tracked = torch.cat([src, torch.where((chain >= 0)[..., None], pts, dst), dst], 3)
+            tracked = torch.where(reachable[..., None, None], tracked, src.expand_as(tracked))
+            waypoints = waypoints + (tracked - tracked.detach())
         return cost, waypoints
 
 
@@ -276,8 +277,8 @@ def _connect(nodes: np.ndarray, valid: np.ndarray, convex: np.ndarray, counts: n
 @numba.njit(cache=True, parallel=True)
 def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: np.ndarray, dist: np.ndarray,
            hop: np.ndarray, chains: bool, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
-           concave_counts: np.ndarray
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
+           concave_counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                np.ndarray]:  # pragma: no cover (compiled)
     """Shortest routes from every source to every target of each layout (the loop behind ``_solve``).
 
     A route is the direct segment, when both ends are free and see each
@@ -286,12 +287,14 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
     minimising ``u`` for each ``v``, then the first minimising ``v``).
 
     Returns:
-        ``direct`` and ``via`` lengths ``(B, P, T)`` (inf where impossible;
-        ``via`` is searched only where ``direct`` is), the entry and exit
-        nodes ``(B, P, T)`` (0 where there is no route through the graph),
-        and with ``chains`` the nodes along each route
-        that goes through the graph ``(B, P, T, N)``, padded with ``-1``
-        (``(B, P, T, 0)`` without).
+        ``cost`` ``(B, P, T)``, the route's length (inf where there is
+        none); ``direct`` ``(B, P, T)``, whether it is the direct segment;
+        the entry and exit nodes ``(B, P, T)`` of a route through the graph
+        (0 elsewhere); and with ``chains`` the nodes along each such route
+        ``(B, P, T, N)``, padded with ``-1``, and the routes as polylines
+        ``(B, P, T, N + 2, 2)``: the source, the nodes, then the target
+        repeated (the source repeated where there is no route). Without
+        ``chains`` the last two are empty.
     """
     n_batch, n_s, n_t = sources.shape[0], sources.shape[1], targets.shape[1]
     n = nodes.shape[1]
@@ -300,6 +303,7 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
     head = np.zeros((n_batch, n_s, n_t), dtype=np.int64)
     last = np.zeros((n_batch, n_s, n_t), dtype=np.int64)
     chain = np.full((n_batch, n_s, n_t, n if chains else 0), -1, dtype=np.int64)
+    polyline = np.empty((n_batch, n_s, n_t, n + 2 if chains else 0, 2))
     for b in numba.prange(n_batch):
         box = bounding_boxes(b, convex, counts)
         free_t = np.empty(n_t, dtype=np.bool_)
@@ -370,7 +374,17 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
                             break
                         chain[b, s, t, k] = cur
                         k += 1
-    return direct, via, head, last, chain
+        for s in range(n_s if chains else 0):
+            for t in range(n_t):
+                reached = min(direct[b, s, t], via[b, s, t]) < np.inf
+                for d in range(2):
+                    polyline[b, s, t, 0, d] = sources[b, s, d]
+                    end = targets[b, t, d] if reached else sources[b, s, d]
+                    for k in range(n + 1):
+                        node = chain[b, s, t, k] if k < n and reached else -1
+                        polyline[b, s, t, k + 1, d] = nodes[b, node, d] if node >= 0 else end
+    cost = np.minimum(direct, via)
+    return cost, direct <= via, head, last, chain, polyline
 
 
 def _gather_points(nodes: Tensor, index: Tensor) -> Tensor:

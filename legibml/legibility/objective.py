@@ -313,9 +313,10 @@ class TaskObjective:
         pk, pg = self._pair_group, self._pair_goal
         n_pairs = len(pk)
         sp = self._start_index[pk]
-        prefix = obs.cost[:, sp, pg]  # (B, P, F)
-        from_q = from_q[:, sp, pg]  # (B, P, F, m)
-        from_s = paths.cost[:, sp]  # (B, P, m)
+        pair = sp * m + pg  # index into the (start, goal) axes flattened: index_select, not advanced indexing
+        prefix = obs.cost.reshape(b, s * m, f).index_select(1, pair)  # (B, P, F)
+        from_q = from_q.reshape(b, s * m, f, m).index_select(1, pair)  # (B, P, F, m)
+        from_s = paths.cost.index_select(1, sp)  # (B, P, m)
         if temperature is None:  # the exact objective, a step function of the layout: values only
             post, leg = exact_env_legibility(prefix, from_q, from_s, self._valid[pk], pg, self.beta, self.penalty)
         else:
@@ -327,11 +328,12 @@ class TaskObjective:
             leg = torch.where(true_ok, leg, torch.full_like(leg, -self.penalty))
         per_group = leg.new_zeros((b, len(self.groups))).index_add(1, pk, leg.sum(-1))  # (B, K)
         objective = (per_group * self._weight.to(dtype)).sum(-1)
-        full_post = post.new_zeros((b, len(self.groups), m, f, m))
-        full_post[:, pk, pg] = post
-        full_leg = leg.new_zeros((b, len(self.groups), m, f))
-        full_leg[:, pk, pg] = leg
+        k = len(self.groups)
+        slots = pk * m + pg
+        full_post = post.new_zeros((b, k * m, f, m)).index_copy_(1, slots, post).reshape(b, k, m, f, m)
+        full_leg = leg.new_zeros((b, k * m, f)).index_copy_(1, slots, leg).reshape(b, k, m, f)
         used = torch.zeros(s, dtype=torch.bool)
         used[self._start_index] = True
         reachable = paths.cost[:, used].isfinite().all(-1).all(-1)
-        return Evaluation(objective, self.groups, full_post, full_leg, paths.cost[:, self._start_index], reachable)
+        return Evaluation(objective, self.groups, full_post, full_leg, paths.cost.index_select(1, self._start_index),
+                          reachable)
