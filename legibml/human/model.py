@@ -173,6 +173,10 @@ class HumanModel(ABC):
             scene: The layouts the paths were planned in.
             paths: From :meth:`plan`.
             fractions: ``(F,)`` in ``(0, 1]``.
+
+        Returns:
+            The points, prefix costs and (for a model whose cost-to-go takes
+            one) headings.
         """
 
     @abstractmethod

@@ -1,4 +1,4 @@
-"""The shortest-path human model (Tung et al.'s G_H baseline), batched in torch.
+"""The shortest-path human model (Tung et al.'s G_H baseline), batched over layouts.
 
 The optimal trajectory between two points is the shortest polyline that
 avoids every static obstacle and barrier, each inflated by a clearance, and
@@ -13,18 +13,20 @@ the visibility graph over the inflated obstacles' vertices:
    obstacles (every barrier, and most static ones) clip the segment against
    their edges' half-planes, a few operations per segment and edge; a
    non-convex one blocks a segment that meets any of its edges.
-3. All-pairs shortest paths among the nodes come from Floyd–Warshall, run
-   without gradient; the costs are then recomputed along the chosen paths
-   from the vertex coordinates, so they are differentiable with respect to
-   the start, the items and the obstacles' poses wherever the path's
-   combinatorics do not change (docs/architecture.md, idea 3: no differentiation through
-   the optimiser).
+3. All-pairs shortest paths among the nodes come from Floyd–Warshall; a
+   route from a source to a target is the direct segment where the two see
+   each other, otherwise the best entry and exit nodes of the graph.
 
-Everything is a tensor operation over the batch; there is no Python loop
-over layouts, sources or targets (the loops run over graph nodes only).
-Without a scene (free space), the optimal path is the straight segment, in
-any dimension: Dragan's straight-line model. Obstacles are planar, so 3-D
-points (hand positions) always go straight.
+The combinatorial work (visibility, Floyd–Warshall, the routes, their
+polylines) runs in compiled loops over the batch, without gradient. Where
+a gradient is wanted, the routes' lengths and polylines are recomputed by
+tensor expressions from the coordinates along the routes the loops chose,
+so they are differentiable with respect to the start, the items and the
+obstacles' poses wherever the routes' combinatorics do not change
+(docs/architecture.md, idea 3: no differentiation through the optimiser);
+the values stay the loops'. Without a scene (free space), the optimal path
+is the straight segment, in any dimension: Dragan's straight-line model.
+Obstacles are planar, so 3-D points (hand positions) always go straight.
 """
 
 from __future__ import annotations
