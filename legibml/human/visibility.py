@@ -4,11 +4,13 @@ These are the shortest-path model's visibility and free-space tests.
 
 The test is combinatorial (no gradient flows through it), and it dominates
 the shortest-path objective: every layout asks it about every pair of graph
-nodes, and about every source and target against them. It runs as one
-compiled loop over the batch (numba, parallel over layouts), which exits a
-polygon at the first edge that separates it from the segment and skips
-polygons whose bounding box the segment's misses; the equivalent tensor
-expression evaluates every (segment, edge) pair in full.
+nodes, and about every source and target against them. The tests are
+compiled functions (numba: :func:`segment_clear`, :func:`point_free`,
+inlined into the shortest-path model's loops over the batch, and into
+:meth:`Blockers.visible` and :meth:`Blockers.free`), which exit a polygon
+at the first edge that separates it from the segment and skip polygons
+whose bounding box the segment's misses; the equivalent tensor expression
+evaluates every (segment, edge) pair in full.
 
 * A **convex** obstacle blocks a segment that passes through its open
   interior: the segment is clipped against the half-planes left of the
