@@ -182,24 +182,6 @@ def segments_intersect(p: Tensor, q: Tensor, a: Tensor, b: Tensor) -> Tensor:
     return straddle & (~collinear | overlap)
 
 
-def convex_polygons(vertices: Tensor, mask: Tensor) -> Tensor:
-    """Which padded counter-clockwise polygons are convex (no right turn at any vertex).
-
-    Args:
-        vertices: Shape ``(..., V, 2)``.
-        mask: Shape ``(..., V)``.
-
-    Returns:
-        Boolean ``(...)``; a polygon without vertices counts as convex.
-    """
-    if vertices.shape[-2] == 0:
-        return torch.ones(mask.shape[:-1], dtype=torch.bool)
-    prv, nxt = neighbours(mask)
-    turn = cross(gather_vertices(vertices, prv), vertices, gather_vertices(vertices, nxt))  # (..., V)
-    scale = vertices.detach().abs().amax((-1, -2), keepdim=True).squeeze(-1).clamp(min=1.0)
-    return ((turn >= -1e-12 * scale * scale) | ~mask).all(-1)
-
-
 def points_in_polygons(points: Tensor, vertices: Tensor, mask: Tensor) -> Tensor:
     """Even–odd point-in-polygon test for padded polygons.
 

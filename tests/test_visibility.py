@@ -9,7 +9,6 @@ import pytest
 import torch
 from shapely.geometry import LineString, Point, Polygon
 
-from legibml.geometry import convex_polygons
 from legibml.human.visibility import Blockers
 
 T = torch.float64
@@ -44,7 +43,7 @@ def _blocked(p: np.ndarray, q: np.ndarray, poly: np.ndarray) -> bool:
     """The reference: a convex polygon blocks a segment through its interior, a non-convex one any contact."""
     shape = Polygon(poly)
     seg = Point(p) if np.array_equal(p, q) else LineString([p, q])
-    if bool(convex_polygons(torch.as_tensor(poly)[None], torch.ones((1, len(poly)), dtype=torch.bool))[0]):
+    if shape.convex_hull.area - shape.area <= 1e-12 * shape.area:  # convex
         return seg.relate_pattern(shape, "T********")
     return seg.intersects(shape.exterior)
 

@@ -72,7 +72,8 @@ def _pack(vertices: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarra
     """Each layout's present polygons, split into convex and non-convex ones, packed first (:class:`Blockers`).
 
     A polygon is convex when no vertex turns right by more than the
-    rounding of its coordinates (the rule of :func:`legibml.geometry.convex_polygons`).
+    rounding of its coordinates (``1e-12`` of their largest magnitude, at
+    least 1 m, squared); one without vertices is absent.
     """
     n_b, n_o, n_v = mask.shape
     counts = np.zeros((n_b, n_o), dtype=np.int64)
