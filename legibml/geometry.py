@@ -12,7 +12,6 @@ import math
 
 import numba
 import numpy as np
-
 import torch
 from torch import Tensor
 
@@ -85,6 +84,7 @@ def offset_polygons(vertices: Tensor, mask: Tensor, distance: float) -> Tensor:
 
     Returns:
         Offset vertices, shape ``(..., V, 2)``; padded entries unchanged.
+        Without a gradient to record, a compiled loop computes them.
     """
     if distance == 0.0 or vertices.numel() == 0:
         return vertices
@@ -228,7 +228,9 @@ def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, 
 
     Returns:
         ``(points, arc)``: points of shape ``(..., F, D)`` and the arc length
-        from the first waypoint to each, shape ``(..., F)``, metres.
+        from the first waypoint to each, shape ``(..., F)``, metres. A
+        compiled loop computes the values; with a gradient to record, the
+        tensor expressions below give it.
     """
     fast_points, fast_arc = _arc_length_loop(
         np.ascontiguousarray(waypoints.detach().to(torch.float64).reshape(-1, *waypoints.shape[-2:]).numpy()),
