@@ -1,5 +1,9 @@
 """Batched, differentiable planar geometry in torch.
 
+Functions that the objective calls without gradient (offsets, points at
+fractions of arc length) compute their values in compiled loops (numba);
+their tensor expressions run only when autograd records.
+
 Polygons are held padded: ``vertices`` of shape ``(..., V, 2)`` with a
 boolean ``mask`` of shape ``(..., V)`` whose ``True`` entries form a prefix
 (the first ``n`` vertices are the polygon, counter-clockwise, without the
