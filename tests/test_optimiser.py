@@ -1,56 +1,157 @@
-"""The batched L-BFGS: minima of known problems, row independence, evaluations on subsets."""
+"""The compiled learned cost and its L-BFGS: against the tensor cost, autograd, and scipy's L-BFGS-B."""
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.optimize
+import shapely
 import torch
 
-from legibml.human.optimiser import minimise
+from legibml.geometry import resample_polyline
+from legibml.human import FEATURES, LearnedModel, ShortestPathModel
+from legibml.human.features import Context
+from legibml.human.kernel import cost_and_gradient
+from legibml.human.optimiser import minimise_trajectories
+from legibml.scene import Scene, stack_scenes
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def _quadratics(seed: int, rows: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    a = torch.randn(rows, n, n, generator=g, dtype=torch.float64)
-    hessian = a @ a.transpose(-1, -2) + 0.1 * torch.eye(n, dtype=torch.float64)
-    b = torch.randn(rows, n, generator=g, dtype=torch.float64)
-    return hessian, b
+def _setting(kind: str) -> tuple[LearnedModel, Scene, torch.Tensor, torch.Tensor]:
+    """A shipped model, a scene with obstacles, and the box its trajectories are drawn in."""
+    if kind == "reaching":
+        model = LearnedModel.load(ROOT / "models" / "reaching.pt")
+        scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop-barriers.toml")
+        return model, scene, torch.tensor([0.0, 0.0, -0.04]), torch.tensor([0.6, 0.34, 0.2])
+    model = LearnedModel.load(ROOT / "models" / "walking.pt")
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "warehouse.toml")
+    return model, scene, torch.tensor([-0.5, -0.5]), torch.tensor([12.5, 8.5])
 
 
-def test_minimise_reaches_the_minimum_of_ill_conditioned_quadratics() -> None:
-    hessian, b = _quadratics(0, 32, 6)
-    calls: list[int] = []
-
-    def fn(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        calls.append(len(rows))
-        h = hessian[rows]
-        return 0.5 * (x[:, None, :] @ h @ x[:, :, None]).reshape(-1) - (b[rows] * x).sum(-1)
-
-    x = minimise(fn, torch.zeros(32, 6, dtype=torch.float64), iterations=200, tolerance=1e-10)
-    exact = torch.linalg.solve(hessian, b)
-    assert torch.allclose(x, exact, atol=1e-6)
-    assert max(calls) == 32 and min(calls) < 32  # converged rows and accepted steps are not re-evaluated
+def _trajectories(lo: torch.Tensor, hi: torch.Tensor, rows: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Smooth random trajectories ``(1, rows, 17, D)`` in a box (some leave it, some cross obstacles), and headings."""
+    gen = torch.Generator().manual_seed(seed)
+    lo, hi = lo.to(torch.float64), hi.to(torch.float64)
+    ends = lo + torch.rand((rows, 2, lo.shape[0]), generator=gen, dtype=torch.float64) * (hi - lo)
+    frac = torch.linspace(0, 1, 17, dtype=torch.float64)[:, None]
+    bend = torch.sin(torch.pi * frac) * torch.randn((rows, 1, lo.shape[0]), generator=gen, dtype=torch.float64)
+    x = ends[:, :1] + frac * (ends[:, 1:] - ends[:, :1]) + 0.1 * (hi - lo) * bend
+    heading = torch.nn.functional.normalize(torch.randn((1, rows, lo.shape[0]), generator=gen, dtype=torch.float64),
+                                            dim=-1)
+    return x[None], heading
 
 
-def test_minimise_solves_rosenbrock_rows_from_many_starts() -> None:
-    starts = torch.tensor([[-1.2, 1.0], [0.0, 0.0], [2.0, -1.0], [-0.5, 2.5]], dtype=torch.float64)
+@pytest.mark.parametrize("kind", ["reaching", "walking"])
+@pytest.mark.parametrize("term", ["penalty", *FEATURES])
+def test_compiled_cost_and_gradient_equal_the_tensor_cost_and_autograd(kind: str, term: str) -> None:
+    model, scene, lo, hi = _setting(kind)
+    coefficients = torch.zeros(len(FEATURES), dtype=torch.float64)
+    if term != "penalty":
+        coefficients[FEATURES.index(term)] = 1.0
+    probe = model.with_weights(coefficients, torch.ones(len(FEATURES), dtype=torch.float64))
+    context = probe.context(scene.to_batch())
+    x, heading = _trajectories(lo, hi, 48, seed=len(term))
+    for head in (None, heading):
+        xx = x.clone().requires_grad_(True)
+        expected = probe.cost(xx, context, head)
+        (grad,) = torch.autograd.grad(expected.sum(), xx)
+        value, compiled = cost_and_gradient(x, context, coefficients, head)
+        scale = expected.abs().amax().clamp(min=1e-12)
+        assert (value - expected).abs().max() <= 1e-12 * scale, term
+        inner = grad[..., 1:-1, :]
+        assert (compiled[..., 1:-1, :] - inner).abs().max() <= 1e-9 * inner.abs().amax().clamp(min=1e-12), term
+        assert (compiled[..., 0, :] == 0).all() and (compiled[..., -1, :] == 0).all()
 
-    def fn(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        return (1 - x[:, 0]) ** 2 + 100 * (x[:, 1] - x[:, 0] ** 2) ** 2
 
-    x = minimise(fn, starts, iterations=500, tolerance=1e-10, initial_step=None)
-    assert torch.allclose(x, torch.ones_like(x), atol=1e-5)
+def test_compiled_cost_in_free_space_has_no_scene_terms() -> None:
+    model, _, lo, hi = _setting("reaching")
+    x, heading = _trajectories(lo, hi, 16, seed=3)
+    context = model.context(None)
+    value, _ = cost_and_gradient(x, context, model.weights / model.scales, heading)
+    assert torch.allclose(value, model.cost(x, context, heading), rtol=1e-12, atol=0)
+
+
+def _problem(kind: str, rows: int, seed: int) -> tuple[LearnedModel, torch.Tensor, torch.Tensor, Context]:
+    """Optimiser inputs for ``rows`` shortest-path starts between free points of a shipped scene.
+
+    Returns:
+        The model, the initial trajectories ``(rows, L + 1, D)``, their preconditioners and the scene's context.
+    """
+    model, scene, lo, hi = _setting(kind)
+    batch = scene.to_batch()
+    rng = np.random.default_rng(seed)
+    planar = ShortestPathModel(model.clearance)
+    blockers = scene.obstacle_shapes(model.clearance)
+    points: list[list[float]] = []
+    while len(points) < 2 * rows:
+        p = rng.uniform(scene.bounds[0] + 0.05, scene.bounds[1] - 0.05)
+        if not any(shape.buffer(0.02).contains(shapely.Point(p)) for shape in blockers):
+            points.append(p.tolist())
+    ends = torch.tensor(points, dtype=torch.float64).reshape(rows, 2, 2)
+    paths = planar.plan(batch, ends[None, :, 0], ends[None, :, 1])
+    init = resample_polyline(paths.waypoints[0, torch.arange(rows), torch.arange(rows)], model.waypoints + 1)
+    if model.dim == 3:
+        init = torch.cat([init, torch.zeros_like(init[..., :1])], -1)
+    chord = (init[:, -1] - init[:, 0]).norm(dim=-1).clamp(min=1e-3)
+    factor = torch.linalg.cholesky(model.metric(chord, model.waypoints, False))
+    eye = torch.eye(model.waypoints - 1, dtype=torch.float64).expand_as(factor)
+    unscale = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye, upper=True) * chord[:, None, None]
+    return model, init, unscale, model.context(batch)
+
+
+@pytest.mark.parametrize("kind", ["reaching", "walking"])
+def test_optimum_matches_scipy_lbfgsb_on_the_tensor_cost(kind: str) -> None:
+    model, init, unscale, context = _problem(kind, 6, seed=1)
+    if kind == "walking":  # among the shelves the two can settle on different sides of one; not in the open
+        context = dataclasses.replace(context, polygons=None)
+    coefficients = model.weights / model.scales
+    best, taken = minimise_trajectories(init, unscale, torch.zeros(6, dtype=torch.int64), context, coefficients,
+                                        iterations=400)
+    assert (taken <= 400).all()
+    for row in range(6):
+        ends, start, u = init[row, [0, -1]], init[row, 1:-1], unscale[row]
+
+        def fun(z: np.ndarray, ends: torch.Tensor = ends, start: torch.Tensor = start,
+                u: torch.Tensor = u) -> tuple[float, np.ndarray]:
+            y = torch.tensor(z, dtype=torch.float64).reshape(model.waypoints - 1, -1).requires_grad_(True)
+            path = torch.cat([ends[:1], start + u @ y, ends[1:]])[None, None]  # the same preconditioned variables
+            value = model.cost(path, context)[0, 0]
+            (grad,) = torch.autograd.grad(value, y)
+            return float(value.detach()), grad.reshape(-1).numpy()
+
+        reference = scipy.optimize.minimize(fun, np.zeros(start.numel()), jac=True, method="L-BFGS-B",
+                                            options={"maxiter": 5000, "gtol": 1e-10, "ftol": 1e-15})
+        ours = model.cost(best[row][None, None], context)[0, 0]
+        # As low as scipy's (some rows converge slowly for both: within 1e-5 at 400 iterations).
+        assert float(ours) <= reference.fun + 1e-5 * abs(reference.fun), (row, float(ours), reference.fun)
 
 
 def test_each_row_is_solved_as_if_alone() -> None:
-    hessian, b = _quadratics(1, 8, 4)
-    offset = torch.linspace(-1, 1, 8, dtype=torch.float64)
-
-    def fn(x: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
-        h, c = hessian[rows], b[rows]
-        quad = 0.5 * (h * x[:, None, :] * x[:, :, None]).sum((-1, -2)) - (c * x).sum(-1)
-        return quad + torch.cosh(x + offset[rows, None]).sum(-1)  # not quadratic: line searches differ per row
-
-    x0 = torch.zeros(8, 4, dtype=torch.float64)
-    together = minimise(fn, x0, iterations=30)
+    model, init, unscale, context = _problem("reaching", 8, seed=2)
+    coefficients = model.weights / model.scales
+    layout = torch.zeros(8, dtype=torch.int64)
+    together, taken = minimise_trajectories(init, unscale, layout, context, coefficients, iterations=30)
+    assert taken.max() <= 30
     for row in (0, 5):
-        alone = minimise(lambda x, rows, row=row: fn(x, rows + row), x0[row:row + 1], iterations=30)
-        assert torch.allclose(alone[0], together[row], rtol=0, atol=1e-12), (alone[0] - together[row]).abs().max()
+        alone, _ = minimise_trajectories(init[row:row + 1], unscale[row:row + 1], layout[:1], context, coefficients,
+                                         iterations=30)
+        assert torch.equal(alone[0], together[row])
+
+
+def test_rows_see_their_own_layout() -> None:
+    model, scene, _, _ = _setting("reaching")
+    moved = scene.with_layout(barrier_centers=np.array([[0.3, 0.1], [0.45, 0.2]]))
+    batch = stack_scenes([moved, scene])
+    context = model.context(batch)
+    _, init, unscale, _ = _problem("reaching", 4, seed=4)
+    coefficients = model.weights / model.scales
+    both, _ = minimise_trajectories(init.repeat(2, 1, 1), unscale.repeat(2, 1, 1),
+                                    torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]), context, coefficients)
+    for layout, single in enumerate((moved, scene)):
+        alone, _ = minimise_trajectories(init, unscale, torch.zeros(4, dtype=torch.int64),
+                                         model.context(single.to_batch()), coefficients)
+        assert torch.equal(both[4 * layout:4 * layout + 4], alone)

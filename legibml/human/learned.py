@@ -48,7 +48,7 @@ from legibml.human.features import (
 )
 from legibml.human.frame import ModelFrame
 from legibml.human.model import HumanModel, Observation, Paths
-from legibml.human.optimiser import minimise
+from legibml.human.optimiser import minimise_trajectories
 from legibml.human.shortest_path import ShortestPathModel
 from legibml.scene import SceneBatch
 from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
@@ -228,8 +228,8 @@ class LearnedModel(HumanModel):
     def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
         """Minimise the cost over the interior waypoints.
 
-        Batched L-BFGS (:func:`legibml.human.optimiser.minimise`) over the
-        interior waypoints, preconditioned by the cost's smoothness terms
+        L-BFGS over the interior waypoints of each row, compiled and parallel
+        over rows (:func:`legibml.human.optimiser.minimise_trajectories`), preconditioned by the cost's smoothness terms
         (:meth:`metric`): the variables are ``y = Uᵀ z`` with ``A = U Uᵀ``
         the Cholesky factor of the metric and ``z`` the waypoints' offsets in
         units of each trajectory's chord. The cost's quadratic part is then
@@ -246,32 +246,17 @@ class LearnedModel(HumanModel):
             ``(B, R, L + 1, D)`` optimised trajectories (detached).
         """
         init = init.detach()
-        context = context.detach()
-        heading = None if heading is None else heading.detach()
         b, r, n, d = init.shape
         chord = safe_norm(init[..., -1, :] - init[..., 0, :]).clamp(min=1e-3).reshape(-1)  # (B·R,)
         factor = torch.linalg.cholesky(self.metric(chord, n - 1, heading is not None))
         eye = torch.eye(n - 2, dtype=init.dtype).expand_as(factor)
         # z = U⁻ᵀ y, in metres: (B·R, L − 1, L − 1).
         unscale = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye, upper=True) * chord[:, None, None]
-        flat = init.reshape(b * r, n, d)
-        flat_heading = None if heading is None else heading.reshape(b * r, 1, d)
-
-        def path_of(y: Tensor, rows: Tensor) -> Tensor:
-            # An elementwise product and sum, not a batched matmul: each row's result must not
-            # depend on which other rows are evaluated with it.
-            inner = flat[rows, 1:-1] + (unscale[rows, :, :, None] * y.reshape(-1, 1, n - 2, d)).sum(-2)
-            return torch.cat([flat[rows, :1], inner, flat[rows, -1:]], -2)
-
-        def objective(y: Tensor, rows: Tensor) -> Tensor:
-            sub = context.select(torch.div(rows, r, rounding_mode="floor"))
-            head = None if flat_heading is None else flat_heading[rows]
-            return self.cost(path_of(y, rows)[:, None], sub, head).reshape(-1)
-
-        every = torch.arange(b * r)
-        y = minimise(objective, torch.zeros((b * r, (n - 2) * d), dtype=init.dtype), self.iterations,
-                     tolerance=1e-7, relative_tolerance=1e-10, initial_step=None)
-        return path_of(y, every).reshape(b, r, n, d)
+        layout = torch.arange(b).repeat_interleave(r)
+        flat_heading = None if heading is None else heading.detach().reshape(b * r, d)
+        best, _ = minimise_trajectories(init.reshape(b * r, n, d), unscale, layout, context.detach(),
+                                        self.weights / self.scales, flat_heading, self.iterations)
+        return best.reshape(b, r, n, d)
 
     def metric(self, chord: Tensor, segments: int, heading: bool) -> Tensor:
         """``(R, L − 1, L − 1)``: the Hessian of the cost's smoothness terms in chord units.
@@ -350,28 +335,38 @@ class LearnedModel(HumanModel):
         return self._plan(scene, sources, targets, heading, trajectories=True)
 
     def _plan(
-        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None, trajectories: bool
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None, trajectories: bool,
+        pairs: Tensor | None = None,
     ) -> Paths:
+        """Optimal trajectories of every (source, target) pair, or of the ``pairs`` ``(P, T)`` only (NaN elsewhere)."""
         sources, targets = self._lift(sources), self._lift(targets)
         if heading is not None:
             heading = self._lift(heading)
-        b, p, t = sources.shape[0], sources.shape[1], targets.shape[1]
+        b, p, t, d = sources.shape[0], sources.shape[1], targets.shape[1], sources.shape[-1]
         context = self.context(scene)
         init, reachable = self._initial(scene, context, sources, targets)
-        head = None if heading is None else heading[:, :, None, :].expand(b, p, t, sources.shape[-1]).reshape(b, p * t, -1)
-        shape = (b, p * t, self.waypoints + 1, sources.shape[-1])
-        best = self.optimise(init.reshape(shape), context, head)
+        chosen = None if pairs is None else pairs.reshape(-1).nonzero().squeeze(-1)  # (K,) of the P·T pairs
+
+        def rows(x: Tensor) -> Tensor:  # (B, P·T, ...) → the rows optimised
+            return x if chosen is None else x.index_select(1, chosen)
+
+        head = None if heading is None else rows(heading[:, :, None, :].expand(b, p, t, d).reshape(b, p * t, d))
+        best = self.optimise(rows(init.reshape(b, p * t, self.waypoints + 1, d)), context, head)
         # Envelope theorem: re-attach the fixed ends to the graph, keep the optimum's interior.
-        src = sources[:, :, None, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
-        dst = targets[:, None, :, None, :].expand(b, p, t, 1, sources.shape[-1]).reshape(b, p * t, 1, -1)
+        src = rows(sources[:, :, None, None, :].expand(b, p, t, 1, d).reshape(b, p * t, 1, d))
+        dst = rows(targets[:, None, :, None, :].expand(b, p, t, 1, d).reshape(b, p * t, 1, d))
         inner = best[..., 1:-1, :]
         if trajectories and _records(sources, targets, heading, context):
             inner = self._implicit(src, inner, dst, context, head)
         path = torch.cat([src, inner, dst], -2)
-        cost = self.cost(path, context, head).reshape(b, p, t)
-        if reachable is not None:
-            cost = torch.where(reachable, cost, torch.full_like(cost, math.inf))
-        return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, -1))
+        cost = self.cost(path, context, head)
+        if chosen is not None:
+            cost = cost.new_full((b, p * t), math.nan).index_copy(1, chosen, cost)
+            path = path.new_full((b, p * t, self.waypoints + 1, d), math.nan).index_copy(1, chosen, path)
+        cost = cost.reshape(b, p, t)
+        if reachable is not None:  # unreachable pairs cost inf; the ones not asked for stay NaN
+            cost = torch.where(reachable | cost.isnan(), cost, torch.full_like(cost, math.inf))
+        return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, d))
 
     def _implicit(self, src: Tensor, inner: Tensor, dst: Tensor, context: Context, heading: Tensor | None) -> Tensor:
         """The optimum's interior ``(B, R, L − 1, D)``, differentiable in the problem by the implicit function theorem.
@@ -404,9 +399,11 @@ class LearnedModel(HumanModel):
         return inner.detach() - step + step.detach()
 
     def cost_to_go(
-        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
+        pairs: Tensor | None = None,
     ) -> Tensor:
-        return self._plan(scene, sources, targets, heading, trajectories=False).cost
+        """Optimal costs of the pairs asked for (NaN elsewhere); see :meth:`HumanModel.cost_to_go`."""
+        return self._plan(scene, sources, targets, heading, trajectories=False, pairs=pairs).cost
 
     def _lift(self, points: Tensor) -> Tensor:
         """Planar points (or headings) on the table, ``z = 0``, for a 3-D model; others unchanged."""

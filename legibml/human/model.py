@@ -142,7 +142,8 @@ class HumanModel(ABC):
 
     @abstractmethod
     def cost_to_go(
-        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
+        pairs: Tensor | None = None,
     ) -> Tensor:
         """Optimal costs from every source to every target.
 
@@ -153,6 +154,10 @@ class HumanModel(ABC):
             heading: ``(B, P, D)`` unit direction in which the human is
                 already moving at each source (zero: at rest), or ``None``
                 (at rest). Models without dynamics ignore it.
+            pairs: ``(P, T)`` boolean: the (source, target) pairs the caller
+                needs, or ``None`` (all). A model for which each pair has a
+                cost of its own (an optimisation) computes only these and
+                leaves the others NaN; others may compute every pair.
 
         Returns:
             ``(B, P, T)`` costs ``C(ξ*_{source→target})``; ``inf`` where no

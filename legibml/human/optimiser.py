@@ -1,30 +1,40 @@
-"""A batched L-BFGS for many independent small problems at once.
+"""The trajectory optimiser of the learned model: L-BFGS over each row's interior waypoints, compiled.
 
-Trajectory optimisation in legibml solves thousands of independent problems
-of a few dozen variables each (one per layout × source × target). This
-minimiser runs L-BFGS on all of them in lock-step: every row keeps its own
-curvature history and step length, and rows that have converged stop moving.
-The objective is only ever evaluated on the rows that need it: the rows
-still active, and in the line search only the rows whose step was rejected,
-so a few hard rows do not make every row pay.
+Trajectory optimisation in legibml solves thousands of independent small
+problems at once (one per layout × source × target, a few dozen variables
+each). :func:`minimise_trajectories` runs L-BFGS on each row in a compiled
+loop (numba), parallel over rows, calling the compiled cost and gradient
+of :func:`legibml.human.kernel.row_cost`; no row waits for another, and a
+row stops as soon as it has converged.
 
-The first trial step of every iteration is evaluated with its gradient
-(it is accepted almost always on a well-preconditioned problem, see
-:meth:`legibml.human.LearnedModel.optimise`); rejected steps back off by
-Armijo backtracking without gradients.
+The variables of a row are ``y`` with interior waypoints
+``x_{1…L−1} = x⁰_{1…L−1} + U y`` (``U`` ``(L − 1, L − 1)``, applied to each
+coordinate), the preconditioning of
+:meth:`legibml.human.LearnedModel.optimise`. Each iteration takes the
+two-loop L-BFGS direction (a steepest-descent step of length
+``first_step`` without curvature pairs; ``−∇f`` when the direction is not
+a descent direction), tries the unit step, and backtracks (Armijo, the
+minimum of the quadratic through ``f(0)``, ``f'(0)`` and the rejected
+value, kept within :data:`BACKTRACK_BOUNDS` of it) at most ``backtracks``
+times. A row whose line search fails forgets its curvature pairs and
+retries along the steepest descent with a step :data:`FAILURE_STEP_FACTOR`
+as long; it stops after :data:`MAX_FAILURES` failures in a row, when its
+gradient's max-norm falls below ``tolerance``, or when an accepted step
+lowers its value by no more than ``relative_tolerance`` of the value.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
+import math
 
+import numba
+import numpy as np
 import torch
 from torch import Tensor
 
-#: The objective: ``fn(x, rows)`` maps the points ``x`` ``(K, n)`` of the rows
-#: ``rows`` ``(K,)`` (indices into the problem's rows) to their values ``(K,)``.
-Objective = Callable[[Tensor, Tensor], Tensor]
+from legibml.human.features import Context
+from legibml.human.kernel import pack_context, row_cost, workspace_size
+from legibml.human.visibility import float64_array, use_torch_threads
 
 #: A row stops after this many failed line searches in a row.
 MAX_FAILURES = 4
@@ -41,190 +51,209 @@ CURVATURE_FLOOR = 1e-12
 _TINY = 1e-300  # guards divisions by norms and curvatures that can be exactly zero
 
 
-@dataclass
-class _Rows:
-    """The L-BFGS state of every row.
-
-    Attributes:
-        x: ``(R, n)`` current points.
-        value: ``(R,)`` their values.
-        grad: ``(R, n)`` their gradients.
-        active: ``(R,)`` rows still moving.
-        failures: ``(R,)`` failed line searches in a row.
-        first_step: ``(R,)`` length of the next steepest-descent step.
-        history: Curvature pairs ``(s, y, ρ)``, each ``(R, n)``, ``(R, n)``, ``(R, 1)``, oldest first.
-    """
-
-    x: Tensor
-    value: Tensor
-    grad: Tensor
-    active: Tensor
-    failures: Tensor
-    first_step: Tensor
-    history: list[tuple[Tensor, Tensor, Tensor]] = field(default_factory=list)
-
-
-def minimise(
-    fn: Objective,
-    x0: Tensor,
-    iterations: int = 100,
+def minimise_trajectories(
+    init: Tensor,
+    unscale: Tensor,
+    layout: Tensor,
+    context: Context,
+    coefficients: Tensor,
+    heading: Tensor | None = None,
+    iterations: int = 40,
     memory: int = 8,
-    tolerance: float = 1e-9,
-    relative_tolerance: float = 0.0,
+    tolerance: float = 1e-7,
+    relative_tolerance: float = 1e-10,
     armijo: float = 1e-4,
     backtracks: int = 4,
-    initial_step: float | None = 0.01,
-) -> Tensor:
-    """Minimise ``fn`` independently for each row of ``x0``.
+) -> tuple[Tensor, Tensor]:
+    """Minimise the learned cost of each row over its interior waypoints.
 
     Args:
-        fn: The objective (:data:`Objective`); the value of a row may depend
-            on that row's point only.
-        x0: ``(R, n)`` starting points.
+        init: ``(R, L + 1, D)`` initial trajectories, metres; the ends stay fixed.
+        unscale: ``(R, L − 1, L − 1)`` the preconditioner ``U`` of each row, metres.
+        layout: ``(R,)`` the layout of ``context`` each row lies in.
+        context: Geometry of the layouts.
+        coefficients: ``(len(FEATURES),)`` the cost's weights divided by the feature scales.
+        heading: ``(R, D)`` incoming unit headings, or ``None`` (no heading feature).
         iterations: Maximum L-BFGS iterations.
         memory: Curvature pairs kept per row.
-        tolerance: A row stops when its gradient's max-norm falls below this.
-        relative_tolerance: A row also stops when an accepted step lowers its
-            value by less than this fraction of the value's magnitude.
+        tolerance: A row stops when its gradient's max-norm (in ``y``) falls below this.
+        relative_tolerance: A row also stops when an accepted step lowers
+            its value by less than this fraction of the value's magnitude.
         armijo: Sufficient-decrease constant of the line search.
-        backtracks: Maximum step reductions per iteration. A row whose line
-            search fails forgets its curvature pairs and retries along the
-            steepest descent with a shorter first step
-            (:data:`FAILURE_STEP_FACTOR`); it stops after
-            :data:`MAX_FAILURES` failures in a row.
-        initial_step: Length of the first (steepest-descent) step, in the
-            units of ``x``; ``None`` for the plain gradient step ``x − ∇f``,
-            the right first step when the problem's Hessian is near the
-            identity (a preconditioned problem).
+        backtracks: Maximum step reductions per iteration.
 
     Returns:
-        ``(R, n)`` minimisers (detached).
+        ``(R, L + 1, D)`` optimised trajectories and ``(R,)`` the iterations each row took.
     """
-    x = x0.detach().clone()
-    value, grad = _value_and_grad(fn, x, torch.arange(x.shape[0]))
-    first_step = grad.norm(dim=-1) if initial_step is None else torch.full_like(value, initial_step)
-    state = _Rows(x, value, grad, grad.abs().amax(-1) > tolerance, torch.zeros_like(value, dtype=torch.int64),
-                  first_step)
-    for _ in range(iterations):
-        if not state.active.any():
-            break
-        direction, slope = _direction(state)
-        x_new, new_value, new_grad, moved = _line_search(fn, state, direction, slope, armijo, backtracks)
-        _remember(state, x_new, new_grad, moved, memory)
-        small = moved & (state.value - new_value <= relative_tolerance * new_value.abs())
-        state.x, state.value, state.grad = x_new, new_value, new_grad
-        state.active = state.active & (state.failures < MAX_FAILURES) & (new_grad.abs().amax(-1) > tolerance) & ~small
-    return state.x.detach()
+    rows, n, d = init.shape
+    use_torch_threads()
+    head = np.zeros((rows, d)) if heading is None else float64_array(heading)
+    packed = pack_context(context, int(layout.max()) + 1 if rows else 1, d)
+    paths, taken = _minimise(float64_array(init), float64_array(unscale), head, heading is not None,
+                             np.ascontiguousarray(layout.numpy().astype(np.int64)), float64_array(coefficients),
+                             *packed, iterations, memory, tolerance, relative_tolerance, armijo, backtracks)
+    return torch.from_numpy(paths).to(init.dtype), torch.from_numpy(taken)
 
 
-def _value_and_grad(fn: Objective, x: Tensor, rows: Tensor) -> tuple[Tensor, Tensor]:
-    """``fn`` at ``x`` ``(K, n)`` of ``rows`` and its gradient, detached."""
-    with torch.enable_grad():
-        x = x.detach().requires_grad_(True)
-        value = fn(x, rows)
-        (grad,) = torch.autograd.grad(value.sum(), x)
-    return value.detach(), grad
+@numba.njit(cache=True, parallel=True)
+def _minimise(init, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
+              has_shoulder, scales, iterations, memory, tolerance, relative_tolerance, armijo,
+              backtracks):  # pragma: no cover (compiled)
+    rows, n, d = init.shape
+    out = init.copy()
+    taken = np.zeros(rows, dtype=np.int64)
+    size = workspace_size(n, d)
+    for row in numba.prange(rows):
+        taken[row] = _lbfgs(out[row], unscale[row], head[row], has_heading, layout[row], coef, edges, n_edges,
+                            bounds, items, shoulder, has_bounds, has_shoulder, scales, np.empty(size), iterations,
+                            memory, tolerance, relative_tolerance, armijo, backtracks)
+    return out, taken
 
 
-def _direction(state: _Rows) -> tuple[Tensor, Tensor]:
-    """The L-BFGS direction ``(R, n)`` of every row (two-loop recursion) and its slope ``(R,)``.
-
-    Without curvature pairs (at the start, or after a failed step) the
-    direction is a steepest-descent move of length ``first_step``; a row
-    whose direction is not a descent direction falls back to ``−∇f``.
-    """
-    grad, history = state.grad, state.history
-    q = grad.clone()
-    alphas = []
-    for s, y, rho in reversed(history):
-        a = rho * (s * q).sum(-1, keepdim=True)
-        q = q - a * y
-        alphas.append(a)
-    fresh = state.first_step[:, None] / grad.norm(dim=-1, keepdim=True).clamp(min=_TINY)
-    if history:
-        s, y, _ = history[-1]
-        yy = (y * y).sum(-1, keepdim=True)
-        sy = (s * y).sum(-1, keepdim=True)
-        gamma = torch.where((yy > 0) & (sy > 0), sy / yy.clamp(min=_TINY), fresh)
-    else:
-        gamma = fresh
-    r = gamma * q
-    for (s, y, rho), a in zip(history, reversed(alphas)):
-        b = rho * (y * r).sum(-1, keepdim=True)
-        r = r + s * (a - b)
-    direction = -r
-    slope = (direction * grad).sum(-1)
-    uphill = slope >= 0
-    direction = torch.where(uphill[:, None], -grad, direction)
-    slope = torch.where(uphill, -(grad * grad).sum(-1), slope)
-    return direction, slope
+@numba.njit(cache=True)
+def _evaluate(y, base, path, grad, gy, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items,
+              shoulder, has_bounds, has_shoulder, scales, work):  # pragma: no cover (compiled)
+    """The cost at ``y`` (the path ``base + U y`` written into ``path``) and its gradient in ``y`` (into ``gy``)."""
+    n, d = base.shape
+    inner = n - 2
+    for i in range(inner):
+        for k in range(d):
+            acc = base[i + 1, k]
+            for j in range(inner):
+                acc += unscale[i, j] * y[j * d + k]
+            path[i + 1, k] = acc
+    value = row_cost(path, grad, head, has_heading, coef, layout, edges, n_edges, bounds, items, shoulder,
+                     has_bounds, has_shoulder, scales, work)
+    for j in range(inner):
+        for k in range(d):
+            acc = 0.0
+            for i in range(inner):
+                acc += unscale[i, j] * grad[i + 1, k]
+            gy[j * d + k] = acc
+    return value
 
 
-def _line_search(
-    fn: Objective, state: _Rows, direction: Tensor, slope: Tensor, armijo: float, backtracks: int
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """The unit step with its gradient on the active rows, then Armijo backtracking on the rejected ones.
+@numba.njit(cache=True, inline="always")
+def _dot(a, b):  # pragma: no cover (compiled)
+    total = 0.0
+    for k in range(a.shape[0]):
+        total += a[k] * b[k]
+    return total
 
-    A rejected step shrinks to the minimum of the quadratic through
-    ``f(0)``, ``f'(0)`` and ``f(step)``, kept within
-    :data:`BACKTRACK_BOUNDS` of it; backtracking evaluates values only, and
-    the gradients are taken once at the accepted shorter steps.
+
+@numba.njit(cache=True, inline="always")
+def _max_abs(a):  # pragma: no cover (compiled)
+    top = 0.0
+    for k in range(a.shape[0]):
+        top = max(top, abs(a[k]))
+    return top
+
+
+@numba.njit(cache=True)
+def _lbfgs(path, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
+           has_shoulder, scales, work, iterations, memory, tolerance, relative_tolerance, armijo,
+           backtracks):  # pragma: no cover (compiled)
+    """L-BFGS on one row (the module docstring); ``path`` ``(L + 1, D)`` is overwritten with the optimum.
 
     Returns:
-        The new points ``(R, n)``, values ``(R,)`` and gradients ``(R, n)``
-        (unchanged on rows that did not move), and ``(R,)`` which rows moved.
+        The iterations taken.
     """
-    x, value, grad, active = state.x, state.value, state.grad, state.active
-    rows = active.nonzero().squeeze(-1)
-    step = torch.ones_like(value)
-    x_new, new_value, new_grad = x.clone(), value.clone(), grad.clone()
-    x_new[rows] = x[rows] + direction[rows]
-    new_value[rows], new_grad[rows] = _value_and_grad(fn, x_new[rows], rows)
-    accepted = ~active | (new_value <= value + armijo * step * slope)
-    candidate = new_value
-    backtracked = torch.zeros_like(active)
-    low, high = BACKTRACK_BOUNDS
-    with torch.no_grad():
+    n, d = path.shape
+    m = (n - 2) * d
+    base = path.copy()
+    grad = np.zeros((n, d))
+    y = np.zeros(m)
+    g = np.empty(m)
+    y_new = np.empty(m)
+    g_new = np.empty(m)
+    direction = np.empty(m)
+    q = np.empty(m)
+    alphas = np.empty(memory)
+    hist_s = np.zeros((memory, m))
+    hist_y = np.zeros((memory, m))
+    hist_rho = np.zeros(memory)
+    count = 0  # curvature pairs held; the newest is at (head_index − 1) mod memory
+    newest = -1
+
+    def evaluate(point, gout):
+        return _evaluate(point, base, path, grad, gout, unscale, head, has_heading, layout, coef, edges, n_edges,
+                         bounds, items, shoulder, has_bounds, has_shoulder, scales, work)
+
+    value = evaluate(y, g)
+    first_step = math.sqrt(_dot(g, g))  # the plain gradient step: the problem is preconditioned
+    failures = 0
+    active = _max_abs(g) > tolerance
+    it = 0
+    while active and it < iterations:
+        it += 1
+        # Two-loop recursion, newest pair first.
+        q[:] = g
+        for back in range(count):
+            i = (newest - back) % memory
+            a = hist_rho[i] * _dot(hist_s[i], q)
+            alphas[i] = a
+            for k in range(m):
+                q[k] -= a * hist_y[i, k]
+        gamma = first_step / max(math.sqrt(_dot(g, g)), _TINY)
+        if count > 0:
+            yy = _dot(hist_y[newest], hist_y[newest])
+            sy = _dot(hist_s[newest], hist_y[newest])
+            if yy > 0 and sy > 0:
+                gamma = sy / max(yy, _TINY)
+        for k in range(m):
+            q[k] *= gamma
+        for fwd in range(count):
+            i = (newest - count + 1 + fwd) % memory
+            b = hist_rho[i] * _dot(hist_y[i], q)
+            for k in range(m):
+                q[k] += hist_s[i, k] * (alphas[i] - b)
+        slope = 0.0
+        for k in range(m):
+            direction[k] = -q[k]
+            slope += direction[k] * g[k]
+        if slope >= 0:
+            for k in range(m):
+                direction[k] = -g[k]
+            slope = -_dot(g, g)
+        # The unit step with its gradient, then Armijo backtracking on values.
+        step = 1.0
+        for k in range(m):
+            y_new[k] = y[k] + direction[k]
+        new_value = evaluate(y_new, g_new)
+        accepted = new_value <= value + armijo * step * slope
+        candidate = new_value
         for _ in range(backtracks):
-            if accepted.all():
+            if accepted:
                 break
-            curvature = (candidate - value - slope * step).clamp(min=_TINY)
-            shrunk = (-slope * step * step / (2 * curvature)).nan_to_num(0.0, 0.0, 0.0)
-            shrunk = torch.minimum(torch.maximum(shrunk, low * step), high * step)
-            step = torch.where(accepted, step, shrunk)
-            rows = (~accepted).nonzero().squeeze(-1)
-            candidate = candidate.clone()
-            candidate[rows] = fn(x[rows] + step[rows, None] * direction[rows], rows)
-            ok = (candidate <= value + armijo * step * slope) & ~accepted
-            backtracked = backtracked | ok
-            accepted = accepted | ok
-    moved = active & accepted
-    step = torch.where(moved, step, torch.zeros_like(step))
-    rows = backtracked.nonzero().squeeze(-1)
-    if len(rows):
-        x_new[rows] = x[rows] + step[rows, None] * direction[rows]
-        new_value[rows], new_grad[rows] = _value_and_grad(fn, x_new[rows], rows)
-    x_new = torch.where(moved[:, None], x_new, x)
-    new_value = torch.where(moved, new_value, value)
-    new_grad = torch.where(moved[:, None], new_grad, grad)
-    return x_new, new_value, new_grad, moved
-
-
-def _remember(state: _Rows, x_new: Tensor, new_grad: Tensor, moved: Tensor, memory: int) -> None:
-    """Append this iteration's curvature pair, keep ``memory`` of them, and handle the rows that failed.
-
-    A row whose line search failed forgets its pairs, counts the failure and
-    shortens its next steepest-descent step; a row that moved resets its count.
-    """
-    s, y = x_new - state.x, new_grad - state.grad
-    sy = (s * y).sum(-1, keepdim=True)
-    rho = torch.where(sy > CURVATURE_FLOOR, 1.0 / sy.clamp(min=_TINY), torch.zeros_like(sy))
-    state.history.append((s, y, rho))
-    if len(state.history) > memory:
-        state.history.pop(0)
-    stuck = state.active & ~moved
-    if stuck.any():
-        keep = (~stuck)[:, None].to(state.x.dtype)
-        state.history = [(s * keep, y * keep, r * keep) for s, y, r in state.history]
-    state.failures = torch.where(moved, torch.zeros_like(state.failures), state.failures + stuck.to(state.failures.dtype))
-    state.first_step = torch.where(stuck, FAILURE_STEP_FACTOR * state.first_step, state.first_step)
+            curvature = max(candidate - value - slope * step, _TINY)
+            shrunk = -slope * step * step / (2 * curvature)
+            if not math.isfinite(shrunk):
+                shrunk = 0.0
+            step = min(max(shrunk, BACKTRACK_BOUNDS[0] * step), BACKTRACK_BOUNDS[1] * step)
+            for k in range(m):
+                y_new[k] = y[k] + step * direction[k]
+            candidate = evaluate(y_new, g_new)
+            accepted = candidate <= value + armijo * step * slope
+        if accepted:
+            new_value = candidate
+            newest = (newest + 1) % memory
+            sy = 0.0
+            for k in range(m):
+                hist_s[newest, k] = y_new[k] - y[k]
+                hist_y[newest, k] = g_new[k] - g[k]
+                sy += hist_s[newest, k] * hist_y[newest, k]
+            hist_rho[newest] = 1.0 / max(sy, _TINY) if sy > CURVATURE_FLOOR else 0.0
+            count = min(count + 1, memory)
+            small = value - new_value <= relative_tolerance * abs(new_value)
+            y[:] = y_new
+            g[:] = g_new
+            value = new_value
+            failures = 0
+            active = _max_abs(g) > tolerance and not small
+        else:  # a failed line search: forget the curvature pairs, try a shorter steepest-descent step
+            count = 0
+            failures += 1
+            first_step *= FAILURE_STEP_FACTOR
+            active = failures < MAX_FAILURES
+    evaluate(y, g)  # leaves the optimum in path
+    return it

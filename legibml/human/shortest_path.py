@@ -167,9 +167,11 @@ class ShortestPathModel(HumanModel):
 
     # ------------------------------------------------------------- interface
     def cost_to_go(
-        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
+        pairs: Tensor | None = None,
     ) -> Tensor:
-        """Shortest-path lengths; ``heading`` is ignored (no dynamics); 3-D points go straight."""
+        """Shortest-path lengths of every pair (``pairs`` is ignored: one search serves all); ``heading`` is
+        ignored (no dynamics); 3-D points go straight."""
         if scene is None or sources.shape[-1] != 2:
             return distances(sources, targets)
         return self._solve(scene, sources, targets, want_paths=False)[0]

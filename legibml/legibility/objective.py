@@ -216,6 +216,10 @@ class TaskObjective:
             self._valid[i, list(g.valid)] = True
         self._weight = torch.tensor([float(g.weight) for g in self.groups], dtype=torch.float64)
         self._pair_group, self._pair_goal = self._valid.nonzero(as_tuple=True)  # the (group, true goal) pairs scored
+        # (start, true goal, goal): the costs-to-go from points on the first's path to the second that some pair uses.
+        self._needed = torch.zeros((m + 1 if self.uses_previous_goal else 1, m, m), dtype=torch.bool)
+        for group, together in zip(self.groups, self._valid):
+            self._needed[group.start + 1, together] |= together
 
     def for_states(self, done: Collection[int] | None) -> TaskObjective:
         """This objective over the task states whose completed set is in ``done`` only (``None``: all)."""
@@ -308,7 +312,9 @@ class TaskObjective:
         obs = model.observe(batch, watched, fractions)  # points (B, S, m, F, 2)
         d = obs.points.shape[-1]  # 3 for a reaching model, which plans above the table
         heading = None if obs.heading is None else obs.heading.reshape(b, s * m * f, d)
-        from_q = model.cost_to_go(batch, obs.points.reshape(b, s * m * f, d), goals, heading=heading).reshape(b, s, m, f, m)
+        needed = self._needed[:, :, None, :].expand(s, m, f, m).reshape(s * m * f, m)
+        from_q = model.cost_to_go(batch, obs.points.reshape(b, s * m * f, d), goals, heading=heading,
+                                  pairs=needed).reshape(b, s, m, f, m)
         # Only the (group, true goal) pairs that occur: axes (B, P, F, G').
         pk, pg = self._pair_group, self._pair_goal
         n_pairs = len(pk)
