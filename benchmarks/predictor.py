@@ -7,9 +7,12 @@ sample by sample (what ``legibml predict --dataset ... --split test`` runs)
 and the figures are compared with ``legibml evaluate``'s. From the stored
 beliefs, each trajectory's first commitment is recomputed for a sweep of
 commit thresholds (a first commitment is the first time a goal's
-probability reaches the threshold). Latency: ``update`` on the shipped
-tabletop scene with the reaching model and 3, 6, 10 and 20 goals, 1
-thread, median and 99th percentile over ``--updates`` updates each. Writes
+probability reaches the threshold). Faithfulness: the amortised belief
+(warm-started solves, ``--warm-iterations`` an update) against the exact
+one (every update planned from scratch), sample by sample. Latency:
+``update`` on the shipped tabletop scene with the reaching model and 3, 6,
+10 and 20 goals, 1 thread, median and 99th percentile over ``--updates``
+updates of a stream of reaches (onsets and ends included). Writes
 ``benchmarks/results/predictor.json``.
 
     python benchmarks/predictor.py
@@ -80,12 +83,40 @@ def held_out_domains() -> Iterator[tuple[str, LearnedModel, TrajectoryDataset]]:
         yield domain, model, model.frame.map(raw)
 
 
-def latency(goals: int, updates: int) -> dict:
+def reach_stream(scene: Scene, goals: list[np.ndarray], updates: int, rng: np.random.Generator) -> Iterator[np.ndarray]:
+    """``updates`` hand positions at 20 Hz: reaches from the rest to random goals and back, with pauses.
+
+    Each reach follows a minimum-jerk profile along a path bowed 3 cm above the
+    table, with 3 mm of noise, in 1 s (20 samples); the hand pauses 0.3 s at
+    each end, so the predictor sees an onset and an end every 26 samples.
+    """
+    rest = np.append(scene.start, 0.0)
+    k = 0
+    here = rest
+    while True:
+        there = np.append(goals[rng.integers(len(goals))], 0.0) if np.allclose(here, rest) else rest
+        for j in range(1, 21):
+            tau = j / 20
+            s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+            point = here + s * (there - here) + np.array([0.0, 0.0, 0.12 * s * (1 - s)])
+            yield point + rng.normal(0, 0.003, 3) * np.array([1, 1, 0.3])
+            k += 1
+            if k == updates:
+                return
+        for _ in range(6):
+            yield there + rng.normal(0, 0.001, 3) * np.array([1, 1, 0.3])
+            k += 1
+            if k == updates:
+                return
+        here = there
+
+
+def latency(goals: int, updates: int, warm_iterations: int) -> dict:
     """``update`` latency with ``goals`` goals on the shipped tabletop (the reaching model, every goal valid).
 
     The goals are the tabletop's cubes, and beyond six, points drawn on the
-    table in reach (seeded); the hand starts at the rest and drifts towards
-    the far edge.
+    table in reach (seeded); the stream is :func:`reach_stream`'s, with
+    onsets and ends detected by the predictor: every call is timed.
     """
     model = LearnedModel.load(ROOT / "models" / "reaching.pt")
     scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
@@ -94,27 +125,42 @@ def latency(goals: int, updates: int) -> dict:
     (x0, y0), (x1, y1) = scene.bounds
     while len(points) < goals:
         points.append(rng.uniform([x0 + 0.05, y0 + 0.15], [x1 - 0.05, y1 - 0.03]))
+    points = points[:goals]
     t0 = time.perf_counter()
-    predictor = GoalPredictor(model, {f"goal-{i}": p for i, p in enumerate(points[:goals])}, scene.to_batch())
+    predictor = GoalPredictor(model, {f"goal-{i}": p for i, p in enumerate(points)}, scene.to_batch(),
+                              warm_iterations=warm_iterations)
     load = time.perf_counter() - t0
-    predictor.reset([0.2, 0.04, 0.0], 0.0)
     times = []
-    position = np.array([0.2, 0.04, 0.0])
-    for k in range(updates):
-        position = position + rng.normal(0, 0.003, 3) + np.array([0.0, 0.002, 0.0])
-        position[2] = abs(position[2])
+    reaching = 0
+    for k, position in enumerate(reach_stream(scene, points, updates, rng)):
         t1 = time.perf_counter()
-        predictor.update(0.05 * (k + 1), position)
+        belief = predictor.update(0.05 * (k + 1), position)
         times.append(time.perf_counter() - t1)
+        reaching += belief.reaching
     micros = np.array(times) * 1e6
-    return {"goals": goals, "load_seconds": load, "median_us": float(np.median(micros)),
-            "p99_us": float(np.percentile(micros, 99)), "updates": updates}
+    return {"goals": goals, "warm_iterations": warm_iterations, "load_seconds": load,
+            "median_us": float(np.median(micros)), "p99_us": float(np.percentile(micros, 99)),
+            "max_us": float(micros.max()), "updates": updates, "reaching_share": reaching / updates}
+
+
+def faithfulness(model: LearnedModel, data: TrajectoryDataset, warm_iterations: int) -> dict:
+    """How far the amortised belief is from the exact one (every update planned from scratch), sample by sample."""
+    options = {"detect_end": False}
+    exact = replay(GoalPredictor.for_dataset(model, data, amortised=False, **options), data, FRACTIONS)
+    amortised = replay(GoalPredictor.for_dataset(model, data, warm_iterations=warm_iterations, **options), data,
+                       FRACTIONS)
+    gaps = np.concatenate([np.abs(a - e).max(1) for (_, a), (_, e) in zip(amortised.beliefs, exact.beliefs)])
+    return {"warm_iterations": warm_iterations, "samples": int(len(gaps)), "max_difference": float(gaps.max()),
+            "p99_difference": float(np.percentile(gaps, 99)), "share_over_0.01": float(np.mean(gaps > 0.01)),
+            "exact_accuracy": [r["accuracy"] for r in exact.results],
+            "amortised_accuracy": [r["accuracy"] for r in amortised.results]}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--updates", type=int, default=100,
-                        help="updates timed per goal count (the issue's 10,000 take hours at today's latency)")
+    parser.add_argument("--updates", type=int, default=10_000, help="updates timed per goal count")
+    parser.add_argument("--warm-iterations", type=int, nargs="+", default=[10, 3],
+                        help="iterations of an amortised update's solves (the first is the predictor's default)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "domains": {}}
@@ -125,8 +171,9 @@ def main() -> None:
         seconds = time.perf_counter() - t0
         exact = evaluate_goal_prediction(data, model, FRACTIONS)
         rows = sweep([probs for _, probs in result.beliefs], data)
+        faithful = [faithfulness(model, data, w) for w in args.warm_iterations]
         out["domains"][domain] = {"replay": result.to_json(), "evaluate": [r.accuracy for r in exact],
-                                  "sweep": rows, "seconds": seconds}
+                                  "sweep": rows, "seconds": seconds, "faithfulness": faithful}
         print(f"\n{domain}: {result.n} held-out trajectories, replay {seconds:.0f} s")
         for r, e in zip(result.results, exact):
             print(f"  f={r['fraction']:.1f}: replay accuracy {r['accuracy']:.3f} (evaluate {e.accuracy:.3f}), "
@@ -135,10 +182,15 @@ def main() -> None:
             print(f"  threshold {row['threshold']:.2f}: {row['correct']} correct, {row['wrong']} wrong, "
                   f"{row['none']} none; median fraction at a correct commitment "
                   f"{row['median_fraction_at_correct_commit']}")
-    out["latency"] = [latency(goals, args.updates) for goals in GOAL_COUNTS]
+        for f in faithful:
+            print(f"  amortised ({f['warm_iterations']} iterations an update) against exact, {f['samples']} samples: "
+                  f"largest probability difference {f['max_difference']:.4f}, 99th percentile "
+                  f"{f['p99_difference']:.4f}, {100 * f['share_over_0.01']:.1f} % over 0.01")
+    out["latency"] = [latency(goals, args.updates, w) for w in args.warm_iterations for goals in GOAL_COUNTS]
     for lat in out["latency"]:
-        print(f"latency (reaching model, tabletop, {lat['goals']} goals, 1 thread, {lat['updates']} updates): "
-              f"median {lat['median_us']:.0f} us, p99 {lat['p99_us']:.0f} us; load {lat['load_seconds']:.3f} s")
+        print(f"latency (reaching model, tabletop, {lat['goals']} goals, {lat['warm_iterations']} iterations an "
+              f"update, 1 thread, {lat['updates']} updates): median {lat['median_us']:.0f} us, p99 "
+              f"{lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us; load {lat['load_seconds']:.3f} s")
     results = ROOT / "benchmarks" / "results"
     results.mkdir(exist_ok=True)
     (results / "predictor.json").write_text(json.dumps(out, indent=2) + "\n")

@@ -19,6 +19,13 @@ normaliser over trajectories, ``k`` = the positions' dimension), so that when
 a person moves unlike the model (every ``e_G`` large) the belief moves to a
 small β and the goal posterior flattens instead of committing wrongly.
 
+**Amortised.** With a learned model each update's costs come from a
+:class:`~legibml.human.tracker.CostTracker` per layout: compiled solves,
+warm-started in free space from the last update's optima (a few
+iterations), and the start's costs from the optima of the nearest earlier
+start; ``amortised=False`` plans every update from scratch as ``legibml
+evaluate`` does.
+
 **Reaches.** :meth:`GoalPredictor.reset` with a start begins a reach there;
 with ``None`` the predictor waits for an onset: the speed over the heading
 window above ``onset_speed`` for ``hold`` seconds (the reach starts at the
@@ -43,7 +50,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +58,8 @@ import torch
 
 from legibml.evaluation import data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
-from legibml.human import HumanModel, load_model, resolve_human
+from legibml.human import HumanModel, LearnedModel, load_model, resolve_human
+from legibml.human.tracker import CostTracker, admissible
 from legibml.scene import Scene, SceneBatch
 from legibml.task import Task
 
@@ -92,12 +100,35 @@ class Belief:
                 "reaching": self.reaching, "flags": list(self.flags)}
 
 
-@dataclass
 class _Reach:
-    times: list[float] = field(default_factory=list)
-    points: list[np.ndarray] = field(default_factory=list)
-    from_start: torch.Tensor | None = None  # (G,) C*(S→G) over all goals
-    moving: bool = False  # the speed has exceeded the onset speed (only then can the reach end)
+    """A reach under way: its samples so far (in growing arrays), its costs from the start, whether it moved."""
+
+    def __init__(self, t: float, start: np.ndarray) -> None:
+        self._times = np.empty(64)
+        self._points = np.empty((64, start.shape[0]))
+        self.count = 0
+        self.from_start: np.ndarray | None = None  # (G,) C*(S→G) over all goals
+        self.source = start  # S as the model plans from it (lifted onto the table's tolerance)
+        self.moving = False  # the speed has exceeded the onset speed (only then can the reach end)
+        self.append(t, start)
+
+    def append(self, t: float, point: np.ndarray) -> None:
+        if self.count == len(self._times):
+            self._times = np.concatenate([self._times, np.empty(self.count)])
+            self._points = np.concatenate([self._points, np.empty_like(self._points)])
+        self._times[self.count] = t
+        self._points[self.count] = point
+        self.count += 1
+
+    @property
+    def times(self) -> np.ndarray:
+        """``(K,)`` sample times, seconds (a view)."""
+        return self._times[:self.count]
+
+    @property
+    def points(self) -> np.ndarray:
+        """``(K, D)`` sample positions (a view)."""
+        return self._points[:self.count]
 
 
 class GoalPredictor:
@@ -127,6 +158,11 @@ class GoalPredictor:
             ``[[schedule]]``): the layout shown once exactly the subtasks in
             a bitmask (over ``task.subtasks``) are done; states without one
             show ``scene``.
+        amortised: For a learned model: solve each update warm, from the
+            last update's optima (:class:`~legibml.human.tracker.CostTracker`);
+            ``False`` plans every update from scratch as ``legibml evaluate``
+            does (the reference the amortised belief is measured against).
+        warm_iterations: L-BFGS iterations of an amortised update's solves.
     """
 
     _last_t: float | None  # time of the last used observation (set by _reset_state)
@@ -146,6 +182,8 @@ class GoalPredictor:
         max_distance: float = 0.5,
         detect_end: bool = True,
         states: Mapping[int, SceneBatch] | None = None,
+        amortised: bool = True,
+        warm_iterations: int = 10,
     ) -> None:
         if not goals:
             raise ValueError("a predictor needs at least one goal")
@@ -154,6 +192,7 @@ class GoalPredictor:
         self.model = model
         self.dim = int(getattr(model, "dim", len(next(iter(goals.values())))))
         self.goal_ids = tuple(goals)
+        self._goal_index = {g: i for i, g in enumerate(self.goal_ids)}
         points = np.stack([np.asarray(p, dtype=np.float64) for p in goals.values()])
         if points.shape[1] == 2 and self.dim == 3:
             points = np.concatenate([points, np.zeros((len(points), 1))], 1)
@@ -166,7 +205,7 @@ class GoalPredictor:
             raise ValueError(f"the task's subtasks {sorted(set(task.subtasks) - set(self.goal_ids))} are not goals")
         self.task = task
         centre = float(model.beta if beta is None else beta)
-        self.betas = torch.tensor([centre * f for f in BETA_FACTORS], dtype=torch.float64)
+        self.betas = np.array([centre * f for f in BETA_FACTORS])
         self.commit_threshold = float(commit_threshold)
         self.release_threshold = float(release_threshold)
         self.onset_speed = float(model.rest_speed if onset_speed is None else onset_speed)
@@ -176,7 +215,12 @@ class GoalPredictor:
         self.detect_end = bool(detect_end)
         self.heading_window = float(model.heading_window or 0.0) or None
         self._done: set[str] = set()
+        self.amortised = bool(amortised)
+        self.warm_iterations = int(warm_iterations)
+        # By layout (the id of its SceneBatch: the base's or a state's): the trackers from the start and from Q.
+        self._trackers: dict[int, tuple[CostTracker, CostTracker]] = {}
         self._reset_state()
+        self._trackers_now()  # the base layout's, at load
 
     # ------------------------------------------------------------ construction
     @classmethod
@@ -276,14 +320,12 @@ class GoalPredictor:
             if self._sustained(lambda v: v > self.onset_speed):
                 reach = self._begin(self._recent[0][1], self._recent[0][0])
                 for tt, pp in self._recent[1:]:
-                    reach.times.append(tt)
-                    reach.points.append(pp)
+                    reach.append(tt, pp)
                 reach.moving = True
             return self._belief(t)
         if reach.times[0] == -math.inf:
             reach.times[0] = t - self.hold  # a start given without a time: observed `hold` before this
-        reach.times.append(t)
-        reach.points.append(point)
+        reach.append(t, point)
         belief = self._belief(t)
         reach.moving = reach.moving or self._sustained(lambda v: v > self.onset_speed)
         if self.detect_end and reach.moving and self._sustained(lambda v: v < self.rest_speed):
@@ -308,8 +350,9 @@ class GoalPredictor:
         return point
 
     def _outside(self, point: np.ndarray) -> bool:
-        lo, hi = self.scene.bounds[0, 0].numpy(), self.scene.bounds[0, 1].numpy()
-        return bool((point[:2] < lo - self.max_distance).any() or (point[:2] > hi + self.max_distance).any())
+        bounds = self.scene.bounds[0].numpy()
+        return bool((point[:2] < bounds[0] - self.max_distance).any()
+                    or (point[:2] > bounds[1] + self.max_distance).any())
 
     def _sustained(self, condition) -> bool:
         """Whether the speed over the recent window satisfies ``condition`` for ``hold`` seconds."""
@@ -318,11 +361,38 @@ class GoalPredictor:
         (t0, p0), (t1, p1) = self._recent[0], self._recent[-1]
         return bool(condition(float(np.linalg.norm(p1 - p0)) / (t1 - t0)))
 
+    def _trackers_now(self) -> tuple[CostTracker, CostTracker] | None:
+        """The layout shown now's cost trackers, (from the start, from ``Q``); ``None`` when not amortised."""
+        if not (self.amortised and isinstance(self.model, LearnedModel)):
+            return None
+        scene = self.scene
+        key = id(scene)
+        if key not in self._trackers:
+            model, goals = self.model, self.goal_points.numpy()
+            from_start = CostTracker(model, scene, goals, warm_iterations=model.iterations)
+            rest = scene.start[0].numpy()
+            if model.dim == 3:
+                rest = np.append(rest, 0.0)
+            from_start.cost_to_go(rest, None)  # solved cold once, at the layout's start: later reaches start warm
+            from_start.remember(rest)
+            self._trackers[key] = (from_start, CostTracker(model, scene, goals, warm_iterations=self.warm_iterations))
+        return self._trackers[key]
+
     def _begin(self, start: np.ndarray, t: float) -> _Reach:
-        reach = self._reach = _Reach([t], [start])
+        reach = self._reach = _Reach(t, start)
+        trackers = self._trackers_now()
+        if trackers is not None:
+            assert isinstance(self.model, LearnedModel)
+            from_start, from_q = trackers
+            source = admissible(self.model, start)
+            from_start.recall(source)  # reaches start where earlier ones did: from their optima
+            reach.from_start = from_start.cost_to_go(source, None)
+            reach.source = source
+            from_q.follow(from_start)  # Q starts at S: its solves start from the start's optima
+            return reach
         with torch.no_grad():
-            source, _ = self.model.admissible(torch.tensor(start)[None, None])
-            reach.from_start = self.model.cost_to_go(self.scene, source, self.goal_points[None])[0, 0]
+            lifted, _ = self.model.admissible(torch.tensor(start)[None, None])
+            reach.from_start = self.model.cost_to_go(self.scene, lifted, self.goal_points[None])[0, 0].numpy()
         return reach
 
     def _last_belief(self, t: float) -> Belief:
@@ -340,14 +410,14 @@ class GoalPredictor:
         if not valid:
             self._previous = Belief(t, {}, None, 0.0, None, float(self.betas[-1]), self._reach is not None)
             return self._previous
-        index = torch.tensor([self.goal_ids.index(g) for g in valid])
+        index = np.array([self._goal_index[g] for g in valid])
         reach = self._reach
         if reach is None or len(reach.points) < 2:
-            p = torch.full((len(valid),), 1.0 / len(valid), dtype=torch.float64)
+            p = np.full(len(valid), 1.0 / len(valid))
             beta = float(self.betas[-1])
         else:
             p, beta = self._posterior(reach, index)
-        probabilities = {g: float(v) for g, v in zip(valid, p)}
+        probabilities = dict(zip(valid, p.tolist()))
         best = max(probabilities, key=probabilities.__getitem__)
         committed = self._committed if self._committed in probabilities else None
         if committed is None:
@@ -359,37 +429,46 @@ class GoalPredictor:
         self._previous = Belief(t, probabilities, best, probabilities[best], committed, beta, reach is not None)
         return self._previous
 
-    def _posterior(self, reach: _Reach, index: torch.Tensor) -> tuple[torch.Tensor, float]:
+    def _posterior(self, reach: _Reach, index: np.ndarray) -> tuple[np.ndarray, float]:
         """Goal marginal ``(V,)`` and posterior-mean β of the joint belief at the reach's last point."""
-        times = np.asarray(reach.times)
-        points = np.stack(reach.points)
-        k = len(points)
-        scene = self.scene
+        times, points = reach.times, reach.points
         heading = None
         if self.heading_window is not None:
-            heading = torch.as_tensor(recorded_heading(times, points, k, self.heading_window,
-                                                       self.model.rest_speed))[None, None]
-        with torch.no_grad():
-            q, _ = self.model.admissible(torch.as_tensor(points[-1])[None, None])
-            goals = self.goal_points[index][None]
-            from_q = self.model.cost_to_go(scene, q, goals, heading=heading)[0, 0]
-            prefix = self.model.trajectory_cost(scene, torch.as_tensor(points)[None, None])[0, 0]
+            heading = recorded_heading(times, points, len(points), self.heading_window, self.model.rest_speed)
+        trackers = self._trackers_now()
+        if trackers is not None:  # a learned model: warm-started compiled solves, no tensors
+            assert isinstance(self.model, LearnedModel)
+            from_start, tracker = trackers
+            if not from_start.converged:  # the start's solves go on, a few iterations an update
+                reach.from_start = from_start.cost_to_go(reach.source, None)
+                if from_start.converged:
+                    from_start.remember(reach.source)
+            from_q = tracker.cost_to_go(admissible(self.model, points[-1]), heading)[index]
+            prefix = tracker.path_cost(points)
+        else:
+            with torch.no_grad():
+                q, _ = self.model.admissible(torch.as_tensor(points[-1])[None, None])
+                head = None if heading is None else torch.as_tensor(heading)[None, None]
+                from_q = self.model.cost_to_go(self.scene, q, self.goal_points[index][None], heading=head)[0, 0].numpy()
+                prefix = float(self.model.trajectory_cost(self.scene, torch.as_tensor(points)[None, None])[0, 0])
         assert reach.from_start is not None  # set by _begin, which makes every reach
         excess = prefix + from_q - reach.from_start[index]  # (V,)
-        finite = torch.isfinite(excess)
+        finite = np.isfinite(excess)
         if not finite.any():
-            return torch.full((len(index),), 1.0 / len(index), dtype=torch.float64), float(self.betas[-1])
-        excess = torch.where(finite, excess, torch.zeros_like(excess))
+            return np.full(len(index), 1.0 / len(index)), float(self.betas[-1])
+        excess = np.where(finite, excess, 0.0)
         # A learned cost is not exactly additive along a path (headings, squared terms), so the best goal's
         # excess can dip below 0; it is floored there, which shifts every goal alike (the goal posterior at
         # one β is unchanged).
-        excess = excess - torch.clamp(excess[finite].min(), max=0.0)
+        excess = excess - min(excess[finite].min(), 0.0)
         # Joint log-belief over (β, G): the β grid, a flat prior, likelihood β^{k/2} exp(−β e_G), k = the
         # positions' dimension.
-        log_joint = 0.5 * self.dim * torch.log(self.betas)[:, None] - self.betas[:, None] * excess[None, :]
-        log_joint = torch.where(finite[None, :], log_joint, torch.full_like(log_joint, -math.inf))
-        joint = torch.softmax(log_joint.reshape(-1), 0).reshape(log_joint.shape)
-        return joint.sum(0), float((joint.sum(1) * self.betas).sum())
+        betas = self.betas
+        log_joint = 0.5 * self.dim * np.log(betas)[:, None] - betas[:, None] * excess[None, :]
+        log_joint = np.where(finite[None, :], log_joint, -np.inf)
+        joint = np.exp(log_joint - log_joint.max())
+        joint /= joint.sum()
+        return joint.sum(0), float((joint.sum(1) * betas).sum())
 
 
 @dataclass(frozen=True)

@@ -243,3 +243,77 @@ def test_a_schedule_gives_the_predictor_each_states_barriers() -> None:
         p.update(0.1, [0.23, 0.08])
         beliefs.append(p.update(0.2, [0.27, 0.12]).probabilities)
     assert beliefs[0] != beliefs[1]  # the barrier changes the paths the posterior compares
+
+
+BARRIERS = ROOT / "search" / "scenes" / "tabletop-barriers.toml"
+
+
+def _learned():
+    from legibml.human import LearnedModel
+
+    return LearnedModel.load(ROOT / "models" / "reaching.pt")
+
+
+def test_cost_tracker_cold_solve_and_path_cost_are_the_models() -> None:
+    import torch
+
+    from legibml.human.tracker import CostTracker
+    from legibml.scene import Scene
+
+    model = _learned()
+    batch = Scene.from_file(BARRIERS).to_batch()
+    goals = np.concatenate([batch.items[0].numpy(), np.zeros((6, 1))], 1)
+    tracker = CostTracker(model, batch, goals)
+    source, heading = np.array([0.21, 0.07, 0.03]), np.array([0.0, 0.8, 0.6])
+    with torch.no_grad():
+        exact = model.cost_to_go(batch, torch.as_tensor(source)[None, None], torch.as_tensor(goals)[None],
+                                 heading=torch.as_tensor(heading)[None, None])[0, 0].numpy()
+    fast = tracker.cost_to_go(source, heading)
+    finite = np.isfinite(exact)
+    assert np.array_equal(finite, np.isfinite(fast)) and finite.sum() >= 4
+    assert np.allclose(fast[finite], exact[finite], rtol=1e-6, atol=0)
+    rng = np.random.default_rng(0)
+    observed = source + np.cumsum(rng.normal(0.0, 0.01, (23, 3)), 0)
+    with torch.no_grad():
+        expected = float(model.trajectory_cost(batch, torch.as_tensor(observed)[None, None])[0, 0])
+    assert tracker.path_cost(observed) == pytest.approx(expected, rel=1e-12)
+
+
+def test_warm_solves_track_the_exact_costs_of_a_moving_point() -> None:
+    import torch
+
+    from legibml.human.tracker import CostTracker
+    from legibml.scene import Scene
+
+    model = _learned()
+    batch = Scene.from_file(TABLETOP).to_batch()
+    goals = np.concatenate([batch.items[0].numpy(), np.zeros((6, 1))], 1)
+    tracker = CostTracker(model, batch, goals, warm_iterations=model.iterations)
+    heading = np.array([0.0, 1.0, 0.0])
+    for k in range(6):  # the hand moves 1 cm a step towards the far edge
+        source = np.array([0.2, 0.05 + 0.01 * k, 0.01])
+        fast = tracker.cost_to_go(source, heading)
+        with torch.no_grad():
+            exact = model.cost_to_go(batch, torch.as_tensor(source)[None, None], torch.as_tensor(goals)[None],
+                                     heading=torch.as_tensor(heading)[None, None])[0, 0].numpy()
+        # Warm or cold, each solve stops at an optimum by the same tolerances.
+        assert np.allclose(fast, exact, rtol=2e-3, atol=0), (k, fast, exact)
+
+
+@pytest.mark.parametrize("scene", [TABLETOP, BARRIERS])  # warm solves in free space; cold among barriers
+def test_amortised_belief_agrees_with_the_exact_one(scene: Path) -> None:
+    model = _learned()
+    amortised, exact = (GoalPredictor.load(model, scene, amortised=flag) for flag in (True, False))
+    rng = np.random.default_rng(3)
+    for predictor in (amortised, exact):
+        predictor.reset([0.2, 0.04, 0.0], 0.0)
+    goal = np.append(np.asarray(amortised.goal_points[1][:2]), 0.0)
+    start = np.array([0.2, 0.04, 0.0])
+    noise = rng.normal(0.0, 0.002, (14, 3))
+    for k in range(14):
+        s = (k + 1) / 15
+        point = start + s * (goal - start) + np.array([0.0, 0.0, 0.1 * s * (1 - s)]) + noise[k]
+        a, e = (p.update(0.05 * (k + 1), point) for p in (amortised, exact))
+        assert a.probabilities.keys() == e.probabilities.keys()
+        assert max(abs(a.probabilities[g] - e.probabilities[g]) for g in a.probabilities) <= 0.01, k
+        assert a.most_likely == e.most_likely and a.committed == e.committed

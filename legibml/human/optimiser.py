@@ -104,10 +104,23 @@ def _minimise(init, unscale, head, has_heading, layout, coef, edges, n_edges, bo
     taken = np.zeros(rows, dtype=np.int64)
     size = workspace_size(n, d)
     for row in numba.prange(rows):
-        taken[row] = _lbfgs(out[row], unscale[row], head[row], has_heading, layout[row], coef, edges, n_edges,
+        taken[row], _ = lbfgs(out[row], unscale[row], head[row], has_heading, layout[row], coef, edges, n_edges,
                             bounds, items, shoulder, has_bounds, has_shoulder, scales, np.empty(size), iterations,
                             memory, tolerance, relative_tolerance, armijo, backtracks)
     return out, taken
+
+
+@numba.njit(cache=True, inline="always")
+def _place(y, base, path, unscale):  # pragma: no cover (compiled)
+    """Write the interior ``base + U y`` into ``path`` (``U`` is upper triangular)."""
+    n, d = base.shape
+    inner = n - 2
+    for i in range(inner):
+        for k in range(d):
+            acc = base[i + 1, k]
+            for j in range(i, inner):
+                acc += unscale[i, j] * y[j * d + k]
+            path[i + 1, k] = acc
 
 
 @numba.njit(cache=True)
@@ -116,18 +129,13 @@ def _evaluate(y, base, path, grad, gy, unscale, head, has_heading, layout, coef,
     """The cost at ``y`` (the path ``base + U y`` written into ``path``) and its gradient in ``y`` (into ``gy``)."""
     n, d = base.shape
     inner = n - 2
-    for i in range(inner):
-        for k in range(d):
-            acc = base[i + 1, k]
-            for j in range(inner):
-                acc += unscale[i, j] * y[j * d + k]
-            path[i + 1, k] = acc
+    _place(y, base, path, unscale)
     value = row_cost(path, grad, head, has_heading, coef, layout, edges, n_edges, bounds, items, shoulder,
                      has_bounds, has_shoulder, scales, work)
     for j in range(inner):
         for k in range(d):
             acc = 0.0
-            for i in range(inner):
+            for i in range(j + 1):
                 acc += unscale[i, j] * grad[i + 1, k]
             gy[j * d + k] = acc
     return value
@@ -150,13 +158,13 @@ def _max_abs(a):  # pragma: no cover (compiled)
 
 
 @numba.njit(cache=True)
-def _lbfgs(path, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
+def lbfgs(path, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, work, iterations, memory, tolerance, relative_tolerance, armijo,
            backtracks):  # pragma: no cover (compiled)
     """L-BFGS on one row (the module docstring); ``path`` ``(L + 1, D)`` is overwritten with the optimum.
 
     Returns:
-        The iterations taken.
+        The iterations taken and the cost at the optimum.
     """
     n, d = path.shape
     m = (n - 2) * d
@@ -172,7 +180,7 @@ def _lbfgs(path, unscale, head, has_heading, layout, coef, edges, n_edges, bound
     hist_s = np.zeros((memory, m))
     hist_y = np.zeros((memory, m))
     hist_rho = np.zeros(memory)
-    count = 0  # curvature pairs held; the newest is at (head_index − 1) mod memory
+    count = 0  # curvature pairs held; the newest is at index `newest`
     newest = -1
 
     def evaluate(point, gout):
@@ -255,5 +263,5 @@ def _lbfgs(path, unscale, head, has_heading, layout, coef, edges, n_edges, bound
             failures += 1
             first_step *= FAILURE_STEP_FACTOR
             active = failures < MAX_FAILURES
-    evaluate(y, g)  # leaves the optimum in path
-    return it
+    _place(y, base, path, unscale)
+    return it, value

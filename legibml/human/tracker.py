@@ -1,0 +1,213 @@
+"""The learned model's costs for a point that moves among fixed goals: warm-started, compiled, no tensors.
+
+A robot's goal predictor asks the same question many times a second: from
+the hand's position ``Q`` now, moving along ``h``, what is the optimal cost
+to each goal, and what did the path so far cost? Between two updates ``Q``
+moves a few millimetres, so each goal's optimal trajectory barely changes.
+In a layout without obstacles a :class:`CostTracker` keeps every goal's
+last optimum and starts the next solve from it, shifted to the new ``Q``
+(each waypoint ``x_k`` by ``(1 − k/L)`` of the move, so the goal end stays
+put), for a few L-BFGS iterations instead of tens. Among obstacles every
+solve starts from the shortest path, as
+:meth:`legibml.human.LearnedModel.cost_to_go` does. Either way the solve
+is one compiled call (the learned cost and gradient of
+:mod:`legibml.human.kernel`, the L-BFGS of :mod:`legibml.human.optimiser`,
+the preconditioner's Cholesky factor), with no tensor operation on the way.
+
+A cold solve's costs are :meth:`~legibml.human.LearnedModel.cost_to_go`'s
+to rounding; a warm solve stops by the same tolerances or after
+``warm_iterations``, continuing from where the last one stopped. How close
+the predictor's posterior stays to the exact one is measured by
+``benchmarks/predictor.py`` and tested.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+import torch
+
+from legibml.geometry import _arc_length_loop
+from legibml.human.features import TABLE_TOLERANCE
+from legibml.human.kernel import PackedContext, pack_context, row_cost, workspace_size
+from legibml.human.learned import LearnedModel
+from legibml.human.optimiser import lbfgs
+from legibml.scene import SceneBatch
+
+
+class CostTracker:
+    """Costs-to-go from a moving point to fixed goals, and costs of observed paths, in one layout.
+
+    Args:
+        model: The learned model.
+        scene: One layout (``B = 1``).
+        goals: ``(G, D)`` goal points in the model's frame.
+        warm_iterations: L-BFGS iterations of a warm solve (a cold one runs the model's own).
+
+    Attributes:
+        warm: Whether solves start warm: in a layout without obstacles. Among
+            obstacles every solve starts cold, from the shortest path, as
+            :meth:`LearnedModel.cost_to_go` does (a small move of ``Q`` can
+            change which way round an obstacle the optimum goes, and whether
+            a goal is reachable, which a shifted old optimum does not follow).
+    """
+
+    def __init__(self, model: LearnedModel, scene: SceneBatch, goals: np.ndarray, warm_iterations: int = 40) -> None:
+        self.warm_iterations = int(warm_iterations)
+        if scene.size != 1:
+            raise ValueError(f"a cost tracker works in one layout, got {scene.size}")
+        self.model = model
+        self.scene = scene
+        self.goals = np.ascontiguousarray(np.asarray(goals, dtype=np.float64))
+        if self.goals.ndim != 2 or self.goals.shape[1] != model.dim:
+            raise ValueError(f"goals must be (G, {model.dim}), got {self.goals.shape}")
+        self.context: PackedContext = pack_context(model.context(scene), 1, model.dim)
+        self.warm = int(self.context.n_edges[0]) == 0
+        self.coefficients = np.ascontiguousarray((model.weights / model.scales).numpy())
+        segments = model.waypoints
+        # The preconditioner's metric is chord · A + chord² · B (ridge included): both from the model's own.
+        self.metric = {}
+        for heading in (False, True):
+            one, two = (model.metric(torch.tensor([c], dtype=torch.float64), segments, heading)[0].numpy()
+                        for c in (1.0, 2.0))
+            quadratic = 0.5 * (two - 2 * one)
+            self.metric[heading] = (np.ascontiguousarray(one - quadratic), np.ascontiguousarray(quadratic))
+        self.paths: np.ndarray | None = None  # (G, L + 1, D): each goal's last optimum
+        self.converged = False  # whether every goal's last solve stopped by its tolerance, before the cap
+        self._followed = False
+        self._memory: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (source, paths, reachable)
+        self.reachable = np.ones(len(self.goals), dtype=np.bool_)
+        self._work = np.empty(workspace_size(segments + 1, model.dim))
+        self._fractions = torch.linspace(0.0, 1.0, segments + 1, dtype=torch.float64).numpy()  # as resample_polyline
+
+    def reset(self) -> None:
+        """Forget the last optima: the next :meth:`cost_to_go` starts cold."""
+        self.paths = None
+
+    def remember(self, source: np.ndarray, capacity: int = 16) -> None:
+        """Keep the last optima as those from ``source`` (the ``capacity`` latest sources are kept)."""
+        if self.paths is None:
+            return
+        self._memory = [(s, p, r) for s, p, r in self._memory if not np.array_equal(s, source)][-(capacity - 1):]
+        self._memory.append((np.array(source, dtype=np.float64), self.paths.copy(), self.reachable.copy()))
+
+    def recall(self, source: np.ndarray) -> None:
+        """Start the next solves from the remembered optima of the source nearest ``source`` (if any)."""
+        if self._memory:
+            _, paths, reachable = min(self._memory, key=lambda entry: float(np.linalg.norm(entry[0] - source)))
+            self.paths, self.reachable = paths.copy(), reachable.copy()
+
+    def follow(self, other: CostTracker) -> None:
+        """Start the next solves from another tracker's last optima (e.g. the start's, when ``Q`` leaves it)."""
+        self.paths = None if other.paths is None else other.paths.copy()
+        self.reachable = other.reachable.copy()
+        self._followed = True  # that next solve runs the model's own iterations: its problem has changed
+
+    def cost_to_go(self, source: np.ndarray, heading: np.ndarray | None) -> np.ndarray:
+        """``(G,)`` optimal costs from ``source`` ``(D,)``, moving along ``heading`` (``None``: none), to each goal.
+
+        Warm-started from the last call's optima with ``warm_iterations``
+        (the first after :meth:`reset` starts as
+        :meth:`LearnedModel.cost_to_go` does, and the first after
+        :meth:`follow` runs the model's own iterations). Goals the shortest
+        path cannot reach cost ``inf``.
+        """
+        model = self.model
+        source = np.asarray(source, dtype=np.float64)
+        cold = self.paths is None or not self.warm
+        if cold:
+            with torch.no_grad():
+                src = torch.as_tensor(source)[None, None]
+                init, reachable = model._initial(self.scene, model.context(self.scene), src,
+                                                 torch.as_tensor(self.goals)[None])
+            self.paths = np.ascontiguousarray(init[0, 0].numpy())
+            self.reachable = np.ones(len(self.goals), dtype=np.bool_) if reachable is None else \
+                reachable[0, 0].numpy().copy()
+        a, b = self.metric[heading is not None]
+        head = np.zeros(model.dim) if heading is None else np.asarray(heading, dtype=np.float64)
+        iterations = model.iterations if cold or self._followed else min(self.warm_iterations, model.iterations)
+        self._followed = False
+        costs, taken = _track(self.paths, source, head, heading is not None, a, b, self.coefficients, *self.context,
+                              self._work, iterations)
+        self.converged = bool((taken < iterations).all())
+        return np.where(self.reachable, costs, np.inf)
+
+    def path_cost(self, points: np.ndarray) -> float:
+        """The cost of an observed path ``(K, D)``, resampled to ``L + 1`` waypoints by arc length.
+
+        As :meth:`LearnedModel.trajectory_cost` computes it, without a tensor.
+        """
+        return _path_cost(np.ascontiguousarray(np.asarray(points, dtype=np.float64)), self._fractions,
+                          self.coefficients, *self.context, self._work)
+
+
+def admissible(model: LearnedModel, point: np.ndarray) -> np.ndarray:
+    """:meth:`LearnedModel.admissible` for one point: a 3-D point under the table is lifted onto its tolerance."""
+    if model.dim == 3 and point[2] < -TABLE_TOLERANCE:
+        point = point.copy()
+        point[2] = -TABLE_TOLERANCE
+    return point
+
+
+@numba.njit(cache=True)
+def _unscale(chord, a, b):  # pragma: no cover (compiled)
+    """``U = chord · (Rᵀ)⁻¹`` for the Cholesky factor ``R Rᵀ`` of ``chord · a + chord² · b`` (upper triangular)."""
+    n = a.shape[0]
+    metric = chord * a + chord * chord * b
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = metric[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            low[i, j] = math.sqrt(acc) if i == j else acc / low[j, j]
+    # (Rᵀ)⁻¹ is upper triangular: solve Rᵀ X = I column by column, backwards.
+    inv = np.zeros((n, n))
+    for c in range(n):
+        for i in range(n - 1, -1, -1):
+            acc = 1.0 if i == c else 0.0
+            for k in range(i + 1, n):
+                acc -= low[k, i] * inv[k, c]
+            inv[i, c] = acc / low[i, i]
+    return inv * chord
+
+
+@numba.njit(cache=True)
+def _track(paths, source, head, has_heading, a, b, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
+           has_shoulder, scales, work, iterations):  # pragma: no cover (compiled)
+    """Shift each goal's path to start at ``source``, re-optimise it in place: the optimal costs and iterations."""
+    n_g, n, d = paths.shape
+    segs = n - 1
+    costs = np.empty(n_g)
+    taken = np.empty(n_g, dtype=np.int64)
+    move = np.empty(d)
+    for g in range(n_g):
+        for j in range(d):
+            move[j] = source[j] - paths[g, 0, j]
+        for k in range(n):
+            for j in range(d):
+                paths[g, k, j] += (1.0 - k / segs) * move[j]
+        for j in range(d):
+            paths[g, 0, j] = source[j]
+        sq = 0.0
+        for j in range(d):
+            sq += (paths[g, segs, j] - paths[g, 0, j]) ** 2
+        unscale = _unscale(max(math.sqrt(sq), 1e-3), a, b)
+        taken[g], costs[g] = lbfgs(paths[g], unscale, head, has_heading, 0, coef, edges, n_edges, bounds, items, shoulder,
+                            has_bounds, has_shoulder, scales, work, iterations, 8, 1e-7, 1e-10, 1e-4, 4)
+    return costs, taken
+
+
+@numba.njit(cache=True)
+def _path_cost(points, fractions, coef, edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales,
+               work):  # pragma: no cover (compiled)
+    """The cost of ``points`` ``(K, D)`` resampled at ``fractions`` of its arc length (no heading)."""
+    d = points.shape[1]
+    n = fractions.shape[0]
+    resampled, _ = _arc_length_loop(points.reshape((1, points.shape[0], d)), fractions)
+    path = resampled[0]
+    grad = np.zeros((n, d))
+    return row_cost(path, grad, np.zeros(d), False, coef, 0, edges, n_edges, bounds, items, shoulder, has_bounds,
+                    has_shoulder, scales, work)
