@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -155,3 +157,14 @@ def test_rows_see_their_own_layout() -> None:
         alone, _ = minimise_trajectories(init, unscale, torch.zeros(4, dtype=torch.int64),
                                          model.context(single.to_batch()), coefficients)
         assert torch.equal(both[4 * layout:4 * layout + 4], alone)
+
+
+def test_compiled_loops_keep_torchs_thread_count() -> None:
+    """numba's OpenMP layer resets the process's thread count when it starts; torch's must stay as set."""
+    code = ("import torch; torch.set_num_threads(1)\n"
+            "import numba\n"
+            "from legibml.human.visibility import use_torch_threads\n"
+            "use_torch_threads()\n"
+            "print(torch.get_num_threads(), numba.get_num_threads())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["1", "1"]

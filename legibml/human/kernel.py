@@ -39,7 +39,7 @@ from legibml.human.features import (
     TABLE_TOLERANCE,
     Context,
 )
-from legibml.human.visibility import float64_array
+from legibml.human.visibility import float64_array, use_torch_threads
 
 # Indices of the features in the cost's weight vector (compile-time constants of the loops).
 _LENGTH, _VELOCITY, _ACCELERATION, _JERK = (FEATURES.index(n) for n in ("length", "velocity", "acceleration", "jerk"))
@@ -129,6 +129,7 @@ def cost_and_gradient(
     paths = float64_array(waypoints).reshape(b * r, n, d)
     head = np.zeros((b * r, d)) if heading is None else float64_array(heading).reshape(b * r, d)
     layout = np.repeat(np.arange(b, dtype=np.int64), r)
+    use_torch_threads()
     values, grads = _costs(paths, head, heading is not None, layout, float64_array(coefficients),
                            *pack_context(context, b, d))
     return torch.from_numpy(values).reshape(b, r), torch.from_numpy(grads).reshape(b, r, n, d)

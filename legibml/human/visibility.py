@@ -124,8 +124,15 @@ def float64_array(x: Tensor) -> np.ndarray:
 
 
 def use_torch_threads() -> None:
-    """The compiled loops use as many threads as torch does."""
-    numba.set_num_threads(max(1, min(torch.get_num_threads(), numba.config.NUMBA_NUM_THREADS)))
+    """The compiled loops use as many threads as torch does, and torch keeps its count.
+
+    numba's OpenMP threading layer, when it starts, sets the process's OpenMP
+    thread count (which torch's is) to every core; torch's is put back.
+    """
+    wanted = torch.get_num_threads()
+    numba.set_num_threads(max(1, min(wanted, numba.config.NUMBA_NUM_THREADS)))
+    if torch.get_num_threads() != wanted:
+        torch.set_num_threads(wanted)
 
 
 @numba.njit(cache=True, inline="always")

@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.human.visibility import use_torch_threads
+
 
 def goal_log_posterior(
     prefix_cost: Tensor, cost_from_q: Tensor, cost_from_s: Tensor, valid: Tensor, beta: float
@@ -173,6 +175,7 @@ def exact_env_legibility(
     Returns:
         ``(posterior (B, P, F, G), legibility (B, P, F))``, detached.
     """
+    use_torch_threads()
     post, leg = _env_legibility_loop(
         np.ascontiguousarray(prefix_cost.detach().to(torch.float64).numpy()),
         np.ascontiguousarray(cost_from_q.detach().to(torch.float64).numpy()),
