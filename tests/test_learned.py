@@ -194,31 +194,6 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
     assert np.abs(diff).max() > 1.0  # the objective does depend on these cubes
 
 
-@pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
-def test_cost_to_go_of_chosen_pairs_and_the_objective_that_asks_only_for_them(tabletop_barriers: Scene) -> None:
-    from legibml.legibility import TaskObjective
-
-    model = LearnedModel.load(ROOT / "models" / "reaching.pt")
-    batch = tabletop_barriers.to_batch()
-    goals = batch.items[:, :4]
-    sources = batch.items[:, 2:5] + torch.tensor([0.0, -0.08], dtype=torch.float64)
-    pairs = torch.tensor([[True, False, False, True], [False, False, False, False], [False, True, True, True]])
-    chosen = model.cost_to_go(batch, sources, goals, pairs=pairs)[0]
-    every = model.cost_to_go(batch, sources, goals)[0]
-    assert torch.equal(chosen[pairs], every[pairs]) and chosen[~pairs].isnan().all()
-
-    class EveryPair(LearnedModel):  # the same model, computing every pair whatever it is asked
-        def cost_to_go(self, scene, sources, targets, heading=None, pairs=None):  # type: ignore[no-untyped-def]
-            return super().cost_to_go(scene, sources, targets, heading)
-
-    everything = EveryPair(model.weights, model.scales, **model.settings())
-    objective = TaskObjective.from_scene(tabletop_barriers, beta=model.beta)
-    with torch.no_grad():
-        asked, full = objective.evaluate(batch, model), objective.evaluate(batch, everything)
-    assert torch.equal(asked.objective, full.objective) and torch.equal(asked.posterior, full.posterior)
-    assert objective._needed.sum() < objective._needed.numel()  # the precedence leaves pairs out
-
-
 def test_checkpoint_round_trip_and_bad_files(walker: LearnedModel, tmp_path: Path) -> None:
     path = tmp_path / "m.pt"
     walker.save(path)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -19,6 +21,8 @@ from legibml.scene import Scene, stack_scenes
 from tests.reference import enumerated_objective
 from tests.scenes import random_scene
 from tests.test_task import random_dag
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.parametrize("mode", ["fixed", "previous-goal"])
@@ -247,3 +251,27 @@ def test_exact_objective_is_the_same_with_and_without_gradient(tabletop_barriers
     for name in ("objective", "posterior", "legibility", "group_cost"):
         torch.testing.assert_close(getattr(fast, name), getattr(slow, name).detach(), rtol=0, atol=1e-12)
     assert torch.equal(fast.reachable, slow.reachable)
+
+
+@pytest.mark.parametrize("model_name", ["shortest-path", "reaching.pt"])
+def test_costs_to_go_of_chosen_pairs_and_the_objective_that_asks_only_for_them(tabletop_barriers,
+                                                                               model_name: str) -> None:
+    import copy
+
+    from legibml.human import load_model
+
+    model = load_model(model_name if model_name == "shortest-path" else ROOT / "models" / model_name, 0.02)
+    batch = tabletop_barriers.to_batch()
+    goals = batch.items[:, :4]
+    sources = batch.items[:, 2:5] + torch.tensor([0.0, -0.08], dtype=torch.float64)
+    pairs = torch.tensor([[True, False, False, True], [False, False, False, False], [False, True, True, True]])
+    chosen = model.cost_to_go(batch, sources, goals, pairs=pairs)[0]
+    every = model.cost_to_go(batch, sources, goals)[0]
+    assert torch.equal(chosen[pairs], every[pairs]) and chosen[~pairs].isnan().all()
+    objective = TaskObjective.from_scene(tabletop_barriers, beta=8.0)
+    everything = copy.copy(objective)
+    everything._needed = torch.ones_like(objective._needed)
+    assert objective._needed.sum() < objective._needed.numel()  # the precedence leaves pairs out
+    with torch.no_grad():
+        asked, full = objective.evaluate(batch, model), everything.evaluate(batch, model)
+    assert torch.equal(asked.objective, full.objective) and torch.equal(asked.posterior, full.posterior)

@@ -170,11 +170,11 @@ class ShortestPathModel(HumanModel):
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
         pairs: Tensor | None = None,
     ) -> Tensor:
-        """Shortest-path lengths of every pair (``pairs`` is ignored: one search serves all); ``heading`` is
-        ignored (no dynamics); 3-D points go straight."""
+        """Shortest-path lengths (NaN for pairs not asked for in a scene); ``heading`` is ignored (no dynamics);
+        3-D points go straight."""
         if scene is None or sources.shape[-1] != 2:
             return distances(sources, targets)
-        return self._solve(scene, sources, targets, want_paths=False)[0]
+        return self._solve(scene, sources, targets, want_paths=False, pairs=pairs)[0]
 
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
@@ -198,15 +198,16 @@ class ShortestPathModel(HumanModel):
         return safe_norm(waypoints[..., 1:, :] - waypoints[..., :-1, :]).sum(-1)
 
     def _solve(
-        self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool
+        self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool, pairs: Tensor | None = None
     ) -> tuple[Tensor, Tensor | None]:
         g = self._graph(scene, reuse=not want_paths)
         b, n = g.nodes.shape[:2]
         p, t = sources.shape[1], targets.shape[1]
+        wanted = np.ones((p, t), dtype=np.bool_) if pairs is None else np.ascontiguousarray(pairs.numpy())
         use_torch_threads()
         cost, direct, head, last, chain, waypoints = (torch.from_numpy(a) for a in _route(
             float64_array(sources), float64_array(targets), float64_array(g.nodes), np.ascontiguousarray(g.valid.numpy()),
-            float64_array(g.dist), np.ascontiguousarray(g.next_hop.numpy()), want_paths, *g.blockers.arrays))
+            float64_array(g.dist), np.ascontiguousarray(g.next_hop.numpy()), want_paths, wanted, *g.blockers.arrays))
         cost = cost.to(sources.dtype)  # (B, P, T); inf where unreachable
         records = _records(sources, targets, g)
         if records:
@@ -280,7 +281,7 @@ def _connect(nodes: np.ndarray, valid: np.ndarray, convex: np.ndarray, counts: n
 
 @numba.njit(cache=True, parallel=True)
 def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: np.ndarray, dist: np.ndarray,
-           hop: np.ndarray, chains: bool, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
+           hop: np.ndarray, chains: bool, wanted: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
            concave_counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                                 np.ndarray]:  # pragma: no cover (compiled)
     """Shortest routes from every source to every target of each layout (the loop behind ``_solve``).
@@ -290,9 +291,11 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
     sees and leaves it at a node ``u`` that sees the target (the first
     minimising ``u`` for each ``v``, then the first minimising ``v``).
 
+    Only the (source, target) pairs ``wanted`` ``(P, T)`` are routed.
+
     Returns:
         ``cost`` ``(B, P, T)``, the route's length (inf where there is
-        none); ``direct`` ``(B, P, T)``, whether it is the direct segment;
+        none, NaN for a pair not wanted); ``direct`` ``(B, P, T)``, whether it is the direct segment;
         the entry and exit nodes ``(B, P, T)`` of a route through the graph
         (0 elsewhere); and with ``chains`` the nodes along each such route
         ``(B, P, T, N)``, padded with ``-1``, and the routes as polylines
@@ -323,6 +326,8 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
             free_s = point_free(b, sx, sy, convex, counts, concave, concave_counts)
             blocked = False
             for t in range(n_t):
+                if not wanted[s, t]:
+                    continue
                 tx, ty = targets[b, t, 0], targets[b, t, 1]
                 if free_s and free_t[t] and segment_clear(b, sx, sy, tx, ty, convex, counts, box, concave,
                                                           concave_counts):
@@ -359,7 +364,7 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
                     dx, dy = sx - nodes[b, v, 0], sy - nodes[b, v, 1]
                     entry[v] = math.sqrt(dx * dx + dy * dy)
             for t in range(n_t):
-                if direct[b, s, t] < np.inf:
+                if direct[b, s, t] < np.inf or not wanted[s, t]:
                     continue
                 best, first = np.inf, 0
                 for v in range(n):
@@ -388,6 +393,10 @@ def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: n
                         node = chain[b, s, t, k] if k < n and reached else -1
                         polyline[b, s, t, k + 1, d] = nodes[b, node, d] if node >= 0 else end
     cost = np.minimum(direct, via)
+    for s in range(n_s):
+        for t in range(n_t):
+            if not wanted[s, t]:
+                cost[:, s, t] = np.nan
     return cost, direct <= via, head, last, chain, polyline
 
 
