@@ -17,7 +17,7 @@ from legibml.geometry import resample_polyline
 from legibml.human import FEATURES, LearnedModel, ShortestPathModel
 from legibml.human.features import Context
 from legibml.human.kernel import cost_and_gradient
-from legibml.human.optimiser import minimise_trajectories
+from legibml.human.optimiser import minimise_trajectories, preconditioner
 from legibml.scene import Scene, stack_scenes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,11 +77,13 @@ def test_compiled_cost_in_free_space_has_no_scene_terms() -> None:
     assert torch.allclose(value, model.cost(x, context, heading), rtol=1e-12, atol=0)
 
 
-def _problem(kind: str, rows: int, seed: int) -> tuple[LearnedModel, torch.Tensor, torch.Tensor, Context]:
+def _problem(kind: str, rows: int, seed: int) -> tuple[LearnedModel, torch.Tensor, tuple[np.ndarray, np.ndarray],
+                                                       Context]:
     """Optimiser inputs for ``rows`` shortest-path starts between free points of a shipped scene.
 
     Returns:
-        The model, the initial trajectories ``(rows, L + 1, D)``, their preconditioners and the scene's context.
+        The model, the initial trajectories ``(rows, L + 1, D)``, the preconditioner's metric terms and the
+        scene's context.
     """
     model, scene, lo, hi = _setting(kind)
     batch = scene.to_batch()
@@ -98,24 +100,21 @@ def _problem(kind: str, rows: int, seed: int) -> tuple[LearnedModel, torch.Tenso
     init = resample_polyline(paths.waypoints[0, torch.arange(rows), torch.arange(rows)], model.waypoints + 1)
     if model.dim == 3:
         init = torch.cat([init, torch.zeros_like(init[..., :1])], -1)
-    chord = (init[:, -1] - init[:, 0]).norm(dim=-1).clamp(min=1e-3)
-    factor = torch.linalg.cholesky(model.metric(chord, model.waypoints, False))
-    eye = torch.eye(model.waypoints - 1, dtype=torch.float64).expand_as(factor)
-    unscale = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye, upper=True) * chord[:, None, None]
-    return model, init, unscale, model.context(batch)
+    return model, init, model.metric_terms(model.waypoints, False), model.context(batch)
 
 
 @pytest.mark.parametrize("kind", ["reaching", "walking"])
 def test_optimum_matches_scipy_lbfgsb_on_the_tensor_cost(kind: str) -> None:
-    model, init, unscale, context = _problem(kind, 6, seed=1)
+    model, init, metric, context = _problem(kind, 6, seed=1)
     if kind == "walking":  # among the shelves the two can settle on different sides of one; not in the open
         context = dataclasses.replace(context, polygons=None)
     coefficients = model.weights / model.scales
-    best, taken = minimise_trajectories(init, unscale, torch.zeros(6, dtype=torch.int64), context, coefficients,
+    best, taken = minimise_trajectories(init, metric, torch.zeros(6, dtype=torch.int64), context, coefficients,
                                         iterations=400)
     assert (taken <= 400).all()
     for row in range(6):
-        ends, start, u = init[row, [0, -1]], init[row, 1:-1], unscale[row]
+        ends, start = init[row, [0, -1]], init[row, 1:-1]
+        u = torch.from_numpy(preconditioner(float((ends[1] - ends[0]).norm().clamp(min=1e-3)), *metric))
 
         def fun(z: np.ndarray, ends: torch.Tensor = ends, start: torch.Tensor = start,
                 u: torch.Tensor = u) -> tuple[float, np.ndarray]:
@@ -132,16 +131,29 @@ def test_optimum_matches_scipy_lbfgsb_on_the_tensor_cost(kind: str) -> None:
         assert float(ours) <= reference.fun + 1e-5 * abs(reference.fun), (row, float(ours), reference.fun)
 
 
-def test_each_row_is_solved_as_if_alone() -> None:
-    model, init, unscale, context = _problem("reaching", 8, seed=2)
+@pytest.mark.parametrize("kind", ["reaching", "walking"])
+def test_each_row_is_solved_as_if_alone(kind: str) -> None:
+    """Bit for bit, even where the optimum is flat or unconverged: a batch never moves a row's result."""
+    model, init, metric, context = _problem(kind, 8, seed=2)
     coefficients = model.weights / model.scales
     layout = torch.zeros(8, dtype=torch.int64)
-    together, taken = minimise_trajectories(init, unscale, layout, context, coefficients, iterations=30)
-    assert taken.max() <= 30
+    together, taken = minimise_trajectories(init, metric, layout, context, coefficients, iterations=300)
+    assert taken.max() <= 300
     for row in (0, 5):
-        alone, _ = minimise_trajectories(init[row:row + 1], unscale[row:row + 1], layout[:1], context, coefficients,
-                                         iterations=30)
+        alone, _ = minimise_trajectories(init[row:row + 1], metric, layout[:1], context, coefficients, iterations=300)
         assert torch.equal(alone[0], together[row])
+
+
+def test_preconditioner_is_the_tensor_factorisation() -> None:
+    model = LearnedModel.load(ROOT / "models" / "reaching.pt")
+    chord = torch.tensor([0.05, 0.3, 1.7], dtype=torch.float64)
+    for heading in (False, True):
+        factor = torch.linalg.cholesky(model.metric(chord, model.waypoints, heading))
+        eye = torch.eye(model.waypoints - 1, dtype=torch.float64).expand_as(factor)
+        expected = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye, upper=True) * chord[:, None, None]
+        for c, u in zip(chord.tolist(), expected):
+            ours = preconditioner(c, *model.metric_terms(model.waypoints, heading))
+            assert np.allclose(ours, u.numpy(), rtol=1e-9, atol=1e-12 * float(u.abs().max()))
 
 
 def test_rows_see_their_own_layout() -> None:
@@ -149,12 +161,12 @@ def test_rows_see_their_own_layout() -> None:
     moved = scene.with_layout(barrier_centers=np.array([[0.3, 0.1], [0.45, 0.2]]))
     batch = stack_scenes([moved, scene])
     context = model.context(batch)
-    _, init, unscale, _ = _problem("reaching", 4, seed=4)
+    _, init, metric, _ = _problem("reaching", 4, seed=4)
     coefficients = model.weights / model.scales
-    both, _ = minimise_trajectories(init.repeat(2, 1, 1), unscale.repeat(2, 1, 1),
-                                    torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]), context, coefficients)
+    both, _ = minimise_trajectories(init.repeat(2, 1, 1), metric, torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]), context,
+                                    coefficients)
     for layout, single in enumerate((moved, scene)):
-        alone, _ = minimise_trajectories(init, unscale, torch.zeros(4, dtype=torch.int64),
+        alone, _ = minimise_trajectories(init, metric, torch.zeros(4, dtype=torch.int64),
                                          model.context(single.to_batch()), coefficients)
         assert torch.equal(both[4 * layout:4 * layout + 4], alone)
 

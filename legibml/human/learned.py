@@ -27,6 +27,7 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import pydantic
 import torch
 from pydantic import Field
@@ -34,7 +35,7 @@ from torch import Tensor
 
 from legibml.checkpoint import save_tensors
 from legibml.errors import ConfigError, validation_error
-from legibml.geometry import points_at_arc_length, resample_polyline, safe_norm, tangent_at_arc_length
+from legibml.geometry import points_at_arc_length, resample_polyline, tangent_at_arc_length
 from legibml.human.arm import DEFAULT_SHOULDER, FOREARM_LENGTH, UPPER_ARM_LENGTH
 from legibml.human.domain import ModelDomain
 from legibml.human.features import (
@@ -247,16 +248,19 @@ class LearnedModel(HumanModel):
         """
         init = init.detach()
         b, r, n, d = init.shape
-        chord = safe_norm(init[..., -1, :] - init[..., 0, :]).clamp(min=1e-3).reshape(-1)  # (B·R,)
-        factor = torch.linalg.cholesky(self.metric(chord, n - 1, heading is not None))
-        eye = torch.eye(n - 2, dtype=init.dtype).expand_as(factor)
-        # z = U⁻ᵀ y, in metres: (B·R, L − 1, L − 1).
-        unscale = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye, upper=True) * chord[:, None, None]
         layout = torch.arange(b).repeat_interleave(r)
         flat_heading = None if heading is None else heading.detach().reshape(b * r, d)
-        best, _ = minimise_trajectories(init.reshape(b * r, n, d), unscale, layout, context.detach(),
-                                        self.weights / self.scales, flat_heading, self.iterations)
+        best, _ = minimise_trajectories(init.reshape(b * r, n, d), self.metric_terms(n - 1, heading is not None),
+                                        layout, context.detach(), self.weights / self.scales, flat_heading,
+                                        self.iterations)
         return best.reshape(b, r, n, d)
+
+    def metric_terms(self, segments: int, heading: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(A, B)``: :meth:`metric` of chord ``c`` is ``c A + c² B`` (its ridge included), as float64 arrays."""
+        one, two = (self.metric(torch.tensor([c], dtype=torch.float64), segments, heading)[0].numpy()
+                    for c in (1.0, 2.0))
+        quadratic = 0.5 * (two - 2 * one)
+        return np.ascontiguousarray(one - quadratic), np.ascontiguousarray(quadratic)
 
     def metric(self, chord: Tensor, segments: int, heading: bool) -> Tensor:
         """``(R, L − 1, L − 1)``: the Hessian of the cost's smoothness terms in chord units.
@@ -268,7 +272,8 @@ class LearnedModel(HumanModel):
         heading feature adds ``2 L³ c²`` on the first waypoint, the length
         bends like ``L c D_1ᵀ D_1`` about a straight line, and the arm's
         joint-space effort moves with the hand like the velocity. A small
-        ridge keeps the metric positive definite whatever the weights.
+        ridge keeps the metric positive definite; without any smoothness
+        weight it is ``c I``.
 
         Args:
             chord: ``(R,)`` chord lengths ``c``, metres.
@@ -294,7 +299,8 @@ class LearnedModel(HumanModel):
             metric = metric + 2 * w["heading"] * big**3 * c2 * first
         size = metric.diagonal(dim1=-2, dim2=-1).mean(-1)[:, None, None]
         eye = torch.eye(n - 2, dtype=dtype)
-        return torch.where(size > 0, metric + 1e-6 * size * eye, eye.expand_as(metric))
+        # Without any smoothness weight, chord · I: still linear in the chord, as :meth:`metric_terms` needs.
+        return torch.where(size > 0, metric + 1e-6 * size * eye, chord[:, None, None] * eye)
 
     def _initial(
         self, scene: SceneBatch | None, context: Context, sources: Tensor, targets: Tensor

@@ -10,7 +10,9 @@ row stops as soon as it has converged.
 The variables of a row are ``y`` with interior waypoints
 ``x_{1…L−1} = x⁰_{1…L−1} + U y`` (``U`` ``(L − 1, L − 1)``, applied to each
 coordinate), the preconditioning of
-:meth:`legibml.human.LearnedModel.optimise`. Each iteration takes the
+:meth:`legibml.human.LearnedModel.optimise`, factorised per row in the
+compiled loop (:func:`preconditioner`) so that no row's result depends on
+the batch it is solved in. Each iteration takes the
 two-loop L-BFGS direction (a steepest-descent step of length
 ``first_step`` without curvature pairs; ``−∇f`` when the direction is not
 a descent direction), tries the unit step, and backtracks (Armijo, the
@@ -53,7 +55,7 @@ _TINY = 1e-300  # guards divisions by norms and curvatures that can be exactly z
 
 def minimise_trajectories(
     init: Tensor,
-    unscale: Tensor,
+    metric: tuple[np.ndarray, np.ndarray],
     layout: Tensor,
     context: Context,
     coefficients: Tensor,
@@ -69,7 +71,9 @@ def minimise_trajectories(
 
     Args:
         init: ``(R, L + 1, D)`` initial trajectories, metres; the ends stay fixed.
-        unscale: ``(R, L − 1, L − 1)`` the preconditioner ``U`` of each row, metres.
+        metric: ``(A, B)``, each ``(L − 1, L − 1)``: a row of chord ``c`` is
+            preconditioned by ``U = c (Rᵀ)⁻¹`` with ``R Rᵀ = c A + c² B``
+            (:meth:`legibml.human.LearnedModel.metric_terms`), computed per row.
         layout: ``(R,)`` the layout of ``context`` each row lies in.
         context: Geometry of the layouts.
         coefficients: ``(len(FEATURES),)`` the cost's weights divided by the feature scales.
@@ -83,31 +87,59 @@ def minimise_trajectories(
         backtracks: Maximum step reductions per iteration.
 
     Returns:
-        ``(R, L + 1, D)`` optimised trajectories and ``(R,)`` the iterations each row took.
+        ``(R, L + 1, D)`` optimised trajectories and ``(R,)`` the iterations
+        each row took. Each row's result depends on its own inputs only,
+        whatever the batch.
     """
     rows, n, d = init.shape
     use_torch_threads()
     head = np.zeros((rows, d)) if heading is None else float64_array(heading)
     packed = pack_context(context, int(layout.max()) + 1 if rows else 1, d)
-    paths, taken = _minimise(float64_array(init), float64_array(unscale), head, heading is not None,
+    paths, taken = _minimise(float64_array(init), metric[0], metric[1], head, heading is not None,
                              np.ascontiguousarray(layout.numpy().astype(np.int64)), float64_array(coefficients),
                              *packed, iterations, memory, tolerance, relative_tolerance, armijo, backtracks)
     return torch.from_numpy(paths).to(init.dtype), torch.from_numpy(taken)
 
 
 @numba.njit(cache=True, parallel=True)
-def _minimise(init, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
-              has_shoulder, scales, iterations, memory, tolerance, relative_tolerance, armijo,
+def _minimise(init, metric_a, metric_b, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder,
+              has_bounds, has_shoulder, scales, iterations, memory, tolerance, relative_tolerance, armijo,
               backtracks):  # pragma: no cover (compiled)
     rows, n, d = init.shape
     out = init.copy()
     taken = np.zeros(rows, dtype=np.int64)
     size = workspace_size(n, d)
     for row in numba.prange(rows):
-        taken[row], _ = lbfgs(out[row], unscale[row], head[row], has_heading, layout[row], coef, edges, n_edges,
-                            bounds, items, shoulder, has_bounds, has_shoulder, scales, np.empty(size), iterations,
-                            memory, tolerance, relative_tolerance, armijo, backtracks)
+        sq = 0.0
+        for j in range(d):
+            sq += (init[row, n - 1, j] - init[row, 0, j]) ** 2
+        unscale = preconditioner(max(math.sqrt(sq), 1e-3), metric_a, metric_b)
+        taken[row], _ = lbfgs(out[row], unscale, head[row], has_heading, layout[row], coef, edges, n_edges,
+                              bounds, items, shoulder, has_bounds, has_shoulder, scales, np.empty(size), iterations,
+                              memory, tolerance, relative_tolerance, armijo, backtracks)
     return out, taken
+
+
+@numba.njit(cache=True)
+def preconditioner(chord, a, b):  # pragma: no cover (compiled)
+    """``U = chord · (Rᵀ)⁻¹`` (upper triangular) for the Cholesky factor ``R Rᵀ`` of ``chord · a + chord² · b``."""
+    n = a.shape[0]
+    metric = chord * a + chord * chord * b
+    low = np.zeros((n, n))
+    for i in range(n):
+        for j in range(i + 1):
+            acc = metric[i, j]
+            for k in range(j):
+                acc -= low[i, k] * low[j, k]
+            low[i, j] = math.sqrt(acc) if i == j else acc / low[j, j]
+    inv = np.zeros((n, n))  # (Rᵀ)⁻¹: solve Rᵀ X = I column by column, backwards
+    for c in range(n):
+        for i in range(n - 1, -1, -1):
+            acc = 1.0 if i == c else 0.0
+            for k in range(i + 1, n):
+                acc -= low[k, i] * inv[k, c]
+            inv[i, c] = acc / low[i, i]
+    return inv * chord
 
 
 @numba.njit(cache=True, inline="always")

@@ -33,7 +33,7 @@ from legibml.geometry import _arc_length_loop
 from legibml.human.features import TABLE_TOLERANCE
 from legibml.human.kernel import PackedContext, pack_context, row_cost, workspace_size
 from legibml.human.learned import LearnedModel
-from legibml.human.optimiser import lbfgs
+from legibml.human.optimiser import lbfgs, preconditioner
 from legibml.scene import SceneBatch
 
 
@@ -67,13 +67,7 @@ class CostTracker:
         self.warm = int(self.context.n_edges[0]) == 0
         self.coefficients = np.ascontiguousarray((model.weights / model.scales).numpy())
         segments = model.waypoints
-        # The preconditioner's metric is chord · A + chord² · B (ridge included): both from the model's own.
-        self.metric = {}
-        for heading in (False, True):
-            one, two = (model.metric(torch.tensor([c], dtype=torch.float64), segments, heading)[0].numpy()
-                        for c in (1.0, 2.0))
-            quadratic = 0.5 * (two - 2 * one)
-            self.metric[heading] = (np.ascontiguousarray(one - quadratic), np.ascontiguousarray(quadratic))
+        self.metric = {heading: model.metric_terms(segments, heading) for heading in (False, True)}
         self.paths: np.ndarray | None = None  # (G, L + 1, D): each goal's last optimum
         self.converged = False  # whether every goal's last solve stopped by its tolerance, before the cap
         self._followed = False
@@ -152,29 +146,6 @@ def admissible(model: LearnedModel, point: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _unscale(chord, a, b):  # pragma: no cover (compiled)
-    """``U = chord · (Rᵀ)⁻¹`` for the Cholesky factor ``R Rᵀ`` of ``chord · a + chord² · b`` (upper triangular)."""
-    n = a.shape[0]
-    metric = chord * a + chord * chord * b
-    low = np.zeros((n, n))
-    for i in range(n):
-        for j in range(i + 1):
-            acc = metric[i, j]
-            for k in range(j):
-                acc -= low[i, k] * low[j, k]
-            low[i, j] = math.sqrt(acc) if i == j else acc / low[j, j]
-    # (Rᵀ)⁻¹ is upper triangular: solve Rᵀ X = I column by column, backwards.
-    inv = np.zeros((n, n))
-    for c in range(n):
-        for i in range(n - 1, -1, -1):
-            acc = 1.0 if i == c else 0.0
-            for k in range(i + 1, n):
-                acc -= low[k, i] * inv[k, c]
-            inv[i, c] = acc / low[i, i]
-    return inv * chord
-
-
-@numba.njit(cache=True)
 def _track(paths, source, head, has_heading, a, b, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, work, iterations):  # pragma: no cover (compiled)
     """Shift each goal's path to start at ``source``, re-optimise it in place: the optimal costs and iterations."""
@@ -194,7 +165,7 @@ def _track(paths, source, head, has_heading, a, b, coef, edges, n_edges, bounds,
         sq = 0.0
         for j in range(d):
             sq += (paths[g, segs, j] - paths[g, 0, j]) ** 2
-        unscale = _unscale(max(math.sqrt(sq), 1e-3), a, b)
+        unscale = preconditioner(max(math.sqrt(sq), 1e-3), a, b)
         taken[g], costs[g] = lbfgs(paths[g], unscale, head, has_heading, 0, coef, edges, n_edges, bounds, items, shoulder,
                             has_bounds, has_shoulder, scales, work, iterations, 8, 1e-7, 1e-10, 1e-4, 4)
     return costs, taken
