@@ -19,7 +19,7 @@ from legibml.atomic import write_bytes_atomically
 from legibml.errors import ConfigError
 from legibml.evaluation import DEFAULT_FRACTIONS
 from legibml.resources import shipped
-from legibml.human import HumanSetup, load_model, resolve_human
+from legibml.human import HumanSetup, LearnedModel, load_model, resolve_human
 from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective
 from legibml.scene import Scene, json_schema
 
@@ -117,6 +117,8 @@ def _cmd_score(args: argparse.Namespace) -> int:
     scene = Scene.from_file(args.scene)
     setup = resolve_human(scene, args.model, args.beta, args.clearance)
     model = setup.model
+    if args.model_iterations is not None and isinstance(model, LearnedModel):
+        model.iterations = args.model_iterations
     schedule, batches = ScheduleObjective.from_scene(scene, setup.beta)
     objective = schedule.objective
     with torch.no_grad():
@@ -476,6 +478,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="obstacle inflation in metres (default: the scene's if it sets one, else the model's)")
     score.add_argument("--beta", type=_positive, default=None,
                        help="rationality per unit of cost (default: the scene's if it sets one, else the model's)")
+    score.add_argument("--model-iterations", type=_positive_int, default=None, metavar="N",
+                       help="a learned model's L-BFGS iterations (default: the model's own; a search job's "
+                       "model_iterations reproduce its archive's values)")
     score.add_argument("--json", action="store_true", help="print one JSON object; its key 'objective' is the objective")
     score.add_argument("--plot", type=Path, default=None, metavar="PATH", help="write a PNG of the scene and its paths")
     score.set_defaults(func=_cmd_score)

@@ -259,3 +259,14 @@ def test_ctrl_c_is_one_line_and_status_130(tmp_path: Path) -> None:
     _, err = job.communicate(timeout=120)
     assert job.returncode == 130
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("legibml: interrupted")
+
+
+def test_score_takes_a_learned_models_iterations(capsys: pytest.CaptureFixture[str]) -> None:
+    scene = str(ROOT / "search" / "scenes" / "tabletop.toml")
+    with pytest.raises(SystemExit) as exc:
+        main(["score", scene, "--model", str(MODELS / "reaching.pt"), "--model-iterations", "0"])
+    assert exc.value.code == 2 and "--model-iterations" in capsys.readouterr().err
+    assert main(["score", scene, "--model", str(MODELS / "reaching.pt"), "--model-iterations", "3", "--json"]) == 0
+    few = json.loads(capsys.readouterr().out)["objective"]
+    assert main(["score", scene, "--model", str(MODELS / "reaching.pt"), "--json"]) == 0
+    assert few != json.loads(capsys.readouterr().out)["objective"]  # the optimiser stopped earlier

@@ -120,6 +120,7 @@ def test_dqd_jacobians_match_finite_differences(tabletop_barriers: Scene) -> Non
         (("seed = 1", "seed = -1"), r"seed: input should be greater than or equal to 0"),
         (("seed = 1", "seed = 1e20"), r"seed: input should be a valid integer"),
         (("barriers = 2", "barriers = true"), r"layout.barriers: input should be a valid integer \(got True\)"),
+        (("seed = 1", "seed = 1\nmodel_iterations = 0"), r"model_iterations: input should be greater than or equal to 1"),
     ],
 )
 def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str) -> None:
@@ -127,6 +128,19 @@ def test_bad_search_configs(tmp_path: Path, edit: tuple[str, str], pattern: str)
     path.write_text(path.read_text().replace(*edit))
     with pytest.raises(ConfigError, match=r"cma-me.toml: " + pattern):
         load_search_config(path)
+
+
+def test_a_learned_models_search_iterations_come_from_the_config(tmp_path: Path) -> None:
+    path = tiny_config(tmp_path, "map-elites", iterations=1)
+    text = path.read_text().replace("seed = 1", f'seed = 1\nmodel = "{(ROOT / "models" / "reaching.pt").as_posix()}"'
+                                               "\nmodel_iterations = 7")
+    path.write_text(text)
+    lines: list[str] = []
+    result = run_search(path, progress=False, log=lines.append)
+    assert result.report["model_iterations"] == 7 and any("7 L-BFGS iterations" in line for line in lines)
+    path.write_text(text.replace(f'model = "{(ROOT / "models" / "reaching.pt").as_posix()}"\n', ""))
+    shortest = run_search(path, progress=False, log=lambda _: None, overwrite=True)  # nothing to set: no optimiser
+    assert shortest.report["model_iterations"] is None
 
 
 def test_shipped_search_configs_load() -> None:

@@ -37,10 +37,11 @@ def test_an_installed_wheel_runs_the_demo_and_loads_its_data(tmp_path: Path) -> 
     assert "baseline 589.863" in demo.stdout
     report = json.loads((work / "demo" / "report.json").read_text())
     assert report["evaluations"] >= 64 and (work / "demo" / "best.toml").is_file()
-    # The best layout, scored with the demo's model, is the best the search reported: the saved scene leaves β
-    # to the model, as the shipped scene does.
+    # The best layout, scored with the demo's model at the job's iterations, is the best the search reported: the
+    # saved scene leaves β to the model, as the shipped scene does.
     model = site / "legibml" / "shipped" / "models" / "reaching.pt"
-    score = subprocess.run([sys.executable, "-m", "legibml", "score", "demo/best.toml", "--model", str(model), "--json"],
+    score = subprocess.run([sys.executable, "-m", "legibml", "score", "demo/best.toml", "--model", str(model),
+                            "--model-iterations", str(report["model_iterations"]), "--json"],
                            cwd=work, env=env, capture_output=True, text=True, timeout=300)
     assert score.returncode == 0, score.stderr
     scored = json.loads(score.stdout)

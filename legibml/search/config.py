@@ -105,6 +105,9 @@ class SearchConfig(_Strict):
 
     scene: str = Field(description="scene file, relative to this config")
     model: str = Field(default="shortest-path", description="'shortest-path' or a trained model's .pt path")
+    model_iterations: Annotated[Integer, Field(ge=1, le=5000)] | None = Field(
+        default=None, description="a learned model's L-BFGS iterations for the values the archive stores "
+        "(default: the model's own; the shortest-path model has none)")
     seed: Seed = 0
     output: str = Field(default="../out/search", description="output folder, relative to this config")
     checkpoint_every: Annotated[Integer, Field(ge=1)] = Field(

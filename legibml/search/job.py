@@ -60,7 +60,7 @@ from legibml.atomic import write_text_atomically
 from legibml.checkpoint import config_digest, load_checkpoint, record_digest, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
-from legibml.human import HumanSetup, resolve_human
+from legibml.human import HumanSetup, LearnedModel, resolve_human
 from legibml.lock import FolderLock
 from legibml.legibility import ScheduleObjective, TaskObjective
 from legibml.scene import Scene, done_names
@@ -229,7 +229,10 @@ def _setup(config: SearchConfig, config_path: Path, log: Callable[[str], None]) 
         setup = resolve_human(scene, model_name)
     except ValueError as exc:
         raise ConfigError(config_path, "model", str(exc)) from None
-    log(f"human model {setup.model.name}: {setup.describe()}")
+    if config.model_iterations is not None and isinstance(setup.model, LearnedModel):
+        setup.model.iterations = config.model_iterations  # (the shortest path has no optimiser: nothing to set)
+    log(f"human model {setup.model.name}: {setup.describe()}"
+        + (f", {setup.model.iterations} L-BFGS iterations" if isinstance(setup.model, LearnedModel) else ""))
     return scene, setup, model_name
 
 
@@ -496,6 +499,7 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
         "algorithm": config.algorithm.name,
         "state_algorithm": "cma-es",
         "model": static_report["model"],
+        "model_iterations": static_report["model_iterations"],
         "beta": setup.beta,
         "beta_from": setup.origin["beta"],
         "clearance": setup.clearance,
@@ -561,6 +565,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "qd_score_offset": float(archive.qd_score_offset),
         "algorithm": config.algorithm.name,
         "model": repr(model),
+        "model_iterations": model.iterations if isinstance(model, LearnedModel) else None,
         "beta": setup.beta,
         "beta_from": setup.origin["beta"],
         "clearance": setup.clearance,
