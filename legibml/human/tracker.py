@@ -76,10 +76,6 @@ class CostTracker:
         self._work = np.empty(workspace_size(segments + 1, model.dim))
         self._fractions = torch.linspace(0.0, 1.0, segments + 1, dtype=torch.float64).numpy()  # as resample_polyline
 
-    def reset(self) -> None:
-        """Forget the last optima: the next :meth:`cost_to_go` starts cold."""
-        self.paths = None
-
     def remember(self, source: np.ndarray, capacity: int = 16) -> None:
         """Keep the last optima as those from ``source`` (the ``capacity`` latest sources are kept)."""
         if self.paths is None:
@@ -103,10 +99,10 @@ class CostTracker:
         """``(G,)`` optimal costs from ``source`` ``(D,)``, moving along ``heading`` (``None``: none), to each goal.
 
         Warm-started from the last call's optima with ``warm_iterations``
-        (the first after :meth:`reset` starts as
-        :meth:`LearnedModel.cost_to_go` does, and the first after
-        :meth:`follow` runs the model's own iterations). Goals the shortest
-        path cannot reach cost ``inf``.
+        (the first call, and every call among obstacles, starts as
+        :meth:`LearnedModel.cost_to_go` does; the first after :meth:`follow`
+        runs the model's own iterations). Goals the shortest path cannot
+        reach cost ``inf``.
         """
         model = self.model
         source = np.asarray(source, dtype=np.float64)
