@@ -387,6 +387,8 @@ class GoalPredictor:
             source = admissible(self.model, start)
             from_start.recall(source)  # reaches start where earlier ones did: from their optima
             reach.from_start = from_start.cost_to_go(source, None)
+            if from_start.converged:  # (otherwise remembered once the next updates' solves converge)
+                from_start.remember(source)
             reach.source = source
             from_q.follow(from_start)  # Q starts at S: its solves start from the start's optima
             return reach
