@@ -314,7 +314,7 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
         layout: The row's layout in the packed context.
         edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales:
             The :class:`PackedContext`.
-        work: A :class:`Workspace` for ``L + 1`` waypoints in ``D`` dimensions.
+        work: A float64 scratch buffer of at least :func:`workspace_size` ``(L + 1, D)`` entries.
 
     Returns:
         The cost: ``Σ_i coef_i f_i(x) + penalty(x)``.

@@ -229,11 +229,12 @@ class LearnedModel(HumanModel):
     def optimise(self, init: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
         """Minimise the cost over the interior waypoints.
 
-        L-BFGS over the interior waypoints of each row, compiled and parallel
-        over rows (:func:`legibml.human.optimiser.minimise_trajectories`), preconditioned by the cost's smoothness terms
-        (:meth:`metric`): the variables are ``y = Uᵀ z`` with ``A = U Uᵀ``
-        the Cholesky factor of the metric and ``z`` the waypoints' offsets in
-        units of each trajectory's chord. The cost's quadratic part is then
+        L-BFGS over the interior waypoints of each row, compiled and
+        parallel over rows (:func:`legibml.human.optimiser.minimise_trajectories`),
+        preconditioned by the cost's smoothness terms (:meth:`metric`): the
+        variables are ``y = Uᵀ z`` with ``A = U Uᵀ`` the Cholesky factor of
+        the metric and ``z`` the waypoints' offsets in units of each
+        trajectory's chord. The cost's quadratic part is then
         ``|y|²``, so walking across a room and reaching across a table are
         equally well conditioned, and a unit gradient step is the right
         first step.

@@ -52,6 +52,10 @@ CURVATURE_FLOOR = 1e-12
 
 _TINY = 1e-300  # guards divisions by norms and curvatures that can be exactly zero
 
+#: The learned model's L-BFGS settings: curvature pairs kept, the gradient's max-norm and the relative
+#: decrease at which a row stops, the Armijo constant and the step reductions of a line search.
+MEMORY, TOLERANCE, RELATIVE_TOLERANCE, ARMIJO, BACKTRACKS = 8, 1e-7, 1e-10, 1e-4, 4
+
 
 def minimise_trajectories(
     init: Tensor,
@@ -61,11 +65,11 @@ def minimise_trajectories(
     coefficients: Tensor,
     heading: Tensor | None = None,
     iterations: int = 40,
-    memory: int = 8,
-    tolerance: float = 1e-7,
-    relative_tolerance: float = 1e-10,
-    armijo: float = 1e-4,
-    backtracks: int = 4,
+    memory: int = MEMORY,
+    tolerance: float = TOLERANCE,
+    relative_tolerance: float = RELATIVE_TOLERANCE,
+    armijo: float = ARMIJO,
+    backtracks: int = BACKTRACKS,
 ) -> tuple[Tensor, Tensor]:
     """Minimise the learned cost of each row over its interior waypoints.
 

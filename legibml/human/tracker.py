@@ -33,7 +33,7 @@ from legibml.geometry import _arc_length_loop
 from legibml.human.features import TABLE_TOLERANCE
 from legibml.human.kernel import PackedContext, pack_context, row_cost, workspace_size
 from legibml.human.learned import LearnedModel
-from legibml.human.optimiser import lbfgs, preconditioner
+from legibml.human.optimiser import ARMIJO, BACKTRACKS, MEMORY, RELATIVE_TOLERANCE, TOLERANCE, lbfgs, preconditioner
 from legibml.scene import SceneBatch
 
 
@@ -63,7 +63,8 @@ class CostTracker:
         self.goals = np.ascontiguousarray(np.asarray(goals, dtype=np.float64))
         if self.goals.ndim != 2 or self.goals.shape[1] != model.dim:
             raise ValueError(f"goals must be (G, {model.dim}), got {self.goals.shape}")
-        self.context: PackedContext = pack_context(model.context(scene), 1, model.dim)
+        self._scene_context = model.context(scene)  # the tensors a cold solve's shortest path starts from
+        self.context: PackedContext = pack_context(self._scene_context, 1, model.dim)
         self.warm = int(self.context.n_edges[0]) == 0
         self.coefficients = np.ascontiguousarray((model.weights / model.scales).numpy())
         segments = model.waypoints
@@ -110,8 +111,7 @@ class CostTracker:
         if cold:
             with torch.no_grad():
                 src = torch.as_tensor(source)[None, None]
-                init, reachable = model._initial(self.scene, model.context(self.scene), src,
-                                                 torch.as_tensor(self.goals)[None])
+                init, reachable = model._initial(self.scene, self._scene_context, src, torch.as_tensor(self.goals)[None])
             self.paths = np.ascontiguousarray(init[0, 0].numpy())
             self.reachable = np.ones(len(self.goals), dtype=np.bool_) if reachable is None else \
                 reachable[0, 0].numpy().copy()
@@ -162,8 +162,9 @@ def _track(paths, source, head, has_heading, a, b, coef, edges, n_edges, bounds,
         for j in range(d):
             sq += (paths[g, segs, j] - paths[g, 0, j]) ** 2
         unscale = preconditioner(max(math.sqrt(sq), 1e-3), a, b)
-        taken[g], costs[g] = lbfgs(paths[g], unscale, head, has_heading, 0, coef, edges, n_edges, bounds, items, shoulder,
-                            has_bounds, has_shoulder, scales, work, iterations, 8, 1e-7, 1e-10, 1e-4, 4)
+        taken[g], costs[g] = lbfgs(paths[g], unscale, head, has_heading, 0, coef, edges, n_edges, bounds, items,
+                                   shoulder, has_bounds, has_shoulder, scales, work, iterations, MEMORY, TOLERANCE,
+                                   RELATIVE_TOLERANCE, ARMIJO, BACKTRACKS)
     return costs, taken
 
 
