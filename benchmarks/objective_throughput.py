@@ -6,14 +6,17 @@ random valid layouts, the shortest-path human model. The batched objective
 512; the reference (`enumerated_objective`: a Python loop over scenes, every
 valid ordering enumerated, the model called once per step) is timed the same
 way on a few layouts in the same run: after a warm-up call, the median of
-several runs. A cProfile of batch 512 then gives the time of each stage
+several runs. The public peer's per-layout numpy metric
+(``peer_metric.py``, cairo-robotics/tabletop_workspace_opt's algorithm
+re-implemented) is timed on the same layouts in the same run, for the
+batched objective's ratio to it. A cProfile of batch 512 then gives the time of each stage
 (planning, observing, the cost-to-go from the observed points, the
 posterior with EnvLegibility; inside them the compiled loops of the graph
 and the routes, and the barrier merging). Prints the figures and their ratios, and writes them to
 ``benchmarks/results/objective_throughput.json`` (``RESULTS.md``'s table is
 generated from it: ``python benchmarks/tables.py``).
 
-    python benchmarks/objective_throughput.py [--reference-scenes 8] [--repeats 5] [--threads 2]
+    python benchmarks/objective_throughput.py [--reference-scenes 8] [--peer-scenes 64] [--repeats 5] [--threads 2]
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 import torch
 
 from _common import machine, median_seconds, random_layouts
+from peer_metric import peer_loss
 from legibml.human import ShortestPathModel
 from legibml.legibility import TaskObjective
 from legibml.scene import Scene, stack_scenes
@@ -69,6 +73,7 @@ def stage_profile(objective: TaskObjective, batch, model, calls: int = 5) -> tup
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reference-scenes", type=int, default=8)
+    parser.add_argument("--peer-scenes", type=int, default=64, help="layouts the peer's metric is timed on")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=2, help="torch threads (the machine's 2 cores)")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "objective_throughput.json")
@@ -99,8 +104,19 @@ def main() -> None:
     agreement = float(np.abs(check - np.array(reference)).max())
     print(f"max |batched - reference| on those scenes: {agreement:.2e}")
 
+    peer_scenes = [(np.asarray(s.start), np.asarray(s.item_positions)) for s in layouts[: args.peer_scenes]]
+
+    def run_peer() -> None:
+        for start, items in peer_scenes:
+            peer_loss(start, items)
+
+    peer_rate = len(peer_scenes) / median_seconds(run_peer, repeats=max(1, args.repeats // 2))
+    print(f"peer's per-layout metric (numpy, straight lines): {peer_rate:8.1f} scenes/s  ({len(peer_scenes)} scenes)")
+
     rows = [{"what": f"reference ({len(ref_scenes)} layouts)", "batch": len(ref_scenes), "scenes_per_second": ref_rate,
-             "ratio": 1.0}]
+             "ratio": 1.0, "peer_ratio": ref_rate / peer_rate},
+            {"what": f"peer's per-layout metric ({len(peer_scenes)} layouts)", "batch": 1,
+             "scenes_per_second": peer_rate, "ratio": peer_rate / ref_rate, "peer_ratio": 1.0}]
     for size in (1, 64, 512):
         batch = stack_scenes(layouts[:size])
 
@@ -111,9 +127,9 @@ def main() -> None:
         seconds = median_seconds(run, repeats=args.repeats)
         rate = size / seconds
         print(f"batched, batch {size:4d}: {rate:10.1f} scenes/s  (median {seconds * 1e3:8.2f} ms)  "
-              f"{rate / ref_rate:8.1f}x reference")
+              f"{rate / ref_rate:8.1f}x reference  {rate / peer_rate:6.1f}x the peer's metric")
         rows.append({"what": f"batched, batch {size}", "batch": size, "scenes_per_second": rate,
-                     "ratio": rate / ref_rate})
+                     "ratio": rate / ref_rate, "peer_ratio": rate / peer_rate})
     total, stages = stage_profile(objective, stack_scenes(layouts), model)
     print(f"profile of batch 512 (cProfile, {total * 1e3:.1f} ms a call under it):")
     for row in stages:

@@ -162,11 +162,12 @@ def predictor_faithfulness() -> str:
 
 
 def objective_throughput() -> str:
-    """Scenes per second of the batched objective and of the literal reference, timed alike."""
+    """Scenes per second of the batched objective, the literal reference and the peer's metric, timed alike."""
     data = _load("objective_throughput.json")
-    lines = [_header(["", "scenes / s", "ratio to the reference"])]
+    lines = [_header(["", "scenes / s", "ratio to the reference", "ratio to the peer's metric"])]
     for r in data["rows"]:
-        lines.append(_row([r["what"], f"{r['scenes_per_second']:,.1f}", f"{r['ratio']:,.0f}×"]))
+        lines.append(_row([r["what"], f"{r['scenes_per_second']:,.1f}", f"{r['ratio']:,.0f}×",
+                           f"{r['peer_ratio']:.3g}×"]))
     return "\n".join(lines) + (f"\n\n{data['machine']}; load {data['load_1min']:.2f}; scene {data['scene']}; "
                                f"batched and reference agree to {data['max_difference']:.1e}.")
 
