@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.test_benchmark_tables import benchmark
 
 
 def _peer():
-    spec = importlib.util.spec_from_file_location("peer_metric", ROOT / "benchmarks" / "peer_metric.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark("peer_metric")
 
 
 def _closed_form(start: np.ndarray, items: np.ndarray, beta: float) -> float:
