@@ -21,9 +21,11 @@ small β and the goal posterior flattens instead of committing wrongly.
 
 **Amortised.** With a learned model each update's costs come from a
 :class:`~legibml.human.tracker.CostTracker` per layout: compiled solves,
-warm-started in free space from the last update's optima (a few
-iterations), and the start's costs from the optima of the nearest earlier
-start; ``amortised=False`` plans every update from scratch as ``legibml
+warm-started in free space from the last update's optima, and the start's
+costs from the optima of the nearest earlier start. Every solve of an
+update, a reach's onset included, runs at most ``warm_iterations`` L-BFGS
+iterations; the start's costs go on converging over the next updates.
+``amortised=False`` plans every update from scratch as ``legibml
 evaluate`` does.
 
 **Reaches.** :meth:`GoalPredictor.reset` with a start begins a reach there;
@@ -162,7 +164,8 @@ class GoalPredictor:
             last update's optima (:class:`~legibml.human.tracker.CostTracker`);
             ``False`` plans every update from scratch as ``legibml evaluate``
             does (the reference the amortised belief is measured against).
-        warm_iterations: L-BFGS iterations of an amortised update's solves.
+        warm_iterations: L-BFGS iterations of each of an amortised update's solves (from the
+            start and from ``Q``, at an onset too).
     """
 
     _last_t: float | None  # time of the last used observation (set by _reset_state)
@@ -219,6 +222,7 @@ class GoalPredictor:
         self.warm_iterations = int(warm_iterations)
         # By layout (the id of its SceneBatch: the base's or a state's): the trackers from the start and from Q.
         self._trackers: dict[int, tuple[CostTracker, CostTracker]] = {}
+        self._task_state()
         self._reset_state()
         self._trackers_now()  # the base layout's, at load
 
@@ -255,7 +259,7 @@ class GoalPredictor:
     @property
     def scene(self) -> SceneBatch:
         """The layout shown now: the current task state's (a schedule's) or the scene's."""
-        return self._states.get(self._done_mask(), self._base)
+        return self._states.get(self._mask, self._base)
 
     def _done_mask(self) -> int:
         if self.task is None:
@@ -265,10 +269,18 @@ class GoalPredictor:
     @property
     def goals(self) -> tuple[str, ...]:
         """The goals valid now: the task's subtasks whose predecessors are done (every goal without a task)."""
+        return self._valid
+
+    def _task_state(self) -> None:
+        """Cache what the task's state decides (the done mask, the valid goals, the layout's bounds)."""
+        self._mask = self._done_mask()
         if self.task is None:
-            return self.goal_ids
-        valid = self.task.valid_goals(self._done_mask())
-        return tuple(name for i, name in enumerate(self.task.subtasks) if (valid >> i) & 1)
+            self._valid = self.goal_ids
+        else:
+            valid = self.task.valid_goals(self._mask)
+            self._valid = tuple(name for i, name in enumerate(self.task.subtasks) if (valid >> i) & 1)
+        self._valid_index = np.array([self._goal_index[g] for g in self._valid], dtype=np.int64)
+        self._bounds = self.scene.bounds[0].numpy().copy()
 
     def complete(self, goal: str) -> None:
         """A subtask is done: the valid goals follow the precedence, and the current reach ends.
@@ -281,6 +293,7 @@ class GoalPredictor:
         if goal not in self.goals:
             raise ValueError(f"goal {goal!r} is not valid now (valid: {', '.join(self.goals) or 'none'})")
         self._done.add(goal)
+        self._task_state()
         self._reset_state()
 
     # ---------------------------------------------------------------- stream
@@ -350,9 +363,9 @@ class GoalPredictor:
         return point
 
     def _outside(self, point: np.ndarray) -> bool:
-        bounds = self.scene.bounds[0].numpy()
-        return bool((point[:2] < bounds[0] - self.max_distance).any()
-                    or (point[:2] > bounds[1] + self.max_distance).any())
+        bounds, margin = self._bounds, self.max_distance
+        return bool(point[0] < bounds[0, 0] - margin or point[1] < bounds[0, 1] - margin
+                    or point[0] > bounds[1, 0] + margin or point[1] > bounds[1, 1] + margin)
 
     def _sustained(self, condition) -> bool:
         """Whether the speed over the recent window satisfies ``condition`` for ``hold`` seconds."""
@@ -369,7 +382,7 @@ class GoalPredictor:
         key = id(scene)
         if key not in self._trackers:
             model, goals = self.model, self.goal_points.numpy()
-            from_start = CostTracker(model, scene, goals, warm_iterations=model.iterations)
+            from_start = CostTracker(model, scene, goals, warm_iterations=self.warm_iterations)
             rest = scene.start[0].numpy()
             if model.dim == 3:
                 rest = np.append(rest, 0.0)
@@ -412,7 +425,7 @@ class GoalPredictor:
         if not valid:
             self._previous = Belief(t, {}, None, 0.0, None, float(self.betas[-1]), self._reach is not None)
             return self._previous
-        index = np.array([self._goal_index[g] for g in valid])
+        index = self._valid_index
         reach = self._reach
         if reach is None or len(reach.points) < 2:
             p = np.full(len(valid), 1.0 / len(valid))

@@ -71,7 +71,6 @@ class CostTracker:
         self.metric = {heading: model.metric_terms(segments, heading) for heading in (False, True)}
         self.paths: np.ndarray | None = None  # (G, L + 1, D): each goal's last optimum
         self.converged = False  # whether every goal's last solve stopped by its tolerance, before the cap
-        self._followed = False
         self._memory: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (source, paths, reachable)
         self.reachable = np.ones(len(self.goals), dtype=np.bool_)
         self._work = np.empty(workspace_size(segments + 1, model.dim))
@@ -94,16 +93,15 @@ class CostTracker:
         """Start the next solves from another tracker's last optima (e.g. the start's, when ``Q`` leaves it)."""
         self.paths = None if other.paths is None else other.paths.copy()
         self.reachable = other.reachable.copy()
-        self._followed = True  # that next solve runs the model's own iterations: its problem has changed
 
     def cost_to_go(self, source: np.ndarray, heading: np.ndarray | None) -> np.ndarray:
         """``(G,)`` optimal costs from ``source`` ``(D,)``, moving along ``heading`` (``None``: none), to each goal.
 
-        Warm-started from the last call's optima with ``warm_iterations``
-        (the first call, and every call among obstacles, starts as
-        :meth:`LearnedModel.cost_to_go` does; the first after :meth:`follow`
-        runs the model's own iterations). Goals the shortest path cannot
-        reach cost ``inf``.
+        Warm-started from the last call's optima (or those :meth:`recall` or
+        :meth:`follow` set) with ``warm_iterations``; the first call, and
+        every call among obstacles, starts as
+        :meth:`LearnedModel.cost_to_go` does, with the model's own
+        iterations. Goals the shortest path cannot reach cost ``inf``.
         """
         model = self.model
         source = np.asarray(source, dtype=np.float64)
@@ -117,8 +115,7 @@ class CostTracker:
                 reachable[0, 0].numpy().copy()
         a, b = self.metric[heading is not None]
         head = np.zeros(model.dim) if heading is None else np.asarray(heading, dtype=np.float64)
-        iterations = model.iterations if cold or self._followed else min(self.warm_iterations, model.iterations)
-        self._followed = False
+        iterations = model.iterations if cold else min(self.warm_iterations, model.iterations)
         costs, taken = _track(self.paths, source, head, heading is not None, a, b, self.coefficients, *self.context,
                               self._work, iterations)
         self.converged = bool((taken < iterations).all())
