@@ -1,14 +1,16 @@
 """How far the search's learned objective is from the converged optimiser's, and what fewer iterations buy.
 
-Scores random feasible layouts of the shipped tabletop job (barriers on,
-items moved) with ``models/reaching.pt`` at several L-BFGS iteration caps
+Scores random feasible layouts of a shipped job (``--job``: the tabletop,
+items moved, or the warehouse; barriers on) with the job's learned model
+(``models/reaching.pt``, ``models/walking.pt``) at several L-BFGS iteration caps
 and compares each with the reference at ``--reference`` iterations (where
 every row has stopped by its own tolerance): the median and largest
 relative difference of the objective, the Spearman rank correlation over
 the layouts, and layouts per second (one batch, 1 torch thread). Writes
-``results/generator_agreement.json``.
+``results/generator_agreement.json`` (the tabletop) or
+``results/generator_agreement_<job>.json``.
 
-    python benchmarks/generator_agreement.py [--layouts 24] [--iterations 10 20 40] [--reference 300]
+    python benchmarks/generator_agreement.py [--job tabletop] [--layouts 24] [--iterations 10 20 40] [--reference 300]
 """
 
 from __future__ import annotations
@@ -34,20 +36,23 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--job", default="tabletop", choices=["tabletop", "warehouse"],
+                        help="the shipped search job (search/<job>.toml) and its model")
     parser.add_argument("--layouts", type=int, default=24)
     parser.add_argument("--iterations", type=int, nargs="+", default=[10, 20, 40])
     parser.add_argument("--reference", type=int, default=300)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    config = load_search_config(ROOT / "search" / "tabletop.toml")
+    config = load_search_config(ROOT / "search" / f"{args.job}.toml")
     scene = Scene.from_file(ROOT / "search" / config.scene)
-    setup = resolve_human(scene, ROOT / "models" / "reaching.pt")
+    setup = resolve_human(scene, (ROOT / "search" / config.model).resolve())
     model = setup.model
-    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size))
+    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size),
+                         move_items=config.layout.move_items)
     draws = enc.sample(20 * args.layouts, np.random.default_rng(5), p_on=0.75)
     batch = enc.decode(torch.as_tensor(draws[enc.feasible(draws)][: args.layouts]))
     objective = TaskObjective.from_scene(scene, setup.beta)
-    print(f"machine: {machine()}; load {os.getloadavg()[0]:.2f}; {batch.size} layouts; "
+    print(f"machine: {machine()}; load {os.getloadavg()[0]:.2f}; job {args.job}; {batch.size} layouts; "
           f"the model's own iterations: {model.iterations}")
 
     def score(iterations: int) -> tuple[np.ndarray, float]:
@@ -73,8 +78,9 @@ def main() -> None:
               f"{row['median_relative_difference']:.2e}, max {row['max_relative_difference']:.2e} "
               f"({100 * row['share_over_1_percent']:.1f} % of layouts over 1 %), "
               f"Spearman {row['spearman']:.4f}", flush=True)
-    out = Path(__file__).resolve().parent / "results" / "generator_agreement.json"
-    out.write_text(json.dumps({"machine": machine(), "threads": 1, "layouts": batch.size,
+    name = "generator_agreement" + ("" if args.job == "tabletop" else f"_{args.job}")
+    out = Path(__file__).resolve().parent / "results" / f"{name}.json"
+    out.write_text(json.dumps({"machine": machine(), "threads": 1, "job": args.job, "layouts": batch.size,
                                "reference_iterations": args.reference, "rows": rows}, indent=2))
     print(f"wrote {out}")
 
