@@ -194,6 +194,31 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
     assert np.abs(diff).max() > 1.0  # the objective does depend on these cubes
 
 
+@pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
+def test_a_layout_scores_the_same_alone_as_in_a_batch() -> None:
+    """Free layouts beside ones with barriers included: each row starts and converges as it would alone."""
+    from legibml.human import resolve_human
+    from legibml.legibility import TaskObjective
+    from legibml.search import LayoutEncoding, load_search_config
+
+    config = load_search_config(ROOT / "search" / "tabletop.toml")
+    scene = Scene.from_file(ROOT / "search" / config.scene)
+    setup = resolve_human(scene, ROOT / "models" / "reaching.pt")
+    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size))
+    draws = enc.sample(60, np.random.default_rng(3), p_on=0.5)
+    draws = draws[enc.feasible(draws)][:6]
+    batch = enc.decode(torch.as_tensor(draws))
+    assert batch.barrier_active is not None
+    free = ~batch.barrier_active.any(-1)
+    assert free.any() and not free.all()  # layouts with barriers and without, side by side
+    objective = TaskObjective.from_scene(scene, setup.beta)
+    with torch.no_grad():
+        together = objective(batch, setup.model)
+        alone = torch.cat([objective(enc.decode(torch.as_tensor(draws[i:i + 1])), setup.model)
+                           for i in range(len(draws))])
+    assert torch.equal(together, alone), (together - alone).abs().max()
+
+
 def test_checkpoint_round_trip_and_bad_files(walker: LearnedModel, tmp_path: Path) -> None:
     path = tmp_path / "m.pt"
     walker.save(path)

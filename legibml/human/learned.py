@@ -308,6 +308,10 @@ class LearnedModel(HumanModel):
     ) -> tuple[Tensor, Tensor | None]:
         """Shortest paths (straight lines in free space) resampled to ``(B, P, T, L + 1, D)``.
 
+        A layout without obstacles starts from the straight lines whatever
+        the batch holds, so its rows start, and end, the same alone as
+        beside layouts with obstacles.
+
         Returns:
             The initial trajectories, and ``(B, P, T)`` whether each target is
             reachable at all (``None`` when the scene has no obstacles).
@@ -321,10 +325,10 @@ class LearnedModel(HumanModel):
                 return line, None
             paths = ShortestPathModel(self.clearance).plan(scene, sources[..., :2], targets[..., :2])
             planar = resample_polyline(paths.waypoints, self.waypoints + 1)
-            if self.dim == 2:
-                return planar, paths.reachable
             # Reaching around barriers: the planar detour, with heights interpolated along it.
-            return torch.cat([planar, line[..., 2:]], -1), paths.reachable
+            detour = planar if self.dim == 2 else torch.cat([planar, line[..., 2:]], -1)
+            obstacles = context.polygons.mask.flatten(1).any(1)[:, None, None, None, None]
+            return torch.where(obstacles, detour, line), paths.reachable
 
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None

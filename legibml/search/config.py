@@ -76,9 +76,8 @@ class BudgetSpec(_Strict):
 class DistributedSpec(_Strict):
     """Where and in what pieces each batch is evaluated: in the search's process (the default) or on Dask.
 
-    A learned model's results depend on the batch a layout is evaluated
-    with (see :mod:`legibml.search.distributed`): give ``chunk_size`` to
-    make a Dask search equal a serial one.
+    Give ``chunk_size`` to make a Dask search equal a serial one bit for
+    bit whatever the model (see :mod:`legibml.search.distributed`).
     """
 
     enabled: Switch = Field(default=False, description="evaluate batches on a Dask cluster")

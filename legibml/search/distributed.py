@@ -7,18 +7,18 @@ by its scheduler's address — and concatenates the results in order. The
 workers receive the problem's definition once (scene, model, encoding,
 measures); replaying a checkpoint's record stays in the search's process.
 
-A layout's results depend on the layouts it is computed with, at the last
-bit: the batch pads node and edge lists to its fullest layout, and torch's
-reductions and SIMD kernels (``exp``, ``sigmoid`` on a tensor's remainder)
-round differently for other lengths. For the shortest-path model that stays
-within 1e-12 (1e-17 on the tabletop) and the archive is the serial one. A
-learned model's trajectory optimiser can carry such a bit to another local
-optimum of a reach (measured: an objective 98 apart for one layout of 32
-on the tabletop), so for it the pieces must be the same as the serial
-search's: with :attr:`LayoutProblem.chunk_size` set (``[distributed]
-chunk_size``), the evaluator sends exactly the pieces that
-:meth:`LayoutProblem.compute` computes in process, and the archive is the
-serial one bit for bit. On one machine the in-process batched evaluation
+A layout's results do not depend on the layouts it is computed with in
+the cases measured: random layouts of both shipped jobs, with the
+shortest-path and the learned models, score the same alone, in pieces and
+in one batch, bit for bit. The learned optimiser solves each row on its
+own (its preconditioner factorised per row) from a start that depends on
+its layout alone (tested). What could still differ is the last bit of a
+tensor reduction over lists padded to a batch's fullest layout, which a
+learned optimiser that has not converged could carry further; with
+:attr:`LayoutProblem.chunk_size` set (``[distributed] chunk_size``), the
+evaluator sends exactly the pieces that :meth:`LayoutProblem.compute`
+computes in process, which makes the archive the serial one bit for bit
+whatever the model. On one machine the in-process batched evaluation
 is the fast path: a cluster pays for transport and scheduling, and pays
 off when its workers are on several machines.
 """
