@@ -6,12 +6,13 @@ packing table, two AR barriers placed at random), one start and one goal per
 layout. The shortest-path model on the same triples is timed for
 comparison. Medians of several runs.
 
-    python benchmarks/generator_speed.py [--model models/walking.pt] [--repeats 3]
+    python benchmarks/generator_speed.py [--model models/walking.pt] [--repeats 3] [--threads 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import numpy as np
@@ -29,9 +30,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=ROOT / "models" / "walking.pt")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (the machine's 2 cores)")
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     model = LearnedModel.load(args.model)
-    print(f"machine: {machine()}")
+    print(f"machine: {machine()}; load {os.getloadavg()[0]:.2f}")
     print(f"model: {args.model.name}: {model.waypoints} segments, {model.iterations} L-BFGS iterations at most")
     rng = np.random.default_rng(0)
 
