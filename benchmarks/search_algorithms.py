@@ -1,13 +1,15 @@
 """QD score, coverage and best objective of each search algorithm under the same wall-clock budget.
 
-The tabletop job (`search/tabletop.toml`: six cubes, up to two AR barriers,
-archive over min item distance × active barriers) with a human model
+A search job (default `search/tabletop.toml`: six cubes, up to two AR
+barriers, archive over min item distance × active barriers; ``--config``
+another, e.g. `search/tabletop-tung2023-measures.toml`) with a human model
 (default: the learned reaching model), each algorithm given the same
 seconds, over several seeds. Prints every seed's QD score, coverage, mean
 elite objective and best objective, then medians over seeds with their
 range, and ratios to ``tung2023`` (Tung et al. 2023, Algorithms 1 and 2).
 
-    python benchmarks/search_algorithms.py [--model models/reaching.pt] [--seconds 30] [--seeds 3] [--algorithms ...]
+    python benchmarks/search_algorithms.py [--config search/tabletop.toml] [--model models/reaching.pt] [--seconds 30]
+        [--seeds 3] [--algorithms ...]
 """
 
 from __future__ import annotations
@@ -25,13 +27,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=ROOT / "search" / "tabletop.toml", help="the search job")
     parser.add_argument("--model", default=str(ROOT / "models" / "reaching.pt"))
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--algorithms", nargs="+", choices=ALGORITHMS, default=list(ALGORITHMS),
                         help="algorithms to run (ratios need 'seed')")
     args = parser.parse_args()
-    path = ROOT / "search" / "tabletop.toml"
+    path = args.config.resolve()
     base = load_search_config(path)
     print(f"machine: {machine()}")
     print(f"job: {path.name}, model {Path(args.model).name}, {args.seconds:g} s per run, {args.seeds} seeds")
