@@ -190,9 +190,9 @@ class Measure:
     Attributes:
         name: Registry key.
         description: One line, with units.
-        range: Default ``(lo, hi)`` of the archive axis, sized for the
-            tabletop scene (``search/scenes/tabletop*.toml``); see
-            :meth:`range_for` for other scenes.
+        range: Default ``(lo, hi)`` of the archive axis; a length measure's
+            is sized for a 1.2 m × 0.8 m workspace and scaled to a scene's
+            by :meth:`range_for`.
         fn: ``fn(batch, solutions, smooth, temperature=None) -> (B,)``.
         scale: How the range scales: ``"length"`` with the workspace
             diagonal, ``"barriers"`` with the number of barrier slots,
@@ -213,20 +213,21 @@ class Measure:
     def range_for(self, encoding) -> tuple[float, float]:
         """The default range for a :class:`~legibml.search.encoding.LayoutEncoding`'s scene.
 
-        Length measures scale ``range`` by the scene's diagonal over the
-        tabletop's (1.44 m); ``active_barriers`` spans ``[0, K]``.
+        Length measures scale ``range`` by the scene's diagonal over
+        :data:`REFERENCE_DIAGONAL`; ``active_barriers`` spans ``[0, K]``.
         """
         lo, hi = self.range
         if self.scale == "length":
             bounds = encoding.scene.bounds
-            f = float(np.hypot(*(bounds[1] - bounds[0]))) / _TABLETOP_DIAGONAL
+            f = float(np.hypot(*(bounds[1] - bounds[0]))) / REFERENCE_DIAGONAL
             return (lo * f, hi * f)
         if self.scale == "barriers":
             return (0.0, float(encoding.barriers))
         return (lo, hi)
 
 
-_TABLETOP_DIAGONAL = math.hypot(1.2, 0.8)
+#: Diagonal of the workspace the length measures' default ranges are sized for (1.2 m × 0.8 m), metres.
+REFERENCE_DIAGONAL = math.hypot(1.2, 0.8)
 
 MEASURES: dict[str, Measure] = {
     m.name: m
