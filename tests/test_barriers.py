@@ -221,6 +221,28 @@ def test_convex_hull_indices_matches_shapely(points):
     assert len(idx) == len(ref.exterior.coords) - 1
 
 
+def shapely_merge(corners: np.ndarray) -> list[tuple[set[int], Polygon]]:
+    """The reference: merge rectangles ``(K, 4, 2)`` by shapely until no two hulls intersect."""
+    groups = [{i} for i in range(len(corners))]
+
+    def outline(group: set[int]) -> Polygon:
+        return MultiPoint(corners[sorted(group)].reshape(-1, 2)).convex_hull
+
+    changed = True
+    while changed:
+        changed = False
+        shapes = [outline(g) for g in groups]
+        for i in range(len(groups)):
+            for j in range(i + 1, len(groups)):
+                if shapes[i].intersects(shapes[j]):
+                    groups[i] |= groups.pop(j)
+                    changed = True
+                    break
+            if changed:
+                break
+    return [(g, outline(g)) for g in groups]
+
+
 @SETTINGS
 @given(st.integers(0, 2**32 - 1))
 def test_merge_barriers_matches_a_shapely_fixed_point(seed):
@@ -238,21 +260,8 @@ def test_merge_barriers_matches_a_shapely_fixed_point(seed):
     # legibml expects counter-clockwise corners (shapely's box is already CCW).
     corners = np.stack([c if Polygon(c).exterior.is_ccw else c[::-1] for c in corners])
     out = merge_barriers(corners)
-    # Reference: union-find on hulls until no two hulls intersect.
-    groups = [{i} for i in range(k)]
-    changed = True
-    while changed:
-        changed = False
-        shapes = [hull(*[specs[i] for i in g]) for g in groups]
-        for i in range(len(groups)):
-            for j in range(i + 1, len(groups)):
-                if shapes[i].intersects(shapes[j]):
-                    groups[i] |= groups.pop(j)
-                    changed = True
-                    break
-            if changed:
-                break
-    assert sorted(sorted(m) for m, _ in out) == sorted(sorted(g) for g in groups)
+    reference = shapely_merge(corners)
+    assert sorted(sorted(m) for m, _ in out) == sorted(sorted(g) for g, _ in reference)
     flat = corners.reshape(-1, 2)
     shapes = [Polygon(flat[h]) for _, h in out]
     for (members, h), shape in zip(out, shapes):
@@ -263,8 +272,8 @@ def test_merge_barriers_matches_a_shapely_fixed_point(seed):
             assert not shapes[i].intersects(shapes[j])
 
 
-def test_batch_merging_equals_merge_barriers_on_random_layouts() -> None:
-    """The batch's compiled merge gives exactly the groups and hull indices of the shapely-tested one."""
+def test_batch_merging_matches_shapely_on_random_layouts() -> None:
+    """A batch's merge, with barriers switched off, gives shapely's groups' hulls, row by row."""
     from legibml.geometry import rectangle_corners
     from legibml.scene.batch import _merge_index
 
@@ -278,12 +287,11 @@ def test_batch_merging_equals_merge_barriers_on_random_layouts() -> None:
     merged = 0
     for row in range(b):
         present = np.flatnonzero(active[row])
-        want_index, want_mask = np.zeros((k, 4 * k), np.int64), np.zeros((k, 4 * k), bool)
-        if len(present):
-            flat_of = np.concatenate([np.arange(4 * p, 4 * p + 4) for p in present])
-            groups = merge_barriers(corners[row].reshape(k, 4, 2)[present])
-            merged += len(groups) < len(present)
-            for g, (_, hull) in enumerate(groups):
-                want_index[g, : len(hull)], want_mask[g, : len(hull)] = flat_of[hull], True
-        assert np.array_equal(index[row], want_index) and np.array_equal(mask[row], want_mask), row
+        reference = shapely_merge(corners[row].reshape(k, 4, 2)[present]) if len(present) else []
+        merged += len(reference) < len(present)
+        got = [Polygon(corners[row][index[row, g][mask[row, g]]]) for g in range(k) if mask[row, g].any()]
+        assert len(got) == len(reference), row
+        assert not mask[row, len(got):].any(), row  # groups fill the first rows
+        for shape, (_, want) in zip(got, reference):  # in the same order: a group keeps its first member's place
+            assert_same(shape, want, tol=1e-10)
     assert merged > 100  # the layouts exercise merging, chains of it included

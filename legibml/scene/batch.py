@@ -18,7 +18,6 @@ from typing import Any
 
 import numba
 import numpy as np
-import shapely
 import torch
 from torch import Tensor
 
@@ -170,6 +169,12 @@ class SceneBatch:
 def merge_barriers(corners: np.ndarray) -> list[tuple[list[int], np.ndarray]]:
     """Merge overlapping (or touching) rectangles into convex hulls, repeatedly.
 
+    Two polygons touch unless one of their edges' normals separates them
+    (the separating axis theorem); a merged group's outline is the convex
+    hull of its rectangles' corners (Andrew's monotone chain), and merging
+    goes on until no two hulls touch. The loop is compiled; a batch's
+    :meth:`SceneBatch.polygons` runs the same one over every layout.
+
     Args:
         corners: Rectangle corners, shape ``(K, 4, 2)``, counter-clockwise.
 
@@ -179,34 +184,15 @@ def merge_barriers(corners: np.ndarray) -> list[tuple[list[int], np.ndarray]]:
         group's convex hull, counter-clockwise. A group that is one
         rectangle keeps its four corners.
     """
-    flat = corners.reshape(-1, 2)
-    groups: list[list[int]] = [[i] for i in range(len(corners))]
-    hulls = [np.arange(4 * i, 4 * i + 4) for i in range(len(corners))]
-    merged = True
-    while merged:
-        merged = False
-        shapes = [shapely.Polygon(flat[h]) for h in hulls]
-        for i in range(len(groups)):
-            for j in range(i + 1, len(groups)):
-                if shapes[i].intersects(shapes[j]):
-                    groups[i] = groups[i] + groups[j]
-                    del groups[j], hulls[j]
-                    members = np.concatenate([np.arange(4 * g, 4 * g + 4) for g in groups[i]])
-                    hulls[i] = members[convex_hull_indices(flat[members])]
-                    merged = True
-                    break
-            if merged:
-                break
-    return list(zip(groups, hulls))
+    k = len(corners)
+    index, mask, members = _merge_kernel(np.ascontiguousarray(corners, dtype=np.float64).reshape(1, 4 * k, 2),
+                                         np.ones((1, k), dtype=np.bool_))
+    return [([int(m) for m in members[0, g] if m >= 0], index[0, g][mask[0, g]])
+            for g in range(k) if mask[0, g].any()]
 
 
 def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Gather indices and masks of merged barrier polygons for a batch.
-
-    The same merging as :func:`merge_barriers` (which the scene's exact
-    geometry uses), as one compiled loop over the batch: two polygons touch
-    unless one of their edges' normals separates them (the separating axis
-    theorem), and hulls come from the same monotone chain.
+    """Gather indices and masks of merged barrier polygons for a batch: :func:`merge_barriers` per layout.
 
     Args:
         corners: ``(B, 4K, 2)`` barrier corners.
@@ -219,7 +205,8 @@ def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) 
         inactive or merged-away barriers are empty.
     """
     on = np.ones((corners.shape[0], k), dtype=bool) if active is None else active
-    return _merge_kernel(np.ascontiguousarray(corners, dtype=np.float64), np.ascontiguousarray(on))
+    index, mask, _ = _merge_kernel(np.ascontiguousarray(corners, dtype=np.float64), np.ascontiguousarray(on))
+    return index, mask
 
 
 @numba.njit(cache=True)
@@ -269,11 +256,16 @@ def _separated(points: np.ndarray, a: np.ndarray, na: int, b: np.ndarray, nb: in
 
 
 @numba.njit(cache=True)
-def _merge_kernel(corners: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
-    """The loop behind :func:`_merge_index`: :func:`merge_barriers` per layout, in its order."""
+def _merge_kernel(corners: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
+    """The merging of :func:`merge_barriers` over a batch ``(B, 4K, 2)`` of the barriers ``on`` ``(B, K)``.
+
+    Returns ``(index, mask, members)``: :func:`_merge_index`'s two, and
+    ``(B, K, K)`` each group's barriers (padded with −1).
+    """
     n_batch, k = on.shape
     index = np.zeros((n_batch, k, 4 * k), dtype=np.int64)
     mask = np.zeros((n_batch, k, 4 * k), dtype=np.bool_)
+    members_out = np.full((n_batch, k, k), -1, dtype=np.int64)
     hulls = np.zeros((k, 4 * k), dtype=np.int64)
     sizes = np.zeros(k, dtype=np.int64)
     groups = np.zeros((k, k), dtype=np.int64)  # members of each group
@@ -309,7 +301,8 @@ def _merge_kernel(corners: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.n
         for g in range(n):
             index[b, g, : sizes[g]] = hulls[g, : sizes[g]]
             mask[b, g, : sizes[g]] = True
-    return index, mask
+            members_out[b, g, : counts[g]] = groups[g, : counts[g]]
+    return index, mask, members_out
 
 
 def convex_hull_indices(points: np.ndarray) -> np.ndarray:
