@@ -6,9 +6,10 @@ random feasible layouts with barriers, compares the autograd gradient of
 ``LayoutProblem.smooth_values`` (the smooth objective minus the constraint
 penalty, what CMA-MEGA follows) with central differences of the same
 function in every continuous solution variable (the barrier switches have
-no gradient). The model runs at its search settings: the values at its
-own L-BFGS iterations, the gradients (and so the differences of the same
-function) with ``HumanModel.for_gradients``. Prints, per layout, the relative error ``|g − d| / |d|`` and
+no gradient). The model runs at its search settings: the values at the
+job's L-BFGS iterations (``model_iterations``, else the model's own), the
+gradients (and so the differences of the same function) with
+``HumanModel.for_gradients`` (at least 300). Prints, per layout, the relative error ``|g − d| / |d|`` and
 the cosine between them at two step sizes, and writes
 ``results/gradient_check.json``.
 
@@ -73,6 +74,8 @@ def main() -> None:
         scene = Scene.from_file(ROOT / "search" / config.scene)
         model = "reaching.pt" if job == "tabletop" else "walking.pt"
         setup = resolve_human(scene, ROOT / "models" / model)
+        if config.model_iterations is not None:  # the job's own iterations, as `legibml search` sets them
+            setup.model.iterations = config.model_iterations
         layout = config.layout
         enc = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=tuple(layout.barrier_size),
                              move_items=layout.move_items)
