@@ -13,7 +13,7 @@ from shapely.ops import unary_union
 
 from legibml.errors import ConfigError
 from legibml.scene import Scene, merge_barriers, stack_scenes
-from legibml.scene.batch import convex_hull_indices
+from legibml.scene.batch import _hull
 
 SETTINGS = settings(derandomize=True, database=None, deadline=None, max_examples=40)
 
@@ -207,12 +207,13 @@ def test_merged_area_gradient_matches_finite_differences():
 # ----------------------------------------------------------- hull and merge
 @SETTINGS
 @given(st.lists(st.tuples(st.integers(-5, 5), st.integers(-5, 5)), min_size=3, max_size=25, unique=True))
-def test_convex_hull_indices_matches_shapely(points):
+def test_convex_hull_matches_shapely(points):
     pts = np.array(points, float)
     ref = MultiPoint(points).convex_hull
     if not isinstance(ref, Polygon):
         return  # collinear input: no polygon to compare
-    idx = convex_hull_indices(pts)
+    out = np.empty(len(pts), dtype=np.int64)
+    idx = out[: _hull(pts, np.arange(len(pts)), out)]
     got = Polygon(pts[idx])
     assert len(set(idx.tolist())) == len(idx)
     assert got.exterior.is_ccw

@@ -211,7 +211,9 @@ def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) 
 
 @numba.njit(cache=True)
 def _hull(points: np.ndarray, members: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover (compiled)
-    """:func:`convex_hull_indices` of ``points[members]``, as indices into ``points`` written to ``out``; returns their count."""
+    """The convex hull of ``points[members]`` (Andrew's monotone chain), counter-clockwise from the leftmost
+    (then lowest) point, collinear points on its edges dropped: indices into ``points`` written to ``out``;
+    returns their count."""
     n = len(members)
     order = members[np.argsort(points[members, 1], kind="mergesort")]
     order = order[np.argsort(points[order, 0], kind="mergesort")]  # by x, ties by y
@@ -303,20 +305,3 @@ def _merge_kernel(corners: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.n
             mask[b, g, : sizes[g]] = True
             members_out[b, g, : counts[g]] = groups[g, : counts[g]]
     return index, mask, members_out
-
-
-def convex_hull_indices(points: np.ndarray) -> np.ndarray:
-    """Indices of the convex hull of points, counter-clockwise (Andrew's monotone chain).
-
-    Collinear points on the hull's edges are dropped.
-
-    Args:
-        points: Shape ``(N, 2)``, ``N >= 3``.
-
-    Returns:
-        Integer array of hull vertex indices, counter-clockwise, starting at
-        the leftmost (then lowest) point.
-    """
-    out = np.empty(len(points), dtype=np.int64)
-    size = _hull(np.ascontiguousarray(points, dtype=np.float64), np.arange(len(points)), out)
-    return out[:size]
