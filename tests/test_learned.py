@@ -171,15 +171,23 @@ def test_planned_trajectories_move_with_the_problem_as_the_optimum_does(walker: 
     assert jac.abs().max() > 0.1  # the waypoint does move: a detached interior would give zero
 
 
-@pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
-def test_shipped_reaching_model_gradient_at_search_settings_matches_central_differences() -> None:
+def _tabletop_job():
+    """The shipped tabletop job's config, scene, learned reaching model (its own iterations) and encoding."""
     from legibml.human import resolve_human
-    from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
+    from legibml.search import LayoutEncoding, load_search_config
 
     config = load_search_config(ROOT / "search" / "tabletop.toml")
     scene = Scene.from_file(ROOT / "search" / config.scene)
     setup = resolve_human(scene, ROOT / "models" / "reaching.pt")
     enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size))
+    return config, scene, setup, enc
+
+
+@pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
+def test_shipped_reaching_model_gradient_at_search_settings_matches_central_differences() -> None:
+    from legibml.search import LayoutProblem
+
+    config, scene, setup, enc = _tabletop_job()
     problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
                             config.algorithm.constraint_weight, beta=setup.beta)
     x = enc.encode(scene)  # the baseline layout, at the model's own 40 iterations
@@ -197,14 +205,9 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
 @pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
 def test_a_layout_scores_the_same_alone_as_in_a_batch() -> None:
     """Free layouts beside ones with barriers included: each row starts and converges as it would alone."""
-    from legibml.human import resolve_human
     from legibml.legibility import TaskObjective
-    from legibml.search import LayoutEncoding, load_search_config
 
-    config = load_search_config(ROOT / "search" / "tabletop.toml")
-    scene = Scene.from_file(ROOT / "search" / config.scene)
-    setup = resolve_human(scene, ROOT / "models" / "reaching.pt")
-    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size))
+    _, scene, setup, enc = _tabletop_job()
     draws = enc.sample(60, np.random.default_rng(3), p_on=0.5)
     draws = draws[enc.feasible(draws)][:6]
     batch = enc.decode(torch.as_tensor(draws))
