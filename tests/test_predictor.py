@@ -300,6 +300,26 @@ def test_warm_solves_track_the_exact_costs_of_a_moving_point() -> None:
         assert np.allclose(fast, exact, rtol=2e-3, atol=0), (k, fast, exact)
 
 
+def test_a_warm_solve_runs_at_most_its_iterations_after_follow_too() -> None:
+    """An onset's solves from Q (after follow) are capped like every update's: the stream's latency is bounded."""
+    from legibml.human.tracker import CostTracker
+    from legibml.scene import Scene
+
+    model = _learned()
+    batch = Scene.from_file(TABLETOP).to_batch()
+    goals = np.concatenate([batch.items[0].numpy(), np.zeros((6, 1))], 1)
+    start = CostTracker(model, batch, goals)
+    start.cost_to_go(np.array([0.2, 0.04, 0.0]), None)  # cold: the model's own iterations, converged
+    assert start.converged
+    from_q = CostTracker(model, batch, goals, warm_iterations=1)
+    from_q.follow(start)
+    from_q.cost_to_go(np.array([0.2, 0.05, 0.005]), np.array([0.0, 1.0, 0.0]))  # a heading: another problem
+    assert not from_q.converged  # one iteration, not the model's 40
+    for _ in range(60):  # the next updates at the same point go on from there, and converge
+        from_q.cost_to_go(np.array([0.2, 0.05, 0.005]), np.array([0.0, 1.0, 0.0]))
+    assert from_q.converged
+
+
 @pytest.mark.parametrize("scene", [TABLETOP, BARRIERS])  # warm solves in free space; cold among barriers
 def test_amortised_belief_agrees_with_the_exact_one(scene: Path) -> None:
     model = _learned()
