@@ -9,9 +9,9 @@ runs the job twice at the same budget, counted in layouts scored:
   budget for the per-state phase) with `[budget] evaluations` = the layouts
   the static run scored (see `legibml.search.schedule`);
 
-with the shortest-path model by default (`--model`; the learned models
-score about 1.5 layouts/s on a 2-core machine, too slow for a budget of a
-few hundred layouts in a few minutes). For each best layout it prints the
+with the shortest-path model by default (`--model` names one model for
+both jobs, so a learned one, walking or reaching, fits only one of them).
+For each best layout it prints the
 objective (the schedule's for per state, as `legibml score` computes it)
 and the goal-prediction accuracy on noisy paths at 10 / 20 / 30 %
 observed, as `benchmarks/four_conditions.py` computes it
