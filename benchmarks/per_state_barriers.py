@@ -9,8 +9,9 @@ runs the job twice at the same budget, counted in layouts scored:
   budget for the per-state phase) with `[budget] evaluations` = the layouts
   the static run scored (see `legibml.search.schedule`);
 
-with the shortest-path model by default (`--model` names one model for
-both jobs, so a learned one, walking or reaching, fits only one of them).
+with the shortest-path model by default (`--model job`: each job's own
+model, the learned walking or reaching one, at the job's
+``model_iterations``; `--jobs` picks the jobs).
 For each best layout it prints the
 objective (the schedule's for per state, as `legibml score` computes it)
 and the goal-prediction accuracy on noisy paths at 10 / 20 / 30 %
@@ -25,8 +26,8 @@ or `--amplitude`, for both jobs (no walking spread is measured).
 Writes `benchmarks/results/per_state_barriers.json` with the torch thread
 count (1) and the machine's load.
 
-    python benchmarks/per_state_barriers.py [--seeds 3] [--scale 4] [--share 0.5] [--model shortest-path]
-        [--samples 32]
+    python benchmarks/per_state_barriers.py [--seeds 3] [--scale 4] [--share 0.5] [--model shortest-path | job]
+        [--jobs warehouse tabletop] [--samples 32] [--out PATH]
 """
 
 from __future__ import annotations
@@ -84,7 +85,9 @@ def run(path: Path, config: SearchConfig, folder: Path) -> tuple[Scene, dict[str
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="shortest-path")
+    parser.add_argument("--model", default="shortest-path",
+                        help="a model for every job, or 'job': each job's own (its config's model and iterations)")
+    parser.add_argument("--jobs", nargs="+", choices=JOBS, default=list(JOBS))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--scale", type=float, default=4.0, help="budget: this many times the config's iterations")
     parser.add_argument("--share", type=float, default=0.5, help="[layout] state_share of the per-state searches")
@@ -95,7 +98,6 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     amplitude, source = noise_amplitude(ROOT / "models" / "reaching.pt", args.amplitude, parser)
-    model_name = model_argument(args.model)
     load = os.getloadavg()[0]
     print(f"machine: {machine()}; load {load:.2f}")
     print(f"model {args.model}; state_share {args.share}; noise amplitude {amplitude:.4f} ({source}); "
@@ -104,12 +106,16 @@ def main() -> None:
                            "model": args.model, "scale": args.scale, "state_share": args.share, "amplitude": amplitude,
                            "amplitude_from": source, "samples": args.samples, "fractions": FRACTIONS, "rows": []}
     with tempfile.TemporaryDirectory() as tmp:
-        for job in JOBS:
+        for job in args.jobs:
             path = ROOT / "search" / f"{job}.toml"
-            base = load_search_config(path).model_copy(update={"model": model_name})
+            base = load_search_config(path)
+            if args.model != "job":
+                base = base.model_copy(update={"model": model_argument(args.model)})
             warm_up(path, base, Path(tmp), [base.algorithm.name])
             scene = Scene.from_file(relative_to(path, base.scene))
-            setup = resolve_human(scene, model_name)
+            setup = resolve_human(scene, relative_to(path, base.model) if base.model.endswith(".pt") else base.model)
+            if base.model_iterations is not None and hasattr(setup.model, "iterations"):
+                setup.model.iterations = base.model_iterations  # scored as the job scores
             assert base.budget.iterations is not None
             iterations = round(args.scale * base.budget.iterations)
             for seed in range(args.seeds):
@@ -122,7 +128,7 @@ def main() -> None:
                     with torch.no_grad():
                         value = float(objective(batches, setup.model)[0])
                     accuracy = noisy_accuracy(best, setup.model, setup.beta, amplitude, args.samples, args.noise_seed)
-                    row = {"job": job, "condition": condition, "seed": seed, "objective": value,
+                    row = {"job": job, "model": base.model, "condition": condition, "seed": seed, "objective": value,
                            "accuracy": accuracy, "evaluations": report["evaluations"], "seconds": seconds,
                            "states": len(best.schedule), "load_1min": os.getloadavg()[0]}
                     if per_state:
@@ -138,7 +144,7 @@ def main() -> None:
     print(f"\n| job | barriers | objective (median) | vs static | noisy-path accuracy {header} (median) "
           f"| layouts scored | job s |")
     print("|---|---|---|---|---|---|---|")
-    for job in JOBS:
+    for job in args.jobs:
         medians = {}
         for condition in ("static", "per state"):
             rows = [r for r in out["rows"] if r["job"] == job and r["condition"] == condition]
