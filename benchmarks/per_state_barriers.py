@@ -9,11 +9,10 @@ runs the job twice at the same budget, counted in layouts scored:
   budget for the per-state phase) with `[budget] evaluations` = the layouts
   the static run scored (see `legibml.search.schedule`);
 
-with the shortest-path model by default (`--model job`: each job's own
-model, the learned walking or reaching one, at the job's
-``model_iterations``; `--jobs` picks the jobs).
-For each best layout it prints the
-objective (the schedule's for per state, as `legibml score` computes it)
+with the shortest-path model by default; `--model job` runs each job's
+own model (the learned walking or reaching one) at the job's
+``model_iterations``, and `--jobs` picks the jobs. For each best layout it
+prints the objective (the schedule's for per state, as `legibml score` computes it)
 and the goal-prediction accuracy on noisy paths at 10 / 20 / 30 %
 observed, as `benchmarks/four_conditions.py` computes it
 (`legibml.legibility.sampled_prediction_accuracy`: each planned path plus
