@@ -111,10 +111,10 @@ def recorded_heading(t: np.ndarray, positions: np.ndarray, k: int, window: float
         ``(D,)``.
     """
     last = k - 1
-    first = int(np.searchsorted(t, t[last] - window, side="left"))
+    first = int(t.searchsorted(t[last] - window, side="left"))
     first = min(max(first, 0), last - 1)
     step = positions[last] - positions[first]
-    dist = float(np.linalg.norm(step))
+    dist = math.sqrt(step.dot(step))  # as np.linalg.norm computes it
     if dist < rest_speed * max(t[last] - t[first], 1e-9):
         return np.zeros_like(step)
     return step / dist

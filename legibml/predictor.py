@@ -19,14 +19,22 @@ normaliser over trajectories, ``k`` = the positions' dimension), so that when
 a person moves unlike the model (every ``e_G`` large) the belief moves to a
 small β and the goal posterior flattens instead of committing wrongly.
 
-**Amortised.** With a learned model each update's costs come from a
+**Amortised.** With a learned reaching model whose cost splits at its
+first free waypoint, in a layout without obstacles, the predictor
+tabulates each goal's cost-to-go on load
+(:class:`~legibml.human.cost_to_go.CostToGoTable`): an update minimises a
+closed-form first segment plus an interpolated table over three
+variables per goal, warm from the last update's minimum, with no
+trajectory optimisation. While the hand rests, each update also looks up
+the costs from where it rests, so that the onset of a reach finds its
+start's costs ready. Elsewhere (among obstacles, off the table's grid,
+for walking) each update's costs come from a
 :class:`~legibml.human.tracker.CostTracker` per layout: compiled solves,
 warm-started in free space from the last update's optima, and the start's
-costs from the optima of the nearest earlier start. Every solve of an
-update, a reach's onset included, runs at most ``warm_iterations`` L-BFGS
-iterations; the start's costs go on converging over the next updates.
-``amortised=False`` plans every update from scratch as ``legibml
-evaluate`` does.
+costs from the optima of the nearest earlier start; each solve runs at
+most ``warm_iterations`` L-BFGS iterations, and the start's costs go on
+converging over the next updates. ``amortised=False`` plans every update
+from scratch as ``legibml evaluate`` does.
 
 **Reaches.** :meth:`GoalPredictor.reset` with a start begins a reach there;
 with ``None`` the predictor waits for an onset: the speed over the heading
@@ -55,15 +63,20 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 import torch
 
 from legibml.evaluation import data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
 from legibml.human import HumanModel, LearnedModel, load_model, resolve_human
+from legibml.human.cost_to_go import CostToGoTable, tabulable
 from legibml.human.tracker import CostTracker, admissible
 from legibml.scene import Scene, SceneBatch
 from legibml.task import Task
+
+#: A cost-to-go table's warm-start slots: the reach's start, and its current point.
+_START, _NOW = 1, 0
 
 #: β grid of the confidence-aware belief, as multiples of the model's β: the belief can grow less sure
 #: than the model (a person moving unlike it), never surer.
@@ -110,6 +123,7 @@ class _Reach:
         self._points = np.empty((64, start.shape[0]))
         self.count = 0
         self.from_start: np.ndarray | None = None  # (G,) C*(S→G) over all goals
+        self.tabulated = False  # whether from_start came from the layout's cost-to-go table (it is then final)
         self.source = start  # S as the model plans from it (lifted onto the table's tolerance)
         self.moving = False  # the speed has exceeded the onset speed (only then can the reach end)
         self.append(t, start)
@@ -166,6 +180,12 @@ class GoalPredictor:
             does (the reference the amortised belief is measured against).
         warm_iterations: L-BFGS iterations of each of an amortised update's solves (from the
             start and from ``Q``, at an onset too).
+        tables: For an amortised learned reaching model whose cost splits at
+            its first free waypoint, in a layout without obstacles: tabulate
+            each goal's cost-to-go on load
+            (:class:`~legibml.human.cost_to_go.CostToGoTable`), so that an
+            update is a lookup; the solves above answer only where a table
+            does not (a point off its grid, beyond the arm's reach).
     """
 
     _last_t: float | None  # time of the last used observation (set by _reset_state)
@@ -187,6 +207,7 @@ class GoalPredictor:
         states: Mapping[int, SceneBatch] | None = None,
         amortised: bool = True,
         warm_iterations: int = 10,
+        tables: bool = True,
     ) -> None:
         if not goals:
             raise ValueError("a predictor needs at least one goal")
@@ -220,8 +241,11 @@ class GoalPredictor:
         self._done: set[str] = set()
         self.amortised = bool(amortised)
         self.warm_iterations = int(warm_iterations)
-        # By layout (the id of its SceneBatch: the base's or a state's): the trackers from the start and from Q.
+        self.tables = bool(tables)
+        # By layout (the id of its SceneBatch: the base's or a state's): the trackers from the start and from Q,
+        # and the cost-to-go table (None where there is none).
         self._trackers: dict[int, tuple[CostTracker, CostTracker]] = {}
+        self._tables: dict[int, CostToGoTable | None] = {}
         self._task_state()
         self._reset_state()
         self._trackers_now()  # the base layout's, at load
@@ -280,7 +304,9 @@ class GoalPredictor:
             valid = self.task.valid_goals(self._mask)
             self._valid = tuple(name for i, name in enumerate(self.task.subtasks) if (valid >> i) & 1)
         self._valid_index = np.array([self._goal_index[g] for g in self._valid], dtype=np.int64)
-        self._bounds = self.scene.bounds[0].numpy().copy()
+        (low_x, low_y), (high_x, high_y) = self.scene.bounds[0].tolist()
+        margin = self.max_distance
+        self._bounds = (low_x - margin, low_y - margin, high_x + margin, high_y + margin)  # beyond: outside
 
     def complete(self, goal: str) -> None:
         """A subtask is done: the valid goals follow the precedence, and the current reach ends.
@@ -330,19 +356,26 @@ class GoalPredictor:
             self._recent.pop(0)
         reach = self._reach
         if reach is None:
-            if self._sustained(lambda v: v > self.onset_speed):
+            speed = self._speed()
+            if speed is not None and speed > self.onset_speed:
                 reach = self._begin(self._recent[0][1], self._recent[0][0])
                 for tt, pp in self._recent[1:]:
                     reach.append(tt, pp)
                 reach.moving = True
+            else:
+                self._rest_at(point)
             return self._belief(t)
         if reach.times[0] == -math.inf:
             reach.times[0] = t - self.hold  # a start given without a time: observed `hold` before this
         reach.append(t, point)
         belief = self._belief(t)
-        reach.moving = reach.moving or self._sustained(lambda v: v > self.onset_speed)
-        if self.detect_end and reach.moving and self._sustained(lambda v: v < self.rest_speed):
+        speed = self._speed()
+        reach.moving = reach.moving or (speed is not None and speed > self.onset_speed)
+        if self.detect_end and reach.moving and speed is not None and speed < self.rest_speed:
             self._reset_state(keep_time=True)  # the reach has ended: wait for the next onset
+            table = self._tables.get(id(self.scene))
+            if table is not None:  # the hand rests where the reach ended: solve from there as Q was
+                table.follow(_START, _NOW)
         return belief
 
     # --------------------------------------------------------------- internals
@@ -350,29 +383,43 @@ class GoalPredictor:
         last: float | None = getattr(self, "_last_t", None) if keep_time else None
         self._reach: _Reach | None = None
         self._recent: list[tuple[float, np.ndarray]] = []
+        self._at_rest: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id → (point, costs, answered)
         self._committed: str | None = None
         self._previous: Belief | None = None
         self._last_t = last
 
+    def _rest_at(self, point: np.ndarray) -> None:
+        """With a cost-to-go table, solve the costs from a point where the hand rests, as a reach starting
+        there will need them: the onset's update then only looks them up (by the point's identity)."""
+        table = self._tables.get(id(self.scene)) if self._trackers_now() is not None else None
+        if table is None:
+            return
+        recent = {id(p) for _, p in self._recent}
+        self._at_rest = {key: entry for key, entry in self._at_rest.items() if key in recent}
+        costs, answered = table.cost_to_go(admissible(self.model, point), None, _START)  # type: ignore[arg-type]
+        self._at_rest[id(point)] = (point, costs, answered)
+
     def _checked(self, position: np.ndarray | list[float]) -> np.ndarray:
-        point = np.asarray(position, dtype=np.float64).reshape(-1)
+        point = np.array(position, dtype=np.float64).reshape(-1)  # a copy: a caller may reuse its buffer
         if point.shape != (self.dim,):
             raise ValueError(f"expected a {self.dim}-D position, got {point.shape[0]} values")
-        if not np.isfinite(point).all():
-            raise ValueError(f"position must be finite, got {point.tolist()}")
+        values = point.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"position must be finite, got {values}")
         return point
 
     def _outside(self, point: np.ndarray) -> bool:
-        bounds, margin = self._bounds, self.max_distance
-        return bool(point[0] < bounds[0, 0] - margin or point[1] < bounds[0, 1] - margin
-                    or point[0] > bounds[1, 0] + margin or point[1] > bounds[1, 1] + margin)
+        low_x, low_y, high_x, high_y = self._bounds
+        x, y = float(point[0]), float(point[1])
+        return x < low_x or y < low_y or x > high_x or y > high_y
 
-    def _sustained(self, condition) -> bool:
-        """Whether the speed over the recent window satisfies ``condition`` for ``hold`` seconds."""
+    def _speed(self) -> float | None:
+        """m/s over the recent window, once it spans ``hold`` seconds (``None`` before)."""
         if len(self._recent) < 2 or self._recent[-1][0] - self._recent[0][0] < self.hold:
-            return False
+            return None
         (t0, p0), (t1, p1) = self._recent[0], self._recent[-1]
-        return bool(condition(float(np.linalg.norm(p1 - p0)) / (t1 - t0)))
+        step = p1 - p0
+        return math.sqrt(step.dot(step)) / (t1 - t0)
 
     def _trackers_now(self) -> tuple[CostTracker, CostTracker] | None:
         """The layout shown now's cost trackers, (from the start, from ``Q``); ``None`` when not amortised."""
@@ -382,6 +429,7 @@ class GoalPredictor:
         key = id(scene)
         if key not in self._trackers:
             model, goals = self.model, self.goal_points.numpy()
+            self._tables[key] = CostToGoTable(model, scene, goals) if self.tables and tabulable(model, scene) else None
             from_start = CostTracker(model, scene, goals, warm_iterations=self.warm_iterations)
             rest = scene.start[0].numpy()
             if model.dim == 3:
@@ -398,11 +446,20 @@ class GoalPredictor:
             assert isinstance(self.model, LearnedModel)
             from_start, from_q = trackers
             source = admissible(self.model, start)
+            reach.source = source
+            table = self._tables[id(self.scene)]
+            if table is not None:
+                rested = self._at_rest.get(id(start))  # solved while the hand rested there (update)
+                costs, answered = rested[1:] if rested is not None and rested[0] is start else \
+                    table.cost_to_go(source, None, _START)
+                if answered.all():
+                    table.follow(_NOW, _START)
+                    reach.from_start, reach.tabulated = costs, True
+                    return reach
             from_start.recall(source)  # reaches start where earlier ones did: from their optima
             reach.from_start = from_start.cost_to_go(source, None)
             if from_start.converged:  # (otherwise remembered once the next updates' solves converge)
                 from_start.remember(source)
-            reach.source = source
             from_q.follow(from_start)  # Q starts at S: its solves start from the start's optima
             return reach
         with torch.no_grad():
@@ -454,11 +511,20 @@ class GoalPredictor:
         if trackers is not None:  # a learned model: warm-started compiled solves, no tensors
             assert isinstance(self.model, LearnedModel)
             from_start, tracker = trackers
-            if not from_start.converged:  # the start's solves go on, a few iterations an update
+            if not (reach.tabulated or from_start.converged):  # the start's solves go on, a few iterations an update
                 reach.from_start = from_start.cost_to_go(reach.source, None)
                 if from_start.converged:
                     from_start.remember(reach.source)
-            from_q = tracker.cost_to_go(admissible(self.model, points[-1]), heading)[index]
+            here = admissible(self.model, points[-1])
+            table = self._tables[id(self.scene)]
+            answered = None
+            if table is not None:
+                costs, answered = table.cost_to_go(here, heading, _NOW)
+            if answered is not None and (answered.all() or answered[index].all()):
+                from_q = costs[index]
+                tracker.forget()  # should a later update need the solves, they start afresh
+            else:
+                from_q = tracker.cost_to_go(here, heading)[index]
             prefix = tracker.path_cost(points)
         else:
             with torch.no_grad():
@@ -467,23 +533,51 @@ class GoalPredictor:
                 from_q = self.model.cost_to_go(self.scene, q, self.goal_points[index][None], heading=head)[0, 0].numpy()
                 prefix = float(self.model.trajectory_cost(self.scene, torch.as_tensor(points)[None, None])[0, 0])
         assert reach.from_start is not None  # set by _begin, which makes every reach
-        excess = prefix + from_q - reach.from_start[index]  # (V,)
-        finite = np.isfinite(excess)
-        if not finite.any():
-            return np.full(len(index), 1.0 / len(index)), float(self.betas[-1])
-        excess = np.where(finite, excess, 0.0)
-        # A learned cost is not exactly additive along a path (headings, squared terms), so the best goal's
-        # excess can dip below 0; it is floored there, which shifts every goal alike (the goal posterior at
-        # one β is unchanged).
-        excess = excess - min(excess[finite].min(), 0.0)
-        # Joint log-belief over (β, G): the β grid, a flat prior, likelihood β^{k/2} exp(−β e_G), k = the
-        # positions' dimension.
-        betas = self.betas
-        log_joint = 0.5 * self.dim * np.log(betas)[:, None] - betas[:, None] * excess[None, :]
-        log_joint = np.where(finite[None, :], log_joint, -np.inf)
-        joint = np.exp(log_joint - log_joint.max())
-        joint /= joint.sum()
-        return joint.sum(0), float((joint.sum(1) * betas).sum())
+        return _joint_belief(float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
+                             np.ascontiguousarray(reach.from_start[index], dtype=np.float64), self.betas, self.dim)
+
+
+@numba.njit(cache=True)
+def _joint_belief(prefix, from_q, from_start, betas, dim):  # pragma: no cover (compiled)
+    """The goal marginal ``(V,)`` and posterior-mean β of the joint belief over (β, G).
+
+    ``e_G = prefix + from_q − from_start`` (goals with a non-finite ``e_G``
+    get probability 0; all uniform when none is finite). A learned cost is
+    not exactly additive along a path (headings, squared terms), so the best
+    goal's excess can dip below 0; it is floored there, which shifts every
+    goal alike (the goal posterior at one β is unchanged). The joint belief
+    has a flat prior and the likelihood ``β^{k/2} exp(−β e_G)``, ``k`` = the
+    positions' dimension ``dim``.
+    """
+    n_v, n_b = from_q.shape[0], betas.shape[0]
+    excess = from_q + prefix - from_start
+    low = math.inf
+    for v in range(n_v):
+        if math.isfinite(excess[v]):
+            low = min(low, excess[v])
+    if low == math.inf:
+        return np.full(n_v, 1.0 / n_v), betas[-1]
+    low = min(low, 0.0)
+    log_joint = np.full((n_b, n_v), -math.inf)
+    top = -math.inf
+    for b in range(n_b):
+        for v in range(n_v):
+            if math.isfinite(excess[v]):
+                log_joint[b, v] = 0.5 * dim * math.log(betas[b]) - betas[b] * (excess[v] - low)
+                top = max(top, log_joint[b, v])
+    marginal = np.zeros(n_v)
+    by_beta = np.zeros(n_b)
+    total = 0.0
+    for b in range(n_b):
+        for v in range(n_v):
+            weight = math.exp(log_joint[b, v] - top)
+            marginal[v] += weight
+            by_beta[b] += weight
+            total += weight
+    mean_beta = 0.0
+    for b in range(n_b):
+        mean_beta += by_beta[b] / total * betas[b]
+    return marginal / total, mean_beta
 
 
 @dataclass(frozen=True)

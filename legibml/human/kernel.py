@@ -300,6 +300,90 @@ def _obstacle_nearness(px, py, edges, n_edges, layout):  # pragma: no cover (com
     return best - SMOOTHING * math.log(total), gx / total, gy / total, inside, True
 
 
+@numba.njit(cache=True, inline="always")
+def waypoint_terms(p, gpoint, grad, elbow, jelbow, gflexion, tmp, penalty, coef, layout, edges, n_edges, bounds,
+                   items, keep, shoulder, has_bounds, arm, reach_limit, scales):  # pragma: no cover (compiled)
+    """The per-waypoint terms of :func:`row_cost` at one waypoint ``p`` ``(D,)``.
+
+    Adds ``∂a/∂p`` of the waypoint's length-weighted features ``a`` into
+    ``gpoint`` ``(D,)`` and the hard-constraint penalty's gradient into
+    ``grad`` ``(D,)``; for an arm (``arm``), writes the elbow ``(3,)``, its
+    Jacobian ``(3, 3)`` and the flexion's gradient ``(3,)`` (``tmp`` is
+    ``(3, 3, 3)`` scratch). ``keep`` ``(M,)`` says which items count, and
+    ``reach_limit`` is the distance from ``shoulder`` beyond which a hand is
+    penalised.
+
+    Returns:
+        ``a``, the flexion (0 without an arm), and ``penalty`` plus the waypoint's penalty.
+    """
+    d = p.shape[0]
+    sigma_o, sigma_i, upper, fore = scales[0], scales[1], scales[2], scales[3]
+    c_obs, c_item, c_height = coef[_OBSTACLE], coef[_ITEM], coef[_HEIGHT]
+    c_eh, c_ext = coef[_ELBOW_HEIGHT], coef[_EXTENSION]
+    point = 0.0
+    for j in range(d):
+        gpoint[j] = 0.0
+    # Obstacles: nearness feature and penetration.
+    dist, gx, gy, inside, any_edge = _obstacle_nearness(p[0], p[1], edges, n_edges, layout)
+    if any_edge:
+        near = math.exp(-dist / sigma_o)
+        point += c_obs * near
+        gpoint[0] += -c_obs * near / sigma_o * gx
+        gpoint[1] += -c_obs * near / sigma_o * gy
+        if inside and dist > 0:
+            penalty += dist * dist
+            grad[0] += PENETRATION_WEIGHT * 2 * dist * gx
+            grad[1] += PENETRATION_WEIGHT * 2 * dist * gy
+    # Items other than the start's and the goal's (a term below e^−60 of its weight is left out).
+    for m in range(items.shape[1]):
+        if keep[m]:
+            sq = 0.0
+            for j in range(d):
+                sq += (p[j] - items[layout, m, j]) ** 2
+            z = sq / (sigma_i * sigma_i)
+            if z < 60.0:
+                near = math.exp(-z)
+                point += c_item * near
+                for j in range(d):
+                    gpoint[j] += -c_item * near * 2 * (p[j] - items[layout, m, j]) / (sigma_i * sigma_i)
+    # The workspace bounds.
+    if has_bounds:
+        for j in range(2):
+            if p[j] < bounds[layout, 0, j]:
+                out = bounds[layout, 0, j] - p[j]
+                penalty += out * out
+                grad[j] -= PENETRATION_WEIGHT * 2 * out
+            elif p[j] > bounds[layout, 1, j]:
+                out = p[j] - bounds[layout, 1, j]
+                penalty += out * out
+                grad[j] += PENETRATION_WEIGHT * 2 * out
+    if d == 3:
+        point += c_height * p[2]
+        gpoint[2] += c_height
+        below = -TABLE_TOLERANCE - p[2]
+        if below > 0:
+            penalty += below * below
+            grad[2] -= PENETRATION_WEIGHT * 2 * below
+    flexion = 0.0
+    if arm:
+        flexion = elbow_posture(p, shoulder, upper, fore, elbow, jelbow, gflexion, tmp)
+        point += c_eh * (elbow[2] - shoulder[2])
+        extension = math.exp(-flexion / EXTENSION_SCALE)
+        point += c_ext * extension
+        for j in range(3):
+            gpoint[j] += c_eh * jelbow[2, j] - c_ext * extension / EXTENSION_SCALE * gflexion[j]
+        r2 = 0.0
+        for j in range(3):
+            r2 += (p[j] - shoulder[j]) ** 2
+        reach = math.sqrt(r2)
+        if reach > reach_limit:
+            beyond = reach - reach_limit
+            penalty += beyond * beyond
+            for j in range(3):
+                grad[j] += PENETRATION_WEIGHT * 2 * beyond * (p[j] - shoulder[j]) / reach
+    return point, flexion, penalty
+
+
 @numba.njit(cache=True)
 def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds, items, shoulder, has_bounds,
              has_shoulder, scales, work):  # pragma: no cover (compiled)
@@ -322,7 +406,7 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
     n, d = x.shape
     segs = n - 1
     big = float(segs)
-    sigma_o, sigma_i, upper, fore = scales[0], scales[1], scales[2], scales[3]
+    sigma_i, upper, fore = scales[1], scales[2], scales[3]
     grad[:, :] = 0.0
     m2 = max(n - 2, 1)
     flat, at = _take(work, 0, segs * d)
@@ -419,14 +503,13 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
             for j in range(d):
                 grad[k, j] += gtogo[k] * (x[k, j] - x[segs, j]) / togo[k]
     # The length-weighted features: Σ ℓ_k a_k, a_k their weighted sum at waypoint k; and the penalty.
-    c_obs, c_item, c_height = coef[_OBSTACLE], coef[_ITEM], coef[_HEIGHT]
-    c_eh, c_arm, c_ext = coef[_ELBOW_HEIGHT], coef[_ARM_MOTION], coef[_EXTENSION]
+    c_arm = coef[_ARM_MOTION]
     penalty = 0.0
     n_items = items.shape[1]
     arm = d == 3 and has_shoulder
+    s = shoulder[layout]
+    reach_limit = upper + fore
     if arm:
-        s = shoulder[layout]
-        reach_limit = upper + fore
         for k in (0, segs):
             r2 = 0.0
             for j in range(3):
@@ -442,67 +525,9 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
             end = min(end, sq)
         keep[m] = end > sigma_i * sigma_i
     for k in range(n):
-        point[k] = 0.0
-        for j in range(d):
-            gpoint[k, j] = 0.0
-        # Obstacles: nearness feature and penetration.
-        dist, gx, gy, inside, any_edge = _obstacle_nearness(x[k, 0], x[k, 1], edges, n_edges, layout)
-        if any_edge:
-            near = math.exp(-dist / sigma_o)
-            point[k] += c_obs * near
-            gpoint[k, 0] += -c_obs * near / sigma_o * gx
-            gpoint[k, 1] += -c_obs * near / sigma_o * gy
-            if inside and dist > 0:
-                penalty += dist * dist
-                grad[k, 0] += PENETRATION_WEIGHT * 2 * dist * gx
-                grad[k, 1] += PENETRATION_WEIGHT * 2 * dist * gy
-        # Items other than the start's and the goal's (a term below e^−60 of its weight is left out).
-        for m in range(n_items):
-            if keep[m]:
-                sq = 0.0
-                for j in range(d):
-                    sq += (x[k, j] - items[layout, m, j]) ** 2
-                z = sq / (sigma_i * sigma_i)
-                if z < 60.0:
-                    near = math.exp(-z)
-                    point[k] += c_item * near
-                    for j in range(d):
-                        gpoint[k, j] += -c_item * near * 2 * (x[k, j] - items[layout, m, j]) / (sigma_i * sigma_i)
-        # The workspace bounds.
-        if has_bounds:
-            for j in range(2):
-                if x[k, j] < bounds[layout, 0, j]:
-                    out = bounds[layout, 0, j] - x[k, j]
-                    penalty += out * out
-                    grad[k, j] -= PENETRATION_WEIGHT * 2 * out
-                elif x[k, j] > bounds[layout, 1, j]:
-                    out = x[k, j] - bounds[layout, 1, j]
-                    penalty += out * out
-                    grad[k, j] += PENETRATION_WEIGHT * 2 * out
-        if d == 3:
-            point[k] += c_height * x[k, 2]
-            gpoint[k, 2] += c_height
-            below = -TABLE_TOLERANCE - x[k, 2]
-            if below > 0:
-                penalty += below * below
-                grad[k, 2] -= PENETRATION_WEIGHT * 2 * below
-        if arm:
-            flexion = elbow_posture(x[k], s, upper, fore, elbows[k], jelbow[k], gflexion[k], tmp)
-            flexions[k] = flexion
-            point[k] += c_eh * (elbows[k, 2] - s[2])
-            extension = math.exp(-flexion / EXTENSION_SCALE)
-            point[k] += c_ext * extension
-            for j in range(3):
-                gpoint[k, j] += c_eh * jelbow[k, 2, j] - c_ext * extension / EXTENSION_SCALE * gflexion[k, j]
-            r2 = 0.0
-            for j in range(3):
-                r2 += (x[k, j] - s[j]) ** 2
-            reach = math.sqrt(r2)
-            if reach > reach_limit:
-                beyond = reach - reach_limit
-                penalty += beyond * beyond
-                for j in range(3):
-                    grad[k, j] += PENETRATION_WEIGHT * 2 * beyond * (x[k, j] - s[j]) / reach
+        point[k], flexions[k], penalty = waypoint_terms(
+            x[k], gpoint[k], grad[k], elbows[k], jelbow[k], gflexion[k], tmp, penalty, coef, layout, edges,
+            n_edges, bounds, items, keep, s, has_bounds, arm, reach_limit, scales)
     # ℓ_0 = s_0, ℓ_k = (s_{k−1} + s_k) / 2, ℓ_L = s_{L−1}.
     weighted = seg[0] * point[0] + seg[segs - 1] * point[segs]
     for k in range(1, segs):

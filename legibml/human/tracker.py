@@ -89,6 +89,10 @@ class CostTracker:
             _, paths, reachable = min(self._memory, key=lambda entry: float(np.linalg.norm(entry[0] - source)))
             self.paths, self.reachable = paths.copy(), reachable.copy()
 
+    def forget(self) -> None:
+        """Start the next solve cold, as :meth:`LearnedModel.cost_to_go` does (its last optima are stale)."""
+        self.paths = None
+
     def follow(self, other: CostTracker) -> None:
         """Start the next solves from another tracker's last optima (e.g. the start's, when ``Q`` leaves it)."""
         self.paths = None if other.paths is None else other.paths.copy()
