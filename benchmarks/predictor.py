@@ -8,11 +8,14 @@ and the figures are compared with ``legibml evaluate``'s. From the stored
 beliefs, each trajectory's first commitment is recomputed for a sweep of
 commit thresholds (a first commitment is the first time a goal's
 probability reaches the threshold). Faithfulness: the amortised belief
-(warm-started solves, ``--warm-iterations`` an update) against the exact
-one (every update planned from scratch), sample by sample. Latency:
-``update`` on the shipped tabletop scene with the reaching model and 3, 6,
-10 and 20 goals, 1 thread, median and 99th percentile over ``--updates``
-updates of a stream of reaches (onsets and ends included). Writes
+against the exact one (every update planned from scratch), sample by
+sample, for the predictor's default costs (the tabulated costs-to-go where
+they apply, the warm-started solves elsewhere) and for the solves alone at
+each of ``--warm-iterations`` an update. Latency: ``update`` on the
+shipped tabletop scene with the reaching model and 3, 6, 10 and 20 goals,
+1 thread, median and 99th percentile over ``--updates`` updates of a stream
+of reaches (onsets and ends included), for the default and for the solves
+alone at the first of ``--warm-iterations``, in the same run. Writes
 ``benchmarks/results/predictor.json``.
 
     python benchmarks/predictor.py
@@ -111,12 +114,18 @@ def reach_stream(scene: Scene, goals: list[np.ndarray], updates: int, rng: np.ra
         here = there
 
 
-def latency(goals: int, updates: int, warm_iterations: int) -> dict:
+def _costs(tables: bool, warm_iterations: int) -> str:
+    """How an update's costs are found, as the tables name it."""
+    return "table" if tables else f"solves, {warm_iterations} iterations"
+
+
+def latency(goals: int, updates: int, tables: bool, warm_iterations: int) -> dict:
     """``update`` latency with ``goals`` goals on the shipped tabletop (the reaching model, every goal valid).
 
     The goals are the tabletop's cubes, and beyond six, points drawn on the
     table in reach (seeded); the stream is :func:`reach_stream`'s, with
-    onsets and ends detected by the predictor: every call is timed.
+    onsets and ends detected by the predictor: every call is timed. The
+    load time includes the tables' solves.
     """
     model = LearnedModel.load(ROOT / "models" / "reaching.pt")
     scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
@@ -128,7 +137,7 @@ def latency(goals: int, updates: int, warm_iterations: int) -> dict:
     points = points[:goals]
     t0 = time.perf_counter()
     predictor = GoalPredictor(model, {f"goal-{i}": p for i, p in enumerate(points)}, scene.to_batch(),
-                              warm_iterations=warm_iterations)
+                              warm_iterations=warm_iterations, tables=tables)
     load = time.perf_counter() - t0
     times = []
     reaching = 0
@@ -138,19 +147,19 @@ def latency(goals: int, updates: int, warm_iterations: int) -> dict:
         times.append(time.perf_counter() - t1)
         reaching += belief.reaching
     micros = np.array(times) * 1e6
-    return {"goals": goals, "warm_iterations": warm_iterations, "load_seconds": load,
+    return {"goals": goals, "costs": _costs(predictor.tabulated, warm_iterations), "load_seconds": load,
             "median_us": float(np.median(micros)), "p99_us": float(np.percentile(micros, 99)),
             "max_us": float(micros.max()), "updates": updates, "reaching_share": reaching / updates}
 
 
-def faithfulness(model: LearnedModel, data: TrajectoryDataset, warm_iterations: int) -> dict:
-    """How far the amortised belief is from the exact one (every update planned from scratch), sample by sample."""
-    options = {"detect_end": False}
-    exact = replay(GoalPredictor.for_dataset(model, data, amortised=False, **options), data, FRACTIONS)
-    amortised = replay(GoalPredictor.for_dataset(model, data, warm_iterations=warm_iterations, **options), data,
-                       FRACTIONS)
+def faithfulness(model: LearnedModel, data: TrajectoryDataset, exact, tables: bool, warm_iterations: int) -> dict:
+    """How far the amortised belief is from the exact replay ``exact`` (every update planned from scratch),
+    sample by sample."""
+    predictor = GoalPredictor.for_dataset(model, data, warm_iterations=warm_iterations, tables=tables,
+                                          detect_end=False)
+    amortised = replay(predictor, data, FRACTIONS)
     gaps = np.concatenate([np.abs(a - e).max(1) for (_, a), (_, e) in zip(amortised.beliefs, exact.beliefs)])
-    return {"warm_iterations": warm_iterations, "samples": int(len(gaps)), "max_difference": float(gaps.max()),
+    return {"costs": _costs(predictor.tabulated, warm_iterations), "samples": int(len(gaps)), "max_difference": float(gaps.max()),
             "p99_difference": float(np.percentile(gaps, 99)), "share_over_0.01": float(np.mean(gaps > 0.01)),
             "exact_accuracy": [r["accuracy"] for r in exact.results],
             "amortised_accuracy": [r["accuracy"] for r in amortised.results]}
@@ -171,7 +180,11 @@ def main() -> None:
         seconds = time.perf_counter() - t0
         exact = evaluate_goal_prediction(data, model, FRACTIONS)
         rows = sweep([probs for _, probs in result.beliefs], data)
-        faithful = [faithfulness(model, data, w) for w in args.warm_iterations]
+        reference = replay(GoalPredictor.for_dataset(model, data, amortised=False, detect_end=False), data, FRACTIONS)
+        first = args.warm_iterations[0]
+        tabulated = GoalPredictor.for_dataset(model, data, tables=True, detect_end=False).tabulated
+        faithful = [faithfulness(model, data, reference, True, first)] if tabulated else []
+        faithful += [faithfulness(model, data, reference, False, w) for w in args.warm_iterations]
         out["domains"][domain] = {"replay": result.to_json(), "evaluate": [r.accuracy for r in exact],
                                   "sweep": rows, "seconds": seconds, "faithfulness": faithful}
         print(f"\n{domain}: {result.n} held-out trajectories, replay {seconds:.0f} s")
@@ -183,13 +196,14 @@ def main() -> None:
                   f"{row['none']} none; median fraction at a correct commitment "
                   f"{row['median_fraction_at_correct_commit']}")
         for f in faithful:
-            print(f"  amortised ({f['warm_iterations']} iterations an update) against exact, {f['samples']} samples: "
+            print(f"  amortised ({f['costs']}) against exact, {f['samples']} samples: "
                   f"largest probability difference {f['max_difference']:.4f}, 99th percentile "
                   f"{f['p99_difference']:.4f}, {100 * f['share_over_0.01']:.1f} % over 0.01")
-    out["latency"] = [latency(goals, args.updates, w) for w in args.warm_iterations for goals in GOAL_COUNTS]
+    first = args.warm_iterations[0]
+    out["latency"] = [latency(goals, args.updates, tables, first) for tables in (True, False) for goals in GOAL_COUNTS]
     for lat in out["latency"]:
-        print(f"latency (reaching model, tabletop, {lat['goals']} goals, {lat['warm_iterations']} iterations an "
-              f"update, 1 thread, {lat['updates']} updates): median {lat['median_us']:.0f} us, p99 "
+        print(f"latency (reaching model, tabletop, {lat['goals']} goals, {lat['costs']}, 1 thread, "
+              f"{lat['updates']} updates): median {lat['median_us']:.0f} us, p99 "
               f"{lat['p99_us']:.0f} us, max {lat['max_us']:.0f} us; load {lat['load_seconds']:.3f} s")
     results = ROOT / "benchmarks" / "results"
     results.mkdir(exist_ok=True)

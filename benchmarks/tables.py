@@ -137,24 +137,23 @@ def threads() -> str:
 
 
 def predictor_latency() -> str:
-    """``GoalPredictor.update`` latency by number of goals and iterations an update (reaching model, one thread)."""
+    """``GoalPredictor.update`` latency by number of goals and how costs are found (reaching model, one thread)."""
     data = _load("predictor.json")
-    lines = [_header(["goals", "iterations an update", "updates", "median µs", "99th percentile µs", "largest µs",
-                      "load s"])]
+    lines = [_header(["goals", "costs from", "updates", "median µs", "99th percentile µs", "largest µs", "load s"])]
     for r in data["latency"]:
-        lines.append(_row([str(r["goals"]), str(r["warm_iterations"]), f"{r['updates']:,}", f"{r['median_us']:,.0f}",
+        lines.append(_row([str(r["goals"]), r["costs"], f"{r['updates']:,}", f"{r['median_us']:,.0f}",
                            f"{r['p99_us']:,.0f}", f"{r['max_us']:,.0f}", _num(r["load_seconds"])]))
     return "\n".join(lines) + f"\n\n{data['machine']}; load average {data['load_average']:.2f} at the start."
 
 
 def predictor_faithfulness() -> str:
-    """The amortised belief against the exact one on the held-out recordings, by iterations an update."""
+    """The amortised belief against the exact one on the held-out recordings, by how costs are found."""
     data = _load("predictor.json")
-    lines = [_header(["", "iterations an update", "samples", "largest difference", "99th percentile",
+    lines = [_header(["", "costs from", "samples", "largest difference", "99th percentile",
                       "share over 0.01", "accuracy amortised", "accuracy exact"])]
     for domain, d in data["domains"].items():
         for f in d["faithfulness"]:
-            lines.append(_row([domain, str(f["warm_iterations"]), str(f["samples"]), _num(f["max_difference"], 4),
+            lines.append(_row([domain, f["costs"], str(f["samples"]), _num(f["max_difference"], 4),
                                _num(f["p99_difference"], 4), _num(f["share_over_0.01"]),
                                " / ".join(_num(a) for a in f["amortised_accuracy"]),
                                " / ".join(_num(a) for a in f["exact_accuracy"])]))

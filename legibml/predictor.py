@@ -285,6 +285,12 @@ class GoalPredictor:
         """The layout shown now: the current task state's (a schedule's) or the scene's."""
         return self._states.get(self._mask, self._base)
 
+    @property
+    def tabulated(self) -> bool:
+        """Whether the layout shown now has a cost-to-go table (the ``tables`` option)."""
+        self._trackers_now()
+        return self._tables.get(id(self.scene)) is not None
+
     def _done_mask(self) -> int:
         if self.task is None:
             return 0
