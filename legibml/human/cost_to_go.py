@@ -99,8 +99,9 @@ STUCK = 1e-4
 #: Newton iterations of an update's minimisation over the first free waypoint.
 FIRST_ITERATIONS = 30
 
-#: An update's minimisation stops when the Newton step would lower the cost by less than about half this.
-FIRST_DECREMENT = 1e-8
+#: An update's minimisation stops when the Newton step would lower the cost by less than about half this
+#: (5e-6 in cost moves a probability by about 1e-5 at β 6.6).
+FIRST_DECREMENT = 1e-5
 
 
 def decomposable(model: LearnedModel) -> bool:
@@ -507,17 +508,18 @@ def _costs_to_go(q, head, has_heading, goals, values, slopes, origin, spacing, f
     q_reach = math.sqrt((q[0] - s[0]) ** 2 + (q[1] - s[1]) ** 2 + (q[2] - s[2]) ** 2)
     floor = 2 * coef[_VELOCITY] * big  # the velocity term's curvature: the scale of a shift
     at_rest = has_heading and head[0] == 0.0 and head[1] == 0.0 and head[2] == 0.0  # the heading pins x_1 to Q
+    # Q's terms are every goal's: within a goal's reach limit (the goals Q is answered for) Q has no reach penalty.
+    for c in range(3):
+        gpen[c] = 0.0
+    q_terms[0], q_terms[2], q_terms[1] = waypoint_terms(q, gpoint, gpen, q_elbow, jelbow, gflex, tmp, 0.0, coef, 0,
+                                                        edges, n_edges, bounds, items, keep, s, has_bounds, True,
+                                                        math.inf, scales)
     for g in range(n_g):
         goal = goals[g]
         goal_reach = math.sqrt((goal[0] - s[0]) ** 2 + (goal[1] - s[1]) ** 2 + (goal[2] - s[2]) ** 2)
         limit = max(arm_length, goal_reach)
         if q_reach > limit:
             continue
-        for c in range(3):
-            gpen[c] = 0.0
-        q_terms[0], q_terms[2], q_terms[1] = waypoint_terms(q, gpoint, gpen, q_elbow, jelbow, gflex, tmp, 0.0, coef,
-                                                            0, edges, n_edges, bounds, items, keep, s, has_bounds,
-                                                            True, limit, scales)
         value = math.nan
         for attempt in range(2):  # from the last minimum; if that is off the grid, from the straight line
             fresh = attempt == 1 or math.isnan(first[g, 0])
