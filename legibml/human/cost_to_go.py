@@ -31,11 +31,17 @@ table. The split is exact where the arm's reach limit is the same for the
 trajectory and its tail: ``Q`` and ``x_1`` within ``max(arm, |g − s|)``
 of the shoulder ``s``.
 
-**Where it holds.** A table answers for a source inside its grid (the
-layout's bounds, and ``−TABLE_TOLERANCE`` to ``top`` metres above the
-table) in a layout without obstacles; elsewhere, and for a model whose
-cost does not decompose, :meth:`CostToGoTable.cost_to_go` says so per goal
-and the caller solves the trajectory as before
+**Where it holds.** A table covers a layout without obstacles, over its
+grid: the layout's bounds within :data:`REGION` of its start and goals,
+from ``−TABLE_TOLERANCE`` to ``top`` metres above the table. ``T`` is
+tabulated less the cone ``κ |x_1 − g|`` it has at the goal
+(:func:`cone_slopes`) and less the penalties of the tail's first two
+waypoints (``D`` adds ``x_1``'s), and one node beyond the grid on every
+side holds a quadratic extrapolation, so the interpolant stays smooth at
+the goal, at the table's surface and at the bounds. Where ``x_1``'s
+minimum is off the grid (or at its edge), beyond the arm's reach, and for
+a model whose cost does not decompose, :meth:`CostToGoTable.cost_to_go`
+says so per goal and the caller solves the trajectory as before
 (:class:`~legibml.human.tracker.CostTracker`). How close the table's costs
 come to the converged optimiser is tested, and measured on held-out
 recordings by ``benchmarks/predictor.py``.
@@ -65,8 +71,8 @@ from legibml.human.kernel import (
     workspace_size,
 )
 from legibml.human.learned import LearnedModel
-from legibml.human.visibility import use_torch_threads
 from legibml.human.optimiser import ARMIJO, BACKTRACKS, MEMORY, RELATIVE_TOLERANCE, TOLERANCE, lbfgs, preconditioner
+from legibml.human.visibility import use_torch_threads
 from legibml.scene import SceneBatch
 
 #: Warm-start slots a table keeps (:meth:`CostToGoTable.cost_to_go`).
@@ -128,18 +134,26 @@ def tabulable(model: object, scene: SceneBatch) -> bool:
 class CostToGoTable:
     """Tabulated optimal costs from any point of one free-space layout to fixed goals.
 
+    Each :meth:`cost_to_go` starts its minimisations where the last one of
+    the same *slot* ended: a slot follows one stream of sources (the
+    predictor keeps one for a reach's start and one for its current point,
+    :meth:`follow` hands one's minima to the other).
+
     Args:
         model: The learned reaching model (:func:`decomposable`).
-        scene: One layout (``B = 1``) without obstacles, with bounds.
+        scene: One layout (``B = 1``) without obstacles, with bounds; its
+            start and items place the grid.
         goals: ``(G, 3)`` goal points in the model's frame.
         spacing: Grid spacing, metres.
         top: Height of the grid's top above the table, metres.
 
     Attributes:
-        origin: ``(3,)`` the grid's first node (one spacing outside the
-            layout's bounds and below the table's tolerance: a margin for
-            the interpolation's stencil).
-        shape: Nodes along x, y and z.
+        values: ``(G, nx, ny, nz)`` each goal's tabulated ``T`` (less its
+            cone and its first waypoints' penalties), margins included.
+        slopes: ``(G,)`` each goal's cone slope ``κ``.
+        origin: ``(3,)`` the first node, metres: a margin node, one spacing
+            outside the grid's region.
+        shape: Nodes along x, y and z, margins included.
         seconds: Wall-clock seconds the tables took to solve.
 
     Raises:
