@@ -35,8 +35,9 @@ import torch
 
 from _common import machine
 from legibml.datasets import TrajectoryDataset, load_dataset
-from legibml.evaluation import evaluate_goal_prediction
+from legibml.evaluation import data_scene, evaluate_goal_prediction
 from legibml.human import LearnedModel
+from legibml.human.cost_to_go import tabulable
 from legibml.predictor import GoalPredictor, replay
 from legibml.scene import Scene
 
@@ -182,8 +183,7 @@ def main() -> None:
         rows = sweep([probs for _, probs in result.beliefs], data)
         reference = replay(GoalPredictor.for_dataset(model, data, amortised=False, detect_end=False), data, FRACTIONS)
         first = args.warm_iterations[0]
-        tabulated = GoalPredictor.for_dataset(model, data, tables=True, detect_end=False).tabulated
-        faithful = [faithfulness(model, data, reference, True, first)] if tabulated else []
+        faithful = [faithfulness(model, data, reference, True, first)] if tabulable(model, data_scene(data)) else []
         faithful += [faithfulness(model, data, reference, False, w) for w in args.warm_iterations]
         out["domains"][domain] = {"replay": result.to_json(), "evaluate": [r.accuracy for r in exact],
                                   "sweep": rows, "seconds": seconds, "faithfulness": faithful}

@@ -216,15 +216,17 @@ class CostToGoTable:
         """Start ``slot``'s next minimisations where ``other``'s last ones ended."""
         self._first[slot] = self._first[other]
 
+
 @numba.njit(cache=True, parallel=True)
 def _tails(goals, origin, spacing, shape, a, b, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, iterations):  # pragma: no cover (compiled)
     """``(G, nx, ny, nz)`` the tails' optimal costs ``T`` at the grid's inner nodes (the margins are left
     for the caller), for each goal, and ``(G,)`` each goal's cone slope (:func:`cone_slopes`).
 
-    Each column of nodes (fixed goal, x and y) is solved upwards, each node
-    from the optimum of the node below it shifted by the move (the first
-    from the straight line), parallel over columns.
+    Each column of nodes (fixed goal, x and y) is solved upwards: its first
+    node from the straight line, the second from the first's optimum shifted
+    by the step, each later one from the two nodes below's optima
+    extrapolated; parallel over columns.
     """
     n_g = goals.shape[0]
     nx, ny, nz = shape[0], shape[1], shape[2]
@@ -547,7 +549,7 @@ def _costs_to_go(q, head, has_heading, goals, values, slopes, origin, spacing, f
         if not math.isfinite(value):
             continue
         if at_rest or not fresh and abs(first[g, 0]) + abs(first[g, 1]) + abs(first[g, 2]) < STUCK:
-            # At rest, or when the last minimum had x_1 at Q: x_1 may sit where the first segment's length has its (rounded) kink: a
+            # At rest, or after a minimum with x_1 at Q, x_1 may sit at the first segment's (rounded) kink: a
             # minimum stays there while the rest's gradient is shallower than the kink, |∇| < a, with
             # a = c_length + a(Q) + a(x_1) / 2 the length's weight. Minimising the rounded kink
             # a (√(δ² + ε²) − ε) − |∇| δ along −∇ gives its value in closed form (to O(H δ²) ≈ 1e-6).
