@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,19 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def _copy_compiled_code(site: Path) -> None:
+    """Put this checkout's numba caches beside the installed modules, so the installed demo need not recompile.
+
+    numba keys a cache by the hash of its module's source, so an installed
+    module whose source differs from the checkout's ignores the copy and
+    compiles. The rest of the suite compiles the same code in the checkout.
+    """
+    for cache in (REPO / "legibml").rglob("__pycache__/*.nb[ci]"):
+        target = site / cache.relative_to(REPO)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(cache, target)
 
 
 def test_an_installed_wheel_runs_the_demo_and_loads_its_data(tmp_path: Path) -> None:
@@ -21,6 +35,7 @@ def test_an_installed_wheel_runs_the_demo_and_loads_its_data(tmp_path: Path) -> 
                    check=True, timeout=300, cwd=tmp_path)
     (wheel,) = wheels.glob("legibml-*.whl")
     subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)], check=True, timeout=300)
+    _copy_compiled_code(site)
     env = {**os.environ, "PYTHONPATH": str(site)}
     env.pop("LEGIBML_SHARED_DATASETS", None)
     probe = ("import json, legibml, legibml.resources as r; from legibml.datasets import load_dataset; "
