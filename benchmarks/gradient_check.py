@@ -13,7 +13,13 @@ gradients (and so the differences of the same function) with
 the cosine between them at two step sizes, and writes
 ``results/gradient_check.json``.
 
-    python benchmarks/gradient_check.py [--layouts 6] [--steps 1e-3 1e-4] [--jobs tabletop warehouse]
+With ``--scan N``, each layout's smooth objective is also evaluated at ``N``
+points spaced by the smallest step along the coordinate with the largest
+gradient, centred on the layout: the values, and the jumps among them (a
+change more than 10× what the gradient predicts over one spacing, and over
+1e-6). A smooth objective has none.
+
+    python benchmarks/gradient_check.py [--layouts 6] [--steps 1e-3 1e-4] [--jobs tabletop warehouse] [--scan 41]
 """
 
 from __future__ import annotations
@@ -58,11 +64,29 @@ def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float | N
     return relative, cosine
 
 
+def scan(problem: LayoutProblem, x: np.ndarray, spacing: float, points: int) -> dict[str, object]:
+    """The smooth objective along the continuous coordinate with the largest gradient, and its jumps."""
+    enc = problem.encoding
+    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0]
+    grad[enc.switch_slice] = 0.0
+    j = int(np.argmax(np.abs(grad)))
+    offsets = (np.arange(points) - points // 2) * spacing
+    trials = np.repeat(x[None], points, 0)
+    trials[:, j] += offsets
+    with torch.no_grad():
+        values = problem.smooth_values(torch.as_tensor(trials))[:, 0].numpy()
+    change = np.abs(np.diff(values))
+    jumps = int(np.sum(change > np.maximum(10 * abs(grad[j]) * spacing, 1e-6)))
+    return {"coordinate": j, "gradient": float(grad[j]), "spacing": spacing, "values": values.tolist(),
+            "jumps": jumps, "range": float(values.max() - values.min())}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--layouts", type=int, default=6, help="random feasible layouts per job")
     parser.add_argument("--steps", type=float, nargs="+", default=[1e-3, 1e-4])
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--scan", type=int, default=0, help="points of a scan along one coordinate per layout")
     parser.add_argument("--jobs", nargs="+", choices=["tabletop", "warehouse"], default=["tabletop", "warehouse"])
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "gradient_check.json")
     args = parser.parse_args()
@@ -93,6 +117,12 @@ def main() -> None:
                 text = "no dependence (both zero)" if relative is None else \
                     f"relative error {relative:7.3f}, cosine {cosine:6.3f}"
                 print(f"{job:9s} {name:9s} h={step:.0e}: {text}", flush=True)
+            if args.scan:
+                line = scan(problem, x, min(args.steps), args.scan)
+                rows.append({"job": job, "model": model, "layout": name, "scan": line})
+                print(f"{job:9s} {name:9s} scan of coordinate {line['coordinate']} (gradient {line['gradient']:.3g}), "
+                      f"{args.scan} points {line['spacing']:.0e} apart: {line['jumps']} jumps, values spanning "
+                      f"{line['range']:.3g}", flush=True)
     out = args.out
     out.write_text(json.dumps({"machine": machine(), "threads": args.threads, "rows": rows}, indent=2))
     print(f"wrote {out}")

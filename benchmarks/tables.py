@@ -110,7 +110,8 @@ def predictor_commitments(source: str = "predictor.json") -> str:
 
 def gradient_check() -> str:
     """Relative error and cosine of the search gradient against central differences, per job, layout and step."""
-    rows = _load("gradient_check.json")["rows"] + _load("gradient_check_warehouse.json")["rows"]
+    rows = [r for r in _load("gradient_check.json")["rows"] + _load("gradient_check_warehouse.json")["rows"]
+            if "step" in r]
     steps = sorted({r["step"] for r in rows}, reverse=True)
     lines = [_header(["job", "model", "layout", *(f"relative error, h = {s:g}" for s in steps),
                       *(f"cosine, h = {s:g}" for s in steps)])]
@@ -123,6 +124,20 @@ def gradient_check() -> str:
                 value = by_step.get(s, {}).get(field)
                 cells.append("no dependence" if value is None and s in by_step else _num(value))
         lines.append(_row(cells))
+    return "\n".join(lines)
+
+
+def gradient_scan() -> str:
+    """The smooth objective along one coordinate per layout: the jumps among equally spaced points."""
+    rows = [r for r in _load("gradient_check.json")["rows"] + _load("gradient_check_warehouse.json")["rows"]
+            if "scan" in r]
+    lines = [_header(["job", "model", "layout", "coordinate", "gradient", "points", "spacing", "jumps",
+                      "values span"])]
+    for r in rows:
+        line = r["scan"]
+        lines.append(_row([r["job"], r["model"], r["layout"], str(line["coordinate"]), _num(line["gradient"], 3),
+                           str(len(line["values"])), f"{line['spacing']:g}", str(line["jumps"]),
+                           _num(line["range"], 3)]))
     return "\n".join(lines)
 
 
@@ -191,6 +206,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "predictor-latency": predictor_latency,
     "predictor-faithfulness": predictor_faithfulness,
     "gradient-check": gradient_check,
+    "gradient-scan": gradient_scan,
     "threads": threads,
 }
 
