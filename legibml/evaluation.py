@@ -139,6 +139,14 @@ class GoalCosts:
     truth: torch.Tensor
     moved: torch.Tensor
 
+    @classmethod
+    def concatenate(cls, parts: Sequence[GoalCosts]) -> GoalCosts:
+        """The trajectories of several :class:`GoalCosts` (same fractions and goals), in order."""
+        if not parts:
+            raise ValueError("expected at least one GoalCosts to concatenate")
+        return cls(*(torch.cat([getattr(p, name) for p in parts]) for name in
+                     ("prefix", "from_q", "from_s", "truth", "moved")))
+
     def log_posterior(self, beta: float) -> torch.Tensor:
         """``(N, F, G)`` log-posteriors at rationality ``beta``."""
         valid = torch.ones_like(self.from_q, dtype=torch.bool)

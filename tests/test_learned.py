@@ -365,6 +365,9 @@ def test_training_resume_refuses_changed_data(tmp_path: Path, monkeypatch) -> No
         (('dataset = "thor-magni"', ""), r"data: expected data.dataset"),
         (("seed = 3", 'seed = 3\nfixed = ["elbow"]'), r"ioc.fixed: unknown feature 'elbow'"),
         (("fractions = [0.2]", "fractions = [0.2]\nbeta_holdout = 1.0"), r"evaluation.beta_holdout: input should be less"),
+        (("fractions = [0.2]", "fractions = [0.2]\nbeta_folds = 1"), r"evaluation.beta_folds: expected 0 \(off\) or at least 2"),
+        (("fractions = [0.2]", "fractions = [0.2]\nbeta_folds = 3\nbeta_holdout = 0.2"),
+         r"evaluation.beta_folds: expected 0 when evaluation.beta_holdout > 0"),
         (("waypoints = 8", 'waypoints = "8"'), r"model.waypoints: input should be a valid integer \(got '8'\)"),
         (("waypoints = 8", "waypoints = 8.0"), r"model.waypoints: input should be a valid integer \(got 8.0\)"),
         (("seed = 3", "seed = -1"), r"ioc.seed: input should be greater than or equal to 0"),
@@ -404,6 +407,54 @@ def test_beta_holdout_blocks_are_disjoint_and_deterministic() -> None:
     assert not {t.id for t in fit} & {t.id for t in val}
     again = holdout_split(type(data)(data.name, data.trajectories[::-1], data.goals, data.frame, data.source), 0.2)[1]
     assert {t.id for t in again} == {t.id for t in val}
+
+
+def test_cross_fit_blocks_partition_by_group_and_do_not_depend_on_order() -> None:
+    from legibml.datasets import load_dataset
+    from legibml.training.job import cross_fit_blocks
+
+    data = load_dataset("thor-magni").split("train")
+    pairs = cross_fit_blocks(data, 4)  # 4 helmets: one block each
+    held = [{t.id for t in h} for _, h in pairs]
+    assert sorted(len({t.group for t in h}) for _, h in pairs) == [1, 1, 1, 1]
+    assert set().union(*held) == {t.id for t in data} and sum(map(len, held)) == len(data)
+    for (fit, h), ids in zip(pairs, held):
+        assert not {t.id for t in fit} & ids and len(fit) + len(h) == len(data)
+    reordered = type(data)(data.name, data.trajectories[::-1], data.goals, data.frame, data.source)
+    assert [{t.id for t in h} for _, h in cross_fit_blocks(reordered, 4)] == held
+    # More blocks than groups: single trajectories are dealt instead, still whole and disjoint.
+    singles = cross_fit_blocks(data, 7)
+    assert sum(len(h) for _, h in singles) == len(data) and all(len(h) > 0 for _, h in singles)
+    with pytest.raises(ValueError, match="at least 2 blocks"):
+        cross_fit_blocks(data, 1)
+    with pytest.raises(ValueError, match="cannot deal 3 trajectories into 4 blocks"):
+        cross_fit_blocks(type(data)(data.name, data.trajectories[:3], data.goals, data.frame, data.source), 4)
+
+
+def test_cross_fitted_beta_scores_each_block_with_the_model_that_did_not_see_it(tmp_path: Path) -> None:
+    """β of ``beta_folds`` equals the fit of the held-out costs of models trained, as usual, without each block."""
+    from legibml.datasets import TrajectoryDataset, load_dataset
+    from legibml.evaluation import GoalCosts, fit_beta, goal_costs
+    from legibml.training.job import cross_fit_blocks
+
+    config = small_config(tmp_path, rounds=1)
+    config.write_text(config.read_text().replace("fractions = [0.2]", "fractions = [0.2]\nbeta_folds = 2"))
+    result = train(config, output=tmp_path / "out", progress=False, log=lambda _: None)
+    data = load_dataset("thor-magni")
+    (tmp_path / "plain").mkdir()
+    plain = small_config(tmp_path / "plain", rounds=1)
+    parts = []
+    for _, held in cross_fit_blocks(data.split("train"), 2):
+        # The whole dataset again (so the same data scene), with the block moved to the held-out split.
+        fold = TrajectoryDataset(data.name, data.trajectories, data.goals, data.frame, data.source,
+                                 data.test_groups | {t.group for t in held})
+        model = train(plain, output=tmp_path / "fold", progress=False, log=lambda _: None, dataset=fold).model
+        parts.append(goal_costs(held, model, [0.2]))
+    assert result.model.beta == pytest.approx(fit_beta(GoalCosts.concatenate(parts)), rel=1e-9)
+    in_sample = train(plain, output=tmp_path / "in-sample", progress=False, log=lambda _: None).model
+    assert result.model.beta != pytest.approx(in_sample.beta, rel=1e-3)
+    torch.testing.assert_close(result.model.weights, in_sample.weights, rtol=0, atol=0)  # IOC still sees every walk
+    assert "(2 blocks)" in result.card["evaluation"]["note"]
 
 
 @pytest.mark.parametrize("heading", [False, True])

@@ -66,6 +66,12 @@ class EvaluationSpec(_Strict):
         description="share of the training trajectories, held out in blocks from IOC, on which beta is fitted "
         "(0: beta is fitted on the IOC's own demonstrations)",
     )
+    beta_folds: Annotated[Integer, Field(ge=0, le=20)] = Field(
+        default=0,
+        description="blocks of the training trajectories for a cross-fitted beta: IOC is refitted without each "
+        "block, and beta maximises the likelihood of every block under the model that did not see it "
+        "(0: off; at least 2)",
+    )
 
 
 class TrainingConfig(_Strict):
@@ -100,6 +106,11 @@ def load_training_config(path: str | Path) -> TrainingConfig:
     for name in config.ioc.fixed:
         if name not in FEATURES:
             raise ConfigError(path, "ioc.fixed", f"unknown feature {name!r} (expected one of: {', '.join(FEATURES)})")
+    if config.evaluation.beta_folds == 1:
+        raise ConfigError(path, "evaluation.beta_folds", "expected 0 (off) or at least 2 blocks, got 1")
+    if config.evaluation.beta_folds and config.evaluation.beta_holdout > 0:
+        raise ConfigError(path, "evaluation.beta_folds", "expected 0 when evaluation.beta_holdout > 0: beta is "
+                          "chosen either on a held-out share or by cross-fitting, not both")
     if config.data.dataset is None and config.data.path is None:
         raise ConfigError(path, "data", "expected data.dataset (a known dataset) or data.path with data.format")
     if config.data.dataset is None and config.data.format is None:

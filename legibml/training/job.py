@@ -12,11 +12,15 @@
 3. Fit the cost's weights by sample-based max-ent IOC
    (:func:`legibml.training.ioc.fit_ioc`), checkpointing atomically after
    every round so that ``--resume`` continues to the same result.
-4. Fit the goal posterior's β on the training part (with
-   ``evaluation.beta_holdout > 0``: on a block of the training trajectories
-   held out from IOC, so β is chosen by held-out likelihood), then evaluate goal
+4. Fit the goal posterior's β on the training part, then evaluate goal
    prediction on the held-out part against the shortest-path baseline (its
-   β fitted on the same training part).
+   β fitted on the same training part). β is chosen by held-out likelihood
+   when the config asks: with ``evaluation.beta_holdout > 0`` on a block of
+   the training trajectories held out from IOC; with
+   ``evaluation.beta_folds = K`` by cross-fitting, where IOC is refitted
+   without each of ``K`` blocks (:func:`cross_fit_blocks`) and every training
+   trajectory is scored by the model that did not see its block, so IOC
+   still uses every training trajectory.
 5. Write ``<output>/<name>.pt`` (tensors and JSON only) and
    ``<output>/<name>.json``, the model card.
 """
@@ -45,6 +49,7 @@ from legibml.errors import ConfigError
 from legibml.geometry import resample_polyline
 from legibml.evaluation import (
     FractionResult,
+    GoalCosts,
     data_scene,
     fit_beta,
     goal_costs,
@@ -166,6 +171,35 @@ def holdout_split(dataset: TrajectoryDataset, share: float) -> tuple[TrajectoryD
             TrajectoryDataset(dataset.name, val, dataset.goals, dataset.frame, dataset.source))
 
 
+def cross_fit_blocks(dataset: TrajectoryDataset, folds: int) -> list[tuple[TrajectoryDataset, TrajectoryDataset]]:
+    """``folds`` pairs ``(fit, held)``: each block of the trajectories held out once, the rest to fit on.
+
+    Blocks are whole groups (recordings, people) when the dataset has at
+    least ``folds`` of them, else single trajectories (never samples of
+    one trajectory). The keys are dealt to the blocks in the order of
+    their hashes, so the blocks do not depend on the order of the data.
+
+    Raises:
+        ValueError: Fewer than ``folds`` trajectories, or ``folds < 2``.
+    """
+    if folds < 2:
+        raise ValueError(f"cross-fitting needs at least 2 blocks, got {folds}")
+    groups = sorted({t.group for t in dataset})
+    by_group = len(groups) >= folds
+    keys = groups if by_group else sorted(t.id for t in dataset)
+    if len(keys) < folds:
+        raise ValueError(f"cannot deal {len(dataset)} trajectories into {folds} blocks")
+    ranked = sorted(keys, key=lambda key: hashlib.sha256(key.encode()).hexdigest())
+    block = {key: i % folds for i, key in enumerate(ranked)}
+    pairs = []
+    for k in range(folds):
+        held = tuple(t for t in dataset if block[t.group if by_group else t.id] == k)
+        rest = tuple(t for t in dataset if block[t.group if by_group else t.id] != k)
+        pairs.append((TrajectoryDataset(dataset.name, rest, dataset.goals, dataset.frame, dataset.source),
+                      TrajectoryDataset(dataset.name, held, dataset.goals, dataset.frame, dataset.source)))
+    return pairs
+
+
 def train(
     config_path: str | Path,
     data: str | Path | None = None,
@@ -209,15 +243,21 @@ def train(
         fit_set, beta_set = holdout_split(train_set, holdout) if holdout > 0 else (train_set, train_set)
         log(f"data: {dataset.name}, {len(train_set)} training and {len(test_set)} held-out trajectories, {dataset.dim}-D"
             + (f"; IOC on {len(fit_set)}, beta on {len(beta_set)} held out from it" if holdout > 0 else ""))
-        problem = _Demonstrations(template, fit_set, data_scene(dataset), config)
+        scene = data_scene(dataset)
+        problem = _Demonstrations(template, fit_set, scene, config)
         ckpt = out / f"{config.model.name}.ckpt"
         # The data files are part of the digest: a changed file, like a changed config, refuses the resume.
         fit, resumed_after = _fit_weights(problem, config, ckpt, config_digest(config, files), resume, progress, log)
         model = template.with_weights(fit.weights, problem.scales)
         fit_seconds = time.perf_counter() - started
 
+        fractions = list(config.evaluation.fractions)
+        if config.evaluation.beta_folds:
+            beta_costs = _cross_fitted_costs(template, train_set, scene, config, progress, log)
+        else:
+            beta_costs = goal_costs(beta_set, model, fractions)
         log("calibrating beta and evaluating the held-out split")
-        evaluation = _calibrate_and_evaluate(model, beta_set, train_set, test_set, list(config.evaluation.fractions))
+        evaluation = _calibrate_and_evaluate(model, beta_costs, train_set, test_set, fractions)
         seconds = time.perf_counter() - started
         sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
         model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
@@ -323,15 +363,33 @@ class _Evaluation:
     beta_trajectories: int
 
 
-def _calibrate_and_evaluate(model: LearnedModel, beta_set: TrajectoryDataset, train_set: TrajectoryDataset,
+def _cross_fitted_costs(template: LearnedModel, train_set: TrajectoryDataset, scene: SceneBatch,
+                        config: TrainingConfig, progress: bool, log: Callable[[str], None]) -> GoalCosts:
+    """Every training trajectory's goal costs under the model IOC fits without its block (the config's IOC)."""
+    ioc, folds = config.ioc, config.evaluation.beta_folds
+    blocks = cross_fit_blocks(train_set, folds)
+    log(f"cross-fitting beta: IOC refitted without each of {folds} blocks of "
+        f"{', '.join(str(len(held)) for _, held in blocks)} training trajectories")
+    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
+    parts = []
+    for fit_set, held in tqdm(blocks, desc=f"beta folds {config.model.name}", unit="fold", disable=not progress):
+        problem = _Demonstrations(template, fit_set, scene, config)
+        fit = fit_ioc(problem.demos, problem.features, problem.optimise, template.weights, samples=ioc.samples,
+                      amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, fixed=fixed)
+        parts.append(goal_costs(held, template.with_weights(fit.weights, problem.scales),
+                                list(config.evaluation.fractions)))
+    return GoalCosts.concatenate(parts)
+
+
+def _calibrate_and_evaluate(model: LearnedModel, beta_costs: GoalCosts, train_set: TrajectoryDataset,
                             test_set: TrajectoryDataset, fractions: list[float]) -> _Evaluation:
-    """Fit the model's β on ``beta_set`` (sets ``model.beta``), the baseline's on the training split; score both."""
-    model.beta = fit_beta(goal_costs(beta_set, model, fractions))
+    """Fit the model's β on ``beta_costs`` (sets ``model.beta``), the baseline's on the training split; score both."""
+    model.beta = fit_beta(beta_costs)
     baseline = ShortestPathModel()
     baseline.beta = fit_beta(goal_costs(train_set, baseline, fractions))
     return _Evaluation(score_costs(goal_costs(test_set, model, fractions), fractions, model.beta),
                        score_costs(goal_costs(test_set, baseline, fractions), fractions, baseline.beta),
-                       baseline.beta, len(beta_set))
+                       baseline.beta, len(beta_costs.truth))
 
 
 def _model_card(config: TrainingConfig, model: LearnedModel, dataset: TrajectoryDataset,
@@ -340,7 +398,6 @@ def _model_card(config: TrainingConfig, model: LearnedModel, dataset: Trajectory
     """The model card: data, features and weights, β, frame, domain, training facts and held-out figures."""
     ioc = config.ioc
     assert model.frame is not None and model.domain is not None  # given to the template, kept by with_weights
-    holdout = config.evaluation.beta_holdout
     return {
         "name": config.model.name,
         "legibml_version": __version__,
@@ -378,9 +435,20 @@ def _model_card(config: TrainingConfig, model: LearnedModel, dataset: Trajectory
             "learned": results_to_json(evaluation.learned),
             "shortest_path": results_to_json(evaluation.baseline),
             "shortest_path_beta": evaluation.baseline_beta,
-            "note": "beta of each model fitted on the training split by maximum likelihood" if holdout <= 0 else
-                    f"beta of the learned model fitted by maximum likelihood on {evaluation.beta_trajectories} "
-                    "training trajectories held out from IOC; the shortest path's on the whole training split",
+            "note": _beta_note(config, evaluation),
         },
         "config": config.model_dump(mode="json"),
     }
+
+
+def _beta_note(config: TrainingConfig, evaluation: _Evaluation) -> str:
+    """How the card's β values were chosen."""
+    baseline = "the shortest path's on the whole training split"
+    if config.evaluation.beta_folds:
+        return (f"beta of the learned model fitted by maximum likelihood on the {evaluation.beta_trajectories} "
+                f"training trajectories, each scored by the model IOC fitted without its block "
+                f"({config.evaluation.beta_folds} blocks); {baseline}")
+    if config.evaluation.beta_holdout > 0:
+        return (f"beta of the learned model fitted by maximum likelihood on {evaluation.beta_trajectories} "
+                f"training trajectories held out from IOC; {baseline}")
+    return "beta of each model fitted on the training split by maximum likelihood"
