@@ -345,12 +345,17 @@ def _fit_weights(problem: _Demonstrations, config: TrainingConfig, ckpt: Path, d
         bar.set_postfix(log_likelihood=f"{fit.log_likelihood:.3f}")
         bar.update(1)
 
-    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
-    fit = fit_ioc(problem.demos, problem.features, problem.optimise, problem.template.weights, samples=ioc.samples,
-                  amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, on_round=on_round,
-                  completed=list(completed), fixed=fixed, history=list(history))
+    fit = _ioc(problem, config, on_round=on_round, completed=list(completed), history=list(history))
     bar.close()
     return fit, resumed_after
+
+
+def _ioc(problem: _Demonstrations, config: TrainingConfig, **resume: Any) -> IOCFit:
+    """:func:`fit_ioc` on ``problem`` with the config's IOC settings (``resume``: its round callback and state)."""
+    ioc = config.ioc
+    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
+    return fit_ioc(problem.demos, problem.features, problem.optimise, problem.template.weights, samples=ioc.samples,
+                   amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, fixed=fixed, **resume)
 
 
 @dataclass(frozen=True)
@@ -366,16 +371,14 @@ class _Evaluation:
 def _cross_fitted_costs(template: LearnedModel, train_set: TrajectoryDataset, scene: SceneBatch,
                         config: TrainingConfig, progress: bool, log: Callable[[str], None]) -> GoalCosts:
     """Every training trajectory's goal costs under the model IOC fits without its block (the config's IOC)."""
-    ioc, folds = config.ioc, config.evaluation.beta_folds
+    folds = config.evaluation.beta_folds
     blocks = cross_fit_blocks(train_set, folds)
     log(f"cross-fitting beta: IOC refitted without each of {folds} blocks of "
         f"{', '.join(str(len(held)) for _, held in blocks)} training trajectories")
-    fixed = torch.tensor([name in ioc.fixed for name in FEATURES])
     parts = []
     for fit_set, held in tqdm(blocks, desc=f"beta folds {config.model.name}", unit="fold", disable=not progress):
         problem = _Demonstrations(template, fit_set, scene, config)
-        fit = fit_ioc(problem.demos, problem.features, problem.optimise, template.weights, samples=ioc.samples,
-                      amplitude=ioc.amplitude, rounds=ioc.rounds, l2=ioc.l2, seed=ioc.seed, fixed=fixed)
+        fit = _ioc(problem, config)
         parts.append(goal_costs(held, template.with_weights(fit.weights, problem.scales),
                                 list(config.evaluation.fractions)))
     return GoalCosts.concatenate(parts)
