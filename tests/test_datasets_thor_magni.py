@@ -9,14 +9,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from legibml.datasets import TrajectoryDataset, load_dataset, load_thor_magni, shared_datasets_dir, shipped_datasets_dir
+from legibml.datasets import (
+    TrajectoryDataset,
+    load_dataset,
+    load_recordings,
+    load_thor_magni,
+    shared_datasets_dir,
+    shipped_datasets_dir,
+)
 from legibml.datasets.thor_magni import (
     GOAL_RADIUS_M,
+    GOALS_DAY,
     HELD_OUT_HELMETS,
     MAX_STEP_M,
     MAX_TIME_STEP_S,
     MIN_PATH_LENGTH_M,
     contiguous_pieces,
+    recording_day,
 )
 from legibml.errors import ConfigError
 
@@ -136,6 +145,38 @@ def test_goals_of_day_3009_are_required(tmp_path: Path) -> None:
     folder = _write_tracklets(tmp_path, ["0.0,0,0,1.7,H,1", "0.4,0,0,1.7,H,1"])
     (folder / "goals_positions.csv").write_text("day,goal,x,y\n1205,1,0,0\n")
     with pytest.raises(ConfigError, match=re.escape("goals_positions.csv: column day: no goals of day 3009")):
+        load_thor_magni(folder)
+
+
+def test_the_recording_day_comes_from_the_map_name_and_picks_that_days_goals(tmp_path: Path) -> None:
+    folder = tmp_path / "day1205"
+    folder.mkdir()
+    walk = "".join(f"{0.4 * i:.1f},{2.25 - 0.25 * i},0,1.7,Helmet_2,1205_map.png,4\n" for i in range(10))
+    tracklets = folder / "Scenario_2.csv"
+    tracklets.write_text("Time,x,y,z,ag_id,map_name,tracklet_id\n" + walk)
+    (folder / "goals_positions.csv").write_text("day,goal,x,y\n1205,1,0,0\n1205,2,5000,0\n3009,1,3000,0\n")
+    assert recording_day(tracklets) == 1205
+    dataset = load_thor_magni(tracklets)
+    assert list(dataset.goals) == ["1", "2"] and [t.goal for t in dataset] == ["1"]
+    np.testing.assert_allclose(dataset.goals["2"], [5.0, 0.0])
+    data, note = load_recordings(tracklets, format="thor-magni")
+    assert len(data) == 1 and "(day 1205, millimetres to metres)" in note
+    assert recording_day(_write_tracklets(tmp_path / "plain", ["0.0,0,0,1.7,H,1"])) == GOALS_DAY  # no map_name
+    assert recording_day(SHIPPED) == 3009
+
+
+@pytest.mark.parametrize(
+    ("maps", "message"),
+    [
+        (["1205_map.png", "1305_map.png"], "row 3, column map_name: map '1305_map.png' here and '1205_map.png' in row 2"),
+        (["lab.png", "lab.png"], "row 2, column map_name: expected a map name that starts with the recording day"),
+    ],
+)
+def test_bad_map_names_name_file_and_row(tmp_path: Path, maps: list[str], message: str) -> None:
+    folder = _write_tracklets(tmp_path, [])
+    (folder / "Scenario_5.csv").write_text("Time,x,y,ag_id,map_name,tracklet_id\n"
+                                           + "".join(f"{0.4 * i},0,0,H,{m},1\n" for i, m in enumerate(maps)))
+    with pytest.raises(ConfigError, match=re.escape(f"Scenario_5.csv: {message}")):
         load_thor_magni(folder)
 
 

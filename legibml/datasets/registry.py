@@ -17,7 +17,7 @@ from pathlib import Path
 
 from legibml.datasets.canonical import read_canonical, read_goals
 from legibml.datasets.kinect import load_kinect
-from legibml.datasets.thor_magni import GOALS_DAY, load_thor_magni
+from legibml.datasets.thor_magni import load_thor_magni, recording_day
 from legibml.datasets.trajectory import TrajectoryDataset
 from legibml.errors import ConfigError
 from legibml.resources import SOURCE_ROOT, in_source_tree, shipped_root
@@ -131,7 +131,7 @@ def load_recordings(
     if format == "thor-magni":
         dataset = load_thor_magni(path, goals)
         where = goals if goals is not None else (path if path.is_dir() else path.parent) / "goals_positions.csv"
-        return dataset, f"goal positions from {where} (day {GOALS_DAY}, millimetres to metres)"
+        return dataset, f"goal positions from {where} (day {recording_day(path)}, millimetres to metres)"
     if format == "kinect":
         dataset = load_kinect(path)
         if goals is None:

@@ -2,6 +2,10 @@
 
 The recording (``Scenario_5.csv``, day 3009 of the THÖR-MAGNI benchmark)
 comes as 8-second tracklets of 20 samples at 2.5 Hz from six helmets.
+Other THÖR-MAGNI recordings in the same format load the same way: the
+recording day comes from each file's ``map_name`` column (``3009_map.png``),
+and the goals are that day's rows of ``goals_positions.csv``, which gives
+every day's goals in the lab's one frame.
 Consecutive tracklets of one helmet are not always contiguous: the file
 concatenates 18 recordings (one helmet each) whose clocks restart at 0, and
 within a recording the tracker loses people for 2 s to 46 s, after which
@@ -17,6 +21,8 @@ tracklets qualify.
 
 from __future__ import annotations
 
+import csv
+import re
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +38,7 @@ GOALS_FILE = "goals_positions.csv"
 """The goals file (all recording days, millimetres) in a THÖR-MAGNI directory."""
 
 GOALS_DAY = 3009
-"""Recording day of Scenario 5 in ``goals_positions.csv``."""
+"""Recording day of Scenario 5 in ``goals_positions.csv``: the day of a file without a ``map_name`` column."""
 
 MM_PER_M = 1000.0
 """Goal positions are in millimetres; trajectories are in metres."""
@@ -60,8 +66,8 @@ HELD_OUT_HELMETS = frozenset({"Helmet_1", "Helmet_9"})
 7 goals, 2,160 of the 10,040 samples."""
 
 FRAME = (
-    "THÖR-MAGNI lab frame of recording day 3009 (Scenario 5): x, y in metres as in "
-    "Scenario_5.csv; goals from goals_positions.csv (millimetres) divided by 1000"
+    "THÖR-MAGNI lab frame: x, y in metres as in the recordings' tracklet files (Scenario_5.csv); "
+    "goals from goals_positions.csv (millimetres) divided by 1000"
 )
 """Description of the coordinate frame of `load_thor_magni`'s dataset."""
 
@@ -86,8 +92,42 @@ def contiguous_pieces(t: np.ndarray, xy: np.ndarray) -> list[slice]:
     return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
+def recording_day(path: str | Path) -> int:
+    """The recording day of a THÖR-MAGNI tracklets file (or a folder holding ``Scenario_5.csv``).
+
+    Read from the first row's ``map_name`` (``3009_map.png`` is day 3009);
+    `GOALS_DAY` when the file has no such column.
+
+    Raises:
+        FileNotFoundError: The file is missing.
+        ConfigError: The first row's map name does not start with a day.
+    """
+    path = _tracklets_file(Path(path))
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    with path.open(newline="") as handle:
+        rows = csv.reader(handle)
+        header, first = next(rows, []), next(rows, [])
+    if "map_name" not in header or len(first) <= header.index("map_name"):
+        return GOALS_DAY
+    return _day(path, 0, first[header.index("map_name")])
+
+
+def _tracklets_file(path: Path) -> Path:
+    return path / TRAJECTORY_FILE if path.is_dir() else path
+
+
+def _day(path: Path, row: int, map_name: str) -> int:
+    """The day a map name starts with (``3009_map.png`` → 3009)."""
+    match = re.match(r"\s*(\d+)_", map_name)
+    if match is None:
+        raise ConfigError(path, cell(row, "map_name"), f"expected a map name that starts with the recording day "
+                          f"(as in 3009_map.png), got {map_name!r}")
+    return int(match.group(1))
+
+
 def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> TrajectoryDataset:
-    """Load the goal-directed walking segments of THÖR-MAGNI Scenario 5.
+    """Load the goal-directed walking segments of a THÖR-MAGNI recording (by default Scenario 5).
 
     Each tracklet is cut by `contiguous_pieces`; a piece of at least 2
     samples that walks more than `MIN_PATH_LENGTH_M` and ends within
@@ -97,7 +137,8 @@ def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> Trajec
         path: A tracklets file in the format of ``Scenario_5.csv``, or a
             folder holding ``Scenario_5.csv``.
         goals: The goals file (``goals_positions.csv`` format); by default
-            ``goals_positions.csv`` beside the tracklets file.
+            ``goals_positions.csv`` beside the tracklets file. Its rows of
+            the recording's day (:func:`recording_day`) are the goals.
 
     Returns:
         A 2-D dataset named ``"thor-magni"``: trajectory ids
@@ -110,16 +151,22 @@ def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> Trajec
     Raises:
         FileNotFoundError: A file is missing.
         ConfigError: A needed column is missing, a value is not a number, a
-            tracklet mixes helmets, or the goals file has no goal of day
-            `GOALS_DAY`.
+            tracklet mixes helmets, the file's map names name more than one
+            day, or the goals file has no goal of the recording's day.
     """
-    path = Path(path)
-    if path.is_dir():
-        path = path / TRAJECTORY_FILE
-    goal_points = _read_goals(path.parent / GOALS_FILE if goals is None else Path(goals))
+    path = _tracklets_file(Path(path))
+    columns = read_table(path, ("Time", "x", "y", "ag_id", "tracklet_id"), ("map_name",), strict=False)
+    day = GOALS_DAY
+    if "map_name" in columns and len(columns["map_name"]):
+        maps = columns["map_name"]
+        day = _day(path, 0, maps[0])
+        elsewhere = np.flatnonzero(maps != maps[0])
+        if len(elsewhere):
+            raise ConfigError(path, cell(int(elsewhere[0]), "map_name"), f"map {maps[elsewhere[0]]!r} here and "
+                              f"{maps[0]!r} in row {FIRST_DATA_ROW}: a file holds one recording day")
+    goal_points = _read_goals(path.parent / GOALS_FILE if goals is None else Path(goals), day)
     goal_ids = list(goal_points)
     goal_xy = np.stack(list(goal_points.values()))
-    columns = read_table(path, ("Time", "x", "y", "ag_id", "tracklet_id"), strict=False)
     t = parse_floats(path, "Time", columns["Time"])
     xy = np.stack([parse_floats(path, "x", columns["x"]), parse_floats(path, "y", columns["y"])], axis=1)
     helmets = parse_labels(path, "ag_id", columns["ag_id"])
@@ -167,18 +214,19 @@ def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> Trajec
     )
 
 
-def _read_goals(path: Path) -> dict[str, np.ndarray]:
-    """The goals of day `GOALS_DAY`: goal id to (x, y), shape (2,), metres."""
+def _read_goals(path: Path, day: int) -> dict[str, np.ndarray]:
+    """The goals of recording ``day``: goal id to (x, y), shape (2,), metres."""
     columns = read_table(path, ("day", "goal", "x", "y"))
     days = parse_ints(path, "day", columns["day"])
     names = parse_ints(path, "goal", columns["goal"])
     xy = np.stack([parse_floats(path, "x", columns["x"]), parse_floats(path, "y", columns["y"])], axis=1) / MM_PER_M
     goals: dict[str, np.ndarray] = {}
-    for row in np.flatnonzero(days == GOALS_DAY):
+    for row in np.flatnonzero(days == day):
         goal = str(names[row])
         if goal in goals:
-            raise ConfigError(path, cell(int(row), "goal"), f"goal {goal} of day {GOALS_DAY} repeats")
+            raise ConfigError(path, cell(int(row), "goal"), f"goal {goal} of day {day} repeats")
         goals[goal] = xy[row]
     if not goals:
-        raise ConfigError(path, "column day", f"no goals of day {GOALS_DAY} (Scenario 5)")
+        raise ConfigError(path, "column day", f"no goals of day {day}, the recording's day"
+                          + (" (Scenario 5)" if day == GOALS_DAY else ""))
     return goals
