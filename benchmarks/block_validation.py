@@ -41,8 +41,13 @@ FRACTIONS = [0.1, 0.2, 0.3, 0.4]
 
 
 def regroup(dataset: TrajectoryDataset, test: set[str]) -> TrajectoryDataset:
-    """All trajectories, the test split being those whose goal is in ``test`` (groups renamed by goal)."""
-    trajs = tuple(dataclasses.replace(t, group=f"{t.goal}|{t.group}") for t in dataset)
+    """All trajectories, the test split being those whose goal is in ``test``.
+
+    Only the test trajectories' groups are renamed (by goal), so the
+    training part keeps its own groups: the blocks a training job holds out
+    for β are its people or recordings, as on the shipped split.
+    """
+    trajs = tuple(dataclasses.replace(t, group=f"{t.goal}|{t.group}") if t.goal in test else t for t in dataset)
     groups = frozenset(t.group for t in trajs if t.goal in test)
     return TrajectoryDataset(dataset.name, trajs, dataset.goals, dataset.frame, dataset.source, groups)
 
