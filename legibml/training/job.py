@@ -41,7 +41,7 @@ import torch
 from tqdm import tqdm
 
 from legibml import __version__
-from legibml.datasets import TrajectoryDataset, fit_table_frame, load_dataset, load_recordings, to_table_frame
+from legibml.datasets import Trajectory, TrajectoryDataset, fit_table_frame, load_dataset, load_recordings, to_table_frame
 from legibml.checkpoint import config_digest, file_digest, load_checkpoint, save_checkpoint
 from legibml.configfile import relative_to
 from legibml.atomic import write_text_atomically
@@ -156,19 +156,26 @@ def holdout_split(dataset: TrajectoryDataset, share: float) -> tuple[TrajectoryD
     one trajectory). Membership is decided by a hash of the block's name,
     so it does not depend on the order of the data.
     """
-    groups = {t.group for t in dataset}
-    by_group = len(groups) >= 10
-
-    def held(t) -> bool:
-        key = t.group if by_group else t.id
-        return int(hashlib.sha256(key.encode()).hexdigest()[:8], 16) / 0x100000000 < share
-
-    fit = tuple(t for t in dataset if not held(t))
-    val = tuple(t for t in dataset if held(t))
+    key = _block_key(dataset, 10)
+    held = [int(_digest(key(t))[:8], 16) / 0x100000000 < share for t in dataset]
+    fit = tuple(t for t, h in zip(dataset, held) if not h)
+    val = tuple(t for t, h in zip(dataset, held) if h)
     if not fit or not val:
         raise ValueError(f"a beta_holdout of {share} leaves an empty block of {len(dataset)} trajectories")
     return (TrajectoryDataset(dataset.name, fit, dataset.goals, dataset.frame, dataset.source),
             TrajectoryDataset(dataset.name, val, dataset.goals, dataset.frame, dataset.source))
+
+
+def _block_key(dataset: TrajectoryDataset, groups_needed: int) -> Callable[[Trajectory], str]:
+    """A trajectory's block: its group when the dataset has at least ``groups_needed`` groups, else its id."""
+    if len({t.group for t in dataset}) >= groups_needed:
+        return lambda t: t.group
+    return lambda t: t.id
+
+
+def _digest(key: str) -> str:
+    """The hash that orders and draws blocks, so that they do not depend on the order of the data."""
+    return hashlib.sha256(key.encode()).hexdigest()
 
 
 def cross_fit_blocks(dataset: TrajectoryDataset, folds: int) -> list[tuple[TrajectoryDataset, TrajectoryDataset]]:
@@ -184,17 +191,16 @@ def cross_fit_blocks(dataset: TrajectoryDataset, folds: int) -> list[tuple[Traje
     """
     if folds < 2:
         raise ValueError(f"cross-fitting needs at least 2 blocks, got {folds}")
-    groups = sorted({t.group for t in dataset})
-    by_group = len(groups) >= folds
-    keys = groups if by_group else sorted(t.id for t in dataset)
+    key = _block_key(dataset, folds)
+    keys = {key(t) for t in dataset}
     if len(keys) < folds:
         raise ValueError(f"cannot deal {len(dataset)} trajectories into {folds} blocks")
-    ranked = sorted(keys, key=lambda key: hashlib.sha256(key.encode()).hexdigest())
-    block = {key: i % folds for i, key in enumerate(ranked)}
+    block = {k: i % folds for i, k in enumerate(sorted(keys, key=_digest))}
+    of = [block[key(t)] for t in dataset]
     pairs = []
     for k in range(folds):
-        held = tuple(t for t in dataset if block[t.group if by_group else t.id] == k)
-        rest = tuple(t for t in dataset if block[t.group if by_group else t.id] != k)
+        held = tuple(t for t, b in zip(dataset, of) if b == k)
+        rest = tuple(t for t, b in zip(dataset, of) if b != k)
         pairs.append((TrajectoryDataset(dataset.name, rest, dataset.goals, dataset.frame, dataset.source),
                       TrajectoryDataset(dataset.name, held, dataset.goals, dataset.frame, dataset.source)))
     return pairs
