@@ -156,10 +156,9 @@ def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> Trajec
     """
     path = _tracklets_file(Path(path))
     columns = read_table(path, ("Time", "x", "y", "ag_id", "tracklet_id"), ("map_name",), strict=False)
-    day = GOALS_DAY
+    day = recording_day(path)
     if "map_name" in columns and len(columns["map_name"]):
         maps = columns["map_name"]
-        day = _day(path, 0, maps[0])
         elsewhere = np.flatnonzero(maps != maps[0])
         if len(elsewhere):
             raise ConfigError(path, cell(int(elsewhere[0]), "map_name"), f"map {maps[elsewhere[0]]!r} here and "
