@@ -40,14 +40,21 @@ from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float | None, float | None]:
-    """Relative error and cosine of the autograd gradient against central differences at ``x``.
+def gradient(problem: LayoutProblem, x: np.ndarray) -> np.ndarray:
+    """The autograd gradient of the smooth objective at ``x``, zero in the barrier switches."""
+    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0]
+    grad[problem.encoding.switch_slice] = 0.0
+    return grad
+
+
+def check(problem: LayoutProblem, x: np.ndarray, full: np.ndarray, step: float) -> tuple[float | None, float | None]:
+    """Relative error and cosine of the gradient ``full`` (:func:`gradient`) against central differences at ``x``.
 
     ``None`` for both where both vanish (e.g. every barrier off while only barriers move).
     """
     enc = problem.encoding
     columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
-    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
+    grad = full[columns]
     trials = []
     for j in columns:
         for sign in (1.0, -1.0):
@@ -64,11 +71,8 @@ def check(problem: LayoutProblem, x: np.ndarray, step: float) -> tuple[float | N
     return relative, cosine
 
 
-def scan(problem: LayoutProblem, x: np.ndarray, spacing: float, points: int) -> dict[str, object]:
-    """The smooth objective along the continuous coordinate with the largest gradient, and its jumps."""
-    enc = problem.encoding
-    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0]
-    grad[enc.switch_slice] = 0.0
+def scan(problem: LayoutProblem, x: np.ndarray, grad: np.ndarray, spacing: float, points: int) -> dict[str, object]:
+    """The smooth objective along the continuous coordinate with the largest gradient ``grad``, and its jumps."""
     j = int(np.argmax(np.abs(grad)))
     offsets = (np.arange(points) - points // 2) * spacing
     trials = np.repeat(x[None], points, 0)
@@ -110,15 +114,16 @@ def main() -> None:
         draws = draws[enc.feasible(draws)][: args.layouts]
         for i, x in enumerate(np.concatenate([enc.encode(scene)[None], draws])):
             name = "baseline" if i == 0 else f"random {i}"
+            grad = gradient(problem, x)
             for step in args.steps:
-                relative, cosine = check(problem, x, step)
+                relative, cosine = check(problem, x, grad, step)
                 rows.append({"job": job, "model": model, "layout": name, "step": step, "relative_error": relative,
                              "cosine": cosine})
                 text = "no dependence (both zero)" if relative is None else \
                     f"relative error {relative:7.3f}, cosine {cosine:6.3f}"
                 print(f"{job:9s} {name:9s} h={step:.0e}: {text}", flush=True)
             if args.scan:
-                line = scan(problem, x, min(args.steps), args.scan)
+                line = scan(problem, x, grad, min(args.steps), args.scan)
                 rows.append({"job": job, "model": model, "layout": name, "scan": line})
                 print(f"{job:9s} {name:9s} scan of coordinate {line['coordinate']} (gradient {line['gradient']:.3g}), "
                       f"{args.scan} points {line['spacing']:.0e} apart: {line['jumps']} jumps, values spanning "
