@@ -78,7 +78,7 @@ def test_the_first_segment_and_the_tail_sum_to_the_trajectorys_cost() -> None:
     model = _model()
     batch = Scene.from_file(TABLETOP).to_batch()
     context = pack_context(model.context(batch), 1, 3)._replace(items=np.zeros((1, 0, 3)))
-    coef = (model.weights / model.scales).double().numpy()
+    coef = model.coefficients.double().numpy()
     n, big = model.waypoints + 1, float(model.waypoints)
     work, grad = np.empty(workspace_size(n, 3)), np.zeros((n, 3))
     rng = np.random.default_rng(0)

@@ -202,6 +202,75 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
     assert np.abs(diff).max() > 1.0  # the objective does depend on these cubes
 
 
+@pytest.mark.skipif(not (ROOT / "models" / "walking.pt").exists(), reason="shipped model missing")
+def test_shipped_walking_model_gradient_in_the_warehouse_matches_central_differences() -> None:
+    """The warehouse job's smooth objective at a random layout with all three barriers: without the walking
+    model's spacing penalty its walks switch among near-equal optima and these differences grow as 1/h."""
+    from legibml.human import resolve_human
+    from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
+
+    config = load_search_config(ROOT / "search" / "warehouse.toml")
+    scene = Scene.from_file(ROOT / "search" / config.scene)
+    setup = resolve_human(scene, ROOT / "models" / "walking.pt")
+    assert setup.model.spacing > 0 and config.model_iterations is not None
+    setup.model.iterations = config.model_iterations
+    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size),
+                         move_items=config.layout.move_items)
+    problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
+                            config.algorithm.constraint_weight, beta=setup.beta)
+    draws = enc.sample(40, np.random.default_rng(0), p_on=1.0)
+    x = draws[enc.feasible(draws)][0]
+    columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
+    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
+    h = 1e-3
+    trials = [x + sign * h * np.eye(len(x))[j] for j in columns for sign in (1.0, -1.0)]
+    with torch.no_grad():
+        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
+    diff = (values[0::2] - values[1::2]) / (2 * h)
+    assert np.linalg.norm(grad - diff) <= 0.1 * np.linalg.norm(diff), (grad, diff)
+    assert np.abs(diff).max() > 1.0  # the barriers do matter at this layout
+
+
+def test_spacing_penalty_vanishes_at_equal_arc_length_and_spaces_the_optimum() -> None:
+    from legibml.geometry import resample_polyline
+    from legibml.human.features import spacing
+
+    gen = torch.Generator().manual_seed(4)
+    curve = torch.cumsum(torch.rand((2, 3, 30, 2), generator=gen, dtype=torch.float64), -2)  # bent polylines
+    even = resample_polyline(curve, 9)
+    dx = even[..., 1:, :] - even[..., :-1, :]
+    lengths = torch.sqrt((dx * dx).sum(-1))
+    assert spacing(even, 1.0).shape == (2, 3)
+    # Resampled by arc length, a bent path's chords are equal only where it is straight: the penalty is
+    # the spread of the chords, whatever the weight.
+    spread = 8 * ((lengths - lengths.mean(-1, keepdim=True)) ** 2).sum(-1)
+    torch.testing.assert_close(spacing(even, 2.5), 2.5 * spread, rtol=1e-6, atol=1e-12)
+    line = torch.linspace(0, 1, 9, dtype=torch.float64)[:, None] * torch.tensor([3.0, 1.0], dtype=torch.float64)
+    assert float(spacing(line[None, None], 1.0)) == pytest.approx(0.0, abs=1e-20)
+    uneven = line.clone()
+    uneven[3] += 0.1 * (line[4] - line[3])
+    assert float(spacing(uneven[None, None], 1.0)) > 0
+    # Walking (velocity 0) round an obstacle: the shipped walking model's weight (0.1) holds the optimum's
+    # segments within 5 % of each other, against 10 % without the penalty (1.0 would hold them within 1 %).
+    square = torch.tensor([[[[1.0, -0.4], [1.8, -0.4], [1.8, 0.4], [1.0, 0.4]]]], dtype=torch.float64)
+    from legibml.scene import Polygons
+
+    context = Context(polygons=Polygons(square, torch.ones((1, 1, 4), dtype=torch.bool)), obstacle_scale=0.5)
+    start, goal = torch.tensor([0.0, 0.05], dtype=torch.float64), torch.tensor([3.0, -0.05], dtype=torch.float64)
+    init = start + torch.linspace(0, 1, 17, dtype=torch.float64)[:, None] * (goal - start)
+    init[1:-1, 1] += 0.6 * torch.sin(torch.linspace(0, np.pi, 17, dtype=torch.float64)[1:-1])  # above the square
+    spread = {}
+    for weight in (0.0, 0.1, 1.0):
+        model = LearnedModel(weights(length=1.0, acceleration=1e-3, obstacle=1.0), torch.ones(len(FEATURES),
+                             dtype=torch.float64), waypoints=16, obstacle_scale=0.5, spacing=weight, iterations=2000)
+        best = model.optimise(init[None, None], context)[0, 0]
+        seg = (best[1:] - best[:-1]).norm(dim=-1)
+        spread[weight] = float(seg.max() / seg.min()) - 1
+    assert spread[1.0] < 0.01 and spread[0.1] < 0.05 and spread[0.0] > 0.08, spread
+    with pytest.raises(ValueError, match="spacing must be a finite weight >= 0"):
+        LearnedModel(weights(length=1.0), torch.ones(len(FEATURES), dtype=torch.float64), spacing=-1.0)
+
+
 @pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
 def test_a_layout_scores_the_same_alone_as_in_a_batch() -> None:
     """Free layouts beside ones with barriers included: each row starts and converges as it would alone."""

@@ -48,13 +48,15 @@ def _trajectories(lo: torch.Tensor, hi: torch.Tensor, rows: int, seed: int) -> t
 
 
 @pytest.mark.parametrize("kind", ["reaching", "walking"])
-@pytest.mark.parametrize("term", ["penalty", *FEATURES])
+@pytest.mark.parametrize("term", ["penalty", "spacing", *FEATURES])
 def test_compiled_cost_and_gradient_equal_the_tensor_cost_and_autograd(kind: str, term: str) -> None:
     model, scene, lo, hi = _setting(kind)
-    coefficients = torch.zeros(len(FEATURES), dtype=torch.float64)
-    if term != "penalty":
-        coefficients[FEATURES.index(term)] = 1.0
-    probe = model.with_weights(coefficients, torch.ones(len(FEATURES), dtype=torch.float64))
+    weights = torch.zeros(len(FEATURES), dtype=torch.float64)
+    if term in FEATURES:
+        weights[FEATURES.index(term)] = 1.0
+    probe = model.with_weights(weights, torch.ones(len(FEATURES), dtype=torch.float64))
+    probe.spacing = 1.0 if term == "spacing" else 0.0
+    coefficients = probe.coefficients
     context = probe.context(scene.to_batch())
     x, heading = _trajectories(lo, hi, 48, seed=len(term))
     for head in (None, heading):
@@ -73,7 +75,7 @@ def test_compiled_cost_in_free_space_has_no_scene_terms() -> None:
     model, _, lo, hi = _setting("reaching")
     x, heading = _trajectories(lo, hi, 16, seed=3)
     context = model.context(None)
-    value, _ = cost_and_gradient(x, context, model.weights / model.scales, heading)
+    value, _ = cost_and_gradient(x, context, model.coefficients, heading)
     assert torch.allclose(value, model.cost(x, context, heading), rtol=1e-12, atol=0)
 
 
@@ -108,7 +110,7 @@ def test_optimum_matches_scipy_lbfgsb_on_the_tensor_cost(kind: str) -> None:
     model, init, metric, context = _problem(kind, 6, seed=1)
     if kind == "walking":  # among the shelves the two can settle on different sides of one; not in the open
         context = dataclasses.replace(context, polygons=None)
-    coefficients = model.weights / model.scales
+    coefficients = model.coefficients
     best, taken = minimise_trajectories(init, metric, torch.zeros(6, dtype=torch.int64), context, coefficients,
                                         iterations=400)
     assert (taken <= 400).all()
@@ -135,7 +137,7 @@ def test_optimum_matches_scipy_lbfgsb_on_the_tensor_cost(kind: str) -> None:
 def test_each_row_is_solved_as_if_alone(kind: str) -> None:
     """Bit for bit, even where the optimum is flat or unconverged: a batch never moves a row's result."""
     model, init, metric, context = _problem(kind, 8, seed=2)
-    coefficients = model.weights / model.scales
+    coefficients = model.coefficients
     layout = torch.zeros(8, dtype=torch.int64)
     together, taken = minimise_trajectories(init, metric, layout, context, coefficients, iterations=300)
     assert taken.max() <= 300
@@ -162,7 +164,7 @@ def test_rows_see_their_own_layout() -> None:
     batch = stack_scenes([moved, scene])
     context = model.context(batch)
     _, init, metric, _ = _problem("reaching", 4, seed=4)
-    coefficients = model.weights / model.scales
+    coefficients = model.coefficients
     both, _ = minimise_trajectories(init.repeat(2, 1, 1), metric, torch.tensor([0, 0, 0, 0, 1, 1, 1, 1]), context,
                                     coefficients)
     for layout, single in enumerate((moved, scene)):

@@ -9,9 +9,11 @@ This module tabulates them on load instead.
 **The decomposition.** The learned cost of a trajectory ``x_0 … x_L`` is a
 sum over its segments ``(x_k, x_{k+1})`` and waypoints, except for the
 acceleration and jerk features (which couple three and four waypoints),
-the heading feature (which couples ``x_0``, ``x_1`` and the chord) and the
-item feature (which leaves out the items at the two ends). When the
-acceleration, jerk and item weights are negligible (:func:`decomposable`),
+the heading feature (which couples ``x_0``, ``x_1`` and the chord), the
+item feature (which leaves out the items at the two ends) and the spacing
+penalty (which compares every segment with their mean). When the
+acceleration, jerk and item weights are negligible and the model has no
+spacing penalty (:func:`decomposable`),
 dynamic programming splits the optimal cost at the first free waypoint:
 
     V(Q, h → g) = min over x_1 of  D(Q, x_1; h) + T(x_1),
@@ -111,9 +113,9 @@ FIRST_DECREMENT = 1e-5
 
 
 def decomposable(model: LearnedModel) -> bool:
-    """Whether the model's cost splits at the first free waypoint (the module docstring): 3-D, and the
-    acceleration, jerk and item terms negligible."""
-    if model.dim != 3:
+    """Whether the model's cost splits at the first free waypoint (the module docstring): 3-D, no spacing
+    penalty (it couples every segment through their mean), and the acceleration, jerk and item terms negligible."""
+    if model.dim != 3 or model.spacing:
         return False
     coef = (model.weights / model.scales).double().numpy()
     big = float(model.waypoints)
@@ -171,7 +173,7 @@ class CostToGoTable:
             raise ValueError(f"goals must be (G, 3), got {self.goals.shape}")
         # The item weight is negligible (decomposable): the tables and their lookups leave the items out.
         self.context: PackedContext = pack_context(model.context(scene), 1, 3)._replace(items=np.zeros((1, 0, 3)))
-        self.coefficients = np.ascontiguousarray((model.weights / model.scales).double().numpy())
+        self.coefficients = np.ascontiguousarray(model.coefficients.double().numpy())
         self.segments = model.waypoints
         # The grid: the layout's bounds around its start and goals (widened by REGION), from the table's
         # tolerance up to `top`; one more node on every side holds the margin the stencil needs.

@@ -47,6 +47,17 @@ not walk or reach through a barrier they can see (docs/architecture.md, idea 7),
 through the table. Without the last two a cost that rewards a feature
 (``height`` and ``elbow-height`` may have either sign) could be lowered
 without end by a path under the table or out of reach.
+
+The *spacing* penalty (:func:`spacing`, a model setting) keeps a
+trajectory's waypoints at equal arc length, as recorded trajectories are
+resampled before their features are taken. It vanishes on such a
+trajectory, so it leaves the cost of a resampled recording as it is. Without
+it the optimiser may slide waypoints along its path wherever the cost barely
+notices (walking, whose ``velocity`` weight is 0, which would otherwise
+space them): the features that are sums over the waypoints (``obstacle``,
+``item``) then reward bunching them where the summand is small, which gives
+the cost many near-equal optima that the smallest change of the problem
+switches among, and rows converge slowly along the flat direction.
 """
 
 from __future__ import annotations
@@ -288,6 +299,24 @@ def penetration(waypoints: Tensor, context: Context, nearness: tuple[Tensor, Ten
         depth = torch.where(inside, dist.clamp(min=0.0), torch.zeros_like(dist))
         total = total + (depth * depth).sum(-1)
     return PENETRATION_WEIGHT * total
+
+
+def spacing(waypoints: Tensor, weight: float) -> Tensor:
+    """Penalty on uneven waypoint spacing: ``weight × L Σ_k (ℓ_k − ℓ̄)²``.
+
+    Args:
+        waypoints: ``(B, R, L + 1, D)``, metres.
+        weight: Per m².
+
+    Returns:
+        ``(B, R)``; zero where consecutive waypoints are equally far apart
+        (``ℓ_k`` are the segment lengths rounded at zero, as in
+        :func:`trajectory_features`, and ``ℓ̄`` their mean).
+    """
+    dx = waypoints[..., 1:, :] - waypoints[..., :-1, :]
+    seg_len = torch.sqrt((dx * dx).sum(-1) + SEGMENT_ROUNDING**2) - SEGMENT_ROUNDING
+    uneven = seg_len - seg_len.mean(-1, keepdim=True)
+    return weight * dx.shape[-2] * (uneven * uneven).sum(-1)
 
 
 def obstacle_distance(waypoints: Tensor, context: Context) -> tuple[Tensor, Tensor]:

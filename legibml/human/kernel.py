@@ -1,7 +1,8 @@
 """The learned cost of one trajectory and its gradient, as a compiled function.
 
-:func:`legibml.human.features.trajectory_features` and
-:func:`~legibml.human.features.penetration` define the learned cost as tensor
+:func:`legibml.human.features.trajectory_features`,
+:func:`~legibml.human.features.penetration` and
+:func:`~legibml.human.features.spacing` define the learned cost as tensor
 expressions over a batch; autograd gives their gradient. The trajectory
 optimiser evaluates that cost thousands of times for every row of a batch,
 so each evaluation's hundred-odd tensor operations, not its arithmetic,
@@ -43,6 +44,12 @@ from legibml.human.visibility import float64_array, use_torch_threads
 
 # Indices of the features in the cost's weight vector (compile-time constants of the loops).
 _LENGTH, _VELOCITY, _ACCELERATION, _JERK = (FEATURES.index(n) for n in ("length", "velocity", "acceleration", "jerk"))
+#: Index of the spacing penalty's weight in the compiled cost's coefficients, after the features'.
+_SPACING = len(FEATURES)
+
+#: Length of the compiled cost's coefficient vector (:attr:`legibml.human.LearnedModel.coefficients`):
+#: the features' weights divided by their scales, then the spacing penalty's weight.
+COEFFICIENTS = len(FEATURES) + 1
 _HEADING, _OBSTACLE, _ITEM, _PROGRESS = (FEATURES.index(n) for n in ("heading", "obstacle", "item", "progress"))
 _HEIGHT, _ELBOW_HEIGHT, _ARM_MOTION, _EXTENSION = (
     FEATURES.index(n) for n in ("height", "elbow-height", "arm-motion", "elbow-extension"))
@@ -117,14 +124,16 @@ def cost_and_gradient(
     Args:
         waypoints: ``(B, R, L + 1, D)`` trajectories, metres.
         context: Geometry of the ``B`` layouts.
-        coefficients: ``(len(FEATURES),)`` the cost's weights divided by the feature scales.
+        coefficients: ``(COEFFICIENTS,)`` the cost's coefficients
+            (:attr:`legibml.human.LearnedModel.coefficients`).
         heading: ``(B, R, D)`` incoming unit headings, or ``None``.
 
     Returns:
-        ``(B, R)`` costs (features and penalty, as
+        ``(B, R)`` costs (features and penalties, as
         :meth:`legibml.human.LearnedModel.cost`) and ``(B, R, L + 1, D)``
         their gradients (zero at the ends).
     """
+    check_coefficients(coefficients)
     b, r, n, d = waypoints.shape
     paths = float64_array(waypoints).reshape(b * r, n, d)
     head = np.zeros((b * r, d)) if heading is None else float64_array(heading).reshape(b * r, d)
@@ -133,6 +142,13 @@ def cost_and_gradient(
     values, grads = _costs(paths, head, heading is not None, layout, float64_array(coefficients),
                            *pack_context(context, b, d))
     return torch.from_numpy(values).reshape(b, r), torch.from_numpy(grads).reshape(b, r, n, d)
+
+
+def check_coefficients(coefficients: Tensor) -> None:
+    """Refuse a coefficient vector of the wrong length (the compiled loops do not check their indices)."""
+    if tuple(coefficients.shape) != (COEFFICIENTS,):
+        raise ValueError(f"the compiled cost takes {COEFFICIENTS} coefficients (the features' weights divided by "
+                         f"their scales, then the spacing weight), got shape {tuple(coefficients.shape)}")
 
 
 @numba.njit(cache=True, parallel=True)
@@ -394,14 +410,14 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
         grad: ``(L + 1, D)`` output: ``∂C/∂x`` (zero at the ends).
         heading: ``(D,)`` incoming unit heading (used when ``has_heading``).
         has_heading: Whether the heading feature is on.
-        coef: ``(len(FEATURES),)`` weights divided by feature scales.
+        coef: ``(COEFFICIENTS,)`` weights divided by feature scales, then the spacing weight.
         layout: The row's layout in the packed context.
         edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales:
             The :class:`PackedContext`.
         work: A float64 scratch buffer of at least :func:`workspace_size` ``(L + 1, D)`` entries.
 
     Returns:
-        The cost: ``Σ_i coef_i f_i(x) + penalty(x)``.
+        The cost: ``Σ_i coef_i f_i(x) + penalty(x) + spacing(x)``.
     """
     n, d = x.shape
     segs = n - 1
@@ -537,8 +553,15 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
         mid = 0.5 * (seg[k - 1] + seg[k])
         for j in range(d):
             grad[k, j] += mid * gpoint[k, j]
+    # Spacing: w · L Σ (s_k − s̄)²; its derivative in s_k is 2 w L (s_k − s̄) (the s̄ terms sum to zero).
+    c_space = coef[_SPACING]
+    mean_seg = length / big
+    uneven = 0.0
+    for k in range(segs):
+        uneven += (seg[k] - mean_seg) ** 2
+    total += c_space * big * uneven
     for k in range(segs):  # ∂/∂s_k, then through s_k = |Δx_k| (rounded)
-        gs = c_len + 0.5 * (point[k] + point[k + 1])
+        gs = c_len + 0.5 * (point[k] + point[k + 1]) + 2 * c_space * big * (seg[k] - mean_seg)
         if k == 0:
             gs += 0.5 * point[0]
         if k == segs - 1:

@@ -45,6 +45,7 @@ from legibml.human.features import (
     Context,
     obstacle_distance,
     penetration,
+    spacing,
     trajectory_features,
 )
 from legibml.human.frame import ModelFrame
@@ -59,8 +60,9 @@ from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
 #: enough for every row of the shipped tabletop to stop by its own tolerance.
 GRADIENT_ITERATIONS = 300
 
-#: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain).
-CHECKPOINT_FORMAT = 2
+#: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain; 3: with
+#: the spacing weight).
+CHECKPOINT_FORMAT = 3
 
 
 class LearnedSettings(Strict):
@@ -78,6 +80,8 @@ class LearnedSettings(Strict):
     iterations: Annotated[Integer, Field(ge=1, le=5000)] = Field(default=40, description="L-BFGS iterations")
     heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
     rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
+    spacing: NonNegative = Field(
+        default=0.0, description="weight of the spacing penalty, per m² of L Σ (ℓ_k − ℓ̄)² (0: none)")
     shoulder_offset: tuple[Finite, Finite, Finite] = Field(
         default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
 
@@ -112,6 +116,10 @@ class LearnedModel(HumanModel):
         heading_window: Seconds of recent motion from which a recorded
             trajectory's current heading is taken.
         rest_speed: Below this speed (m/s) a person counts as at rest (no heading).
+        spacing: Weight of the spacing penalty, per m²
+            (:func:`~legibml.human.features.spacing`): keeps the optimiser's
+            waypoints at equal arc length, as recorded trajectories are
+            resampled; 0 for none.
         shoulder_offset: For reaching: the shoulder relative to the
             workspace start (the hand rest, on the table), metres.
         metadata: Free-form JSON-compatible facts (data source, training time…).
@@ -135,6 +143,7 @@ class LearnedModel(HumanModel):
         beta: float = 1.0,
         heading_window: float = 0.4,
         rest_speed: float = 0.2,
+        spacing: float = 0.0,
         shoulder_offset: tuple[float, float, float] = DEFAULT_SHOULDER,
         metadata: dict[str, Any] | None = None,
         name: str = "learned",
@@ -158,6 +167,9 @@ class LearnedModel(HumanModel):
         self.beta = float(beta)
         self.heading_window: float = float(heading_window)
         self.rest_speed = float(rest_speed)
+        if not 0 <= float(spacing) < math.inf:
+            raise ValueError(f"spacing must be a finite weight >= 0, got {spacing}")
+        self.spacing = float(spacing)
         self.shoulder_offset = tuple(float(v) for v in shoulder_offset)
         self.metadata = dict(metadata or {})
         self.name = name
@@ -190,7 +202,13 @@ class LearnedModel(HumanModel):
         if context.polygons is not None and context.polygons.mask.any():
             nearness = obstacle_distance(waypoints, context)
         feats = trajectory_features(waypoints, context, heading, None if nearness is None else nearness[0])
-        return (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context, nearness)
+        cost = (feats * (self.weights / self.scales)).sum(-1) + penetration(waypoints, context, nearness)
+        return cost + spacing(waypoints, self.spacing) if self.spacing else cost
+
+    @property
+    def coefficients(self) -> Tensor:
+        """``(COEFFICIENTS,)`` the compiled cost's coefficients: the weights divided by the scales, then :attr:`spacing`."""
+        return torch.cat([self.weights / self.scales, self.weights.new_tensor([self.spacing])])
 
     def admissible(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """Observed 3-D points under the table by more than the tolerance are lifted onto its limit.
@@ -252,7 +270,7 @@ class LearnedModel(HumanModel):
         layout = torch.arange(b).repeat_interleave(r)
         flat_heading = None if heading is None else heading.detach().reshape(b * r, d)
         best, _ = minimise_trajectories(init.reshape(b * r, n, d), self.metric_terms(n - 1, heading is not None),
-                                        layout, context.detach(), self.weights / self.scales, flat_heading,
+                                        layout, context.detach(), self.coefficients, flat_heading,
                                         self.iterations)
         return best.reshape(b, r, n, d)
 

@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 
 from legibml.human.features import Context
-from legibml.human.kernel import pack_context, row_cost, workspace_size
+from legibml.human.kernel import check_coefficients, pack_context, row_cost, workspace_size
 from legibml.human.visibility import float64_array, use_torch_threads
 
 #: A row stops after this many failed line searches in a row.
@@ -80,7 +80,8 @@ def minimise_trajectories(
             (:meth:`legibml.human.LearnedModel.metric_terms`), computed per row.
         layout: ``(R,)`` the layout of ``context`` each row lies in.
         context: Geometry of the layouts.
-        coefficients: ``(len(FEATURES),)`` the cost's weights divided by the feature scales.
+        coefficients: ``(COEFFICIENTS,)`` the cost's coefficients
+            (:attr:`legibml.human.LearnedModel.coefficients`).
         heading: ``(R, D)`` incoming unit headings, or ``None`` (no heading feature).
         iterations: Maximum L-BFGS iterations.
         memory: Curvature pairs kept per row.
@@ -95,6 +96,7 @@ def minimise_trajectories(
         each row took. Each row's result depends on its own inputs only,
         whatever the batch.
     """
+    check_coefficients(coefficients)
     rows, n, d = init.shape
     use_torch_threads()
     head = np.zeros((rows, d)) if heading is None else float64_array(heading)

@@ -66,7 +66,7 @@ class CostTracker:
         self._scene_context = model.context(scene)  # the tensors a cold solve's shortest path starts from
         self.context: PackedContext = pack_context(self._scene_context, 1, model.dim)
         self.warm = int(self.context.n_edges[0]) == 0
-        self.coefficients = np.ascontiguousarray((model.weights / model.scales).numpy())
+        self.coefficients = np.ascontiguousarray(model.coefficients.numpy())
         segments = model.waypoints
         self.metric = {heading: model.metric_terms(segments, heading) for heading in (False, True)}
         self.paths: np.ndarray | None = None  # (G, L + 1, D): each goal's last optimum
