@@ -19,6 +19,11 @@ walking and for reaching.
 
 A batch's geometry reaches the compiled loops as a :class:`PackedContext`
 (:func:`pack_context`): plain float64 arrays, one row per layout.
+
+numba checks each cached loop against its own module's source only, so the
+optimiser's, the tracker's and the cost-to-go tables' caches keep an older
+:func:`row_cost` after this module changes: delete the caches
+(``find legibml -name '*.nb[ci]' -delete``) after editing it.
 """
 
 from __future__ import annotations
@@ -556,12 +561,15 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
     # Spacing: w · L Σ (s_k − s̄)²; its derivative in s_k is 2 w L (s_k − s̄) (the s̄ terms sum to zero).
     c_space = coef[_SPACING]
     mean_seg = length / big
-    uneven = 0.0
-    for k in range(segs):
-        uneven += (seg[k] - mean_seg) ** 2
-    total += c_space * big * uneven
+    if c_space != 0.0:
+        uneven = 0.0
+        for k in range(segs):
+            uneven += (seg[k] - mean_seg) ** 2
+        total += c_space * big * uneven
     for k in range(segs):  # ∂/∂s_k, then through s_k = |Δx_k| (rounded)
-        gs = c_len + 0.5 * (point[k] + point[k + 1]) + 2 * c_space * big * (seg[k] - mean_seg)
+        gs = c_len + 0.5 * (point[k] + point[k + 1])
+        if c_space != 0.0:
+            gs += 2 * c_space * big * (seg[k] - mean_seg)
         if k == 0:
             gs += 0.5 * point[0]
         if k == segs - 1:
