@@ -183,6 +183,15 @@ def _tabletop_job():
     return config, scene, setup, enc
 
 
+def _gradient_and_differences(problem, x: np.ndarray, columns: list[int], h: float = 1e-3):
+    """The autograd gradient of ``problem``'s smooth objective at ``x`` in ``columns``, and its central differences."""
+    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
+    trials = [x + sign * h * np.eye(len(x))[j] for j in columns for sign in (1.0, -1.0)]
+    with torch.no_grad():
+        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
+    return np.asarray(grad), (values[0::2] - values[1::2]) / (2 * h)
+
+
 @pytest.mark.skipif(not (ROOT / "models" / "reaching.pt").exists(), reason="shipped model missing")
 def test_shipped_reaching_model_gradient_at_search_settings_matches_central_differences() -> None:
     from legibml.search import LayoutProblem
@@ -192,12 +201,7 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
                             config.algorithm.constraint_weight, beta=setup.beta)
     x = enc.encode(scene)  # the baseline layout, at the model's own 40 iterations
     columns = [0, 1, 2, 3, 6, 7]  # red-square, red-circle and blue-circle (x, y) in sigmoid units
-    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
-    h = 1e-3
-    trials = [x + sign * h * np.eye(len(x))[j] for j in columns for sign in (1.0, -1.0)]
-    with torch.no_grad():
-        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
-    diff = (values[0::2] - values[1::2]) / (2 * h)
+    grad, diff = _gradient_and_differences(problem, x, columns)
     assert np.linalg.norm(grad - diff) <= 0.1 * np.linalg.norm(diff), (grad, diff)
     assert np.abs(diff).max() > 1.0  # the objective does depend on these cubes
 
@@ -221,12 +225,7 @@ def test_shipped_walking_model_gradient_in_the_warehouse_matches_central_differe
     draws = enc.sample(40, np.random.default_rng(0), p_on=1.0)
     x = draws[enc.feasible(draws)][0]
     columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
-    grad = problem._jacobian(torch.as_tensor(x[None]))[0, 0, columns]
-    h = 1e-3
-    trials = [x + sign * h * np.eye(len(x))[j] for j in columns for sign in (1.0, -1.0)]
-    with torch.no_grad():
-        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
-    diff = (values[0::2] - values[1::2]) / (2 * h)
+    grad, diff = _gradient_and_differences(problem, x, columns)
     assert np.linalg.norm(grad - diff) <= 0.1 * np.linalg.norm(diff), (grad, diff)
     assert np.abs(diff).max() > 1.0  # the barriers do matter at this layout
 
