@@ -176,9 +176,7 @@ def trajectory_features(
     b, r, n, d = x.shape
     segs = n - 1
     dx = x[..., 1:, :] - x[..., :-1, :]
-    # Rounded at zero: an optimum that holds the hand still for a step (a zero-length segment) sits at
-    # the kink of |Δx|, where the optimiser stalls and the optimum stops being differentiable.
-    seg_len = torch.sqrt((dx * dx).sum(-1) + SEGMENT_ROUNDING**2) - SEGMENT_ROUNDING
+    seg_len = _segment_lengths(dx)
     length = seg_len.sum(-1)
     velocity = segs * (dx * dx).sum((-1, -2))
     d2 = dx[..., 1:, :] - dx[..., :-1, :]
@@ -301,6 +299,15 @@ def penetration(waypoints: Tensor, context: Context, nearness: tuple[Tensor, Ten
     return PENETRATION_WEIGHT * total
 
 
+def _segment_lengths(dx: Tensor) -> Tensor:
+    """``(…, L)`` lengths of the segments ``dx`` ``(…, L, D)``, rounded at zero by :data:`SEGMENT_ROUNDING`.
+
+    Rounded: an optimum that holds the hand still for a step (a zero-length segment) sits at the kink
+    of ``|Δx|``, where the optimiser stalls and the optimum stops being differentiable.
+    """
+    return torch.sqrt((dx * dx).sum(-1) + SEGMENT_ROUNDING**2) - SEGMENT_ROUNDING
+
+
 def spacing(waypoints: Tensor, weight: float) -> Tensor:
     """Penalty on uneven waypoint spacing: ``weight × L Σ_k (ℓ_k − ℓ̄)²``.
 
@@ -314,7 +321,7 @@ def spacing(waypoints: Tensor, weight: float) -> Tensor:
         :func:`trajectory_features`, and ``ℓ̄`` their mean).
     """
     dx = waypoints[..., 1:, :] - waypoints[..., :-1, :]
-    seg_len = torch.sqrt((dx * dx).sum(-1) + SEGMENT_ROUNDING**2) - SEGMENT_ROUNDING
+    seg_len = _segment_lengths(dx)
     uneven = seg_len - seg_len.mean(-1, keepdim=True)
     return weight * dx.shape[-2] * (uneven * uneven).sum(-1)
 

@@ -49,15 +49,15 @@ from legibml.human.visibility import float64_array, use_torch_threads
 
 # Indices of the features in the cost's weight vector (compile-time constants of the loops).
 _LENGTH, _VELOCITY, _ACCELERATION, _JERK = (FEATURES.index(n) for n in ("length", "velocity", "acceleration", "jerk"))
+_HEADING, _OBSTACLE, _ITEM, _PROGRESS = (FEATURES.index(n) for n in ("heading", "obstacle", "item", "progress"))
+_HEIGHT, _ELBOW_HEIGHT, _ARM_MOTION, _EXTENSION = (
+    FEATURES.index(n) for n in ("height", "elbow-height", "arm-motion", "elbow-extension"))
 #: Index of the spacing penalty's weight in the compiled cost's coefficients, after the features'.
 _SPACING = len(FEATURES)
 
 #: Length of the compiled cost's coefficient vector (:attr:`legibml.human.LearnedModel.coefficients`):
 #: the features' weights divided by their scales, then the spacing penalty's weight.
 COEFFICIENTS = len(FEATURES) + 1
-_HEADING, _OBSTACLE, _ITEM, _PROGRESS = (FEATURES.index(n) for n in ("heading", "obstacle", "item", "progress"))
-_HEIGHT, _ELBOW_HEIGHT, _ARM_MOTION, _EXTENSION = (
-    FEATURES.index(n) for n in ("height", "elbow-height", "arm-motion", "elbow-extension"))
 
 
 class PackedContext(NamedTuple):
