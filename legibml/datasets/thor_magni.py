@@ -156,9 +156,10 @@ def load_thor_magni(path: str | Path, goals: str | Path | None = None) -> Trajec
     """
     path = _tracklets_file(Path(path))
     columns = read_table(path, ("Time", "x", "y", "ag_id", "tracklet_id"), ("map_name",), strict=False)
-    day = recording_day(path)
+    day = GOALS_DAY
     if "map_name" in columns and len(columns["map_name"]):
         maps = columns["map_name"]
+        day = _day(path, 0, str(maps[0]))  # as recording_day reads it, from the table already read
         elsewhere = np.flatnonzero(maps != maps[0])
         if len(elsewhere):
             raise ConfigError(path, cell(int(elsewhere[0]), "map_name"), f"map {maps[elsewhere[0]]!r} here and "
