@@ -1,7 +1,7 @@
 """Does the walking model generalise to a layout it has not seen? Leave one goal out.
 
-For each of THÖR-MAGNI's 7 goals, the walking model is retrained (same
-config as `training/walking.toml`) on the training helmets' trajectories
+For each of THÖR-MAGNI's 7 goals, the walking model is retrained (the
+config `training/walking.toml`, or ``--config``'s) on the training helmets' trajectories
 that do NOT end at that goal, then predicts the goals of the held-out
 helmets' trajectories that DO end at it, with all 7 goals as candidates. So
 every prediction is made by a model that never saw a walk toward that place:
@@ -14,9 +14,11 @@ accuracy and mean log-probability pooled over the 7 folds.
 
 from __future__ import annotations
 
+import argparse
 import tempfile
 from pathlib import Path
 
+import torch
 
 from _common import machine
 from legibml.datasets import TrajectoryDataset, load_dataset
@@ -34,7 +36,13 @@ def subset(data: TrajectoryDataset, keep) -> TrajectoryDataset:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", type=Path, default=ROOT / "training" / "walking.toml",
+                        help="the walking training config retrained per fold")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
     print(f"machine: {machine()}")
+    print(f"config: {args.config}")
     data = load_dataset("thor-magni")
     train_all, test_all = data.split("train"), data.split("test")
     pooled = {"learned": [], "shortest-path": []}
@@ -47,7 +55,7 @@ def main() -> None:
             seen = subset(data, lambda t, goal=goal: t.goal != goal or t.group in data.test_groups)
             # Train on the training helmets' walks to the other goals; the job's own held-out split
             # (the test helmets, all goals) only feeds its card.
-            result = train(ROOT / "training" / "walking.toml", output=tmp, progress=False, log=lambda _: None,
+            result = train(args.config, output=tmp, progress=False, log=lambda _: None,
                            dataset=seen)
             baseline = ShortestPathModel()
             baseline.beta = fit_beta(goal_costs(subset(train_all, lambda t, goal=goal: t.goal != goal), baseline, FRACTIONS))

@@ -7,10 +7,6 @@
   slots, one Gaussian emitter runs beside them: the objective has no
   gradient in a barrier's on/off switch, and mutation flips switches.
 * ``cma-me``: pyribs' CMA-ES emitters with improvement ranking.
-
-The first CMA emitter starts at the scene's own layout, the others at
-random feasible layouts; each Gaussian emitter gets its own random initial
-layouts.
 * ``map-elites``: pyribs' Gaussian emitters (isotropic mutation of elites).
 * ``random``: random layouts.
 * ``tung2023``: Algorithms 1 and 2 of Tung et al. (VAM-HRI 2023), the paper
@@ -19,6 +15,10 @@ layouts.
   Gaussian move of each movable item, switching each barrier on
   (at a random place) or off — until no perturbation improves, and the
   result goes into the archive.
+
+The first CMA emitter starts at the scene's own layout, the others at
+random feasible layouts; each Gaussian emitter gets its own random initial
+layouts.
 
 Every archive refuses layouts that break a constraint: they score below the
 threshold (:class:`~legibml.search.problem.LayoutProblem`).
