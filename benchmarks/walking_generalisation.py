@@ -1,15 +1,16 @@
 """Does the walking model generalise to a layout it has not seen? Leave one goal out.
 
 For each of THÖR-MAGNI's 7 goals, the walking model is retrained (the
-config `training/walking.toml`, or ``--config``'s) on the training helmets' trajectories
-that do NOT end at that goal, then predicts the goals of the held-out
-helmets' trajectories that DO end at it, with all 7 goals as candidates. So
-every prediction is made by a model that never saw a walk toward that place:
-the goal is a new part of the layout. The shortest-path baseline (β fitted
-on the same training trajectories) predicts the same trajectories. Prints
-accuracy and mean log-probability pooled over the 7 folds.
+config `training/walking.toml`, or ``--config``'s) on the training
+helmets' trajectories that do NOT end at that goal, then predicts the goals
+of the held-out helmets' trajectories that DO end at it, with all 7 goals
+as candidates. So every prediction is made by a model that never saw a
+walk toward that place: the goal is a new part of the layout. The
+shortest-path baseline (β fitted on the same training trajectories)
+predicts the same trajectories. Prints accuracy and mean log-probability
+pooled over the 7 folds.
 
-    python benchmarks/walking_generalisation.py
+    python benchmarks/walking_generalisation.py [--config training/walking.toml]
 """
 
 from __future__ import annotations
