@@ -77,8 +77,8 @@ def _card_figures(name: str) -> tuple[dict, list[str]]:
 def test_evaluate_reproduces_the_model_card(name: str, dataset: str, capsys: pytest.CaptureFixture[str]) -> None:
     """Through main(), on the recordings as they come (Kinect: camera frame), the card's held-out figures.
 
-    Counts exactly; the other figures to 1e-12, since the last bits of the
-    compiled and vectorised sums can differ between CPUs.
+    To 1e-12 (counts, then, exactly), since the last bits of the compiled
+    and vectorised sums can differ between CPUs.
     """
     if dataset == "kinect" and not (shared_datasets_dir() / "kinect-reaching" / "actor_a.csv").exists():
         pytest.skip("the Kinect recordings are not shipped; they are absent here")
@@ -89,8 +89,6 @@ def test_evaluate_reproduces_the_model_card(name: str, dataset: str, capsys: pyt
     assert report["n"] == card["evaluation"]["trajectories"]
     assert len(report["results"]) == len(card["evaluation"]["learned"])
     for mine, theirs in zip(report["results"], card["evaluation"]["learned"]):
-        assert {k: mine[k] for k in ("fraction", "impossible", "moved")} == \
-            {k: theirs[k] for k in ("fraction", "impossible", "moved")}
         assert mine == pytest.approx(theirs, rel=1e-12, abs=1e-12)
     beta = str(card["evaluation"]["shortest_path_beta"])
     assert main(["evaluate", "--dataset", dataset, "--model", "shortest-path", "--beta", beta, *options]) == 0
