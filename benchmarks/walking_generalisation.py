@@ -2,13 +2,14 @@
 
 For each of THÖR-MAGNI's 7 goals, the walking model is retrained (the
 config `training/walking.toml`, or ``--config``'s) on the training
-helmets' trajectories that do NOT end at that goal, then predicts the goals
-of the held-out helmets' trajectories that DO end at it, with all 7 goals
-as candidates. So every prediction is made by a model that never saw a
-walk toward that place: the goal is a new part of the layout. The
-shortest-path baseline (β fitted on the same training trajectories)
-predicts the same trajectories. Prints accuracy and mean log-probability
-pooled over the 7 folds.
+helmets' trajectories that do NOT end at that goal, then predicts the
+goals of the held-out helmets' trajectories that DO end at it, with all
+7 goals as candidates. So every prediction is made by a model that never
+saw a walk toward that place: the goal is a new part of the layout. The
+shortest-path baseline (β fitted on the same training trajectories, at
+the fractions the job fits the learned model's β at) predicts the same
+trajectories. Prints accuracy and mean log-probability pooled over the 7
+folds.
 
     python benchmarks/walking_generalisation.py [--config training/walking.toml]
 """
@@ -23,7 +24,7 @@ import torch
 
 from _common import machine
 from legibml.datasets import TrajectoryDataset, load_dataset
-from legibml.evaluation import fit_beta, goal_costs, score_costs
+from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs, score_costs
 from legibml.human import ShortestPathModel
 from legibml.training import train
 
@@ -59,7 +60,9 @@ def main() -> None:
             result = train(args.config, output=tmp, progress=False, log=lambda _: None,
                            dataset=seen)
             baseline = ShortestPathModel()
-            baseline.beta = fit_beta(goal_costs(subset(train_all, lambda t, goal=goal: t.goal != goal), baseline, FRACTIONS))
+            # β at the fractions the training job fits the learned model's at, as block_validation.py does.
+            seen_train = subset(train_all, lambda t, goal=goal: t.goal != goal)
+            baseline.beta = fit_beta(goal_costs(seen_train, baseline, list(DEFAULT_FRACTIONS)))
             for name, model in (("learned", result.model), ("shortest-path", baseline)):
                 pooled[name].append((len(held), score_costs(goal_costs(held, model, FRACTIONS), FRACTIONS, model.beta)))
             counts.append(len(held))

@@ -19,7 +19,7 @@ from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
 from legibml.scene import Scene
 from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, job, load_search_config, run_search
-from legibml.search.algorithms import Searcher
+from legibml.search.algorithms import Searcher, SwitchingEmitter
 from legibml.search.config import AlgorithmSpec
 from tests.differences import central_differences
 
@@ -199,13 +199,13 @@ def test_infeasible_rows_never_reach_the_human_model(tabletop: Scene) -> None:
     assert (result["objective"][feasible] > problem.floor).all()
 
 
-def _searcher(tabletop: Scene, algorithm: str, emitters: int = 2) -> tuple[Searcher, LayoutProblem]:
+def _searcher(tabletop: Scene, algorithm: str, emitters: int = 2, initial: int = 4) -> tuple[Searcher, LayoutProblem]:
     encoding = LayoutEncoding(tabletop, barriers=2, barrier_size=(0.1, 0.02))
     problem = LayoutProblem(tabletop, ShortestPathModel(tabletop.clearance), encoding,
                             ["min_item_distance", "active_barriers"])
     archive = GridArchive(solution_dim=encoding.solution_dim, dims=[6, 3], ranges=[(0.05, 0.2), (-0.5, 2.5)],
                           learning_rate=1.0, threshold_min=problem.floor, qd_score_offset=problem.floor, seed=0)
-    spec = AlgorithmSpec(name=algorithm, emitters=emitters, batch_size=4, initial=4)
+    spec = AlgorithmSpec(name=algorithm, emitters=emitters, batch_size=4, initial=initial)
     return Searcher(spec, problem, archive, encoding.encode(tabletop), 0), problem
 
 
@@ -220,6 +220,53 @@ def test_emitters_get_distinct_starts(tabletop: Scene, algorithm: str) -> None:
         starts = [np.asarray(e.x0) for e in emitters if not isinstance(e, GaussianEmitter)]
         assert len(starts) == 2 and not np.array_equal(starts[0], starts[1])
         assert problem.encoding.feasible(np.stack(starts)).all()
+
+
+def test_switching_emitter_flips_each_switch_with_probability_one_over_k() -> None:
+    k, n, batch = 2, 7, 4000
+    archive = GridArchive(solution_dim=n, dims=[3], ranges=[(-0.5, 2.5)], seed=0)
+    parent = np.zeros(n)
+    parent[-k:] = [1.0, -1.0]  # barrier 0 shown, barrier 1 hidden
+    archive.add(parent[None], [1.0], [[1.0]])
+    emitter = SwitchingEmitter(archive, slice(n - k, n), sigma=0.5, x0=np.zeros(n), batch_size=batch, seed=3)
+    children = emitter.ask()
+    assert children.shape == (batch, n)
+    switches = children[:, -k:]
+    assert set(np.unique(switches)) <= {-1.0, 1.0}
+    flipped = (switches > 0) != (parent[-k:] > 0)
+    # Each switch flips with probability 1/K = 0.5, independently: 4 sigma of the binomial.
+    assert np.all(np.abs(flipped.mean(0) - 0.5) < 4 * np.sqrt(0.25 / batch))
+    assert abs(np.corrcoef(flipped.T)[0, 1]) < 4 / np.sqrt(batch)
+    noise = children[:, : n - k] - parent[: n - k]
+    np.testing.assert_allclose(noise.std(0), 0.5, rtol=0.1)
+    again = SwitchingEmitter(archive, slice(n - k, n), sigma=0.5, x0=np.zeros(n), batch_size=batch, seed=3)
+    np.testing.assert_array_equal(again.ask(), children)  # seeded
+
+
+def test_switching_emitter_mutates_its_start_while_the_archive_is_empty() -> None:
+    archive = GridArchive(solution_dim=4, dims=[3], ranges=[(-0.5, 2.5)], seed=0)
+    x0 = np.array([0.3, -0.2, 0.0, -1.0])
+    children = SwitchingEmitter(archive, slice(3, 4), sigma=0.1, x0=x0, batch_size=8, seed=0).ask()
+    assert children.shape == (8, 4) and np.all(children[:, 3] == 1.0)  # K = 1: the one switch always flips
+    assert np.all(np.abs(children[:, :3] - x0[:3]) < 0.6)
+
+
+def test_gradient_search_adds_its_switching_emitters_random_initial_layouts_first(tabletop: Scene) -> None:
+    # The gradient emitters' first tell fills the archive, so the emitter beside them would never see
+    # its initial layouts: the first step evaluates and adds them before the gradients.
+    searcher, problem = _searcher(tabletop, "cma-mega", initial=16)
+    searcher.step()
+    fill, dqd = problem.log[0], problem.log[1]
+    assert len(fill["solutions"]) == 16 and "jacobian" not in fill and "jacobian" in dqd
+    rows = fill["solutions"].numpy()
+    assert len(np.unique(rows, axis=0)) == 16
+    feasible = fill["feasible"].numpy()
+    assert feasible.any()
+    elites = searcher.archive.data()["solution"]
+    kept = [any(np.array_equal(row, elite) for elite in elites) for row in rows[feasible]]
+    assert any(kept)
+    searcher.step()
+    assert sum(len(call["solutions"]) == 16 and "jacobian" not in call for call in problem.log) == 1  # once only
 
 
 def test_gradient_search_switches_barriers_and_improves_on_its_start(tabletop: Scene) -> None:

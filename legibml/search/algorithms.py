@@ -4,8 +4,11 @@
   (Differentiable Quality Diversity) with the smooth objective's and
   measures' Jacobians; CMA-MAEGA anneals the archive threshold
   (``learning_rate`` α) and keeps a separate result archive. With barrier
-  slots, one Gaussian emitter runs beside them: the objective has no
-  gradient in a barrier's on/off switch, and mutation flips switches.
+  slots, one :class:`SwitchingEmitter` runs beside them: the objective has
+  no gradient in a barrier's on/off switch, and it toggles switches of
+  elites. The gradient emitters' first results fill the archive before that
+  emitter first asks, so the first step adds its random initial layouts to
+  the archive itself.
 * ``cma-me``: pyribs' CMA-ES emitters with improvement ranking.
 * ``map-elites``: pyribs' Gaussian emitters (isotropic mutation of elites).
 * ``random``: random layouts.
@@ -40,6 +43,43 @@ from legibml.search.problem import LayoutProblem
 RANDOM_SPREAD = 1.5
 
 
+class SwitchingEmitter(GaussianEmitter):
+    """A Gaussian emitter that also toggles barriers: pyribs' isotropic mutation of elites, plus switch flips.
+
+    The continuous variables get Gaussian noise as in pyribs'
+    :class:`~ribs.emitters.GaussianEmitter`; each barrier's switch is
+    instead flipped (shown ↔ hidden, set to ±1) with probability ``1 / K``,
+    as Tung et al.'s perturbations toggle a barrier. (With switches at ±1,
+    noise of σ = 0.5 alone flips a switch in 2 % of children.)
+
+    Args:
+        archive: The archive elites are drawn from.
+        switches: The solution columns of the ``K ≥ 1`` switches.
+        sigma: Standard deviation of the noise on the other variables.
+        x0: Mutated while the archive is empty.
+        batch_size: Children per :meth:`ask`.
+        seed: Random seed.
+    """
+
+    def __init__(self, archive: GridArchive, switches: slice, sigma: float, x0: np.ndarray, batch_size: int,
+                 seed: int) -> None:
+        super().__init__(archive, sigma=sigma, x0=x0, batch_size=batch_size, seed=seed)
+        self.switches = switches
+        self.flip_probability = 1.0 / (switches.stop - switches.start)
+
+    def ask(self) -> np.ndarray:
+        """``(batch_size, n)`` children of random elites (of ``x0`` while the archive is empty)."""
+        if self.archive.empty:
+            parents = np.repeat(np.asarray(self.x0)[None], self.batch_size, axis=0)
+        else:
+            parents = self.archive.sample_elites(self.batch_size)["solution"]
+        children = parents + self._rng.normal(scale=self.sigma, size=parents.shape)
+        shown = parents[:, self.switches] > 0
+        flip = self._rng.uniform(size=shown.shape) < self.flip_probability
+        children[:, self.switches] = np.where(shown ^ flip, 1.0, -1.0)
+        return children
+
+
 class Searcher:
     """One algorithm over one archive.
 
@@ -71,6 +111,8 @@ class Searcher:
         self.rng = np.random.default_rng(seed)
         self.scheduler: Scheduler | None = None
         self.pending: list[np.ndarray] = []
+        self._fill: np.ndarray | None = None
+        self._archives = [archive] if train_archive is None else [train_archive, archive]
         name = spec.name
         seeds = self.rng.integers(0, 2**31 - 1, spec.emitters)
         starts = self._starts(spec.emitters) if name in ("cma-mega", "cma-maega", "cma-me") else []
@@ -92,10 +134,12 @@ class Searcher:
                 for x, s in zip(starts, seeds)
             ]
             if problem.encoding.barriers:
-                # The objective has no gradient in a barrier's on/off switch: a Gaussian emitter beside the
-                # gradient emitters mutates the switches (and everything else) of elites.
-                emitters.append(GaussianEmitter(main, sigma=spec.sigma0, initial_solutions=self._random(spec.initial),
-                                                batch_size=spec.batch_size, seed=int(self.rng.integers(2**31 - 1))))
+                # The objective has no gradient in a barrier's on/off switch: an emitter beside the gradient
+                # emitters mutates elites and toggles their barriers. The gradient emitters' first tell fills
+                # the archive before it first asks, so the first step adds its random initial layouts (`_fill`).
+                emitters.append(SwitchingEmitter(main, problem.encoding.switch_slice, spec.sigma0, self.x0,
+                                                 spec.batch_size, int(self.rng.integers(2**31 - 1))))
+                self._fill = self._random(spec.initial)
             self.scheduler = Scheduler(main, emitters, result_archive=archive if name == "cma-maega" else None)
         elif name == "cma-me":
             emitters = [
@@ -130,8 +174,10 @@ class Searcher:
         return self.problem.encoding.sample(count, self.rng)
 
     def _add(self, solutions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Evaluate solutions and add them to the archive (CMA-MAEGA: its annealed archive too)."""
         objective, measures, _ = self.problem.values(solutions)
-        self.archive.add(solutions, objective, measures)
+        for archive in self._archives:
+            archive.add(solutions, objective, measures)
         return objective, measures
 
     def step(self, deadline: float | None = None) -> None:
@@ -143,6 +189,9 @@ class Searcher:
         """
         name = self.spec.name
         if self.scheduler is not None:
+            if self._fill is not None:  # the switching emitter's random initial layouts, before the gradients
+                self._add(self._fill)
+                self._fill = None
             if name in ("cma-mega", "cma-maega"):
                 sols = self.scheduler.ask_dqd()
                 obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
