@@ -222,21 +222,22 @@ def test_emitters_get_distinct_starts(tabletop: Scene, algorithm: str) -> None:
         assert problem.encoding.feasible(np.stack(starts)).all()
 
 
-def test_switching_emitter_flips_each_switch_with_probability_one_over_k() -> None:
+def test_switching_emitter_toggles_one_switch_in_half_of_its_children() -> None:
     k, n, batch = 2, 7, 4000
     archive = GridArchive(solution_dim=n, dims=[3], ranges=[(-0.5, 2.5)], seed=0)
     parent = np.zeros(n)
-    parent[-k:] = [1.0, -1.0]  # barrier 0 shown, barrier 1 hidden
+    parent[-k:] = [0.7, -1.3]  # barrier 0 shown, barrier 1 hidden
     archive.add(parent[None], [1.0], [[1.0]])
     emitter = SwitchingEmitter(archive, slice(n - k, n), sigma=0.5, x0=np.zeros(n), batch_size=batch, seed=3)
     children = emitter.ask()
     assert children.shape == (batch, n)
     switches = children[:, -k:]
-    assert set(np.unique(switches)) <= {-1.0, 1.0}
-    flipped = (switches > 0) != (parent[-k:] > 0)
-    # Each switch flips with probability 1/K = 0.5, independently: 4 sigma of the binomial.
-    assert np.all(np.abs(flipped.mean(0) - 0.5) < 4 * np.sqrt(0.25 / batch))
-    assert abs(np.corrcoef(flipped.T)[0, 1]) < 4 / np.sqrt(batch)
+    assert set(np.unique(switches)) <= {-1.0, 1.0}  # no noise on the switches: set to +-1
+    toggled = (switches > 0) != (parent[-k:] > 0)
+    assert toggled.sum(1).max() == 1  # never two at once
+    bound = 4 * np.sqrt(0.25 / batch)  # 4 sigma of a binomial share
+    assert abs(toggled.any(1).mean() - 0.5) < bound
+    assert np.all(np.abs(toggled.mean(0) - 0.25) < bound)  # the toggled switch chosen uniformly
     noise = children[:, : n - k] - parent[: n - k]
     np.testing.assert_allclose(noise.std(0), 0.5, rtol=0.1)
     again = SwitchingEmitter(archive, slice(n - k, n), sigma=0.5, x0=np.zeros(n), batch_size=batch, seed=3)
@@ -246,9 +247,10 @@ def test_switching_emitter_flips_each_switch_with_probability_one_over_k() -> No
 def test_switching_emitter_mutates_its_start_while_the_archive_is_empty() -> None:
     archive = GridArchive(solution_dim=4, dims=[3], ranges=[(-0.5, 2.5)], seed=0)
     x0 = np.array([0.3, -0.2, 0.0, -1.0])
-    children = SwitchingEmitter(archive, slice(3, 4), sigma=0.1, x0=x0, batch_size=8, seed=0).ask()
-    assert children.shape == (8, 4) and np.all(children[:, 3] == 1.0)  # K = 1: the one switch always flips
-    assert np.all(np.abs(children[:, :3] - x0[:3]) < 0.6)
+    children = SwitchingEmitter(archive, slice(3, 4), sigma=0.1, x0=x0, batch_size=400, seed=0).ask()
+    assert children.shape == (400, 4) and set(np.unique(children[:, 3])) == {-1.0, 1.0}
+    assert abs((children[:, 3] > 0).mean() - 0.5) < 0.1  # K = 1: half the children show the barrier
+    np.testing.assert_allclose(children[:, :3].mean(0), x0[:3], atol=0.03)
 
 
 def test_gradient_search_adds_its_switching_emitters_random_initial_layouts_first(tabletop: Scene) -> None:

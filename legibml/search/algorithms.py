@@ -47,10 +47,12 @@ class SwitchingEmitter(GaussianEmitter):
     """A Gaussian emitter that also toggles barriers: pyribs' isotropic mutation of elites, plus switch flips.
 
     The continuous variables get Gaussian noise as in pyribs'
-    :class:`~ribs.emitters.GaussianEmitter`; each barrier's switch is
-    instead flipped (shown ↔ hidden, set to ±1) with probability ``1 / K``,
-    as Tung et al.'s perturbations toggle a barrier. (With switches at ±1,
-    noise of σ = 0.5 alone flips a switch in 2 % of children.)
+    :class:`~ribs.emitters.GaussianEmitter`; the switches get none, and
+    with probability :attr:`toggle_probability` a child toggles one of them
+    (shown ↔ hidden), chosen uniformly, as each of Tung et al.'s
+    perturbations toggles one barrier. Switches are set to ±1. (With
+    switches at ±1, noise of σ = 0.5 alone flips a switch in 2 % of
+    children.)
 
     Args:
         archive: The archive elites are drawn from.
@@ -61,11 +63,13 @@ class SwitchingEmitter(GaussianEmitter):
         seed: Random seed.
     """
 
+    #: Share of children that toggle a barrier.
+    toggle_probability = 0.5
+
     def __init__(self, archive: GridArchive, switches: slice, sigma: float, x0: np.ndarray, batch_size: int,
                  seed: int) -> None:
         super().__init__(archive, sigma=sigma, x0=x0, batch_size=batch_size, seed=seed)
         self.switches = switches
-        self.flip_probability = 1.0 / (switches.stop - switches.start)
 
     def ask(self) -> np.ndarray:
         """``(batch_size, n)`` children of random elites (of ``x0`` while the archive is empty)."""
@@ -75,8 +79,10 @@ class SwitchingEmitter(GaussianEmitter):
             parents = self.archive.sample_elites(self.batch_size)["solution"]
         children = parents + self._rng.normal(scale=self.sigma, size=parents.shape)
         shown = parents[:, self.switches] > 0
-        flip = self._rng.uniform(size=shown.shape) < self.flip_probability
-        children[:, self.switches] = np.where(shown ^ flip, 1.0, -1.0)
+        toggle = np.zeros_like(shown)
+        rows = np.flatnonzero(self._rng.uniform(size=len(shown)) < self.toggle_probability)
+        toggle[rows, self._rng.integers(0, shown.shape[1], len(rows))] = True
+        children[:, self.switches] = np.where(shown ^ toggle, 1.0, -1.0)
         return children
 
 
