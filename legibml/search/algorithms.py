@@ -116,7 +116,6 @@ class Searcher:
         self.x0 = np.asarray(x0, dtype=np.float64)
         self.rng = np.random.default_rng(seed)
         self.scheduler: Scheduler | None = None
-        self.pending: list[np.ndarray] = []
         self._fill: np.ndarray | None = None
         self._archives = [archive] if train_archive is None else [train_archive, archive]
         name = spec.name
