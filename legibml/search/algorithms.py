@@ -68,17 +68,15 @@ class SwitchingEmitter(GaussianEmitter):
 
     def __init__(self, archive: GridArchive, switches: slice, sigma: float, x0: np.ndarray, batch_size: int,
                  seed: int) -> None:
-        super().__init__(archive, sigma=sigma, x0=x0, batch_size=batch_size, seed=seed)
+        sigmas = np.full(archive.solution_dim, float(sigma))
+        sigmas[switches] = 0.0  # pyribs' diagonal noise: none on the switches, which ask() toggles
+        super().__init__(archive, sigma=sigmas, x0=x0, batch_size=batch_size, seed=seed)
         self.switches = switches
 
     def ask(self) -> np.ndarray:
         """``(batch_size, n)`` children of random elites (of ``x0`` while the archive is empty)."""
-        if self.archive.empty:
-            parents = np.repeat(np.asarray(self.x0)[None], self.batch_size, axis=0)
-        else:
-            parents = self.archive.sample_elites(self.batch_size)["solution"]
-        children = parents + self._rng.normal(scale=self.sigma, size=parents.shape)
-        shown = parents[:, self.switches] > 0
+        children = super().ask()
+        shown = children[:, self.switches] > 0  # the parents' switches: no noise there
         toggle = np.zeros_like(shown)
         rows = np.flatnonzero(self._rng.uniform(size=len(shown)) < self.toggle_probability)
         toggle[rows, self._rng.integers(0, shown.shape[1], len(rows))] = True
