@@ -512,7 +512,8 @@ class GoalPredictor:
         times, points = reach.times, reach.points
         heading = None
         if self.heading_window is not None:
-            heading = recorded_heading(times, points, len(points), self.heading_window, self.model.rest_speed)
+            heading = recorded_heading(times, points, len(points), self.heading_window, self.model.rest_speed,
+                                       self.model.heading_lead)
         trackers = self._trackers_now()
         if trackers is not None:  # a learned model: warm-started compiled solves, no tensors
             assert isinstance(self.model, LearnedModel)

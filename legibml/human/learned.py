@@ -61,8 +61,8 @@ from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
 GRADIENT_ITERATIONS = 300
 
 #: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain; 3: with
-#: the spacing weight).
-CHECKPOINT_FORMAT = 3
+#: the spacing weight; 4: with the heading lead).
+CHECKPOINT_FORMAT = 4
 
 
 class LearnedSettings(Strict):
@@ -79,6 +79,8 @@ class LearnedSettings(Strict):
     item_scale: Positive = Field(default=0.05, description="sigma of the item feature, metres")
     iterations: Annotated[Integer, Field(ge=1, le=5000)] = Field(default=40, description="L-BFGS iterations")
     heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
+    heading_lead: NonNegative = Field(
+        default=0.0, description="seconds ahead a recorded heading is turned on at its turn rate (0: none)")
     rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
     spacing: NonNegative = Field(
         default=0.0, description="weight of the spacing penalty, per m² of L Σ (ℓ_k − ℓ̄)² (0: none)")
@@ -115,6 +117,9 @@ class LearnedModel(HumanModel):
         beta: Rationality of the goal posterior, per unit of this cost.
         heading_window: Seconds of recent motion from which a recorded
             trajectory's current heading is taken.
+        heading_lead: Seconds ahead a recorded heading is extrapolated at
+            its current turn rate (:func:`legibml.evaluation.recorded_heading`;
+            0 for none).
         rest_speed: Below this speed (m/s) a person counts as at rest (no heading).
         spacing: Weight of the spacing penalty, per m²
             (:func:`~legibml.human.features.spacing`): keeps the optimiser's
@@ -142,6 +147,7 @@ class LearnedModel(HumanModel):
         iterations: int = 40,
         beta: float = 1.0,
         heading_window: float = 0.4,
+        heading_lead: float = 0.0,
         rest_speed: float = 0.2,
         spacing: float = 0.0,
         shoulder_offset: tuple[float, float, float] = DEFAULT_SHOULDER,
@@ -166,6 +172,9 @@ class LearnedModel(HumanModel):
         self.iterations = int(iterations)
         self.beta = float(beta)
         self.heading_window: float = float(heading_window)
+        if not 0 <= float(heading_lead) < math.inf:
+            raise ValueError(f"heading_lead must be a finite number of seconds >= 0, got {heading_lead}")
+        self.heading_lead = float(heading_lead)
         self.rest_speed = float(rest_speed)
         if not 0 <= float(spacing) < math.inf:
             raise ValueError(f"spacing must be a finite weight >= 0, got {spacing}")

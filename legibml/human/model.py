@@ -80,6 +80,8 @@ class HumanModel(ABC):
         heading_window: Seconds of recent motion from which a recorded
             trajectory's current heading is estimated, or ``None`` when the
             model ignores headings.
+        heading_lead: Seconds ahead a recorded heading is extrapolated at
+            its current turn rate (:func:`legibml.evaluation.recorded_heading`).
         rest_speed: Speed (m/s) below which a recorded person counts as at rest.
         clearance: Metres by which obstacles are inflated for the human's path.
         frame: The frame a trained model works in (``None``: any planar
@@ -90,6 +92,7 @@ class HumanModel(ABC):
     name: str
     beta: float = 1.0
     heading_window: float | None = None
+    heading_lead: float = 0.0
     rest_speed: float = 0.2
     clearance: float = 0.0
     frame: ModelFrame | None = None
