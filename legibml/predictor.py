@@ -6,7 +6,9 @@ one observed position at a time; each :meth:`GoalPredictor.update` returns a
 :class:`Belief` over the goals valid now.
 
 **The posterior.** For a reach that began at ``S`` and is now at ``Q``
-(moving along the heading ``h`` of its last ``heading_window`` seconds),
+(moving along the heading ``h`` of its last ``heading_window`` seconds,
+turned on by the model's ``heading_lead`` at its turn rate:
+:func:`~legibml.evaluation.recorded_heading`),
 Dragan's posterior with rationality β is
 
     P(G | ξ_{S→Q}, β) ∝ exp(−β e_G),   e_G = C(ξ_{S→Q}) + C*(Q→G; h) − C*(S→G),

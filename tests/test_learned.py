@@ -210,24 +210,57 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
 def test_shipped_walking_model_gradient_in_the_warehouse_matches_central_differences() -> None:
     """The warehouse job's smooth objective at a random layout with all three barriers: without the walking
     model's spacing penalty its walks switch among near-equal optima and these differences grow as 1/h."""
-    from legibml.human import resolve_human
-    from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
-
-    config = load_search_config(ROOT / "search" / "warehouse.toml")
-    scene = Scene.from_file(ROOT / "search" / config.scene)
-    setup = resolve_human(scene, ROOT / "models" / "walking.pt")
-    assert setup.model.spacing > 0 and config.model_iterations is not None
-    setup.model.iterations = config.model_iterations
-    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size),
-                         move_items=config.layout.move_items)
-    problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
-                            config.algorithm.constraint_weight, beta=setup.beta)
+    problem, enc, model = _warehouse_job()
+    assert model.spacing > 0
     draws = enc.sample(40, np.random.default_rng(0), p_on=1.0)
     x = draws[enc.feasible(draws)][0]
     columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
     grad, diff = _gradient_and_differences(problem, x, columns)
     assert np.linalg.norm(grad - diff) <= 0.1 * np.linalg.norm(diff), (grad, diff)
     assert np.abs(diff).max() > 1.0  # the barriers do matter at this layout
+
+
+def _warehouse_job():
+    """The warehouse job's problem with the shipped walking model at the job's iterations, its encoding and model."""
+    from legibml.human import resolve_human
+    from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
+
+    config = load_search_config(ROOT / "search" / "warehouse.toml")
+    scene = Scene.from_file(ROOT / "search" / config.scene)
+    setup = resolve_human(scene, ROOT / "models" / "walking.pt")
+    assert config.model_iterations is not None
+    setup.model.iterations = config.model_iterations
+    enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size),
+                         move_items=config.layout.move_items)
+    problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
+                            config.algorithm.constraint_weight, beta=setup.beta)
+    return problem, enc, setup.model
+
+
+@pytest.mark.skipif(not (ROOT / "models" / "walking.pt").exists(), reason="shipped model missing")
+def test_heading_continuation_keeps_a_turning_walk_on_one_optimum_as_a_barrier_moves() -> None:
+    """Three layouts 1e-4 m apart in one barrier coordinate (the gradient check's sixth warehouse layout): from
+    the shortest path alone, the walk from one observed point, which must turn from its heading, lands in the
+    middle layout on an optimum 1 % costlier than its neighbours', and the smooth objective spikes by 19; solved
+    first without the heading (the walking model's heading continuation), it stays on one optimum."""
+    problem, enc, model = _warehouse_job()
+    assert model.heading_continuation
+    x = np.array([2.004867356542452, 0.04283256946293024, 1.6273387257128338, -0.6442089068175909,
+                  5.276826525578346, -2.6679112382986663, -0.7737769065020551, -1.4980778617134254,
+                  -0.7572085475740393, 1.0, 1.0, 1.0])
+    trials = np.repeat(x[None], 3, 0)
+    trials[:, 6] += np.array([-1e-4, 0.0, 1e-4])
+    batch = enc.decode(torch.as_tensor(trials))
+    source = torch.tensor([[5.273728047688522, 0.8661500748931942], [5.273808468583777, 0.8662936835724935],
+                           [5.273886776141331, 0.8664342632673391]], dtype=torch.float64)[:, None]
+    heading = torch.tensor([[-0.8336763816385981, 0.5522532849137018], [-0.8335981950546556, 0.5523712965041],
+                            [-0.8335236752723586, 0.5524837398154446]], dtype=torch.float64)[:, None]
+    goal = torch.tensor([6.0, 7.3], dtype=torch.float64).expand(3, 1, 2)
+    with torch.no_grad():
+        costs = model.cost_to_go(batch, source, goal, heading=heading)[:, 0, 0].numpy()
+        values = problem.smooth_values(torch.as_tensor(trials))[:, 0].numpy()
+    assert abs(costs[1] - 0.5 * (costs[0] + costs[2])) < 1e-5 and costs.max() < 7.28, costs
+    assert abs(values[1] - 0.5 * (values[0] + values[2])) < 1e-3, values
 
 
 def test_spacing_penalty_vanishes_at_equal_arc_length_and_spaces_the_optimum() -> None:

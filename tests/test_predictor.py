@@ -254,13 +254,15 @@ def _learned():
     return LearnedModel.load(ROOT / "models" / "reaching.pt")
 
 
-def test_cost_tracker_cold_solve_and_path_cost_are_the_models() -> None:
+@pytest.mark.parametrize("continuation", [False, True])
+def test_cost_tracker_cold_solve_and_path_cost_are_the_models(continuation: bool) -> None:
     import torch
 
     from legibml.human.tracker import CostTracker
     from legibml.scene import Scene
 
     model = _learned()
+    model.heading_continuation = continuation
     batch = Scene.from_file(BARRIERS).to_batch()
     goals = np.concatenate([batch.items[0].numpy(), np.zeros((6, 1))], 1)
     tracker = CostTracker(model, batch, goals)

@@ -61,8 +61,8 @@ from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
 GRADIENT_ITERATIONS = 300
 
 #: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain; 3: with
-#: the spacing weight; 4: with the heading lead).
-CHECKPOINT_FORMAT = 4
+#: the spacing weight; 4: with the heading lead; 5: with the heading continuation).
+CHECKPOINT_FORMAT = 5
 
 
 class LearnedSettings(Strict):
@@ -81,6 +81,8 @@ class LearnedSettings(Strict):
     heading_window: Positive = Field(default=0.4, description="seconds of motion giving the current heading")
     heading_lead: NonNegative = Field(
         default=0.0, description="seconds ahead a recorded heading is turned on at its turn rate (0: none)")
+    heading_continuation: bool = Field(
+        default=False, description="solve a trajectory with a heading from its optimum without one")
     rest_speed: NonNegative = Field(default=0.2, description="m/s below which a person counts as at rest")
     spacing: NonNegative = Field(
         default=0.0, description="weight of the spacing penalty, per m² of L Σ (ℓ_k − ℓ̄)² (0: none)")
@@ -120,6 +122,9 @@ class LearnedModel(HumanModel):
         heading_lead: Seconds ahead a recorded heading is extrapolated at
             its current turn rate (:func:`legibml.evaluation.recorded_heading`;
             0 for none).
+        heading_continuation: Solve each trajectory that has a heading in two
+            stages, first without the heading from the shortest path, then
+            with it from that optimum (:meth:`optimise`).
         rest_speed: Below this speed (m/s) a person counts as at rest (no heading).
         spacing: Weight of the spacing penalty, per m²
             (:func:`~legibml.human.features.spacing`): keeps the optimiser's
@@ -148,6 +153,7 @@ class LearnedModel(HumanModel):
         beta: float = 1.0,
         heading_window: float = 0.4,
         heading_lead: float = 0.0,
+        heading_continuation: bool = False,
         rest_speed: float = 0.2,
         spacing: float = 0.0,
         shoulder_offset: tuple[float, float, float] = DEFAULT_SHOULDER,
@@ -175,6 +181,7 @@ class LearnedModel(HumanModel):
         if not 0 <= float(heading_lead) < math.inf:
             raise ValueError(f"heading_lead must be a finite number of seconds >= 0, got {heading_lead}")
         self.heading_lead = float(heading_lead)
+        self.heading_continuation = bool(heading_continuation)
         self.rest_speed = float(rest_speed)
         if not 0 <= float(spacing) < math.inf:
             raise ValueError(f"spacing must be a finite weight >= 0, got {spacing}")
@@ -266,6 +273,16 @@ class LearnedModel(HumanModel):
         equally well conditioned, and a unit gradient step is the right
         first step.
 
+        With ``heading_continuation``, rows with a heading are solved twice:
+        without the heading from ``init``, then with it from that optimum.
+        Turning from a heading makes the cost non-convex where a walk must
+        pass an obstacle on one side or the other, and L-BFGS run from the
+        shortest path picks among those local optima chaotically: a change
+        of the layout by 1e-4 m can send it to an optimum 0.2 m away and 1 %
+        costlier, and back at the next step. The optimum without the heading
+        moves continuously with the layout, and so, from it, does the
+        optimum with the heading (``benchmarks/RESULTS.md``).
+
         Args:
             init: ``(B, R, L + 1, D)`` initial trajectories; the ends stay fixed.
             context: Scene geometry.
@@ -277,8 +294,12 @@ class LearnedModel(HumanModel):
         init = init.detach()
         b, r, n, d = init.shape
         layout = torch.arange(b).repeat_interleave(r)
+        start = init.reshape(b * r, n, d)
+        if heading is not None and self.heading_continuation:
+            start, _ = minimise_trajectories(start, self.metric_terms(n - 1, False), layout, context.detach(),
+                                             self.coefficients, None, self.iterations)
         flat_heading = None if heading is None else heading.detach().reshape(b * r, d)
-        best, _ = minimise_trajectories(init.reshape(b * r, n, d), self.metric_terms(n - 1, heading is not None),
+        best, _ = minimise_trajectories(start, self.metric_terms(n - 1, heading is not None),
                                         layout, context.detach(), self.coefficients, flat_heading,
                                         self.iterations)
         return best.reshape(b, r, n, d)

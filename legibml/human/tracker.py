@@ -104,8 +104,9 @@ class CostTracker:
         Warm-started from the last call's optima (or those :meth:`recall` or
         :meth:`follow` set) with ``warm_iterations``; the first call, and
         every call among obstacles, starts as
-        :meth:`LearnedModel.cost_to_go` does, with the model's own
-        iterations. Goals the shortest path cannot reach cost ``inf``.
+        :meth:`LearnedModel.cost_to_go` does (with the model's heading
+        continuation, if it has one), with the model's own iterations.
+        Goals the shortest path cannot reach cost ``inf``.
         """
         model = self.model
         source = np.asarray(source, dtype=np.float64)
@@ -120,6 +121,9 @@ class CostTracker:
         a, b = self.metric[heading is not None]
         head = np.zeros(model.dim) if heading is None else np.asarray(heading, dtype=np.float64)
         iterations = model.iterations if cold else min(self.warm_iterations, model.iterations)
+        if cold and heading is not None and model.heading_continuation:  # as LearnedModel.optimise: first without it
+            _track(self.paths, source, np.zeros(model.dim), False, *self.metric[False], self.coefficients,
+                   *self.context, self._work, iterations)
         costs, taken = _track(self.paths, source, head, heading is not None, a, b, self.coefficients, *self.context,
                               self._work, iterations)
         self.converged = bool((taken < iterations).all())
