@@ -207,43 +207,65 @@ def test_shipped_reaching_model_gradient_at_search_settings_matches_central_diff
 
 
 @pytest.mark.skipif(not (ROOT / "models" / "walking.pt").exists(), reason="shipped model missing")
-def test_shipped_walking_model_gradient_in_the_warehouse_matches_central_differences() -> None:
-    """The warehouse job's smooth objective at a random layout with all three barriers: without the walking
-    model's spacing penalty its walks switch among near-equal optima and these differences grow as 1/h."""
+@pytest.mark.parametrize(("draws", "index"), [(40, 0), (120, 4)], ids=["first", "gradient-check-random-5"])
+def test_shipped_walking_model_gradient_in_the_warehouse_matches_central_differences(draws: int, index: int) -> None:
+    """The warehouse job's smooth objective at random layouts with all three barriers: without the walking
+    model's spacing penalty its walks switch among near-equal optima and these differences grow as 1/h. The
+    second is ``benchmarks/gradient_check.py``'s random 5, where a walking cost fitted by IOC from 32
+    perturbations per walk (a heading weight twice the converged one) had near-equal optima of its own."""
     problem, enc, model = _warehouse_job()
     assert model.spacing > 0
-    draws = enc.sample(40, np.random.default_rng(0), p_on=1.0)
-    x = draws[enc.feasible(draws)][0]
+    samples = enc.sample(draws, np.random.default_rng(0), p_on=1.0)
+    x = samples[enc.feasible(samples)][index]
     columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
     grad, diff = _gradient_and_differences(problem, x, columns)
     assert np.linalg.norm(grad - diff) <= 0.1 * np.linalg.norm(diff), (grad, diff)
     assert np.abs(diff).max() > 1.0  # the barriers do matter at this layout
 
 
-def _warehouse_job():
-    """The warehouse job's problem with the shipped walking model at the job's iterations, its encoding and model."""
+def _warehouse_job(weights: list[float] | None = None, scales: list[float] | None = None, beta: float | None = None):
+    """The warehouse job's problem with the shipped walking model at the job's iterations, its encoding and model.
+
+    ``weights``, ``scales`` and ``beta`` replace the shipped model's, keeping its settings.
+    """
     from legibml.human import resolve_human
     from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
 
     config = load_search_config(ROOT / "search" / "warehouse.toml")
     scene = Scene.from_file(ROOT / "search" / config.scene)
     setup = resolve_human(scene, ROOT / "models" / "walking.pt")
+    model = setup.model
+    if weights is not None and scales is not None:
+        model = model.with_weights(torch.tensor(weights, dtype=torch.float64),
+                                   torch.tensor(scales, dtype=torch.float64))
     assert config.model_iterations is not None
-    setup.model.iterations = config.model_iterations
+    model.iterations = config.model_iterations
     enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size),
                          move_items=config.layout.move_items)
-    problem = LayoutProblem(scene, setup.model, enc, list(config.archive.measures), config.algorithm.temperature,
-                            config.algorithm.constraint_weight, beta=setup.beta)
-    return problem, enc, setup.model
+    problem = LayoutProblem(scene, model, enc, list(config.archive.measures), config.algorithm.temperature,
+                            config.algorithm.constraint_weight, beta=setup.beta if beta is None else beta)
+    return problem, enc, model
+
+
+#: The walking cost IOC fitted with 32 perturbations per walk (``ioc.samples``): its heading's weight × β is
+#: about twice the converged fit's (38.5 against 21), and its length's about the same.
+_HEADING_HEAVY = dict(
+    weights=[1.8386207948201345, 0.0, 0.48681138368682625, 9.999761266620327e-07, 4.949531954059333, 1.0,
+             9.998597215713674e-07, 9.998983212751403e-07, 0.0, 0.0, 0.0, 0.0],
+    scales=[2.7353362373278105, 41.09575754940303, 3267.7854256542755, 1213049.048176203, 845.2094979430384, 1.0,
+            0.32192602261219716, 0.31485155801836834, 1.0, 1.0, 1.0, 1.0],
+    beta=7.771584629679051)
 
 
 @pytest.mark.skipif(not (ROOT / "models" / "walking.pt").exists(), reason="shipped model missing")
-def test_heading_continuation_keeps_a_turning_walk_on_one_optimum_as_a_barrier_moves() -> None:
-    """Three layouts 1e-4 m apart in one barrier coordinate (the gradient check's sixth warehouse layout): from
-    the shortest path alone, the walk from one observed point, which must turn from its heading, lands in the
-    middle layout on an optimum 1 % costlier than its neighbours', and the smooth objective spikes by 19; solved
-    first without the heading (the walking model's heading continuation), it stays on one optimum."""
-    problem, enc, model = _warehouse_job()
+@pytest.mark.parametrize("heavy", [True, False], ids=["heading-heavy", "shipped"])
+def test_heading_continuation_keeps_a_turning_walk_on_one_optimum_as_a_barrier_moves(heavy: bool) -> None:
+    """Three warehouse layouts 1e-4 m apart in one barrier coordinate, and the walk from one observed point,
+    which must turn from its heading. With the heading-heavy cost, L-BFGS from the shortest path alone lands in
+    the middle layout on an optimum 1 % costlier than its neighbours', and the smooth objective spikes; solved
+    first without the heading (the walking model's heading continuation), the walk stays on one optimum. The
+    shipped cost stays on it either way."""
+    problem, enc, model = _warehouse_job(**_HEADING_HEAVY) if heavy else _warehouse_job()
     assert model.heading_continuation
     x = np.array([2.004867356542452, 0.04283256946293024, 1.6273387257128338, -0.6442089068175909,
                   5.276826525578346, -2.6679112382986663, -0.7737769065020551, -1.4980778617134254,
@@ -256,11 +278,21 @@ def test_heading_continuation_keeps_a_turning_walk_on_one_optimum_as_a_barrier_m
     heading = torch.tensor([[-0.8336763816385981, 0.5522532849137018], [-0.8335981950546556, 0.5523712965041],
                             [-0.8335236752723586, 0.5524837398154446]], dtype=torch.float64)[:, None]
     goal = torch.tensor([6.0, 7.3], dtype=torch.float64).expand(3, 1, 2)
+
+    def bend(values: np.ndarray) -> float:
+        return float(values[1] - 0.5 * (values[0] + values[2]))
+
     with torch.no_grad():
         costs = model.cost_to_go(batch, source, goal, heading=heading)[:, 0, 0].numpy()
         values = problem.smooth_values(torch.as_tensor(trials))[:, 0].numpy()
-    assert abs(costs[1] - 0.5 * (costs[0] + costs[2])) < 1e-5 and costs.max() < 7.28, costs
-    assert abs(values[1] - 0.5 * (values[0] + values[2])) < 1e-3, values
+        model.heading_continuation = False
+        direct = model.cost_to_go(batch, source, goal, heading=heading)[:, 0, 0].numpy()
+    assert abs(bend(costs)) < 1e-5, costs
+    if heavy:
+        assert bend(direct) > 0.05 and costs.max() < 7.28, (direct, costs)  # the costlier optimum, and the other
+        assert abs(bend(values)) < 1e-3, values  # without the continuation the spike is 19
+    else:
+        assert abs(bend(direct)) < 1e-5, direct
 
 
 def test_spacing_penalty_vanishes_at_equal_arc_length_and_spaces_the_optimum() -> None:

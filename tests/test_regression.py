@@ -21,7 +21,7 @@ SHIPPED = [
     ("tabletop-barriers.toml", None, 204.43202308749497),
     ("warehouse.toml", None, 578.5399954323298),
     ("tabletop.toml", "models/reaching.pt", 589.8625889266465),
-    ("warehouse.toml", "models/walking.pt", 700.6688787816432),
+    ("warehouse.toml", "models/walking.pt", 720.9292193907834),
 ]
 
 
