@@ -8,6 +8,9 @@ Block schemes (never samples of one trajectory in both parts):
   with the posterior over all goals; pooled over folds.
 - ``thor-helmets``: THÖR-MAGNI walking, the shipped held-out helmets.
 - ``thor-logo``: THÖR-MAGNI walking (all tracklets), leave one goal out.
+- ``thor-person``: THÖR-MAGNI walking (all tracklets), leave one person
+  (helmet) out: each of the recording's 6 helmets in turn, trained on the
+  other 5; pooled over folds.
 
 For every fold, the config is trained with :func:`legibml.training.train`
 on the training part (its β as the job chooses it) and the straight line
@@ -59,6 +62,10 @@ def folds(scheme: str) -> list[TrajectoryDataset]:
         data = load_dataset("thor-magni")
     if scheme.endswith("logo"):
         return [regroup(data, {g}) for g in data.goal_ids]
+    if scheme == "thor-person":
+        people = sorted({t.group for t in data})
+        return [TrajectoryDataset(data.name, data.trajectories, data.goals, data.frame, data.source, frozenset({p}))
+                for p in people]
     return [data]
 
 
@@ -117,7 +124,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reaching", type=Path, default=ROOT / "training" / "reaching.toml")
     parser.add_argument("--walking", type=Path, default=ROOT / "training" / "walking.toml")
-    parser.add_argument("--schemes", default="kinect-valid,kinect-logo,thor-helmets,thor-logo")
+    parser.add_argument("--schemes", default="kinect-valid,kinect-logo,thor-helmets,thor-logo,thor-person")
     parser.add_argument("--shipped", action="store_true", help="evaluate models/*.pt on the fixed splits instead")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
@@ -127,7 +134,7 @@ def main() -> None:
         config = args.reaching if scheme.startswith("kinect") else args.walking
         shipped = None
         if args.shipped:
-            if scheme.endswith("logo"):
+            if scheme.endswith("logo") or scheme == "thor-person":
                 continue
             shipped = ROOT / "models" / ("reaching.pt" if scheme.startswith("kinect") else "walking.pt")
         results[scheme] = run_scheme(scheme, config, shipped)
