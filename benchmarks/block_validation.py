@@ -17,7 +17,9 @@ on the training part (its β as the job chooses it) and the straight line
 (:class:`ShortestPathModel`) gets β fitted on the same training part. Per
 scheme it prints accuracy and mean log P of the true goal at fractions
 0.1–0.4, and the expected calibration error (10 bins) of the
-max-probability prediction, pooled over those fractions.
+max-probability prediction, pooled over those fractions; then 95 % paired
+bootstrap intervals of each difference, learned − straight line, with the
+test walks (trajectories) as the resampled units.
 
     python benchmarks/block_validation.py --reaching training/reaching.toml --walking training/walking.toml
     python benchmarks/block_validation.py --shipped   # the models in models/ on the two fixed splits only
@@ -69,24 +71,80 @@ def folds(scheme: str) -> list[TrajectoryDataset]:
     return [data]
 
 
+def per_walk(logp: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
+    """Each walk's figures at each fraction, ``(N, F)``: correct (strict argmax), log P of the truth, confidence."""
+    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
+    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
+    return {"correct": true > rivals, "log_p": true, "confidence": np.exp(logp).max(-1)}
+
+
 def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | float]:
     """Accuracy and mean log P per fraction, ECE pooled over fractions; ``logp (N, F, G)``.
 
     The same figures as :func:`legibml.evaluation.score_costs` (strict argmax,
     :func:`~legibml.evaluation.expected_calibration_error`), pooled over folds.
     """
-    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
-    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
-    probs = torch.as_tensor(np.exp(logp))
-    confidence = probs.max(-1).values.reshape(-1)
-    correct = torch.as_tensor(true > rivals).reshape(-1)
-    f = logp.shape[1]
+    walks = per_walk(logp, truth)
     return {
-        "accuracy": [float((true[:, j] > rivals[:, j]).mean()) for j in range(f)],
-        "log_p": [float(true[:, j].mean()) for j in range(f)],
-        "ece": expected_calibration_error(confidence, correct),
+        "accuracy": walks["correct"].mean(0).tolist(),
+        "log_p": walks["log_p"].mean(0).tolist(),
+        "ece": expected_calibration_error(torch.as_tensor(walks["confidence"]).reshape(-1),
+                                          torch.as_tensor(walks["correct"]).reshape(-1)),
         "n": int(logp.shape[0]),
     }
+
+
+def resampled_ece(confidence: np.ndarray, correct: np.ndarray, index: np.ndarray, bins: int = 10) -> np.ndarray:
+    """ECE of each bootstrap resample of walks, pooled over fractions: ``(R,)``.
+
+    Args:
+        confidence: ``(N, F)`` probability of the most likely goal.
+        correct: ``(N, F)`` whether it is the true one.
+        index: ``(R, N)`` the walks drawn for each resample.
+        bins: Equal-width confidence bins, as :func:`~legibml.evaluation.expected_calibration_error`.
+    """
+    resamples = index.shape[0]
+    b = np.clip((confidence * bins).astype(np.int64), 0, bins - 1)[index]            # (R, N, F)
+    key = (np.arange(resamples)[:, None, None] * bins + b).reshape(-1)
+    gap = (correct.astype(float) - confidence)[index].reshape(-1)                     # Σ_b (correct − confidence)
+    per_bin = np.bincount(key, weights=gap, minlength=resamples * bins).reshape(resamples, bins)
+    return np.abs(per_bin).sum(1) / (index.shape[1] * confidence.shape[1])
+
+
+def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray, resamples: int = 2000,
+                level: float = 0.95, seed: int = 0) -> dict[str, list]:
+    """Paired bootstrap intervals of learned − straight line, walks (trajectories) as the units.
+
+    Both models' predictions of the same resampled walks are compared, so the
+    interval is that of the difference, not of either figure. Walks of one
+    person or goal are not independent, so these intervals are if anything
+    too narrow.
+
+    Args:
+        learned, straight: ``(N, F, G)`` log posteriors of the same walks.
+        truth: ``(N,)`` index of each walk's goal.
+        resamples: Bootstrap resamples.
+        level: Central coverage of each interval.
+        seed: Seed of the resampling.
+
+    Returns:
+        ``{"accuracy": [[lo, hi]] * F, "log_p": [[lo, hi]] * F, "ece": [lo, hi]}``.
+    """
+    if learned.shape != straight.shape or learned.shape[0] != truth.shape[0]:
+        raise ValueError(f"predictions of different walks: {learned.shape}, {straight.shape}, truth {truth.shape}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level}")
+    index = np.random.default_rng(seed).integers(0, truth.shape[0], size=(resamples, truth.shape[0]))
+    a, b = per_walk(learned, truth), per_walk(straight, truth)
+    q = [(1.0 - level) / 2.0, (1.0 + level) / 2.0]
+    out: dict[str, list] = {}
+    for key in ("correct", "log_p"):
+        gap = (a[key].astype(float) - b[key].astype(float))[index].mean(1)           # (R, F)
+        out["accuracy" if key == "correct" else key] = np.quantile(gap, q, axis=0).T.tolist()
+    ece = (resampled_ece(a["confidence"], a["correct"], index)
+           - resampled_ece(b["confidence"], b["correct"], index))
+    out["ece"] = np.quantile(ece, q).tolist()
+    return out
 
 
 def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[str, dict]:
@@ -106,8 +164,8 @@ def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[s
         learned.append(goal_costs(test_set, model, FRACTIONS).log_posterior(model.beta).numpy())
         print(f"  {scheme} fold: test {len(test_set)}, beta learned {model.beta:.3g}, straight {baseline.beta:.3g}; "
               f"{model!r}", flush=True)
-    t = np.concatenate(truth)
-    return {"straight": summary(np.concatenate(base), t), "learned": summary(np.concatenate(learned), t)}
+    t, a, b = np.concatenate(truth), np.concatenate(learned), np.concatenate(base)
+    return {"straight": summary(b, t), "learned": summary(a, t), "difference": differences(a, b, t)}
 
 
 def print_table(results: dict[str, dict]) -> None:
@@ -115,9 +173,19 @@ def print_table(results: dict[str, dict]) -> None:
     print(f"| scheme | model | n | {head} | ECE |")
     print("|---" * (4 + 2 * len(FRACTIONS)) + "|")
     for scheme, res in results.items():
-        for name, r in res.items():
+        for name in ("straight", "learned"):
+            r = res[name]
             cells = " | ".join(f"{a:.3f}" for a in r["accuracy"]) + " | " + " | ".join(f"{v:.3f}" for v in r["log_p"])
             print(f"| {scheme} | {name} | {r['n']} | {cells} | {r['ece']:.3f} |")
+    print("\nlearned - straight line, 95 % paired bootstrap intervals (walks as units):")
+    print(f"| scheme | {' | '.join(f'acc {f:.1f} (points)' for f in FRACTIONS)} | "
+          f"{' | '.join(f'logP {f:.1f}' for f in FRACTIONS)} | ECE |")
+    print("|---" * (2 + 2 * len(FRACTIONS)) + "|")
+    for scheme, res in results.items():
+        d = res["difference"]
+        acc = " | ".join(f"{round(100 * lo, 1) + 0.0:+.1f} to {round(100 * hi, 1) + 0.0:+.1f}" for lo, hi in d["accuracy"])
+        logp = " | ".join(f"{lo:+.3f} to {hi:+.3f}" for lo, hi in d["log_p"])
+        print(f"| {scheme} | {acc} | {logp} | {d['ece'][0]:+.3f} to {d['ece'][1]:+.3f} |")
 
 
 def main() -> None:

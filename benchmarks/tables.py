@@ -70,6 +70,22 @@ def block_validation() -> str:
     return "\n".join(lines)
 
 
+def block_intervals() -> str:
+    """95 % paired bootstrap intervals of learned − straight line per block scheme (accuracy in points)."""
+    data = _load("block_validation.json")
+    fractions = ("0.1", "0.2", "0.3", "0.4")
+    lines = [_header(["scheme", "n", *(f"acc {f}" for f in fractions), *(f"log P {f}" for f in fractions), "ECE"])]
+
+    def span(lo: float, hi: float, scale: float = 1.0, digits: int = 3) -> str:
+        return f"{_num(round(scale * lo, digits) + 0.0, digits)} to {_num(round(scale * hi, digits) + 0.0, digits)}"
+
+    for scheme, entry in data.items():
+        d = entry["difference"]
+        lines.append(_row([scheme, str(entry["learned"]["n"]), *(span(lo, hi, 100.0, 1) for lo, hi in d["accuracy"]),
+                           *(span(lo, hi) for lo, hi in d["log_p"]), span(*d["ece"])]))
+    return "\n".join(lines)
+
+
 def calibration() -> str:
     """ECE of the most likely goal per fraction, learned against the straight line."""
     data = _load("calibration.json")
@@ -199,6 +215,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "objective-throughput": objective_throughput,
     "objective-profile": objective_profile,
     "block-validation": block_validation,
+    "block-intervals": block_intervals,
     "calibration": calibration,
     "predictor-replay": predictor_replay,
     "predictor-commitments": predictor_commitments,

@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from legibml.datasets import load_dataset
+from legibml.evaluation import expected_calibration_error
 from tests.test_benchmark_tables import benchmark
 
 
@@ -32,3 +39,65 @@ def test_goal_folds_hold_each_goal_out_once_and_keep_the_training_people() -> No
         assert {t.group for t in train} <= {t.group for t in data}  # the training part keeps its people
         goals.extend(held)
     assert sorted(goals) == sorted(data.goal_ids)
+
+
+def _predictions(seed: int, walks: int = 40, fractions: int = 4, goals: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    logits = rng.normal(scale=2.0, size=(walks, fractions, goals))
+    logp = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
+    return logp, rng.integers(0, goals, size=walks)
+
+
+@given(st.integers(0, 10_000))
+@settings(max_examples=25, deadline=None)
+def test_resampled_ece_of_the_identity_draw_is_the_library_ece(seed: int) -> None:
+    bv = benchmark("block_validation")
+    logp, truth = _predictions(seed)
+    walks = bv.per_walk(logp, truth)
+    index = np.arange(len(truth))[None, :]
+    expected = expected_calibration_error(torch.as_tensor(walks["confidence"]).reshape(-1),
+                                          torch.as_tensor(walks["correct"]).reshape(-1))
+    assert bv.resampled_ece(walks["confidence"], walks["correct"], index)[0] == pytest.approx(expected, abs=1e-12)
+
+
+def test_bootstrap_intervals_match_summaries_of_each_resample() -> None:
+    """The vectorised intervals against a loop over resamples through ``summary`` (the library's ECE)."""
+    bv = benchmark("block_validation")
+    learned, truth = _predictions(1)
+    straight, _ = _predictions(2)
+    resamples, level = 200, 0.9
+    got = bv.differences(learned, straight, truth, resamples=resamples, level=level, seed=3)
+    index = np.random.default_rng(3).integers(0, len(truth), size=(resamples, len(truth)))
+    gaps: dict[str, list] = {"accuracy": [], "log_p": [], "ece": []}
+    for rows in index:
+        a, b = bv.summary(learned[rows], truth[rows]), bv.summary(straight[rows], truth[rows])
+        for key in gaps:
+            gaps[key].append(np.subtract(a[key], b[key]))
+    q = [0.05, 0.95]
+    for key in ("accuracy", "log_p"):
+        np.testing.assert_allclose(got[key], np.quantile(np.array(gaps[key]), q, axis=0).T, atol=1e-12)
+    np.testing.assert_allclose(got["ece"], np.quantile(np.array(gaps["ece"]), q), atol=1e-12)
+
+
+def test_bootstrap_of_a_model_against_itself_and_against_an_always_wrong_one() -> None:
+    bv = benchmark("block_validation")
+    logp, truth = _predictions(4)
+    same = bv.differences(logp, logp, truth, resamples=100)
+    assert np.all(np.array(same["accuracy"]) == 0.0) and same["ece"] == [0.0, 0.0]
+    sure = np.log(np.full_like(logp, 1e-9))
+    sure[np.arange(len(truth)), :, truth] = 0.0
+    wrong = np.roll(sure, 1, axis=-1)
+    d = bv.differences(sure, wrong, truth, resamples=100)
+    np.testing.assert_allclose(d["accuracy"], 1.0)
+    assert d["ece"][1] < -0.99                           # sure and right against sure and wrong
+
+
+def test_bootstrap_refuses_predictions_of_different_walks_and_a_bad_level() -> None:
+    bv = benchmark("block_validation")
+    logp, truth = _predictions(5)
+    with pytest.raises(ValueError, match="different walks"):
+        bv.differences(logp, logp[:-1], truth)
+    with pytest.raises(ValueError, match="different walks"):
+        bv.differences(logp, logp, truth[:-1])
+    with pytest.raises(ValueError, match="level"):
+        bv.differences(logp, logp, truth, level=1.0)
