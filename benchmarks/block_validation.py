@@ -19,7 +19,8 @@ scheme it prints accuracy and mean log P of the true goal at fractions
 0.1–0.4, and the expected calibration error (10 bins) of the
 max-probability prediction, pooled over those fractions; then 95 % paired
 bootstrap intervals of each difference, learned − straight line, with the
-test walks (trajectories) as the resampled units.
+test walks (trajectories) as the resampled units, and on the two schemes
+whose test walks span all six THÖR-MAGNI helmets also with the people.
 
     python benchmarks/block_validation.py --reaching training/reaching.toml --walking training/walking.toml
     python benchmarks/block_validation.py --shipped   # the models in models/ on the two fixed splits only
@@ -43,6 +44,7 @@ from legibml.training import train
 
 ROOT = Path(__file__).resolve().parents[1]
 FRACTIONS = [0.1, 0.2, 0.3, 0.4]
+PEOPLE_BLOCKED = ("thor-logo", "thor-person")   # test walks of all 6 helmets: people as bootstrap units too
 
 
 def regroup(dataset: TrajectoryDataset, test: set[str]) -> TrajectoryDataset:
@@ -94,35 +96,55 @@ def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | floa
     }
 
 
-def resampled_ece(confidence: np.ndarray, correct: np.ndarray, index: np.ndarray, bins: int = 10) -> np.ndarray:
-    """ECE of each bootstrap resample of walks, pooled over fractions: ``(R,)``.
+def resample_counts(blocks: np.ndarray, resamples: int, seed: int) -> np.ndarray:
+    """How often each walk is drawn in each bootstrap resample of whole blocks: ``(R, N)``.
+
+    Blocks are drawn with replacement, as many as there are, and a walk
+    counts once for every draw of its block; with one block per walk this is
+    the ordinary bootstrap of walks.
+
+    Args:
+        blocks: ``(N,)`` each walk's block (any labels).
+        resamples: Bootstrap resamples ``R``.
+        seed: Seed of the draw.
+    """
+    labels, inverse = np.unique(blocks, return_inverse=True)
+    draws = np.random.default_rng(seed).integers(0, len(labels), size=(resamples, len(labels)))
+    offset = np.arange(resamples)[:, None] * len(labels)
+    counts = np.bincount((offset + draws).reshape(-1), minlength=resamples * len(labels))
+    return counts.reshape(resamples, len(labels))[:, inverse]
+
+
+def resampled_ece(confidence: np.ndarray, correct: np.ndarray, counts: np.ndarray, bins: int = 10) -> np.ndarray:
+    """ECE of each bootstrap resample, pooled over fractions: ``(R,)``.
 
     Args:
         confidence: ``(N, F)`` probability of the most likely goal.
         correct: ``(N, F)`` whether it is the true one.
-        index: ``(R, N)`` the walks drawn for each resample.
+        counts: ``(R, N)`` how often each walk is drawn in each resample.
         bins: Equal-width confidence bins, as :func:`~legibml.evaluation.expected_calibration_error`.
     """
-    resamples = index.shape[0]
-    b = np.clip((confidence * bins).astype(np.int64), 0, bins - 1)[index]            # (R, N, F)
-    key = (np.arange(resamples)[:, None, None] * bins + b).reshape(-1)
-    gap = (correct.astype(float) - confidence)[index].reshape(-1)                     # Σ_b (correct − confidence)
-    per_bin = np.bincount(key, weights=gap, minlength=resamples * bins).reshape(resamples, bins)
-    return np.abs(per_bin).sum(1) / (index.shape[1] * confidence.shape[1])
+    b = np.clip((confidence * bins).astype(np.int64), 0, bins - 1)                  # (N, F)
+    gap = np.zeros((confidence.shape[0], bins))                                       # Σ_f (correct − confidence)
+    np.add.at(gap, (np.arange(confidence.shape[0])[:, None].repeat(confidence.shape[1], 1), b),
+              correct.astype(float) - confidence)
+    return np.abs(counts @ gap).sum(1) / (counts.sum(1) * confidence.shape[1])
 
 
-def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray, resamples: int = 2000,
-                level: float = 0.95, seed: int = 0) -> dict[str, list]:
-    """Paired bootstrap intervals of learned − straight line, walks (trajectories) as the units.
+def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray, blocks: np.ndarray | None = None,
+                resamples: int = 2000, level: float = 0.95, seed: int = 0) -> dict[str, list]:
+    """Paired bootstrap intervals of learned − straight line.
 
     Both models' predictions of the same resampled walks are compared, so the
-    interval is that of the difference, not of either figure. Walks of one
-    person or goal are not independent, so these intervals are if anything
-    too narrow.
+    interval is that of the difference, not of either figure. The units
+    resampled are the walks, or whole blocks of them (people): walks of one
+    person are not independent, so intervals over walks are if anything too
+    narrow, and those over a few people too wide to be exact.
 
     Args:
         learned, straight: ``(N, F, G)`` log posteriors of the same walks.
         truth: ``(N,)`` index of each walk's goal.
+        blocks: ``(N,)`` each walk's block; by default each walk its own.
         resamples: Bootstrap resamples.
         level: Central coverage of each interval.
         seed: Seed of the resampling.
@@ -130,31 +152,35 @@ def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray, re
     Returns:
         ``{"accuracy": [[lo, hi]] * F, "log_p": [[lo, hi]] * F, "ece": [lo, hi]}``.
     """
-    if learned.shape != straight.shape or learned.shape[0] != truth.shape[0]:
-        raise ValueError(f"predictions of different walks: {learned.shape}, {straight.shape}, truth {truth.shape}")
+    n = truth.shape[0]
+    blocks = np.arange(n) if blocks is None else np.asarray(blocks)
+    if learned.shape != straight.shape or learned.shape[0] != n or blocks.shape != (n,):
+        raise ValueError(f"predictions of different walks: {learned.shape}, {straight.shape}, truth {truth.shape}, "
+                         f"blocks {blocks.shape}")
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
-    index = np.random.default_rng(seed).integers(0, truth.shape[0], size=(resamples, truth.shape[0]))
+    counts = resample_counts(blocks, resamples, seed)
     a, b = per_walk(learned, truth), per_walk(straight, truth)
     q = [(1.0 - level) / 2.0, (1.0 + level) / 2.0]
     out: dict[str, list] = {}
     for key in ("correct", "log_p"):
-        gap = (a[key].astype(float) - b[key].astype(float))[index].mean(1)           # (R, F)
+        gap = counts @ (a[key].astype(float) - b[key].astype(float)) / counts.sum(1, keepdims=True)   # (R, F)
         out["accuracy" if key == "correct" else key] = np.quantile(gap, q, axis=0).T.tolist()
-    ece = (resampled_ece(a["confidence"], a["correct"], index)
-           - resampled_ece(b["confidence"], b["correct"], index))
+    ece = (resampled_ece(a["confidence"], a["correct"], counts)
+           - resampled_ece(b["confidence"], b["correct"], counts))
     out["ece"] = np.quantile(ece, q).tolist()
     return out
 
 
 def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[str, dict]:
-    learned, base, truth = [], [], []
+    learned, base, truth, people = [], [], [], []
     for fold in folds(scheme):
         train_set, test_set = fold.split("train"), fold.split("test")
         baseline = ShortestPathModel()
         baseline.beta = fit_beta(goal_costs(train_set, baseline, list(DEFAULT_FRACTIONS)))
         base.append(goal_costs(test_set, baseline, FRACTIONS).log_posterior(baseline.beta).numpy())
         truth.append(np.array([test_set.goal_ids.index(t.goal) for t in test_set]))
+        people.append(np.array([t.group.split("|")[-1] for t in test_set]))   # leave-a-goal-out renames "goal|group"
         if shipped is not None:
             model = LearnedModel.load(shipped)
             test_set = model.frame.map(test_set)
@@ -165,7 +191,10 @@ def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[s
         print(f"  {scheme} fold: test {len(test_set)}, beta learned {model.beta:.3g}, straight {baseline.beta:.3g}; "
               f"{model!r}", flush=True)
     t, a, b = np.concatenate(truth), np.concatenate(learned), np.concatenate(base)
-    return {"straight": summary(b, t), "learned": summary(a, t), "difference": differences(a, b, t)}
+    out = {"straight": summary(b, t), "learned": summary(a, t), "difference": differences(a, b, t)}
+    if scheme in PEOPLE_BLOCKED:
+        out["difference_by_person"] = differences(a, b, t, blocks=np.concatenate(people))
+    return out
 
 
 def print_table(results: dict[str, dict]) -> None:
@@ -177,15 +206,19 @@ def print_table(results: dict[str, dict]) -> None:
             r = res[name]
             cells = " | ".join(f"{a:.3f}" for a in r["accuracy"]) + " | " + " | ".join(f"{v:.3f}" for v in r["log_p"])
             print(f"| {scheme} | {name} | {r['n']} | {cells} | {r['ece']:.3f} |")
-    print("\nlearned - straight line, 95 % paired bootstrap intervals (walks as units):")
+    print("\nlearned - straight line, 95 % paired bootstrap intervals (walks, or people, as units):")
     print(f"| scheme | {' | '.join(f'acc {f:.1f} (points)' for f in FRACTIONS)} | "
           f"{' | '.join(f'logP {f:.1f}' for f in FRACTIONS)} | ECE |")
     print("|---" * (2 + 2 * len(FRACTIONS)) + "|")
     for scheme, res in results.items():
-        d = res["difference"]
-        acc = " | ".join(f"{round(100 * lo, 1) + 0.0:+.1f} to {round(100 * hi, 1) + 0.0:+.1f}" for lo, hi in d["accuracy"])
-        logp = " | ".join(f"{lo:+.3f} to {hi:+.3f}" for lo, hi in d["log_p"])
-        print(f"| {scheme} | {acc} | {logp} | {d['ece'][0]:+.3f} to {d['ece'][1]:+.3f} |")
+        for key, units in (("difference", "walks"), ("difference_by_person", "people")):
+            if key not in res:
+                continue
+            d = res[key]
+            acc = " | ".join(f"{round(100 * lo, 1) + 0.0:+.1f} to {round(100 * hi, 1) + 0.0:+.1f}"
+                             for lo, hi in d["accuracy"])
+            logp = " | ".join(f"{lo:+.3f} to {hi:+.3f}" for lo, hi in d["log_p"])
+            print(f"| {scheme} ({units}) | {acc} | {logp} | {d['ece'][0]:+.3f} to {d['ece'][1]:+.3f} |")
 
 
 def main() -> None:

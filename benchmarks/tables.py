@@ -74,15 +74,19 @@ def block_intervals() -> str:
     """95 % paired bootstrap intervals of learned − straight line per block scheme (accuracy in points)."""
     data = _load("block_validation.json")
     fractions = ("0.1", "0.2", "0.3", "0.4")
-    lines = [_header(["scheme", "n", *(f"acc {f}" for f in fractions), *(f"log P {f}" for f in fractions), "ECE"])]
+    lines = [_header(["scheme", "units", "n", *(f"acc {f}" for f in fractions), *(f"log P {f}" for f in fractions),
+                      "ECE"])]
 
     def span(lo: float, hi: float, scale: float = 1.0, digits: int = 3) -> str:
         return f"{_num(round(scale * lo, digits) + 0.0, digits)} to {_num(round(scale * hi, digits) + 0.0, digits)}"
 
     for scheme, entry in data.items():
-        d = entry["difference"]
-        lines.append(_row([scheme, str(entry["learned"]["n"]), *(span(lo, hi, 100.0, 1) for lo, hi in d["accuracy"]),
-                           *(span(lo, hi) for lo, hi in d["log_p"]), span(*d["ece"])]))
+        for key, units in (("difference", "walks"), ("difference_by_person", "people")):
+            if key in entry:
+                d = entry[key]
+                lines.append(_row([scheme, units, str(entry["learned"]["n"]),
+                                   *(span(lo, hi, 100.0, 1) for lo, hi in d["accuracy"]),
+                                   *(span(lo, hi) for lo, hi in d["log_p"]), span(*d["ece"])]))
     return "\n".join(lines)
 
 
