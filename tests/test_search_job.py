@@ -144,8 +144,10 @@ def test_a_learned_models_search_iterations_come_from_the_config(tmp_path: Path)
 
 
 def test_shipped_search_configs_load() -> None:
-    for name in ("tabletop", "tabletop-tung2023-measures", "warehouse"):
-        load_search_config(ROOT / "search" / f"{name}.toml")
+    configs = sorted((ROOT / "search").glob("*.toml"))
+    assert {p.stem for p in configs} >= {"tabletop", "tabletop-tung2023-measures", "tabletop-peer-measures", "warehouse"}
+    for path in configs:
+        load_search_config(path)
 
 
 @pytest.mark.parametrize("algorithm", ["cma-mega", "tung2023"])
