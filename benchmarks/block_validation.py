@@ -38,7 +38,13 @@ import numpy as np
 import torch
 
 from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame
-from legibml.evaluation import DEFAULT_FRACTIONS, expected_calibration_error, fit_beta, goal_costs
+from legibml.evaluation import (
+    DEFAULT_FRACTIONS,
+    expected_calibration_error,
+    fit_beta,
+    goal_costs,
+    paired_bootstrap,
+)
 from legibml.human import LearnedModel, ShortestPathModel
 from legibml.training import train
 
@@ -73,103 +79,33 @@ def folds(scheme: str) -> list[TrajectoryDataset]:
     return [data]
 
 
-def per_walk(logp: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
-    """Each walk's figures at each fraction, ``(N, F)``: correct (strict argmax), log P of the truth, confidence."""
-    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
-    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
-    return {"correct": true > rivals, "log_p": true, "confidence": np.exp(logp).max(-1)}
-
-
 def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | float]:
     """Accuracy and mean log P per fraction, ECE pooled over fractions; ``logp (N, F, G)``.
 
     The same figures as :func:`legibml.evaluation.score_costs` (strict argmax,
     :func:`~legibml.evaluation.expected_calibration_error`), pooled over folds.
     """
-    walks = per_walk(logp, truth)
+    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
+    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
+    probs = torch.as_tensor(np.exp(logp))
     return {
-        "accuracy": walks["correct"].mean(0).tolist(),
-        "log_p": walks["log_p"].mean(0).tolist(),
-        "ece": expected_calibration_error(torch.as_tensor(walks["confidence"]).reshape(-1),
-                                          torch.as_tensor(walks["correct"]).reshape(-1)),
+        "accuracy": (true > rivals).mean(0).tolist(),
+        "log_p": true.mean(0).tolist(),
+        "ece": expected_calibration_error(probs.max(-1).values.reshape(-1), torch.as_tensor(true > rivals).reshape(-1)),
         "n": int(logp.shape[0]),
     }
 
 
-def resample_counts(blocks: np.ndarray, resamples: int, seed: int) -> np.ndarray:
-    """How often each walk is drawn in each bootstrap resample of whole blocks: ``(R, N)``.
-
-    Blocks are drawn with replacement, as many as there are, and a walk
-    counts once for every draw of its block; with one block per walk this is
-    the ordinary bootstrap of walks.
-
-    Args:
-        blocks: ``(N,)`` each walk's block (any labels).
-        resamples: Bootstrap resamples ``R``.
-        seed: Seed of the draw.
-    """
-    labels, inverse = np.unique(blocks, return_inverse=True)
-    draws = np.random.default_rng(seed).integers(0, len(labels), size=(resamples, len(labels)))
-    offset = np.arange(resamples)[:, None] * len(labels)
-    counts = np.bincount((offset + draws).reshape(-1), minlength=resamples * len(labels))
-    return counts.reshape(resamples, len(labels))[:, inverse]
-
-
-def resampled_ece(confidence: np.ndarray, correct: np.ndarray, counts: np.ndarray, bins: int = 10) -> np.ndarray:
-    """ECE of each bootstrap resample, pooled over fractions: ``(R,)``.
-
-    Args:
-        confidence: ``(N, F)`` probability of the most likely goal.
-        correct: ``(N, F)`` whether it is the true one.
-        counts: ``(R, N)`` how often each walk is drawn in each resample.
-        bins: Equal-width confidence bins, as :func:`~legibml.evaluation.expected_calibration_error`.
-    """
-    b = np.clip((confidence * bins).astype(np.int64), 0, bins - 1)                  # (N, F)
-    gap = np.zeros((confidence.shape[0], bins))                                       # Σ_f (correct − confidence)
-    np.add.at(gap, (np.arange(confidence.shape[0])[:, None].repeat(confidence.shape[1], 1), b),
-              correct.astype(float) - confidence)
-    return np.abs(counts @ gap).sum(1) / (counts.sum(1) * confidence.shape[1])
-
-
-def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray, blocks: np.ndarray | None = None,
-                resamples: int = 2000, level: float = 0.95, seed: int = 0) -> dict[str, list]:
-    """Paired bootstrap intervals of learned − straight line.
-
-    Both models' predictions of the same resampled walks are compared, so the
-    interval is that of the difference, not of either figure. The units
-    resampled are the walks, or whole blocks of them (people): walks of one
-    person are not independent, so intervals over walks are if anything too
-    narrow, and those over a few people too wide to be exact.
-
-    Args:
-        learned, straight: ``(N, F, G)`` log posteriors of the same walks.
-        truth: ``(N,)`` index of each walk's goal.
-        blocks: ``(N,)`` each walk's block; by default each walk its own.
-        resamples: Bootstrap resamples.
-        level: Central coverage of each interval.
-        seed: Seed of the resampling.
+def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray,
+                blocks: np.ndarray | None = None) -> dict[str, list]:
+    """95 % paired bootstrap intervals of learned − straight line (:func:`legibml.evaluation.paired_bootstrap`).
 
     Returns:
-        ``{"accuracy": [[lo, hi]] * F, "log_p": [[lo, hi]] * F, "ece": [lo, hi]}``.
+        ``{"accuracy": [[lo, hi]] * F, "log_p": [[lo, hi]] * F, "ece": [lo, hi]}``, the ECE pooled over fractions.
     """
-    n = truth.shape[0]
-    blocks = np.arange(n) if blocks is None else np.asarray(blocks)
-    if learned.shape != straight.shape or learned.shape[0] != n or blocks.shape != (n,):
-        raise ValueError(f"predictions of different walks: {learned.shape}, {straight.shape}, truth {truth.shape}, "
-                         f"blocks {blocks.shape}")
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    counts = resample_counts(blocks, resamples, seed)
-    a, b = per_walk(learned, truth), per_walk(straight, truth)
-    q = [(1.0 - level) / 2.0, (1.0 + level) / 2.0]
-    out: dict[str, list] = {}
-    for key in ("correct", "log_p"):
-        gap = counts @ (a[key].astype(float) - b[key].astype(float)) / counts.sum(1, keepdims=True)   # (R, F)
-        out["accuracy" if key == "correct" else key] = np.quantile(gap, q, axis=0).T.tolist()
-    ece = (resampled_ece(a["confidence"], a["correct"], counts)
-           - resampled_ece(b["confidence"], b["correct"], counts))
-    out["ece"] = np.quantile(ece, q).tolist()
-    return out
+    d = paired_bootstrap(straight, learned, truth, blocks=blocks)
+    return {"accuracy": [list(v) for v in d.accuracy], "log_p": [list(v) for v in d.mean_log_prob],
+            "ece": list(d.pooled_ece)}
 
 
 def run_scheme(scheme: str, config: Path | None, shipped: Path | None) -> dict[str, dict]:

@@ -17,7 +17,7 @@ import torch
 from legibml import __version__
 from legibml.atomic import write_bytes_atomically
 from legibml.errors import ConfigError
-from legibml.evaluation import DEFAULT_FRACTIONS
+from legibml.evaluation import BOOTSTRAP_RESAMPLES, DEFAULT_FRACTIONS
 from legibml.resources import shipped
 from legibml.human import HumanSetup, LearnedModel, load_model, resolve_human
 from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective
@@ -171,6 +171,7 @@ _positive = _number(float, lambda v: 0 < v < math.inf, "a positive finite number
 _non_negative = _number(float, lambda v: 0 <= v < math.inf, "a finite number >= 0")
 _probability = _number(float, lambda v: 0 < v <= 1, "a probability in (0, 1]")
 _positive_int = _number(int, lambda v: v >= 1, "a whole number >= 1", kind="a whole number")
+_non_negative_int = _number(int, lambda v: v >= 0, "a whole number >= 0", kind="a whole number")
 _port = _number(int, lambda v: 0 <= v <= 65535, "a port in 0..65535 (0: any free one)", kind="a whole number")
 
 
@@ -252,7 +253,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from legibml.evaluation import evaluate_goal_prediction, outside_domain, results_to_json
+    from legibml.evaluation import goal_costs, outside_domain, paired_bootstrap, results_to_json, score_costs
 
     dataset, origin, goals_note = _recordings(args)
     scene_batch = None
@@ -262,8 +263,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             raise ConfigError(args.scene, "", f"a scene is planar but the trajectories are {dataset.dim}-D")
         scene_batch = scene.to_batch()
     curves = {}
+    posteriors = {}
     notes: dict[str, dict[str, Any]] = {}
-    for name in args.model or ["shortest-path"]:
+    models = args.model or ["shortest-path"]
+    betas = args.beta or [None]
+    if len(betas) not in (1, len(models)):
+        raise ConfigError("--beta", "", f"expected one value, or one per --model ({len(models)}), got {len(betas)}")
+    for name, given in zip(models, betas * len(models) if len(betas) == 1 else betas):
         model = load_model(name, args.clearance)
         data = dataset
         if model.frame is not None and not args.in_model_frame:
@@ -274,20 +280,34 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         outside = outside_domain(data, model)
         if outside.any():
             _warn(f"{name}: {int(outside.sum())} of {len(data)} trajectories lie outside the model's training domain")
-        curves[name] = evaluate_goal_prediction(data, model, args.fractions, args.beta, scene_batch)
+        costs = goal_costs(data, model, args.fractions, scene_batch)
+        beta = model.beta if given is None else given
+        curves[name] = score_costs(costs, args.fractions, beta)
+        posteriors[name] = costs.log_posterior(beta)
         moved = sum(r.moved for r in curves[name])
         if moved:
             _warn(f"{name}: {moved} observed points broke a hard constraint of the model (sensor noise) "
                   f"and were moved into its admissible region")
-        notes[name] = {"beta": model.beta if args.beta is None else args.beta,
-                       "outside_domain": int(outside.sum())}
-    first = next(iter(curves.values()))
+        notes[name] = {"beta": beta, "outside_domain": int(outside.sum())}
+    names = list(curves)
+    first = curves[names[0]]
+    truth = torch.tensor([dataset.goal_ids.index(t.goal) for t in dataset])
+    blocks = [t.group for t in dataset] if args.resample_by == "group" else None
+    for name in names[1:] if args.resamples else []:
+        d = paired_bootstrap(posteriors[names[0]], posteriors[name], truth, blocks, resamples=args.resamples)
+        notes[name]["difference"] = {
+            "against": names[0], "by": args.resample_by, "units": d.units, "resamples": d.resamples, "level": d.level,
+            "fractions": [{"fraction": f, "accuracy": list(acc), "mean_log_prob": None if lp is None else list(lp),
+                           "ece": list(ece)} for f, acc, lp, ece in zip(args.fractions, d.accuracy, d.mean_log_prob,
+                                                                       d.ece)],
+            "pooled_ece": list(d.pooled_ece),
+        }
     report: dict[str, Any] = {
         "n": len(dataset),
         "results": results_to_json(first),
         "data": origin,
         "goals": goals_note or f"goal positions of dataset {dataset.name}",
-        "beta": args.beta,
+        "beta": args.beta[0] if args.beta and len(args.beta) == 1 else None,
         "models": [{"model": name, **notes[name], "results": results_to_json(res)} for name, res in curves.items()],
     }
     if args.plot:
@@ -300,7 +320,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         return 0
     print(f"data       {origin}: {len(dataset)} trajectories, {len(dataset.goal_ids)} goals, {dataset.dim}-D")
     print(f"goals      {report['goals']}")
-    beta_text = "each model's own" if args.beta is None else f"{args.beta:g}"
+    beta_text = "each model's own" if args.beta is None else ", ".join(f"{b:g}" for b in args.beta)
     print(f"beta       {beta_text}, per unit of cost")
     for name, results in curves.items():
         print(f"\nmodel {name} (beta {notes[name]['beta']:g})")
@@ -309,9 +329,27 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             impossible = f"  ({r.impossible} impossible)" if r.impossible else ""
             print(f"  {r.fraction:8.2f}  {r.accuracy:8.3f}  {r.mean_log_prob:16.3f}  {r.brier:6.3f}  {r.ece:6.3f}"
                   f"{impossible}")
+        if "difference" in notes[name]:
+            _print_difference(name, notes[name]["difference"])
     if args.plot:
         print(f"\npicture    {report['plot']}")
     return 0
+
+
+def _print_difference(name: str, d: dict[str, Any]) -> None:
+    """The paired bootstrap intervals of ``evaluate``: this model minus the first."""
+    def span(bounds: list[float], scale: float = 1.0, digits: int = 3) -> str:
+        lo, hi = (round(scale * v, digits) + 0.0 for v in bounds)   # + 0.0: no "-0.0"
+        return f"{lo:+.{digits}f} to {hi:+.{digits}f}"
+
+    units = "trajectories" if d["by"] == "trajectory" else "groups"
+    print(f"  minus {d['against']}: {d['level']:.0%} paired bootstrap intervals, {d['resamples']} resamples of "
+          f"{d['units']} {units}")
+    print("  fraction  accuracy (points)   mean log P(true)      ECE")
+    for r in d["fractions"]:
+        log_p = "—" if r["mean_log_prob"] is None else span(r["mean_log_prob"])
+        print(f"  {r['fraction']:8.2f}  {span(r['accuracy'], 100.0, 1):>17s}  {log_p:>17s}  {span(r['ece']):>17s}")
+    print(f"  ECE pooled over the fractions: {span(d['pooled_ece'])}")
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -498,8 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--in-model-frame", action="store_true",
                           help="the data are already in each model's frame (else a trained model maps them from "
                           "the frame it was trained on, or refuses)")
-    evaluate.add_argument("--beta", type=_positive, default=None,
-                          help="rationality per unit of cost (default: the model's; 1 for shortest-path)")
+    evaluate.add_argument("--beta", type=_positive, action="append", default=None,
+                          help="rationality per unit of cost: once for every model, or once per --model in order "
+                          "(default: the model's; 1 for shortest-path)")
     evaluate.add_argument("--scene", type=Path, default=None, help="a scene whose obstacles paths avoid (planar data)")
     evaluate.add_argument("--clearance", type=_non_negative, default=None,
                           help="obstacle inflation in metres with --scene (default: the model's own)")
@@ -508,6 +547,12 @@ def build_parser() -> argparse.ArgumentParser:
                           '"impossible", "moved"}, ...], "models": [...]}')
     evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
                           help="write a PNG of accuracy against fraction observed, one line per model")
+    evaluate.add_argument("--resamples", type=_non_negative_int, default=BOOTSTRAP_RESAMPLES, metavar="N",
+                          help="with two or more models: each model after the first gets 95%% paired bootstrap "
+                          "intervals of its figures minus the first's, from N resamples (default %(default)s; 0: none)")
+    evaluate.add_argument("--resample-by", choices=["trajectory", "group"], default="trajectory",
+                          help="the bootstrap's units: trajectories, or the data's groups (people, sessions: "
+                          "helmets of THÖR-MAGNI, segments of the Kinect file) drawn whole (default trajectory)")
     evaluate.set_defaults(func=_cmd_evaluate)
 
     predict = sub.add_parser(

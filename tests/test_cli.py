@@ -97,6 +97,46 @@ def test_evaluate_reproduces_the_model_card(name: str, dataset: str, capsys: pyt
         assert mine == pytest.approx(theirs, rel=1e-12, abs=1e-12)
 
 
+def test_evaluate_compares_models_with_the_block_validation_intervals(capsys: pytest.CaptureFixture[str]) -> None:
+    """Two models, each with its own β (the card's), give the benchmark's paired bootstrap intervals.
+
+    ``benchmarks/block_validation.py``'s ``thor-helmets`` scheme retrains the
+    walking config on the shipped split (the shipped model) and fits the
+    straight line's β on the training helmets (the card's), at 10-40 %.
+    """
+    card = json.loads((MODELS / "walking.json").read_text())
+    beta = [str(card["evaluation"]["shortest_path_beta"]), str(card["beta"])]
+    argv = ["evaluate", "--dataset", "thor-magni", "--split", "test", "--fractions", "0.1,0.2,0.3,0.4",
+            "--model", "shortest-path", "--model", str(MODELS / "walking.pt"), "--beta", beta[0], "--beta", beta[1]]
+    assert main([*argv, "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert [m["beta"] for m in report["models"]] == [float(b) for b in beta]
+    assert "difference" not in report["models"][0]
+    difference = report["models"][1]["difference"]
+    bench = json.loads((ROOT / "benchmarks" / "results" / "block_validation.json").read_text())["thor-helmets"]
+    want = bench["difference"]
+    assert difference["against"] == "shortest-path" and difference["units"] == 32
+    for row, acc, log_p in zip(difference["fractions"], want["accuracy"], want["log_p"]):
+        assert row["accuracy"] == pytest.approx(acc, abs=1e-9)
+        assert row["mean_log_prob"] == pytest.approx(log_p, abs=1e-9)
+    assert difference["pooled_ece"] == pytest.approx(want["ece"], abs=1e-9)
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "minus shortest-path: 95% paired bootstrap intervals, 2000 resamples of 32 trajectories" in text
+    assert main([*argv, "--resample-by", "group", "--resamples", "100", "--json"]) == 0
+    by_person = json.loads(capsys.readouterr().out)["models"][1]["difference"]
+    assert by_person["units"] == 2 and by_person["resamples"] == 100       # the two held-out helmets
+    assert main([*argv, "--resamples", "0", "--json"]) == 0
+    assert "difference" not in json.loads(capsys.readouterr().out)["models"][1]
+
+
+def test_evaluate_refuses_a_beta_per_model_that_does_not_match_the_models(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["evaluate", "--dataset", "thor-magni", "--split", "test", "--fractions", "0.2", "--model", "shortest-path",
+            "--model", "shortest-path", "--beta", "1", "--beta", "2", "--beta", "3"]
+    assert main(argv) == 2
+    assert "--beta: expected one value, or one per --model (2), got 3" in capsys.readouterr().err
+
+
 def test_evaluate_refuses_data_in_another_frame(capsys: pytest.CaptureFixture[str]) -> None:
     canonical = ROOT / "datasets" / "thor-magni" / "canonical"
     argv = ["evaluate", "--trajectories", str(canonical / "trajectories.csv"), "--goals",
