@@ -330,13 +330,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             print(f"  {r.fraction:8.2f}  {r.accuracy:8.3f}  {r.mean_log_prob:16.3f}  {r.brier:6.3f}  {r.ece:6.3f}"
                   f"{impossible}")
         if "difference" in notes[name]:
-            _print_difference(name, notes[name]["difference"])
+            _print_difference(notes[name]["difference"])
     if args.plot:
         print(f"\npicture    {report['plot']}")
     return 0
 
 
-def _print_difference(name: str, d: dict[str, Any]) -> None:
+def _print_difference(d: dict[str, Any]) -> None:
     """The paired bootstrap intervals of ``evaluate``: this model minus the first."""
     def span(bounds: list[float], scale: float = 1.0, digits: int = 3) -> str:
         lo, hi = (round(scale * v, digits) + 0.0 for v in bounds)   # + 0.0: no "-0.0"
@@ -544,7 +544,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="obstacle inflation in metres with --scene (default: the model's own)")
     evaluate.add_argument("--json", action="store_true",
                           help='print {"n": N, "results": [{"fraction", "accuracy", "mean_log_prob", "brier", "ece", '
-                          '"impossible", "moved"}, ...], "models": [...]}')
+                          '"impossible", "moved"}, ...], "models": [{"model", "beta", "outside_domain", "results", '
+                          '"difference" (from the second model on: its intervals against the first)}, ...]}')
     evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
                           help="write a PNG of accuracy against fraction observed, one line per model")
     evaluate.add_argument("--resamples", type=_non_negative_int, default=BOOTSTRAP_RESAMPLES, metavar="N",
