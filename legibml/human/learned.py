@@ -435,9 +435,10 @@ class LearnedModel(HumanModel):
         result is ``y* − s + s.detach()`` with the Newton step
         ``s = H⁻¹ ∇_y C(y*, θ)`` (``H`` detached): the value stays ``y*``,
         the derivative is the theorem's. ``H`` comes from ``(L − 1)·D``
-        Hessian-vector products, one per interior coordinate, batched over
-        rows; a row whose ``H`` is not positive definite (not at a strict
-        minimum) keeps the envelope theorem's zero derivative.
+        Hessian-vector products, one per interior coordinate, taken in one
+        backward pass batched over them (``is_grads_batched``) and over rows;
+        a row whose ``H`` is not positive definite (not at a strict minimum)
+        keeps the envelope theorem's zero derivative.
         """
         b, r, k, d = inner.shape
         n = k * d
@@ -445,9 +446,9 @@ class LearnedModel(HumanModel):
             y = inner.detach().requires_grad_(True)
             grad = torch.autograd.grad(self.cost(torch.cat([src, y, dst], -2), context, heading).sum(), y,
                                        create_graph=True)[0].reshape(b * r, n)
-            columns = [torch.autograd.grad(grad[:, i].sum(), y, retain_graph=True)[0].reshape(b * r, n)
-                       for i in range(n)]
-        hessian = torch.stack(columns, -1).detach()
+            basis = torch.eye(n, dtype=grad.dtype)[:, None, :].expand(n, b * r, n)
+            columns = torch.autograd.grad(grad, y, grad_outputs=basis, retain_graph=True, is_grads_batched=True)[0]
+        hessian = columns.reshape(n, b * r, n).permute(1, 2, 0).detach()
         hessian = 0.5 * (hessian + hessian.transpose(-1, -2))
         factor, info = torch.linalg.cholesky_ex(hessian)
         strict = info == 0
