@@ -44,6 +44,7 @@ from legibml.evaluation import (
     fit_beta,
     goal_costs,
     paired_bootstrap,
+    prediction_outcomes,
 )
 from legibml.human import LearnedModel, ShortestPathModel
 from legibml.training import train
@@ -85,13 +86,12 @@ def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | floa
     The same figures as :func:`legibml.evaluation.score_costs` (strict argmax,
     :func:`~legibml.evaluation.expected_calibration_error`), pooled over folds.
     """
-    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
-    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
-    probs = torch.as_tensor(np.exp(logp))
+    walks = prediction_outcomes(logp, truth)
     return {
-        "accuracy": (true > rivals).mean(0).tolist(),
-        "log_p": true.mean(0).tolist(),
-        "ece": expected_calibration_error(probs.max(-1).values.reshape(-1), torch.as_tensor(true > rivals).reshape(-1)),
+        "accuracy": walks["correct"].mean(0).tolist(),
+        "log_p": walks["log_p"].mean(0).tolist(),
+        "ece": expected_calibration_error(torch.as_tensor(walks["confidence"]).reshape(-1),
+                                          torch.as_tensor(walks["correct"]).reshape(-1)),
         "n": int(logp.shape[0]),
     }
 

@@ -456,8 +456,18 @@ def resampled_ece(confidence: np.ndarray, correct: np.ndarray, counts: np.ndarra
     return np.abs(counts @ gap).sum(1) / (counts.sum(1) * confidence.shape[1])
 
 
-def _per_trajectory(logp: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
-    """``(N, F)``: correct (strict argmax), log P of the true goal, confidence of the most likely goal."""
+def prediction_outcomes(logp: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
+    """Each trajectory's prediction at each fraction, as :func:`score_costs` counts it.
+
+    Args:
+        logp: ``(N, F, G)`` log posteriors.
+        truth: ``(N,)`` index of each trajectory's true goal.
+
+    Returns:
+        ``(N, F)`` arrays: ``correct`` (the true goal is the strict argmax),
+        ``log_p`` (of the true goal) and ``confidence`` (probability of the
+        most likely goal).
+    """
     true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
     rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
     return {"correct": true > rivals, "log_p": true, "confidence": np.exp(logp).max(-1)}
@@ -500,7 +510,7 @@ def paired_bootstrap(first: np.ndarray | torch.Tensor, second: np.ndarray | torc
         raise ValueError(f"resamples must be at least 1, got {resamples}")
     counts = resample_counts(blocks, resamples, seed)
     weights = counts / counts.sum(1, keepdims=True)
-    pa, pb = _per_trajectory(a, truth), _per_trajectory(b, truth)
+    pa, pb = prediction_outcomes(a, truth), prediction_outcomes(b, truth)
     q = [(1.0 - level) / 2.0, (1.0 + level) / 2.0]
 
     def spans(values: np.ndarray) -> list[tuple[float, float]]:
