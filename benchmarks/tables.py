@@ -102,6 +102,22 @@ def calibration() -> str:
     return "\n".join(lines)
 
 
+def recording_conditions() -> str:
+    """Held-out accuracy (learned / straight line) and log P at 10 % when the recordings are transformed."""
+    data = _load("recording_conditions.json")
+    fractions = ("0.1", "0.2", "0.3", "0.4")
+    lines = [_header(["domain", "recordings", "n", *(f"acc {f}" for f in fractions), "log P 0.1",
+                      "outside domain"])]
+    for domain, rows in data.items():
+        for label, row in rows.items():
+            learned, straight = row["learned"], row["straight"]
+            cells = [domain, label, str(row["n"])]
+            cells += [f"{_num(a)} / {_num(b)}" for a, b in zip(learned["accuracy"], straight["accuracy"])]
+            cells += [f"{_num(learned['log_p'][0])} / {_num(straight['log_p'][0])}", str(learned["outside_domain"])]
+            lines.append(_row(cells))
+    return "\n".join(lines)
+
+
 def predictor_replay() -> str:
     """The predictor's replay against ``legibml evaluate``: accuracy and mean log P per fraction."""
     data = _load("predictor.json")
@@ -221,6 +237,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "block-validation": block_validation,
     "block-intervals": block_intervals,
     "calibration": calibration,
+    "recording-conditions": recording_conditions,
     "predictor-replay": predictor_replay,
     "predictor-commitments": predictor_commitments,
     "peer-commitments": lambda: predictor_commitments("peer_intent_rule.json"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -9,11 +10,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from legibml.cli import main
-from legibml.datasets import shared_datasets_dir
+from legibml.datasets import TrajectoryDataset, read_canonical, shared_datasets_dir, write_canonical
 from legibml.human import load_model
 from legibml.legibility import TaskObjective
 from legibml.scene import Scene
@@ -145,6 +147,37 @@ def test_evaluate_refuses_data_in_another_frame(capsys: pytest.CaptureFixture[st
     assert "frame: the data are in the frame 'unspecified (canonical CSV)'" in capsys.readouterr().err
     assert main([*argv, "--in-model-frame", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["n"] > 0
+
+
+def test_evaluate_does_not_depend_on_where_the_lab_floor_frame_lies(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """Another lab's walks, declared in the model's frame: turned, moved and mirrored, the same figures.
+
+    The walking cost sees positions relative to each other only, so the
+    learned model's and the straight line's figures (and the domain count)
+    are those of the recordings as they are, to rounding.
+    """
+    canonical = ROOT / "datasets" / "thor-magni" / "canonical"
+    data = read_canonical(canonical / "trajectories.csv", canonical / "goals.csv")
+    data = TrajectoryDataset(data.name, data.trajectories[:10], data.goals, data.frame, data.source)
+    angle = np.deg2rad(127.0)
+    turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]]) @ np.diag([1.0, -1.0])
+    shift = np.array([20.0, -7.0])
+    moved = TrajectoryDataset(
+        data.name, tuple(dataclasses.replace(tr, positions=tr.positions @ turn.T + shift) for tr in data),
+        {g: turn @ p + shift for g, p in data.goals.items()}, data.frame, data.source)
+    reports = []
+    for name, dataset in (("as-recorded", data), ("moved", moved)):
+        write_canonical(dataset, tmp_path / f"{name}.csv", tmp_path / f"{name}-goals.csv")
+        assert main(["evaluate", "--trajectories", str(tmp_path / f"{name}.csv"), "--goals",
+                     str(tmp_path / f"{name}-goals.csv"), "--in-model-frame", "--fractions", "0.1,0.3",
+                     "--model", "shortest-path", "--model", str(MODELS / "walking.pt"), "--resamples", "0",
+                     "--json"]) == 0
+        reports.append(json.loads(capsys.readouterr().out)["models"])
+    for mine, theirs in zip(*reports):
+        assert mine["outside_domain"] == theirs["outside_domain"]
+        for a, b in zip(mine["results"], theirs["results"]):
+            assert a == pytest.approx(b, rel=1e-6, abs=1e-9)
 
 
 @pytest.mark.parametrize("beta", ["nan", "inf", "-5", "0"])
