@@ -32,6 +32,7 @@ import io
 import json
 import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,35 +47,35 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "results" / "recording_conditions.json"
 FRACTIONS = (0.1, 0.2, 0.3, 0.4)
 
-Transform = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]   # (t, positions) -> (t, positions)
 
+@dataclass(frozen=True)
+class Condition:
+    """How recordings differ: positions (and goals) mapped, times scaled, then resampled.
 
-def rigid(rotation: np.ndarray, shift: np.ndarray) -> Transform:
-    """Positions mapped by ``x -> rotation @ x + shift`` (goals too: see :func:`transformed`)."""
-    return lambda t, p: (t, p @ rotation.T + shift)
+    Attributes:
+        space: Maps positions ``(..., d)`` in metres, the goals' as the samples'.
+        time: Factor on the sample times (2: half as fast).
+        rate: Hz to resample at (linear interpolation from the first
+            sample; the ends alone when the walk is shorter than one
+            period), or ``None``.
+    """
 
+    space: Callable[[np.ndarray], np.ndarray] = lambda p: p
+    time: float = 1.0
+    rate: float | None = None
 
-def scaled(space: float, time: float) -> Transform:
-    """Positions times ``space`` about the origin, times times ``time``."""
-    return lambda t, p: (t * time, p * space)
-
-
-def resampled(rate: float) -> Transform:
-    """Linear interpolation at ``rate`` Hz from the first sample (the last one kept if it falls between)."""
-    def apply(t: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        new = np.arange(t[0], t[-1] + 1e-9, 1.0 / rate)
-        if new.size < 2:
-            new = t[[0, -1]]
-        return new, np.stack([np.interp(new, t, p[:, i]) for i in range(p.shape[1])], axis=1)
-    return apply
-
-
-def transformed(data: TrajectoryDataset, transform: Transform, goal_map: Callable[[np.ndarray], np.ndarray]
-                ) -> TrajectoryDataset:
-    """``data`` with every trajectory transformed and every goal mapped by ``goal_map``."""
-    trajectories = tuple(Trajectory(tr.id, *transform(tr.t, tr.positions), tr.goal, tr.group) for tr in data)
-    goals = {g: goal_map(p) for g, p in data.goals.items()}
-    return TrajectoryDataset(data.name, trajectories, goals, data.frame, data.source, data.test_groups)
+    def apply(self, data: TrajectoryDataset) -> TrajectoryDataset:
+        """``data`` as recorded under this condition."""
+        trajectories = []
+        for tr in data:
+            t, p = tr.t * self.time, self.space(tr.positions)
+            if self.rate is not None:
+                new = np.arange(t[0], t[-1] + 1e-9, 1.0 / self.rate)
+                new = new if new.size >= 2 else t[[0, -1]]
+                t, p = new, np.stack([np.interp(new, t, p[:, i]) for i in range(p.shape[1])], axis=1)
+            trajectories.append(Trajectory(tr.id, t, p, tr.goal, tr.group))
+        goals = {g: self.space(p) for g, p in data.goals.items()}
+        return TrajectoryDataset(data.name, tuple(trajectories), goals, data.frame, data.source, data.test_groups)
 
 
 def evaluate(data: TrajectoryDataset, model: Path, betas: tuple[float, float], folder: Path) -> dict:
@@ -98,23 +99,21 @@ def evaluate(data: TrajectoryDataset, model: Path, betas: tuple[float, float], f
     return out
 
 
-def conditions(domain: str) -> dict[str, tuple[Transform, Callable[[np.ndarray], np.ndarray]]]:
-    """Name -> (trajectory transform, goal map) for a domain."""
-    same: Callable[[np.ndarray], np.ndarray] = lambda g: g  # noqa: E731
-    table: dict[str, tuple[Transform, Callable[[np.ndarray], np.ndarray]]] = {"as recorded": (scaled(1, 1), same)}
+def conditions(domain: str) -> dict[str, Condition]:
+    """The conditions of a domain, by name."""
+    table = {"as recorded": Condition()}
     if domain == "walking":
         angle = np.deg2rad(127.0)
         turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
         shift = np.array([20.0, -7.0])
-        mirror = np.diag([1.0, -1.0])
-        table["turned 127° and moved (20, −7) m"] = (rigid(turn, shift), lambda g: turn @ g + shift)
-        table["mirrored (y → −y)"] = (rigid(mirror, np.zeros(2)), lambda g: mirror @ g)
+        table["turned 127° and moved (20, −7) m"] = Condition(lambda p: p @ turn.T + shift)
+        table["mirrored (y → −y)"] = Condition(lambda p: p * np.array([1.0, -1.0]))
         for s in (0.5, 0.75, 1.5, 2.0):
-            table[f"lab ×{s} (space and time)"] = (scaled(s, s), lambda g, s=s: g * s)
+            table[f"lab ×{s} (space and time)"] = Condition(lambda p, s=s: p * s, time=s)
     for speed in (0.7, 1.4):
-        table[f"{speed}× as fast"] = (scaled(1, 1 / speed), same)
+        table[f"{speed}× as fast"] = Condition(time=1 / speed)
     for rate in ((1.25, 5, 10, 100) if domain == "walking" else (10, 30, 60)):
-        table[f"resampled at {rate} Hz"] = (resampled(rate), same)
+        table[f"resampled at {rate} Hz"] = Condition(rate=rate)
     return table
 
 
@@ -135,8 +134,8 @@ def main() -> None:
         test = model.frame.map(raw).split("test")
         out[domain] = {}
         with tempfile.TemporaryDirectory() as tmp:
-            for label, (transform, goal_map) in conditions(domain).items():
-                row = evaluate(transformed(test, transform, goal_map), path, betas, Path(tmp))
+            for label, condition in conditions(domain).items():
+                row = evaluate(condition.apply(test), path, betas, Path(tmp))
                 out[domain][label] = row
                 acc = " ".join(f"{a:.3f}/{b:.3f}" for a, b in zip(row["learned"]["accuracy"],
                                                                   row["straight"]["accuracy"]))
