@@ -266,13 +266,11 @@ def goal_log_posteriors(
 def score_costs(costs: GoalCosts, fractions: Sequence[float], beta: float) -> list[FractionResult]:
     """Accuracy, mean log-probability and Brier score of precomputed costs at rationality ``beta``."""
     logp = costs.log_posterior(beta)  # (N, F, G)
-    onehot = torch.nn.functional.one_hot(costs.truth, logp.shape[-1]).bool()[:, None, :]
-    true_logp = logp.gather(-1, costs.truth[:, None, None].expand(-1, logp.shape[1], 1))[..., 0]  # (N, F)
-    rivals = logp.masked_fill(onehot, float("-inf")).max(-1).values
-    correct = true_logp > rivals
-    probs = logp.exp()
-    brier = ((probs - onehot.to(probs.dtype)) ** 2).sum(-1)
-    confidence = probs.max(-1).values
+    outcomes = {k: torch.from_numpy(v) for k, v in
+                prediction_outcomes(logp.detach().numpy(), costs.truth.numpy()).items()}   # (N, F) each
+    correct, true_logp, confidence = outcomes["correct"], outcomes["log_p"], outcomes["confidence"]
+    onehot = torch.nn.functional.one_hot(costs.truth, logp.shape[-1])[:, None, :]
+    brier = ((logp.exp() - onehot.to(logp.dtype)) ** 2).sum(-1)
     return [
         FractionResult(
             fraction=float(frac),
