@@ -20,7 +20,7 @@ from legibml.errors import ConfigError
 from legibml.evaluation import BOOTSTRAP_RESAMPLES, DEFAULT_FRACTIONS
 from legibml.resources import shipped
 from legibml.human import HumanSetup, LearnedModel, load_model, resolve_human
-from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective
+from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective, prediction_accuracy
 from legibml.scene import Scene, json_schema
 
 
@@ -52,7 +52,12 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
                  outside: float) -> dict[str, Any]:
     """The ``score`` result as a JSON-compatible dict (the ``--json`` output).
 
-    Keys: ``objective`` (the task objective, seed eq. 4), ``orderings``,
+    Keys: ``objective`` (the task objective, seed eq. 4, or its expectation
+    over the model's drawn trajectories), ``ceiling`` (the most it can be),
+    ``objective_kind`` (``kind``: ``"exact"`` or ``"expected"``, the
+    ``draws`` and ``draw_seed``), ``prediction_accuracy`` (per fraction, the
+    share of (valid ordering, human step) pairs whose true goal is the
+    posterior's strict argmax, on the same draws), ``orderings``,
     ``schedule`` (the number of ``[[schedule]]`` entries; 0: static barriers),
     ``reachable``, ``model``, ``settings`` (β and the clearance with where
     each came from), ``out_of_domain`` (the share of planned reaches outside
@@ -65,9 +70,15 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
     """
     states = evaluation.breakdown(scene.task.subtasks, objective.fractions)
     leg = scene.spec.legibility
+    accuracy = prediction_accuracy(evaluation, objective.task).accuracy[0]
     return {
         "scene": scene.source,
         "objective": float(evaluation.objective[0]),
+        "ceiling": objective.ceiling,
+        "objective_kind": {"kind": "expected" if objective.expected else "exact", "draws": objective.draws,
+                           "draw_seed": objective.draw_seed if objective.expected else None},
+        "prediction_accuracy": [{"fraction": float(f), "accuracy": float(a)}
+                                for f, a in zip(objective.fractions, accuracy)],
         "orderings": scene.task.count_orderings(),
         "reachable": bool(evaluation.reachable[0]),
         "model": repr(setup.model),
@@ -77,6 +88,8 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
             "beta_from": setup.origin["beta"],
             "clearance": setup.clearance,
             "clearance_from": setup.origin["clearance"],
+            "spread": setup.spread,
+            "spread_from": setup.origin["spread"],
             "penalty": leg.penalty,
             "fractions": list(leg.fractions),
             "start_mode": objective.start_mode.value,
@@ -93,6 +106,12 @@ def _print_report(report: dict[str, Any]) -> None:
     print(f"settings   beta {s['beta']:g} ({s['beta_from']}), clearance {s['clearance']:g} m ({s['clearance_from']}), "
           f"penalty {s['penalty']:g}, fractions {s['fractions']}, start {s['start_mode']}")
     print(f"task       {report['orderings']} valid orderings, {len(report['states'])} distinct (start, valid goals) states")
+    kind = report["objective_kind"]
+    drawn = (f", {kind['draws']} draws (seed {kind['draw_seed']}) at spread {s['spread']:.3g} ({s['spread_from']})"
+             if kind["kind"] == "expected" else "")
+    print(f"objective  {kind['kind']}{drawn}; ceiling {report['ceiling']:g}")
+    accuracy = ", ".join(f"{row['accuracy']:.3f} at {row['fraction']:g}" for row in report["prediction_accuracy"])
+    print(f"accuracy   {accuracy} (share of ordering steps whose true goal is the posterior's argmax)")
     if report["schedule"]:
         print(f"schedule   barriers per task state: {report['schedule']} entries, the other states show the "
               "top-level barriers")
@@ -115,12 +134,21 @@ def _print_report(report: dict[str, Any]) -> None:
 
 def _cmd_score(args: argparse.Namespace) -> int:
     scene = Scene.from_file(args.scene)
-    setup = resolve_human(scene, args.model, args.beta, args.clearance)
+    setup = resolve_human(scene, args.model, args.beta, args.clearance, args.spread)
     model = setup.model
     if args.model_iterations is not None and isinstance(model, LearnedModel):
         model.iterations = args.model_iterations
     schedule, batches = ScheduleObjective.from_scene(scene, setup.beta)
+    if args.objective == "exact":
+        schedule = schedule.with_draws(None)
+    elif args.objective == "expected" or args.draws is not None or args.draw_seed is not None:
+        leg = scene.spec.legibility
+        schedule = schedule.with_draws(args.draws if args.draws is not None else leg.draws,
+                                       args.draw_seed if args.draw_seed is not None else leg.draw_seed)
     objective = schedule.objective
+    if objective.expected and model.spread is None:
+        raise ConfigError(args.scene, "legibility.objective", f"the expected objective needs a model that draws "
+                          f"trajectories; the {model.name} model does not")
     with torch.no_grad():
         evaluation = schedule.evaluate(batches, model)
     outside = max(float(objective.outside_domain(batch, model)[0]) for batch in batches)
@@ -370,8 +398,10 @@ def _print_settings(report: dict[str, Any]) -> None:
     """A search report's β and clearance with where they came from, and its domain warnings."""
     print(f"settings   beta {report['beta']:g} ({report['beta_from']}), clearance {report['clearance']:g} m "
           f"({report['clearance_from']})")
+    names = {"baseline": "the baseline layout's", "best": "the best layout's", "elites_max": "an elite's"}
     for which, share in report["out_of_domain"].items():
-        _domain_warning(share, f"the {which} layout's planned reaches")
+        if share is not None:
+            _domain_warning(share, f"{names.get(which, which)} planned reaches")
 
 
 def _print_search(report: dict[str, Any], out: Path) -> None:
@@ -519,6 +549,17 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--model-iterations", type=_positive_int, default=None, metavar="N",
                        help="a learned model's L-BFGS iterations (default: the model's own; a search job's "
                        "model_iterations reproduce its archive's values)")
+    score.add_argument("--spread", type=_non_negative, default=None, metavar="KAPPA",
+                       help="scale of the model's drawn trajectories (default: the scene's if it sets one, else the "
+                       "model's calibrated one; 0 for the shortest path)")
+    score.add_argument("--objective", choices=["exact", "expected"], default=None,
+                       help="score the model's optima (exact) or the expectation over its drawn trajectories "
+                       "(default: the scene's [legibility] objective; --draws or --draw-seed imply expected)")
+    score.add_argument("--draws", type=_positive_int, default=None, metavar="K",
+                       help="trajectories drawn per planned path (default: the scene's [legibility] draws)")
+    score.add_argument("--draw-seed", type=_non_negative_int, default=None, metavar="S",
+                       help="seed of the draws (default: the scene's [legibility] draw_seed; another seed than a "
+                       "search's gives an independent check of its layouts)")
     score.add_argument("--json", action="store_true", help="print one JSON object; its key 'objective' is the objective")
     score.add_argument("--plot", type=Path, default=None, metavar="PATH", help="write a PNG of the scene and its paths")
     score.set_defaults(func=_cmd_score)

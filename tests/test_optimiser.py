@@ -69,6 +69,10 @@ def test_compiled_cost_and_gradient_equal_the_tensor_cost_and_autograd(kind: str
         inner = grad[..., 1:-1, :]
         assert (compiled[..., 1:-1, :] - inner).abs().max() <= 1e-9 * inner.abs().amax().clamp(min=1e-12), term
         assert (compiled[..., 0, :] == 0).all() and (compiled[..., -1, :] == 0).all()
+        _, with_source = cost_and_gradient(x, context, coefficients, head, source=True)
+        assert (with_source[..., 1:, :] == compiled[..., 1:, :]).all()
+        first = grad[..., 0, :]
+        assert (with_source[..., 0, :] - first).abs().max() <= 1e-9 * grad.abs().amax().clamp(min=1e-12), term
 
 
 def test_compiled_cost_in_free_space_has_no_scene_terms() -> None:

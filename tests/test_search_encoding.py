@@ -103,6 +103,10 @@ def _reference_ok(enc: LayoutEncoding, batch, row: int) -> bool:
         for j in range(i + 1, m):
             if (i in mov or j in mov) and np.hypot(*(items[i] - items[j])) < r[i] + r[j]:
                 return False
+    start = Point(batch.start[row].numpy())
+    for i in mov:  # clear of the start by the footprint and the clearance
+        if Point(items[i]).distance(start) < r[i] + enc.clearance:
+            return False
     polys = [Polygon(p) for p in batch.polygons(0.0).to_numpy(row)]
     s = len(enc.scene.spec.obstacles)
     statics, barriers = polys[:s], polys[s:]
@@ -231,3 +235,19 @@ def test_more_barriers_than_slots_is_refused(tabletop_barriers: Scene) -> None:
     narrow = LayoutEncoding(Scene.from_dict({**tabletop_barriers.to_dict(), "barriers": []}), barriers=1)
     with pytest.raises(ValueError, match="the layout has 2 barriers, more than the 1 barrier slots"):
         narrow.encode(tabletop_barriers)
+
+
+
+def test_items_keep_clear_of_the_start_by_their_footprint_and_the_clearance(table_enc: LayoutEncoding) -> None:
+    enc = table_enc
+    base = enc.decode(torch.as_tensor(enc.encode(enc.scene))[None])
+    i = enc.movable[0]
+    need = enc.radii[i] + enc.clearance
+    for gap in (0.98 * need, 1.02 * need):
+        items = base.items.clone()
+        items[0, i] = base.start[0] + torch.tensor([0.0, gap], dtype=items.dtype)
+        batch = base.replace(items=items)
+        broken = enc.violated(batch)[0]
+        assert ("start-items" in broken) == (gap < need), (gap, need, broken)
+        assert set(broken) <= {"start-items"}
+        assert bool(enc.violation(batch)[0] > 0) == (gap < need)

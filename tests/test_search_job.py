@@ -68,8 +68,8 @@ iterations = {iterations}
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_every_algorithm_stores_only_feasible_elites(tmp_path: Path, algorithm: str) -> None:
-    # About one random layout in five is feasible on the tabletop: 4 iterations give each algorithm a few.
-    result = run_search(tiny_config(tmp_path, algorithm, iterations=4), progress=False, log=lambda _: None)
+    # About one random layout in five is feasible on the tabletop: 8 iterations give each algorithm a few.
+    result = run_search(tiny_config(tmp_path, algorithm, iterations=8), progress=False, log=lambda _: None)
     report = json.loads((result.output / "report.json").read_text())
     assert {"qd_score", "coverage", "best_objective", "baseline_objective", "evaluations", "wall_seconds"} <= set(report)
     assert 1 <= report["best_found_at"] <= report["evaluations"]
@@ -317,7 +317,7 @@ def test_resume_refuses_a_changed_scene_or_an_altered_record(tmp_path: Path) -> 
 
 
 def test_a_rerun_leaves_no_stale_elites(tmp_path: Path) -> None:
-    config = tiny_config(tmp_path, "random", iterations=4)
+    config = tiny_config(tmp_path, "random", iterations=8)
     out = tmp_path / "out"
     (out / "elites").mkdir(parents=True)
     (out / "elites" / "cell-99999.toml").write_text("stale")

@@ -122,7 +122,7 @@ def _edges(vertices, counts):  # pragma: no cover (compiled)
 
 
 def cost_and_gradient(
-    waypoints: Tensor, context: Context, coefficients: Tensor, heading: Tensor | None = None
+    waypoints: Tensor, context: Context, coefficients: Tensor, heading: Tensor | None = None, source: bool = False
 ) -> tuple[Tensor, Tensor]:
     """The cost of trajectories and its gradient in their interior waypoints, by the compiled function.
 
@@ -132,11 +132,12 @@ def cost_and_gradient(
         coefficients: ``(COEFFICIENTS,)`` the cost's coefficients
             (:attr:`legibml.human.LearnedModel.coefficients`).
         heading: ``(B, R, D)`` incoming unit headings, or ``None``.
+        source: Also give the gradient in the first waypoint.
 
     Returns:
         ``(B, R)`` costs (features and penalties, as
         :meth:`legibml.human.LearnedModel.cost`) and ``(B, R, L + 1, D)``
-        their gradients (zero at the ends).
+        their gradients (zero at the ends, but at the first with ``source``).
     """
     check_coefficients(coefficients)
     b, r, n, d = waypoints.shape
@@ -145,7 +146,7 @@ def cost_and_gradient(
     layout = np.repeat(np.arange(b, dtype=np.int64), r)
     use_torch_threads()
     values, grads = _costs(paths, head, heading is not None, layout, float64_array(coefficients),
-                           *pack_context(context, b, d))
+                           *pack_context(context, b, d), source)
     return torch.from_numpy(values).reshape(b, r), torch.from_numpy(grads).reshape(b, r, n, d)
 
 
@@ -158,7 +159,7 @@ def check_coefficients(coefficients: Tensor) -> None:
 
 @numba.njit(cache=True, parallel=True)
 def _costs(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
-           has_shoulder, scales):  # pragma: no cover (compiled)
+           has_shoulder, scales, source):  # pragma: no cover (compiled)
     rows, n, d = paths.shape
     values = np.empty(rows)
     grads = np.zeros((rows, n, d))
@@ -166,7 +167,7 @@ def _costs(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items
     for row in numba.prange(rows):
         work = np.empty(size)
         values[row] = row_cost(paths[row], grads[row], head[row], has_heading, coef, layout[row], edges,
-                               n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales, work)
+                               n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales, work, source)
     return values, grads
 
 
@@ -407,12 +408,12 @@ def waypoint_terms(p, gpoint, grad, elbow, jelbow, gflexion, tmp, penalty, coef,
 
 @numba.njit(cache=True)
 def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds, items, shoulder, has_bounds,
-             has_shoulder, scales, work):  # pragma: no cover (compiled)
+             has_shoulder, scales, work, source=False):  # pragma: no cover (compiled)
     """The learned cost of one trajectory and, into ``grad``, its gradient in the interior waypoints.
 
     Args:
         x: ``(L + 1, D)`` waypoints, metres.
-        grad: ``(L + 1, D)`` output: ``∂C/∂x`` (zero at the ends).
+        grad: ``(L + 1, D)`` output: ``∂C/∂x`` (zero at the ends, but at ``x_0`` with ``source``).
         heading: ``(D,)`` incoming unit heading (used when ``has_heading``).
         has_heading: Whether the heading feature is on.
         coef: ``(COEFFICIENTS,)`` weights divided by feature scales, then the spacing weight.
@@ -420,6 +421,8 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
         edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales:
             The :class:`PackedContext`.
         work: A float64 scratch buffer of at least :func:`workspace_size` ``(L + 1, D)`` entries.
+        source: Also give the gradient in the source ``x_0`` (the cost-to-go's derivative
+            in its source, by the envelope theorem, when ``x`` is optimal).
 
     Returns:
         The cost: ``Σ_i coef_i f_i(x) + penalty(x) + spacing(x)``.
@@ -496,12 +499,17 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
         for j in range(d):
             chord_sq += (x[segs, j] - x[0, j]) ** 2
         chord = math.sqrt(chord_sq) / big
-        turn = 0.0
+        turn = along = 0.0
         for j in range(d):
             kink = x[1, j] - x[0, j] - heading[j] * chord
             turn += kink * kink
+            along += kink * heading[j]
             grad[1, j] += c_head * 2 * big**3 * kink
+            grad[0, j] -= c_head * 2 * big**3 * kink
         total += c_head * big**3 * turn
+        if chord > 0:  # the chord |x_L − x_0| / L moves with the source
+            for j in range(d):
+                grad[0, j] += c_head * 2 * big**3 * along * (x[segs, j] - x[0, j]) / (big * big * chord)
     # Progress: moving away from the goal x_L.
     c_prog = coef[_PROGRESS]
     for k in range(n):
@@ -519,7 +527,7 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
         gtogo[k + 1] += g
         gtogo[k] -= g
     total += c_prog * progress
-    for k in range(1, segs):
+    for k in range(segs):
         if togo[k] > 0:
             for j in range(d):
                 grad[k, j] += gtogo[k] * (x[k, j] - x[segs, j]) / togo[k]
@@ -554,8 +562,8 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
     for k in range(1, segs):
         weighted += 0.5 * (seg[k - 1] + seg[k]) * point[k]
     total += weighted + PENETRATION_WEIGHT * penalty
-    for k in range(1, segs):
-        mid = 0.5 * (seg[k - 1] + seg[k])
+    for k in range(segs):
+        mid = seg[0] if k == 0 else 0.5 * (seg[k - 1] + seg[k])
         for j in range(d):
             grad[k, j] += mid * gpoint[k, j]
     # Spacing: w · L Σ (s_k − s̄)²; its derivative in s_k is 2 w L (s_k − s̄) (the s̄ terms sum to zero).
@@ -592,7 +600,7 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
             gth[k + 1] += 2 * c_arm * big * dth * upper
             gth[k] -= 2 * c_arm * big * dth * upper
         total += c_arm * big * motion
-        for k in range(1, segs):
+        for k in range(segs):
             for j in range(3):
                 acc = gth[k] * gflexion[k, j]
                 for i in range(3):
@@ -603,6 +611,7 @@ def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds
             grad[k + 1, j] += gdx[k, j]
             grad[k, j] -= gdx[k, j]
     for j in range(d):
-        grad[0, j] = 0.0
+        if not source:
+            grad[0, j] = 0.0
         grad[segs, j] = 0.0
     return total

@@ -37,7 +37,9 @@ from legibml.checkpoint import save_tensors
 from legibml.errors import ConfigError, validation_error
 from legibml.geometry import points_at_arc_length, resample_polyline, tangent_at_arc_length
 from legibml.human.arm import DEFAULT_SHOULDER, FOREARM_LENGTH, UPPER_ARM_LENGTH
+from legibml.human.distribution import Spread, learned_precision, precision_factor
 from legibml.human.domain import ModelDomain
+from legibml.human.expansion import CostExpansion, learned_expansion
 from legibml.human.features import (
     FEATURES,
     NONNEGATIVE,
@@ -61,8 +63,8 @@ from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
 GRADIENT_ITERATIONS = 300
 
 #: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain; 3: with
-#: the spacing weight; 4: with the heading lead; 5: with the heading continuation).
-CHECKPOINT_FORMAT = 5
+#: the spacing weight; 4: with the heading lead; 5: with the heading continuation; 6: with the spread).
+CHECKPOINT_FORMAT = 6
 
 
 class LearnedSettings(Strict):
@@ -88,6 +90,10 @@ class LearnedSettings(Strict):
         default=0.0, description="weight of the spacing penalty, per m² of L Σ (ℓ_k − ℓ̄)² (0: none)")
     shoulder_offset: tuple[Finite, Finite, Finite] = Field(
         default=DEFAULT_SHOULDER, description="reaching: shoulder relative to the hand rest, metres")
+    spread_modes: Annotated[Integer, Field(ge=1, le=16)] = Field(
+        default=2, description="sine modes of the drawn trajectories' bends (legibml.human.distribution)")
+    spread_scale: NonNegative = Field(
+        default=0.0, description="kappa: draws from exp(-beta C / kappa^2), calibrated on recordings (0: none)")
 
 
 class CheckpointSettings(LearnedSettings):
@@ -132,6 +138,9 @@ class LearnedModel(HumanModel):
             resampled; 0 for none.
         shoulder_offset: For reaching: the shoulder relative to the
             workspace start (the hand rest, on the table), metres.
+        spread_modes: ``J``, the sine modes of drawn trajectories' bends.
+        spread_scale: ``κ``: trajectories are drawn from ``exp(−β C / κ²)``
+            (:mod:`legibml.human.distribution`); 0 draws the optimum itself.
         metadata: Free-form JSON-compatible facts (data source, training time…).
         name: Short name used in reports.
         frame: The frame the model was trained in (:class:`~legibml.human.frame.ModelFrame`),
@@ -157,6 +166,8 @@ class LearnedModel(HumanModel):
         rest_speed: float = 0.2,
         spacing: float = 0.0,
         shoulder_offset: tuple[float, float, float] = DEFAULT_SHOULDER,
+        spread_modes: int = 2,
+        spread_scale: float = 0.0,
         metadata: dict[str, Any] | None = None,
         name: str = "learned",
         frame: ModelFrame | None = None,
@@ -187,6 +198,7 @@ class LearnedModel(HumanModel):
             raise ValueError(f"spacing must be a finite weight >= 0, got {spacing}")
         self.spacing = float(spacing)
         self.shoulder_offset = tuple(float(v) for v in shoulder_offset)
+        self.spread: Spread = Spread(int(spread_modes), float(spread_scale))
         self.metadata = dict(metadata or {})
         self.name = name
         if frame is not None and frame.dim != dim:
@@ -253,6 +265,16 @@ class LearnedModel(HumanModel):
     def with_weights(self, weights: Tensor, scales: Tensor) -> LearnedModel:
         """A copy with other weights and scales: the same settings, frame and domain."""
         return LearnedModel(weights, scales, frame=self.frame, domain=self.domain, **self.settings())
+
+    @property
+    def spread_modes(self) -> int:
+        """``J`` of :attr:`spread`."""
+        return self.spread.modes
+
+    @property
+    def spread_scale(self) -> float:
+        """``κ`` of :attr:`spread`."""
+        return self.spread.scale
 
     def settings(self) -> dict[str, Any]:
         """The constructor's keyword arguments other than the tensors, frame and domain."""
@@ -464,6 +486,49 @@ class LearnedModel(HumanModel):
     ) -> Tensor:
         """Optimal costs of the pairs asked for (NaN elsewhere); see :meth:`HumanModel.cost_to_go`."""
         return self._plan(scene, sources, targets, heading, trajectories=False, pairs=pairs).cost
+
+    def cost_to_go_expansion(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
+        pairs: Tensor | None = None,
+    ) -> CostExpansion:
+        """The optima of the pairs asked for, expanded in their source and heading
+        (:func:`~legibml.human.expansion.learned_expansion`); see :meth:`HumanModel.cost_to_go_expansion`."""
+        with torch.no_grad():
+            paths = self._plan(scene, sources, targets, heading, trajectories=False, pairs=pairs)
+        b, p, t = paths.cost.shape
+        d = self.dim
+        e = 2 * d if heading is not None else d
+        rows = paths.cost.reshape(-1).isfinite().nonzero().squeeze(-1)
+        gradient = torch.zeros((b * p * t, e), dtype=paths.cost.dtype)
+        hessian = torch.zeros((b * p * t, e, e), dtype=paths.cost.dtype)
+        if len(rows):
+            layout = rows // (p * t)
+            head = None
+            if heading is not None:
+                head = self._lift(heading)[:, :, None, :].expand(b, p, t, d).reshape(-1, d).index_select(0, rows)
+            found = learned_expansion(paths.waypoints.reshape(b * p * t, -1, d).index_select(0, rows), layout,
+                                      self.context(scene).detach(), self.coefficients, head)
+            gradient = gradient.index_copy(0, rows, found.gradient)
+            hessian = hessian.index_copy(0, rows, found.hessian)
+        gradient, hessian = gradient.reshape(b, p, t, e), hessian.reshape(b, p, t, e, e)
+        offset = self._lift(sources)[:, :, None, :] - self._lift(targets)[:, None, :, :]  # the cone about the goal
+        slope = gradient[..., :d].norm(dim=-1)
+        return CostExpansion(paths.cost, gradient, hessian).with_cone(offset.detach(), slope)
+
+    def bend_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
+        """The Laplace approximation of ``exp(−β C / κ²)`` along the bends (see :mod:`legibml.human.distribution`)."""
+        b, p, t, n, d = waypoints.shape
+        m = basis.shape[3]
+        flat = waypoints.detach().reshape(b * p * t, n, d)
+        ok = flat.isfinite().all(-1).all(-1)
+        factor = torch.zeros((b * p * t, m, m), dtype=waypoints.dtype)
+        rows = ok.nonzero().squeeze(-1)
+        if self.spread.scale > 0 and len(rows):
+            precision = learned_precision(flat.index_select(0, rows),
+                                          basis.detach().reshape(b * p * t, m, n, d).index_select(0, rows),
+                                          rows // (p * t), self.context(scene).detach(), self.coefficients)
+            factor = factor.index_copy(0, rows, precision_factor(precision * (self.beta / self.spread.scale**2)))
+        return factor.reshape(b, p, t, m, m)
 
     def _lift(self, points: Tensor) -> Tensor:
         """Planar points (or headings) on the table, ``z = 0``, for a 3-D model; others unchanged."""

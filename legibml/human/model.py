@@ -29,7 +29,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from legibml.human.distribution import Spread, keep_free, mode_basis
 from legibml.human.domain import ModelDomain
+from legibml.human.expansion import CostExpansion
 from legibml.human.frame import ModelFrame
 from legibml.scene import SceneBatch
 
@@ -87,6 +89,8 @@ class HumanModel(ABC):
         frame: The frame a trained model works in (``None``: any planar
             frame, as the shortest-path model).
         domain: The extent of a trained model's training data, or ``None``.
+        spread: How its trajectories vary about the optimum
+            (:mod:`legibml.human.distribution`), or ``None`` (no draws).
     """
 
     name: str
@@ -97,6 +101,7 @@ class HumanModel(ABC):
     clearance: float = 0.0
     frame: ModelFrame | None = None
     domain: ModelDomain | None = None
+    spread: Spread | None = None
 
     def for_gradients(self) -> HumanModel:
         """The model to take gradients with: this one, or a more converged copy of an iterative one.
@@ -198,4 +203,64 @@ class HumanModel(ABC):
 
         Returns:
             ``(B, P)`` costs ``C(ξ)``.
+        """
+
+    # ------------------------------------------------------------ variability
+    def bend_count(self, dim: int) -> int:
+        """``M``, the bends a drawn trajectory of dimension ``dim`` takes (:func:`~legibml.human.distribution.mode_basis`)."""
+        if self.spread is None:
+            raise ValueError(f"the {self.name} model has no spread: it draws no trajectories")
+        return self.spread.modes * (dim - 1)
+
+    def draw_waypoints(self, paths: Paths) -> Tensor:
+        """``(B, P, T, L', D)`` the waypoints of planned paths that draws bend (the paths' own by default)."""
+        return paths.waypoints
+
+    def bend_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
+        """``(B, P, T, M, M)`` ``F`` with ``F Fᵀ`` the covariance of the bends' amplitudes.
+
+        Args:
+            scene: The layouts the paths were planned in.
+            waypoints: ``(B, P, T, L', D)`` from :meth:`draw_waypoints`.
+            basis: ``(B, P, T, M, L', D)`` their bends.
+        """
+        raise NotImplementedError(f"the {self.name} model draws no trajectories")
+
+    def draw(self, scene: SceneBatch | None, paths: Paths, noise: Tensor) -> Tensor:
+        """Trajectories drawn about planned optima (the model's distribution, G_H).
+
+        Args:
+            scene: ``B`` layouts (``None``: free space, no free-space check).
+            paths: ``(B, P, T, L, D)`` optima from :meth:`plan`.
+            noise: ``(P, T, K, M)`` standard normal numbers (``M`` from
+                :meth:`bend_count`), the same for every layout.
+
+        Returns:
+            ``(B, P, T, K, L', D)`` draws, kept in free space
+            (:func:`~legibml.human.distribution.keep_free`); an unreachable
+            pair's draws are its planned path.
+        """
+        if self.spread is None:
+            raise ValueError(f"the {self.name} model has no spread: it draws no trajectories")
+        waypoints = self.draw_waypoints(paths)
+        basis = mode_basis(waypoints, self.spread.modes)
+        factor = self.bend_factor(scene, waypoints, basis)
+        amplitude = torch.einsum("bptmn,ptkn->bptkm", factor, noise.to(factor.dtype))
+        amplitude = torch.where(paths.reachable[..., None, None], amplitude, torch.zeros_like(amplitude))
+        bend = torch.einsum("bptkm,bptmld->bptkld", amplitude, basis)
+        if scene is None:
+            return waypoints.unsqueeze(-3) + bend
+        return keep_free(scene, waypoints, bend, self.clearance)
+
+    @abstractmethod
+    def cost_to_go_expansion(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
+        pairs: Tensor | None = None,
+    ) -> CostExpansion:
+        """Optimal costs and their second-order expansion in the source (and heading) about each source.
+
+        Arguments as :meth:`cost_to_go`. The expansion's ``value`` is
+        ``(B, P, T)`` (NaN for pairs not asked for), its gradient
+        ``(B, P, T, E)`` and Hessian ``(B, P, T, E, E)`` in ``u = (Q, h)``
+        (``Q`` alone for a model without dynamics), zero where not finite.
         """

@@ -7,9 +7,10 @@ and with which rationality β and clearance, in one order everywhere
 
 1. a value given on the command line (or by the caller);
 2. a value the scene file sets explicitly (``[legibility] beta``,
-   ``[human] clearance``);
+   ``[human] clearance``; ``[human] shortest_path_spread`` for the
+   shortest-path model only: a trained model's spread is its own);
 3. a trained model's own (β fitted on its training data, the clearance it
-   was trained with);
+   was trained with, the spread calibrated on its recordings);
 4. the scene schema's default (the shortest-path model has no trained values).
 
 A relative model path in a scene file is relative to the scene file.
@@ -20,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from legibml.human.distribution import Spread
 from legibml.human.learned import LearnedModel
 from legibml.human.model import HumanModel
 from legibml.human.shortest_path import ShortestPathModel
@@ -62,10 +64,11 @@ class HumanSetup:
     """The human model a scene is scored with, and where its settings came from.
 
     Attributes:
-        model: The model, its clearance set.
+        model: The model, its clearance and spread set.
         beta: The rationality the goal posterior uses, per unit of the model's cost.
         clearance: Metres by which obstacles are inflated.
-        origin: For ``"beta"`` and ``"clearance"``: ``"command line"``,
+        spread: The scale ``κ`` of the model's drawn trajectories (:mod:`legibml.human.distribution`).
+        origin: For ``"beta"``, ``"clearance"`` and ``"spread"``: ``"command line"``,
             ``"scene"``, ``"model"`` or ``"scene default"``.
     """
 
@@ -73,10 +76,12 @@ class HumanSetup:
     beta: float
     clearance: float
     origin: dict[str, str]
+    spread: float = 0.0
 
     def describe(self) -> str:
-        """One line: ``beta 17.5 (model), clearance 0.02 m (model)``."""
-        return f"beta {self.beta:g} ({self.origin['beta']}), clearance {self.clearance:g} m ({self.origin['clearance']})"
+        """One line: ``beta 17.5 (model), clearance 0.02 m (model), spread 1.66 (model)``."""
+        return (f"beta {self.beta:g} ({self.origin['beta']}), clearance {self.clearance:g} m "
+                f"({self.origin['clearance']}), spread {self.spread:.3g} ({self.origin['spread']})")
 
 
 def scene_model_path(scene: Scene) -> str:
@@ -89,26 +94,33 @@ def scene_model_path(scene: Scene) -> str:
 
 def resolve_human(
     scene: Scene, model: str | Path | HumanModel | None = None, beta: float | None = None,
-    clearance: float | None = None,
+    clearance: float | None = None, spread: float | None = None,
 ) -> HumanSetup:
     """The model and settings to score a scene with (the order in the module docstring).
 
     Args:
         scene: The scene.
-        model: A model, its name or path; ``None`` takes the scene's ``[human] model``.
+        model: A model, its name or path; ``None`` takes the scene's ``[human] model`` (and its
+            ``[human] iterations``, for a trained model).
         beta: β from the caller (e.g. ``--beta``), or ``None``.
         clearance: Clearance from the caller (e.g. ``--clearance``), or ``None``.
+        spread: The draws' scale ``κ`` from the caller, or ``None``.
 
     Raises:
         ValueError: ``beta`` is not a positive finite number, or ``clearance``
-            is negative or not finite.
+            or ``spread`` is negative or not finite.
     """
     if beta is not None and not (0 < float(beta) < float("inf")):
         raise ValueError(f"beta must be a positive finite number, got {beta}")
+    if spread is not None and not (0 <= float(spread) < float("inf")):
+        raise ValueError(f"spread must be a finite number >= 0, got {spread}")
     _check_clearance(clearance)
+    from_scene = model is None
     if model is None:
         model = scene_model_path(scene)
     human = model if isinstance(model, HumanModel) else load_model(model)
+    if from_scene and scene.spec.human.iterations is not None and isinstance(human, LearnedModel):
+        human.iterations = int(scene.spec.human.iterations)
     trained = isinstance(human, LearnedModel)
     leg, spec = scene.spec.legibility, scene.spec.human
 
@@ -127,4 +139,15 @@ def resolve_human(
     chosen_clearance = pick(clearance, "clearance", "clearance" in spec.model_fields_set, spec.clearance,
                             human.clearance)
     human.clearance = chosen_clearance
-    return HumanSetup(human, chosen_beta, chosen_clearance, origin)
+    own = human.spread.scale if human.spread is not None else 0.0
+    if spread is not None:
+        origin["spread"], chosen_spread = "command line", float(spread)
+    elif trained:
+        origin["spread"], chosen_spread = "model", own
+    else:
+        in_scene = "shortest_path_spread" in spec.model_fields_set
+        origin["spread"] = "scene" if in_scene else "scene default"
+        chosen_spread = float(spec.shortest_path_spread)
+    if human.spread is not None:
+        human.spread = Spread(human.spread.modes, chosen_spread)
+    return HumanSetup(human, chosen_beta, chosen_clearance, origin, chosen_spread)

@@ -46,7 +46,10 @@ from legibml.geometry import (
     points_at_arc_length,
     safe_norm,
 )
+from legibml.human.distribution import Spread
+from legibml.human.expansion import CostExpansion, shortest_path_expansion
 from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.perturbations import densify
 from legibml.human.visibility import (
     Blockers,
     bounding_boxes,
@@ -79,6 +82,13 @@ class _Graph:
     dist: Tensor
 
 
+#: Sine modes of the shortest path's drawn bends (the spectrum of :func:`~legibml.human.smooth_perturbations`).
+SPREAD_MODES = 4
+
+#: Points added to a route before it is bent (its corners kept, :func:`~legibml.human.densify`).
+DRAW_POINTS = 24
+
+
 class ShortestPathModel(HumanModel):
     """Shortest paths around inflated obstacles; cost = length (metres).
 
@@ -89,15 +99,21 @@ class ShortestPathModel(HumanModel):
             paths may graze inflated boundaries. Keep it far above the
             floating-point resolution of the coordinates (the default suits
             float64).
+        spread: The relative amplitude ``κ`` of its drawn trajectories' bends
+            (standard deviation ``κ c / j`` for mode ``j`` of a path of chord
+            ``c``, :data:`SPREAD_MODES` modes; :mod:`legibml.human.distribution`),
+            calibrated on recordings of the domain it is used in (0: the
+            path itself).
     """
 
     name = "shortest-path"
 
-    def __init__(self, clearance: float = 0.0, eps: float = 1e-7) -> None:
+    def __init__(self, clearance: float = 0.0, eps: float = 1e-7, spread: float = 0.0) -> None:
         if clearance < 0:
             raise ValueError(f"clearance must be >= 0 metres, got {clearance}")
         self.clearance = float(clearance)
         self.eps = float(eps)
+        self.spread: Spread = Spread(SPREAD_MODES, float(spread))
         self._graph_cache: tuple[weakref.ref, float, bool, _Graph] | None = None
 
     def __repr__(self) -> str:
@@ -196,6 +212,33 @@ class ShortestPathModel(HumanModel):
     def trajectory_cost(self, scene: SceneBatch | None, waypoints: Tensor) -> Tensor:
         """Length of each trajectory, ``(B, P)`` metres (obstacles do not change it)."""
         return safe_norm(waypoints[..., 1:, :] - waypoints[..., :-1, :]).sum(-1)
+
+    def draw_waypoints(self, paths: Paths) -> Tensor:
+        """The routes with :data:`DRAW_POINTS` points added along them, their corners kept."""
+        return densify(paths.waypoints, DRAW_POINTS)[0]
+
+    def bend_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
+        """Independent bends, mode ``j``'s of standard deviation ``κ c / j`` (``c`` the chord)."""
+        m = basis.shape[3]
+        per_mode = m // self.spread.modes
+        j = torch.arange(1, self.spread.modes + 1, dtype=waypoints.dtype).repeat_interleave(per_mode)
+        chord = (waypoints[..., -1, :] - waypoints[..., 0, :]).norm(dim=-1)
+        sd = self.spread.scale * chord[..., None] / j
+        return torch.diag_embed(torch.nan_to_num(sd))
+
+    def cost_to_go_expansion(
+        self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None,
+        pairs: Tensor | None = None,
+    ) -> CostExpansion:
+        """Route lengths and their exact local expansion in the source
+        (:func:`~legibml.human.expansion.shortest_path_expansion`); ``heading`` is ignored."""
+        with torch.no_grad():
+            paths = self.plan(scene, sources, targets)
+        found = shortest_path_expansion(paths.waypoints, paths.cost)
+        if pairs is None:
+            return found
+        value = torch.where(pairs[None], found.value, torch.full_like(found.value, math.nan))
+        return CostExpansion(value, found.gradient, found.hessian, found.offset, found.slope)
 
     def _solve(
         self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool, pairs: Tensor | None = None

@@ -55,6 +55,20 @@ class Blockers:
         use_torch_threads()
         return torch.from_numpy(_free(float64_array(points), *self.arrays))
 
+    def pull_back(self, base: Tensor, bend: Tensor, bounds: Tensor, scales: tuple[float, ...]) -> Tensor:
+        """``(B, N, K)``: for each bend of a polyline, the first of ``scales`` at which ``base + scale · bend``
+        stays inside ``bounds`` and every segment passes clear (:meth:`visible`'s test); the last scale if none.
+
+        Args:
+            base: ``(B, N, L, 2)`` polylines, metres.
+            bend: ``(B, N, K, L, 2)`` bends of each.
+            bounds: ``(B, 2, 2)`` the workspace's lower and upper corners.
+            scales: Scales to try, in order.
+        """
+        use_torch_threads()
+        return torch.from_numpy(_pull_back(float64_array(base), float64_array(bend), float64_array(bounds),
+                                           np.asarray(scales, dtype=np.float64), *self.arrays))
+
     def visible(self, p: Tensor, q: Tensor) -> Tensor:
         """``(B, P, Q)``: segment ``p_i q_j`` enters no convex obstacle and meets no non-convex one's edge.
 
@@ -252,4 +266,33 @@ def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarra
             for j in range(n_q):
                 out[b, i, j] = segment_clear(b, p[b, i, 0], p[b, i, 1], q[b, j, 0], q[b, j, 1], convex, counts, box,
                                              concave, concave_counts)
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _pull_back(base: np.ndarray, bend: np.ndarray, bounds: np.ndarray, scales: np.ndarray, convex: np.ndarray,
+               counts: np.ndarray, concave: np.ndarray, concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """The loop behind :meth:`Blockers.pull_back`."""
+    n_batch, n, n_k, n_l = bend.shape[0], bend.shape[1], bend.shape[2], bend.shape[3]
+    out = np.full((n_batch, n, n_k), scales[-1])
+    for b in numba.prange(n_batch):
+        box = bounding_boxes(b, convex, counts)
+        lo_x, lo_y, hi_x, hi_y = bounds[b, 0, 0] - 1e-9, bounds[b, 0, 1] - 1e-9, bounds[b, 1, 0] + 1e-9, \
+            bounds[b, 1, 1] + 1e-9
+        for i in range(n):
+            for k in range(n_k):
+                for t in scales:
+                    ok = True
+                    px, py = base[b, i, 0, 0] + t * bend[b, i, k, 0, 0], base[b, i, 0, 1] + t * bend[b, i, k, 0, 1]
+                    for j in range(1, n_l):
+                        qx = base[b, i, j, 0] + t * bend[b, i, k, j, 0]
+                        qy = base[b, i, j, 1] + t * bend[b, i, k, j, 1]
+                        if qx < lo_x or qx > hi_x or qy < lo_y or qy > hi_y or not segment_clear(
+                                b, px, py, qx, qy, convex, counts, box, concave, concave_counts):
+                            ok = False
+                            break
+                        px, py = qx, qy
+                    if ok:
+                        out[b, i, k] = t
+                        break
     return out

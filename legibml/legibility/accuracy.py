@@ -104,7 +104,10 @@ def prediction_accuracy(evaluation: Evaluation, task: Task) -> PredictionAccurac
     p_true, p_rival = _others_max(post, true, valid[None, :, None, None, :].expand_as(post))
     reachable = evaluation.group_cost.isfinite()[..., None]  # (B, K, m, 1)
     p_true = torch.where(reachable, p_true, torch.zeros_like(p_true))
-    correct = (reachable & (p_true > p_rival)).to(post.dtype)
+    if evaluation.correct is not None:  # the expected objective: the share of its draws predicted right
+        correct = torch.where(reachable, evaluation.correct, torch.zeros_like(evaluation.correct))
+    else:
+        correct = (reachable & (p_true > p_rival)).to(post.dtype)
     w = weights[None, :, :, None]
     total = weights.sum()
     return PredictionAccuracy((correct * w).sum((1, 2)) / total, (p_true * w).sum((1, 2)) / total)

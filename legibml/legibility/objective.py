@@ -27,6 +27,7 @@ import torch
 from torch import Tensor
 
 from legibml.human import HumanModel, Paths
+from legibml.legibility.expectation import Method, expected_evaluation
 from legibml.legibility.posterior import (
     exact_env_legibility,
     goal_posterior,
@@ -35,6 +36,10 @@ from legibml.legibility.posterior import (
 )
 from legibml.scene import Scene, SceneBatch
 from legibml.task import StartMode, Task, TurnTaking, mask_indices
+
+
+#: Draws the smooth surrogate of the expected objective (its gradient) averages over: the first of the draws.
+GRADIENT_DRAWS = 16
 
 
 @dataclass(frozen=True)
@@ -73,6 +78,10 @@ class Evaluation:
             each subtask's item.
         reachable: ``(B,)`` whether every subtask's item is reachable from
             every start used.
+        correct: ``(B, K, m, F)`` for the expected objective: the share of
+            draws whose posterior's strict argmax is the true goal (zero for
+            goals outside 𝒢); ``None`` for the exact objective, whose
+            ``posterior`` decides.
     """
 
     objective: Tensor
@@ -81,6 +90,7 @@ class Evaluation:
     legibility: Tensor
     group_cost: Tensor
     reachable: Tensor
+    correct: Tensor | None = None
 
     @staticmethod
     def concat(parts: Sequence[Evaluation]) -> Evaluation:
@@ -100,6 +110,7 @@ class Evaluation:
         reachable = parts[0].reachable
         for part in parts[1:]:
             reachable = reachable & part.reachable
+        corrects = [part.correct for part in parts]
         return Evaluation(
             objective=sum((part.objective for part in parts[1:]), parts[0].objective),
             groups=tuple(group for part in parts for group in part.groups),
@@ -107,6 +118,7 @@ class Evaluation:
             legibility=torch.cat([part.legibility for part in parts], 1),
             group_cost=torch.cat([part.group_cost for part in parts], 1),
             reachable=reachable,
+            correct=None if any(c is None for c in corrects) else torch.cat(corrects, 1),  # type: ignore[arg-type]
         )
 
     def breakdown(self, names: Sequence[str], fractions: Sequence[float], layout: int = 0) -> list[dict[str, Any]]:
@@ -171,6 +183,11 @@ class TaskObjective:
             objectives of a partition of the sets add up to the whole
             objective; a schedule of barriers scores each part with its own
             barriers (:class:`~legibml.legibility.ScheduleObjective`).
+        draws: ``None`` for the exact objective (Tung et al.'s, on the
+            model's optima); a count ``K`` for the expected objective,
+            EnvLegibility averaged over ``K`` trajectories drawn from the
+            model's distribution (:mod:`legibml.legibility.expectation`).
+        draw_seed: The seed of the draws (the same for every layout).
     """
 
     def __init__(
@@ -183,7 +200,15 @@ class TaskObjective:
         start_mode: StartMode | str = StartMode.FIXED,
         turns: TurnTaking | None = None,
         done: Collection[int] | None = None,
+        draws: int | None = None,
+        draw_seed: int = 0,
     ) -> None:
+        if draws is not None and not (isinstance(draws, int) and draws >= 1):
+            raise ValueError(f"draws must be None (the exact objective) or an integer >= 1, got {draws!r}")
+        if not (isinstance(draw_seed, int) and draw_seed >= 0):
+            raise ValueError(f"draw_seed must be an integer >= 0, got {draw_seed!r}")
+        self.draws = draws
+        self.draw_seed = draw_seed
         if len(goal_items) != task.size:
             raise ValueError(f"goal_items has {len(goal_items)} entries for {task.size} subtasks")
         if not fractions or any(not 0 < f <= 1 for f in fractions):
@@ -224,7 +249,22 @@ class TaskObjective:
     def for_states(self, done: Collection[int] | None) -> TaskObjective:
         """This objective over the task states whose completed set is in ``done`` only (``None``: all)."""
         return TaskObjective(self.task, self.goal_items, self.beta, self.penalty, self.fractions, self.start_mode,
-                             self.turns, done)
+                             self.turns, done, self.draws, self.draw_seed)
+
+    def with_draws(self, draws: int | None, draw_seed: int | None = None) -> TaskObjective:
+        """This objective with other draws (``None``: the exact objective) and, if given, another seed."""
+        return TaskObjective(self.task, self.goal_items, self.beta, self.penalty, self.fractions, self.start_mode,
+                             self.turns, self.done, draws, self.draw_seed if draw_seed is None else draw_seed)
+
+    @property
+    def expected(self) -> bool:
+        """Whether this is the expected objective (scored on draws)."""
+        return self.draws is not None
+
+    @property
+    def ceiling(self) -> float:
+        """The largest value the objective can take: every term at most 1, times its weight, per fraction."""
+        return float(sum(g.weight * len(g.valid) for g in self.groups) * len(self.fractions))
 
     @classmethod
     def from_scene(cls, scene: Scene, beta: float | None = None) -> TaskObjective:
@@ -244,6 +284,8 @@ class TaskObjective:
             fractions=list(leg.fractions),
             start_mode=scene.spec.task.start_mode,
             turns=scene.turns,
+            draws=leg.draws if leg.objective == "expected" else None,
+            draw_seed=leg.draw_seed,
         )
 
     def outside_domain(self, batch: SceneBatch, model: HumanModel) -> Tensor:
@@ -276,8 +318,15 @@ class TaskObjective:
         model: HumanModel,
         temperature: float | None = None,
         observed: Callable[[Paths], Paths] | None = None,
+        method: Method | None = None,
     ) -> Evaluation:
         """Score a batch of layouts.
+
+        The expected objective (:attr:`draws` set) is
+        :func:`~legibml.legibility.expectation.expected_evaluation`'s: by
+        ``method`` ``"expansion"`` (the default) or, for a ``temperature``
+        (the smooth surrogate, differentiable) and as the reference,
+        ``"optimiser"``; ``observed`` is then not allowed.
 
         Args:
             batch: ``B`` layouts of the scene structure this objective was made for.
@@ -297,6 +346,12 @@ class TaskObjective:
             The objective and its breakdown. Unreachable goals have
             probability 0, and an unreachable true goal scores ``-penalty``.
         """
+        if self.draws is not None:
+            if observed is not None:
+                raise ValueError("the expected objective watches its own draws: no observed trajectories")
+            chosen = method if method is not None else ("expansion" if temperature is None else "optimiser")
+            return expected_evaluation(self, batch, model, temperature, chosen,
+                                       None if temperature is None else GRADIENT_DRAWS)
         b = batch.size
         dtype = batch.dtype
         goals = batch.items[:, self.goal_items]  # (B, m, 2)

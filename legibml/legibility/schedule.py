@@ -41,7 +41,13 @@ class ScheduleObjective:
         if seen != everything:
             raise ValueError(f"the parts cover {len(seen)} of the task's {len(everything)} sets of completed subtasks")
         self.objective = objective
+        self._done = [frozenset(part) for part in parts]
         self.parts = [objective if set(part) == everything else objective.for_states(part) for part in parts]
+
+    def with_draws(self, draws: int | None, draw_seed: int | None = None) -> ScheduleObjective:
+        """This objective with other draws (``None``: the exact objective) and, if given, another seed
+        (:meth:`TaskObjective.with_draws`)."""
+        return ScheduleObjective(self.objective.with_draws(draws, draw_seed), self._done)
 
     @classmethod
     def from_scene(cls, scene: Scene, beta: float | None = None) -> tuple[ScheduleObjective, list[SceneBatch]]:

@@ -95,6 +95,17 @@ class Scene:
             text = json.dumps(data, indent=2) + "\n"
         write_text_atomically(path, text)
 
+    def with_human(self, model: str, iterations: int | None = None) -> Scene:
+        """This scene scored by another human model: ``[human] model`` (a name or a ``.pt`` path, as a scene
+        file holds it) and, for a trained model, ``[human] iterations``; every other setting kept."""
+        data = self.to_dict()
+        human = dict(data.get("human", {}))
+        human["model"] = model
+        if iterations is not None:
+            human["iterations"] = int(iterations)
+        data["human"] = human
+        return Scene.from_dict(data, source=self.source)
+
     def with_layout(
         self,
         item_positions: np.ndarray | None = None,
@@ -270,6 +281,9 @@ class Scene:
             name = self.item_ids[i]
             if not area.covers(fp):
                 raise ConfigError(src, field, f"item {name!r} lies (partly) outside workspace.bounds")
+            if fp.distance(start) < self.clearance:
+                raise ConfigError(src, field, f"item {name!r} lies within human.clearance = {self.clearance:g} m of "
+                                  "workspace.start (expected the start clear of every item)")
             for j in range(i):
                 if fp.intersection(footprints[j]).area > 0:
                     raise ConfigError(

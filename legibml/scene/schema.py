@@ -11,12 +11,12 @@ obstacles by task state (``[[schedule]]``, :mod:`legibml.scene.schedule`). ``leg
 from __future__ import annotations
 
 import json
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, field_validator, model_validator
 
 from legibml.task import StartMode
-from legibml.validation import Finite, Fraction, NonNegative, Positive, Switch
+from legibml.validation import Finite, Fraction, Integer, NonNegative, Positive, Seed, Switch
 from legibml.validation import Strict as _Strict
 
 #: Corners of obstacles and barriers (4 each) a scene may have in all. The shortest-path model's
@@ -170,6 +170,13 @@ class LegibilitySpec(_Strict):
         min_length=1,
         description="where Q lies on the optimal path to the true goal, by arc length, in (0, 1]",
     )
+    objective: Literal["exact", "expected"] = Field(
+        default="exact", description="'exact': EnvLegibility of the model's optimal trajectories (Tung et al.); "
+        "'expected': averaged over the model's distribution of trajectories (legibml.human.distribution)")
+    draws: Annotated[Integer, Field(ge=1, le=4096)] = Field(
+        default=64, description="trajectories drawn per planned path for the expected objective")
+    draw_seed: Seed = Field(
+        default=0, description="seed of the draws (the same draws score every layout)")
 
 
 class HumanSpec(_Strict):
@@ -179,6 +186,12 @@ class HumanSpec(_Strict):
     clearance: NonNegative = Field(
         default=0.0, description="metres by which obstacles are inflated for the human's path"
     )
+    shortest_path_spread: NonNegative = Field(
+        default=0.0, description="the relative scale kappa of the shortest-path model's drawn trajectories in this "
+        "scene's domain (legibml.human.distribution; a trained model's card records the one calibrated on its "
+        "recordings); 0: the path itself. A trained model carries its own spread")
+    iterations: Annotated[Integer, Field(ge=1, le=100000)] | None = Field(
+        default=None, description="a trained model's optimiser iterations (a cap), by default its own")
 
 
 class RobotSpec(_Strict):

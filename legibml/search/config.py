@@ -36,6 +36,10 @@ class LayoutSpec(_Strict):
         "first the items and one barrier set as without it, then each state's barriers with the items fixed")
     state_share: Annotated[Fraction, Field(lt=1)] = Field(
         default=0.5, description="with barriers_per_state: the share of the budget spent on the per-state searches")
+    domain: Literal["inside", "warn", "ignore"] = Field(
+        default="inside", description="a layout whose planned trajectories leave the human model's training "
+        "domain (legibml.human.ModelDomain, with its margins) is infeasible ('inside'), kept with a warning in the "
+        "report ('warn'), or kept silently ('ignore')")
 
 
 class ArchiveSpec(_Strict):

@@ -266,6 +266,11 @@ class LayoutEncoding:
         slack = torch.cat([lo + rr - items, items - (hi - rr)], -1)  # (B, M, 4)
         slack = torch.where(moving[None, :, None], slack, torch.full_like(slack, -1.0))
         terms["bounds"] = (slack, slack <= 0)
+        # Moved items clear of the start (the hand rest, the worker's repository): centre distance >= r_i + clearance.
+        if self.movable:
+            d = safe_norm(items[:, self.movable] - batch.start[:, None])
+            need = r[self.movable] + self.clearance
+            terms["start-items"] = (need - d, d >= need)
         # Item pairs (not both fixed): centre distance >= r_i + r_j.
         if m >= 2:
             i, j = np.triu_indices(m, 1)

@@ -41,6 +41,7 @@ mid-search is searched again, with its own seed, to the same result).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import signal
 import time
@@ -291,7 +292,7 @@ def _problem(config: SearchConfig, config_path: Path, scene: Scene,
         raise ConfigError(config_path, "layout", "nothing to search: no barrier slots (barriers = 0) and no items "
                           "to move (move_items = false, or no movable items in the scene)")
     problem = LayoutProblem(scene, setup.model, encoding, list(config.archive.measures), alg.temperature,
-                            alg.constraint_weight, config.distributed.chunk_size, setup.beta)
+                            alg.constraint_weight, config.distributed.chunk_size, setup.beta, domain=layout.domain)
     return encoding, problem
 
 
@@ -514,6 +515,15 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
     return report
 
 
+def _scored_by(config: SearchConfig, config_path: Path, out: Path, model: object) -> tuple[str, int | None]:
+    """``[human] model`` and ``iterations`` for the scenes a search writes into ``out``: the model that scored
+    them (a ``.pt`` path relative to ``out``), so that ``legibml score`` of such a scene reproduces its objective."""
+    name = config.model
+    if name.endswith(".pt"):
+        name = os.path.relpath(relative_to(config_path, name).resolve(), out.resolve())
+    return name, model.iterations if isinstance(model, LearnedModel) else None
+
+
 def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup: HumanSetup, problem: LayoutProblem,
                    archive: GridArchive, out: Path, baseline: float, iterations: int, searched: float,
                    wall: float) -> dict[str, Any]:
@@ -535,26 +545,37 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         (out / stale).unlink(missing_ok=True)
     best_objective = None
     with torch.no_grad():
-        outside = {"baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0])}
+        outside: dict[str, float | None] = {
+            "baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0]), "best": None,
+            "elites_max": None}
+    scored_by = _scored_by(config, config_path, out, model)
     if len(frame):
         for idx, sol in zip(data["index"], data["solution"]):
-            encoding.to_scene(sol).save(elites / f"cell-{int(idx)}.toml")
+            encoding.to_scene(sol).with_human(*scored_by).save(elites / f"cell-{int(idx)}.toml")
         best = archive.best_elite
         best_objective = float(best["objective"])
-        best_scene = encoding.to_scene(best["solution"])
+        best_scene = encoding.to_scene(best["solution"]).with_human(*scored_by)
         best_scene.save(out / "best.toml")
         with torch.no_grad():
             outside["best"] = float(problem.objective.outside_domain(best_scene.to_batch(), model)[0])
+            outside["elites_max"] = float(problem.objective.outside_domain(
+                encoding.decode(torch.as_tensor(data["solution"], dtype=torch.float64)), model).max())
         from legibml.plot import plot_scene
 
         plot_scene(best_scene, out / "best.png", model,
                    title=f"best layout: objective {best_objective:.3f} (baseline {baseline:.3f}, {model.name})")
         _heatmap(archive, names, out / "heatmap.png")
+    objective = problem.objective
     report = {
         "qd_score": float(stats.qd_score),
+        "qd_above_baseline": float(np.maximum(np.asarray(data["objective"]) - baseline, 0.0).sum()),
         "coverage": float(stats.coverage),
         "best_objective": best_objective,
         "baseline_objective": baseline,
+        "ceiling": objective.ceiling,
+        "objective": {"kind": "expected" if objective.expected else "exact", "draws": objective.draws,
+                      "draw_seed": objective.draw_seed if objective.expected else None,
+                      "spread": setup.spread, "spread_from": setup.origin["spread"]},
         "elites": int(stats.num_elites),
         "mean_elite_objective": float(stats.obj_mean) if stats.obj_mean is not None else None,  # None: no elites
         "evaluations": int(problem.evaluations),

@@ -1,12 +1,14 @@
 """The search problem: objective, measures and their Jacobians for pyribs solution vectors.
 
-Values stored in the archive are exact: the task legibility objective (seed,
-eq. 4) under the human model, and the exact measures. Gradients, for the
+Values stored in the archive are the task legibility objective (seed, eq. 4,
+or its expectation over the human model's variable trajectories) under the
+human model, and the exact measures. Gradients, for the
 gradient-arborescence emitters (CMA-MEGA, CMA-MAEGA), are those of the
 smooth surrogates: the smooth EnvLegibility at a temperature, minus a
 weighted constraint penalty, and each measure's smooth surrogate. A layout
-that breaks a constraint scores below the archive's threshold, so it is
-never stored (docs/architecture.md, idea 5).
+that breaks a constraint, or whose planned trajectories leave the model's
+training domain (``domain = "inside"``), scores below the archive's
+threshold, so it is never stored (docs/architecture.md, ideas 5 and 12).
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ class LayoutProblem:
             them (a resumed search's checkpoint record).
         evaluator: Evaluates the calls that are not replayed instead of
             this process (see the attribute).
+        domain: ``"inside"``: a layout whose planned trajectories leave the
+            model's training domain (:meth:`~legibml.legibility.TaskObjective.outside_domain`)
+            is infeasible; ``"warn"`` and ``"ignore"`` keep it.
 
     Attributes:
         floor: A value below every feasible objective; infeasible layouts
@@ -73,7 +78,11 @@ class LayoutProblem:
         objective: TaskObjective | None = None,
         replay: Sequence[dict[str, torch.Tensor]] = (),
         evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None,
+        domain: str = "inside",
     ) -> None:
+        if domain not in ("inside", "warn", "ignore"):
+            raise ValueError(f"domain must be 'inside', 'warn' or 'ignore', got {domain!r}")
+        self.domain = domain
         self.scene = scene
         self.beta = beta
         self.model = model
@@ -101,7 +110,8 @@ class LayoutProblem:
                 evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None) -> LayoutProblem:
         """A new problem with this one's definition, an empty record, and the given replay and evaluator."""
         return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
-                             self.constraint_weight, self.chunk_size, self.beta, self.objective, replay, evaluator)
+                             self.constraint_weight, self.chunk_size, self.beta, self.objective, replay, evaluator,
+                             self.domain)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
@@ -189,6 +199,11 @@ class LayoutProblem:
         feasible = self.encoding.feasible(x.numpy())
         objective = np.full(len(x), self.floor - 1.0)
         rows = np.flatnonzero(feasible)
+        if self.domain == "inside" and len(rows) and self.model.domain is not None:
+            with torch.no_grad():
+                outside = self.objective.outside_domain(self.encoding.decode(x[rows]), self.model).numpy() > 0
+            feasible[rows[outside]] = False
+            rows = rows[~outside]
         with torch.no_grad():
             measures = measure_values(self.measures, self.encoding.decode(x), x, smooth=False).numpy()
             if len(rows):  # infeasible layouts score floor - 1 without the human model

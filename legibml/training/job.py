@@ -21,7 +21,10 @@
    without each of ``K`` blocks (:func:`cross_fit_blocks`) and every training
    trajectory is scored by the model that did not see its block, so IOC
    still uses every training trajectory.
-5. Write ``<output>/<name>.pt`` (tensors and JSON only) and
+5. Calibrate the spread of the model's drawn trajectories, and the shortest
+   path's, on every recording, each block checked against draws calibrated
+   without it (:func:`legibml.variability.calibrate_spread`).
+6. Write ``<output>/<name>.pt`` (tensors and JSON only) and
    ``<output>/<name>.json``, the model card.
 """
 
@@ -58,6 +61,7 @@ from legibml.evaluation import (
     score_costs,
 )
 from legibml.human import ShortestPathModel
+from legibml.human.distribution import Spread
 from legibml.human.domain import ModelDomain
 from legibml.human.features import FEATURES, trajectory_features
 from legibml.human.frame import ModelFrame
@@ -67,6 +71,7 @@ from legibml.scene import SceneBatch
 from legibml.training.config import TrainingConfig, load_training_config
 from legibml.human import smooth_perturbations
 from legibml.training.ioc import IOCFit, fit_ioc
+from legibml.variability import SpreadCalibration, calibrate_spread, planar
 
 #: Version of the resumable training checkpoint.
 CHECKPOINT_FORMAT = 2
@@ -264,12 +269,16 @@ def train(
             beta_costs = goal_costs(beta_set, model, fractions)
         log("calibrating beta and evaluating the held-out split")
         evaluation = _calibrate_and_evaluate(model, beta_costs, train_set, test_set, fractions)
+        log("calibrating the spread of drawn trajectories on every recording, checked by blocks")
+        spread = calibrate_spread(dataset, model)
+        model.spread = Spread(model.spread.modes, spread.scale)
+        baseline_spread = calibrate_spread(planar(dataset), ShortestPathModel())
         seconds = time.perf_counter() - started
         sources = [{"path": str(p), "sha256": file_digest(p)} for p in files]
         model.metadata = {"data": dataset.name, "files": sources, "frame": dataset.frame,
                           "trained": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         card = _model_card(config, model, dataset, train_set, test_set, fit, problem, evaluation,
-                          training={"ioc_seconds": fit_seconds, "total_seconds": seconds, "rounds": config.ioc.rounds,
+                          (spread, baseline_spread), training={"ioc_seconds": fit_seconds, "total_seconds": seconds, "rounds": config.ioc.rounds,
                                     "samples_per_demonstration": config.ioc.samples, "log_likelihood": fit.history,
                                     "resumed_after_round": resumed_after})
         model_path = out / f"{config.model.name}.pt"
@@ -403,8 +412,10 @@ def _calibrate_and_evaluate(model: LearnedModel, beta_costs: GoalCosts, train_se
 
 def _model_card(config: TrainingConfig, model: LearnedModel, dataset: TrajectoryDataset,
                train_set: TrajectoryDataset, test_set: TrajectoryDataset, fit: IOCFit, problem: _Demonstrations,
-               evaluation: _Evaluation, training: dict[str, Any]) -> dict[str, Any]:
-    """The model card: data, features and weights, β, frame, domain, training facts and held-out figures."""
+               evaluation: _Evaluation, spreads: tuple[SpreadCalibration, SpreadCalibration],
+               training: dict[str, Any]) -> dict[str, Any]:
+    """The model card: data, features and weights, β, the spreads, frame, domain, training facts and
+    held-out figures."""
     ioc = config.ioc
     assert model.frame is not None and model.domain is not None  # given to the template, kept by with_weights
     return {
@@ -434,6 +445,9 @@ def _model_card(config: TrainingConfig, model: LearnedModel, dataset: Trajectory
                                           problem.template.weights)
         ],
         "beta": model.beta,
+        "spread": spreads[0].to_json(),
+        "shortest_path_spread": {**spreads[1].to_json(), "note": "the shortest path's spread, on the recordings "
+                                 "seen from above (as it plans in a scene's plane)"},
         "clearance": model.clearance,
         "frame": model.frame.to_json(),
         "domain": model.domain.to_json(),
