@@ -30,7 +30,7 @@ def test_score_with_draws_reports_the_expected_objective_and_its_accuracy(capsys
     assert first["ceiling"] == 648.0 and first["objective"] < first["ceiling"]
     assert first["settings"]["spread_from"] == "model" and first["settings"]["spread"] > 0
     accuracy = first["prediction_accuracy"]
-    assert [row["fraction"] for row in accuracy] == [0.2, 0.4, 0.6]
+    assert [row["fraction"] for row in accuracy] == [0.05, 0.1, 0.2]  # the shipped scene's
     assert all(0 <= row["accuracy"] <= 1 for row in accuracy)
     assert main([*argv, "--draw-seed", "1"]) == 0
     second = json.loads(capsys.readouterr().out)
@@ -52,8 +52,8 @@ def test_a_search_report_and_its_best_scene_reproduce_through_score(tmp_path: Pa
                                                                     capsys: pytest.CaptureFixture[str]) -> None:
     """``legibml score best.toml`` gives the search's best objective without flags: the scene names the model."""
     scene = tmp_path / "tabletop.toml"
-    text = (SCENES / "tabletop.toml").read_text().replace(
-        "fractions = [0.2, 0.4, 0.6]", 'fractions = [0.2, 0.4, 0.6]\nobjective = "expected"\ndraws = 8\ndraw_seed = 3')
+    text = (SCENES / "tabletop.toml").read_text().replace("draws = 32", "draws = 8").replace("draw_seed = 0",
+                                                                                          "draw_seed = 3")
     scene.write_text(text)
     config = tiny_config(tmp_path, "map-elites", iterations=2)
     config.write_text(config.read_text().replace((SCENES / "tabletop.toml").as_posix(), scene.as_posix())

@@ -347,7 +347,7 @@ def test_a_layout_scores_the_same_alone_as_in_a_batch() -> None:
     assert batch.barrier_active is not None
     free = ~batch.barrier_active.any(-1)
     assert free.any() and not free.all()  # layouts with barriers and without, side by side
-    objective = TaskObjective.from_scene(scene, setup.beta)
+    objective = TaskObjective.from_scene(scene, setup.beta).with_draws(None)  # the optimiser's rows, exactly
     with torch.no_grad():
         together = objective(batch, setup.model)
         alone = torch.cat([objective(enc.decode(torch.as_tensor(draws[i:i + 1])), setup.model)

@@ -231,7 +231,7 @@ def test_exact_objective_is_the_same_with_and_without_gradient(tabletop_barriers
     # that autograd follows. Both must give the same evaluation (the exact EnvLegibility, a step function,
     # is values only either way).
     scene = tabletop_barriers
-    obj = TaskObjective.from_scene(scene)
+    obj = TaskObjective.from_scene(scene).with_draws(None)
     model = ShortestPathModel(scene.clearance)
     rng = np.random.default_rng(3)
     layouts = []
@@ -268,7 +268,7 @@ def test_costs_to_go_of_chosen_pairs_and_the_objective_that_asks_only_for_them(t
     chosen = model.cost_to_go(batch, sources, goals, pairs=pairs)[0]
     every = model.cost_to_go(batch, sources, goals)[0]
     assert torch.equal(chosen[pairs], every[pairs]) and chosen[~pairs].isnan().all()
-    objective = TaskObjective.from_scene(tabletop_barriers, beta=8.0)
+    objective = TaskObjective.from_scene(tabletop_barriers, beta=8.0).with_draws(None)
     everything = copy.copy(objective)
     everything._needed = torch.ones_like(objective._needed)
     assert objective._needed.sum() < objective._needed.numel()  # the precedence leaves pairs out

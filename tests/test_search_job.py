@@ -196,7 +196,8 @@ def test_infeasible_rows_never_reach_the_human_model(tabletop: Scene) -> None:
     assert 0 < feasible.sum() < len(x)
     model.layouts = 0
     result = problem.compute(x)
-    assert model.layouts == feasible.sum()  # the objective planned in the feasible layouts only
+    # The objective planned in the feasible layouts only: once from the start, once from the observed points.
+    assert model.layouts == 2 * feasible.sum()
     assert (result["objective"][~feasible] == problem.floor - 1.0).all()
     assert (result["objective"][feasible] > problem.floor).all()
 
