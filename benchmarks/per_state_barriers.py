@@ -19,7 +19,7 @@ observed, as `benchmarks/four_conditions.py` computes it
 smooth noise that keeps its end points, `--samples` draws per (state,
 goal)), over every human step of every valid ordering, each state's paths
 and posterior under the barriers it shows. The noise amplitude is the one
-measured on the Kinect held-out reaches (`four_conditions.measured_amplitude`)
+measured on the Kinect held-out reaches (`measured_amplitude`)
 or `--amplitude`, for both jobs (no walking spread is measured).
 
 Writes `benchmarks/results/per_state_barriers.json` with the torch thread
@@ -42,17 +42,52 @@ from typing import Any
 
 import torch
 from _common import machine, model_argument, warm_up
-from four_conditions import FRACTIONS, noise_amplitude
+from four_conditions import FRACTIONS
 
 from legibml.configfile import relative_to
-from legibml.human import HumanModel, resolve_human
+from legibml.errors import ConfigError
+from legibml.evaluation import trajectory_spread
+from legibml.human import HumanModel, load_model, resolve_human
 from legibml.legibility import ScheduleObjective, TaskObjective, sampled_prediction_accuracy, true_goal_weights
 from legibml.scene import Scene
 from legibml.search import SearchConfig, load_search_config, run_search
 from legibml.search.config import BudgetSpec
+from legibml.training import load_training_config
+from legibml.training.job import load_training_data
 
 ROOT = Path(__file__).resolve().parents[1]
 JOBS = ["warehouse", "tabletop"]
+
+
+def noise_amplitude(model_path: Path, given: float | None, parser: argparse.ArgumentParser) -> tuple[float, str]:
+    """The noise amplitude measured on the Kinect reaches (:func:`measured_amplitude`), else ``--amplitude``.
+
+    Exits through ``parser.error`` when neither is there.
+    """
+    measured = measured_amplitude(model_path)
+    if measured is not None:
+        return measured
+    if given is not None:
+        return given, "--amplitude (not measured: Kinect data or learned model missing)"
+    parser.error("the Kinect data or the learned model are missing: give the noise amplitude with --amplitude")
+
+
+def measured_amplitude(model_path: Path) -> tuple[float, str] | None:
+    """The noise amplitude of the Kinect held-out reaches about the learned model's optima, and what it came from.
+
+    ``None`` when the data or the model are missing.
+    """
+    config_path = ROOT / "training" / "reaching.toml"
+    try:
+        model = load_model(model_path)
+        dataset, _, _ = load_training_data(load_training_config(config_path), config_path)
+    except (ConfigError, FileNotFoundError, OSError, ValueError) as exc:
+        print(f"no measured amplitude ({type(exc).__name__}: {exc})")
+        return None
+    held_out = dataset.split("test")
+    spread = trajectory_spread(held_out, model)
+    return spread.amplitude, (f"Kinect held-out split, {len(held_out)} reaches about {model_path.name}'s optima: "
+                              f"RMS deviation {spread.rms:.3f} of the chord ({spread.points} points by arc length)")
 
 
 def noisy_accuracy(scene: Scene, model: HumanModel, beta: float, amplitude: float, samples: int,

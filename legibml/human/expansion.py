@@ -19,8 +19,8 @@ off (:meth:`CostExpansion.with_cone`), so that draws near the goal keep
 differences of its compiled gradient (:func:`~legibml.human.kernel.row_cost`
 with the source's gradient), perturbing at once the waypoints the cost does
 not couple (every third one for a cost whose terms join neighbours only), so
-a 3-D reach needs 15 gradient evaluations, about what its optimisation
-took. For the shortest path, ``V(Q) = |Q − c| + V(c)`` with ``c`` the route's
+a 3-D reach needs 13 gradient evaluations, about what its optimisation
+took, and factorises the interior block within its band. For the shortest path, ``V(Q) = |Q − c| + V(c)`` with ``c`` the route's
 first corner ``c`` (or the goal), exactly, while the route keeps its corner:
 :func:`shortest_path_expansion`.
 """
@@ -154,20 +154,10 @@ def learned_expansion(paths: Tensor, layout: Tensor, context: Context, coefficie
     use_torch_threads()
     head = np.zeros((rows, d)) if heading is None else float64_array(heading)
     packed = pack_context(context, int(layout.max()) + 1 if rows else 1, d)
-    values, grads, hess = _hessians(float64_array(paths), head, heading is not None,
-                                    np.ascontiguousarray(layout.numpy().astype(np.int64)), coef, *packed,
-                                    band, colours, STEP)
-    e = 2 * d if heading is not None else d
-    h = torch.from_numpy(hess)
-    h = 0.5 * (h + h.transpose(-1, -2))
-    huu, huy, hyy = h[:, :e, :e], h[:, :e, e:], h[:, e:, e:]
-    factor, info = torch.linalg.cholesky_ex(hyy)
-    strict = info == 0
-    eye = torch.eye(hyy.shape[-1], dtype=h.dtype).expand_as(hyy)
-    factor = torch.where(strict[:, None, None], factor, eye)
-    solved = torch.cholesky_solve(huy.transpose(-1, -2), factor)
-    schur = huu - torch.where(strict[:, None, None], huy @ solved, torch.zeros_like(huu))
-    return CostExpansion(torch.from_numpy(values), torch.from_numpy(grads[:, :e]), schur)
+    values, grads, schur = _expansions(float64_array(paths), head, heading is not None,
+                                       np.ascontiguousarray(layout.numpy().astype(np.int64)), coef, *packed,
+                                       band, colours, STEP)
+    return CostExpansion(torch.from_numpy(values), torch.from_numpy(grads), torch.from_numpy(schur))
 
 
 @numba.njit(cache=True, inline="always")
@@ -197,53 +187,56 @@ def _full_gradient(x, h, has_heading, coef, layout, edges, n_edges, bounds, item
 
 
 @numba.njit(cache=True, parallel=True)
-def _hessians(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
-              has_shoulder, scales, band, colours, step):  # pragma: no cover (compiled)
-    """Each row's cost, gradient and Hessian in ``(x_0, h, x_1 … x_{L−1})``, by forward differences.
+def _expansions(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
+                has_shoulder, scales, band, colours, step):  # pragma: no cover (compiled)
+    """Each row's cost, gradient ``(E,)`` in ``u = (x_0, h)`` and Schur complement ``(E, E)``.
 
-    A perturbation moves one coordinate of ``x_0``, one of ``h``, or one
+    The Hessian in ``(x_0, h, x_1 … x_{L−1})`` by forward differences of
+    the gradient: a perturbation moves one coordinate of ``x_0`` or one
     coordinate of every interior waypoint of one colour (waypoints ``k``
     with ``(k − 1) mod colours`` equal); the cost joins waypoints at most
     ``band`` apart, and ``x_0`` and ``h`` join the waypoints near ``x_0``
     only, so each changed gradient entry belongs to one moved coordinate.
+    The heading's columns are its rows (the Hessian is symmetric), but for
+    ``∂²C/∂h² = 2 c L³ (|x_L − x_0| / L)² I`` (the heading feature is
+    quadratic in ``h``). The interior block is factorised within its band
+    (:func:`_band_cholesky`).
     """
     rows, n, d = paths.shape
     e = 2 * d if has_heading else d
-    nv = e + (n - 2) * d
+    m = (n - 2) * d
+    nv = e + m
+    width = m - 1 if band >= n - 2 else min(m - 1, (band + 1) * d - 1)  # half-bandwidth of the interior block
     values = np.empty(rows)
-    grads = np.zeros((rows, nv))
-    hess = np.zeros((rows, nv, nv))
+    grads = np.zeros((rows, e))
+    schur = np.zeros((rows, e, e))
     size = workspace_size(n, d)
     for row in numba.prange(rows):
         work = np.empty(size)
         grad = np.zeros((n, d))
+        base = np.empty(nv)
         moved = np.empty(nv)
+        hess = np.zeros((nv, nv))
         x = paths[row].copy()
         h = head[row].copy()
         values[row] = _full_gradient(x, h, has_heading, coef, layout[row], edges, n_edges, bounds, items, shoulder,
-                                     has_bounds, has_shoulder, scales, work, grad, grads[row])
+                                     has_bounds, has_shoulder, scales, work, grad, base)
+        for c in range(e):
+            grads[row, c] = base[c]
         if not math.isfinite(values[row]):
             continue
         sq = 0.0
         for j in range(d):
             sq += (x[n - 1, j] - x[0, j]) ** 2
         eps = step * max(math.sqrt(sq), 1e-3)
-        # The source's and the heading's coordinates, one at a time: whole columns.
-        for c in range(e):
-            if c < d:
-                x[0, c] += eps
-            else:
-                h[c - d] += eps
+        for c in range(d):  # the source's coordinates, one at a time: whole columns
+            x[0, c] += eps
             _full_gradient(x, h, has_heading, coef, layout[row], edges, n_edges, bounds, items, shoulder,
                            has_bounds, has_shoulder, scales, work, grad, moved)
-            if c < d:
-                x[0, c] -= eps
-            else:
-                h[c - d] -= eps
+            x[0, c] -= eps
             for i in range(nv):
-                hess[row, i, c] = (moved[i] - grads[row, i]) / eps
-        # The interior's coordinates, one colour at a time.
-        for colour in range(colours):
+                hess[i, c] = (moved[i] - base[i]) / eps
+        for colour in range(colours):  # the interior's coordinates, one colour at a time
             for j in range(d):
                 for k in range(1, n - 1):
                     if (k - 1) % colours == colour:
@@ -258,8 +251,73 @@ def _hessians(paths, head, has_heading, layout, coef, edges, n_edges, bounds, it
                     w = 0 if i < e else 1 + (i - e) // d
                     for k in range(max(1, w - band), min(n - 2, w + band) + 1):
                         if (k - 1) % colours == colour:
-                            hess[row, i, e + (k - 1) * d + j] = (moved[i] - grads[row, i]) / eps
-    return values, grads, hess
+                            hess[i, e + (k - 1) * d + j] = (moved[i] - base[i]) / eps
+        if has_heading:  # the heading's columns from its rows, and its own block in closed form
+            chord = math.sqrt(sq) / (n - 1)
+            for a in range(d):
+                for i in range(nv):
+                    if i < d or i >= e:
+                        hess[i, d + a] = hess[d + a, i]
+                for b in range(d):
+                    hess[d + a, d + b] = coef[_HEADING] * 2 * (n - 1) ** 3 * chord * chord if a == b else 0.0
+        for i in range(nv):  # symmetric
+            for j in range(i):
+                mean = 0.5 * (hess[i, j] + hess[j, i])
+                hess[i, j] = hess[j, i] = mean
+        factor = hess[e:, e:].copy()
+        if _band_cholesky(factor, width):
+            rhs = np.ascontiguousarray(hess[e:, :e])
+            _band_solve(factor, width, rhs)
+            for a in range(e):
+                for b in range(e):
+                    acc = hess[a, b]
+                    for i in range(m):
+                        acc -= hess[a, e + i] * rhs[i, b]
+                    schur[row, a, b] = acc
+        else:  # not at a strict minimum: the path held fixed
+            for a in range(e):
+                for b in range(e):
+                    schur[row, a, b] = hess[a, b]
+    return values, grads, schur
+
+
+@numba.njit(cache=True)
+def _band_cholesky(a, width):  # pragma: no cover (compiled)
+    """Lower Cholesky factor of a symmetric matrix with half-bandwidth ``width``, in place; ``False`` if not
+    positive definite."""
+    n = a.shape[0]
+    for j in range(n):
+        lo = max(0, j - width)
+        diag = a[j, j]
+        for k in range(lo, j):
+            diag -= a[j, k] * a[j, k]
+        if not diag > 0:
+            return False
+        root = math.sqrt(diag)
+        a[j, j] = root
+        for i in range(j + 1, min(n, j + width + 1)):
+            acc = a[i, j]
+            for k in range(max(lo, i - width), j):
+                acc -= a[i, k] * a[j, k]
+            a[i, j] = acc / root
+    return True
+
+
+@numba.njit(cache=True)
+def _band_solve(factor, width, rhs):  # pragma: no cover (compiled)
+    """Solve ``L Lᵀ X = rhs`` in place for the banded factor of :func:`_band_cholesky`."""
+    n, k = rhs.shape
+    for c in range(k):
+        for i in range(n):
+            acc = rhs[i, c]
+            for j in range(max(0, i - width), i):
+                acc -= factor[i, j] * rhs[j, c]
+            rhs[i, c] = acc / factor[i, i]
+        for i in range(n - 1, -1, -1):
+            acc = rhs[i, c]
+            for j in range(i + 1, min(n, i + width + 1)):
+                acc -= factor[j, i] * rhs[j, c]
+            rhs[i, c] = acc / factor[i, i]
 
 
 def shortest_path_expansion(waypoints: Tensor, cost: Tensor) -> CostExpansion:
