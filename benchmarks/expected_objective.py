@@ -76,8 +76,11 @@ def main() -> None:
     parser.add_argument("--draws", type=int, nargs="+", default=[16, 32, 64],
                         help="draw counts of the estimator besides the reference's 512")
     parser.add_argument("--iterations", type=int, default=80, help="the learned optimiser's (the search job's)")
-    parser.add_argument("--models", nargs="+", default=["learned", "shortest-path"])
+    parser.add_argument("--models", nargs="+", default=["shortest-path", "learned"])
+    parser.add_argument("--reuse-reference", action="store_true",
+                        help="take the reference values from the last run's JSON (same layouts and settings)")
     args = parser.parse_args()
+    earlier = json.loads(OUT.read_text()) if args.reuse_reference and OUT.exists() else None
     torch.set_num_threads(args.threads)
     scene = Scene.from_file(SCENE)
     layouts = random_layouts(scene, args.layouts, np.random.default_rng(0))
@@ -91,17 +94,25 @@ def main() -> None:
         started = time.perf_counter()
         reference, estimate = [], []
         chunk = 2 if kind == "learned" else 64
+        known = None
+        if earlier is not None and kind in earlier["models"] and earlier["layouts"] == args.layouts \
+                and earlier["models"][kind]["spread"] == setup.spread:
+            known = np.asarray(earlier["models"][kind]["reference"])
         for first in range(0, len(layouts), chunk):
             batch = stack_scenes(layouts[first:first + chunk])
             with torch.no_grad():
-                reference.append(objective.evaluate(batch, model, method="optimiser").objective.numpy())
+                if known is None:
+                    reference.append(objective.evaluate(batch, model, method="optimiser").objective.numpy())
                 estimate.append(objective.evaluate(batch, model).objective.numpy())
             print(f"{kind}: {first + len(batch.items)} of {len(layouts)} layouts, "
                   f"{time.perf_counter() - started:.0f} s", flush=True)
-        ref, est = np.concatenate(reference), np.concatenate(estimate)
+        ref = known if known is not None else np.concatenate(reference)
+        est = np.concatenate(estimate)
         entry: dict = {"spread": setup.spread, "beta": setup.beta, "ceiling": ceiling,
-                       "reference_seconds": time.perf_counter() - started,
-                       "expansion_at_512": _figures(est, ref, ceiling), "draws": {}}
+                       "reference_seconds": (earlier["models"][kind]["reference_seconds"] if known is not None
+                                             else time.perf_counter() - started),
+                       "expansion_at_512": _figures(est, ref, ceiling), "draws": {},
+                       "reference": ref.tolist(), "estimate": est.tolist()}
         for k in args.draws:
             small = objective.with_draws(k, 0)
             values = np.concatenate([small(stack_scenes(layouts[i:i + 64]), model).numpy()
@@ -111,7 +122,9 @@ def main() -> None:
         entry["speed"] = _speed(objective, stack_scenes((layouts * (batch_size // len(layouts) + 1))[:batch_size]),
                                 model, args.draws)
         out["models"][kind] = entry
-        print(json.dumps({kind: entry}, indent=2), flush=True)
+        print(json.dumps({kind: {k: v for k, v in entry.items() if k not in ("reference", "estimate")}}, indent=2),
+              flush=True)
+        OUT.write_text(json.dumps(out, indent=2) + "\n")  # each model's figures as soon as they are measured
     out["load"] = os.getloadavg()[0]
     OUT.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {OUT}")

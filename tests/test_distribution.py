@@ -170,3 +170,26 @@ def test_calibration_recovers_the_scale_of_draws_taken_as_recordings() -> None:
         "test", "test")
     with pytest.raises(ValueError, match="zero"):
         calibrate_spread(straight, ShortestPathModel())
+
+
+@pytest.mark.parametrize("kind", ["learned", "shortest-path"])
+def test_observed_draws_are_where_the_drawn_trajectories_pass(kind: str) -> None:
+    from legibml.geometry import points_at_arc_length, tangent_at_arc_length
+
+    scene = _barrier_scene()
+    batch = scene.to_batch()
+    model = load_model(REACHING, clearance=scene.clearance) if kind == "learned" else \
+        ShortestPathModel(clearance=scene.clearance, spread=0.3)
+    if kind == "learned":
+        model.spread = Spread(2, 3.0)  # wide draws, so that some are pulled back
+    with torch.no_grad():
+        paths = model.plan(batch, batch.start[:, None], batch.items)
+        d = paths.waypoints.shape[-1]
+        noise = torch.randn((1, 6, 24, model.bend_count(d)), generator=torch.Generator().manual_seed(2),
+                            dtype=torch.float64)
+        fractions = torch.tensor([0.05, 0.1, 0.2, 0.5, 1.0], dtype=torch.float64)
+        drawn = model.draw(batch, paths, noise)
+        points, tangents = model.draw_observed(batch, paths, noise, fractions, heading=True)
+    assert torch.allclose(points, points_at_arc_length(drawn, fractions)[0], atol=1e-12)
+    assert torch.allclose(tangents, tangent_at_arc_length(drawn, fractions), atol=1e-6)
+    assert not torch.equal(drawn[..., 8, :], paths.waypoints[:, :, :, None, 8, :].expand_as(drawn[..., 8, :]))

@@ -17,10 +17,10 @@ from legibml.cli import main
 ROOT = Path(__file__).resolve().parents[1]
 
 SHIPPED = [
-    ("tabletop.toml", None, -72.36825126516561),  # the expected objective, 32 draws (0.1445 of the chord)
-    ("tabletop-barriers.toml", None, -35.16787565476503),
+    ("tabletop.toml", None, -77.92513492916743),  # the expected objective: 32 quasi-random draws, spread 0.1445
+    ("tabletop-barriers.toml", None, -19.72438535033409),
     ("warehouse.toml", None, 578.5399954323298),
-    ("tabletop.toml", "models/reaching.pt", 330.63501234038756),  # expected: the exact objective gives 589.86
+    ("tabletop.toml", "models/reaching.pt", 295.7734010305553),  # expected: the exact objective gives 589.86
     ("warehouse.toml", "models/walking.pt", 720.9292193907834),
 ]
 

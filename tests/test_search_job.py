@@ -196,8 +196,7 @@ def test_infeasible_rows_never_reach_the_human_model(tabletop: Scene) -> None:
     assert 0 < feasible.sum() < len(x)
     model.layouts = 0
     result = problem.compute(x)
-    # The objective planned in the feasible layouts only: once from the start, once from the observed points.
-    assert model.layouts == 2 * feasible.sum()
+    assert model.layouts == feasible.sum()  # the objective planned in the feasible layouts only
     assert (result["objective"][~feasible] == problem.floor - 1.0).all()
     assert (result["objective"][feasible] > problem.floor).all()
 

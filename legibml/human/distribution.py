@@ -43,7 +43,7 @@ from torch import Tensor
 
 from legibml.human.features import Context
 from legibml.human.kernel import pack_context, row_cost, workspace_size
-from legibml.human.visibility import Blockers, float64_array, use_torch_threads
+from legibml.human.visibility import Blockers, bent_clear, bounding_boxes, float64_array, use_torch_threads
 from legibml.scene import SceneBatch
 
 #: Fractions of a draw's bend tried, largest first, when the whole bend leaves free space (:func:`keep_free`).
@@ -123,7 +123,8 @@ def mode_basis(waypoints: Tensor, modes: int) -> Tensor:
     """
     s = arc_fractions(waypoints)  # (..., L)
     j = torch.arange(1, modes + 1, dtype=waypoints.dtype)
-    shape = torch.sin(math.pi * j[:, None] * s[..., None, :])  # (..., J, L)
+    inside = ((s > 0) & (s < 1)).to(waypoints.dtype)  # exactly zero at the ends (sin(jπ) is not, in floats)
+    shape = torch.sin(math.pi * j[:, None] * s[..., None, :]) * inside[..., None, :]  # (..., J, L)
     normals = path_normals(waypoints)  # (..., C, L, D)
     basis = shape[..., :, None, :, None] * normals[..., None, :, :, :]  # (..., J, C, L, D)
     return basis.flatten(-4, -3)
@@ -215,14 +216,110 @@ def keep_free(batch: SceneBatch, optimum: Tensor, bend: Tensor, clearance: float
         clearance: Metres by which obstacles are inflated for the check.
 
     Returns:
-        ``(B, ..., K, L, D)`` the draws.
+        ``(B, ..., K, L, D)`` the draws (without a gradient to record, written into ``bend``).
     """
     b = optimum.shape[0]
     n_l, d = optimum.shape[-2:]
     k = bend.shape[-3]
-    base = optimum.detach().reshape(b, -1, n_l, d)[..., :2]
-    bends = bend.detach().reshape(b, base.shape[1], k, n_l, d)[..., :2]
+    base = optimum.detach().reshape(b, -1, n_l, d)
     polygons = batch.polygons(clearance).offset(-1e-6)
-    scale = Blockers(polygons.vertices, polygons.mask).pull_back(base, bends, batch.bounds, PULL_BACK)
-    scale = scale.to(bend.dtype).reshape(bend.shape[:-2])
-    return optimum.unsqueeze(-3) + scale[..., None, None] * bend
+    scale = Blockers(polygons.vertices, polygons.mask).pull_back(
+        base, bend.detach().reshape(b, base.shape[1], k, n_l, d), batch.bounds, PULL_BACK)
+    scale = scale.to(bend.dtype).reshape(*bend.shape[:-2], 1, 1)
+    if torch.is_grad_enabled() and (bend.requires_grad or optimum.requires_grad):
+        return optimum.unsqueeze(-3) + scale * bend
+    return bend.mul_(scale).add_(optimum.unsqueeze(-3))  # in place: a batch's draws are large
+
+
+def observed_draws(batch: SceneBatch, optimum: Tensor, basis: Tensor, amplitude: Tensor, fractions: Tensor,
+                   clearance: float) -> tuple[Tensor, Tensor]:
+    """Points and unit tangents at fractions of arc length of draws kept in free space, in one compiled loop.
+
+    The draws are :func:`keep_free`'s, ``optimum + t Σ_m a_m b_m``; the points
+    and tangents are :func:`~legibml.geometry.points_at_arc_length`'s and
+    :func:`~legibml.geometry.tangent_at_arc_length`'s (the direction of the
+    segment holding the point). Values only.
+
+    Args:
+        batch: ``B`` layouts.
+        optimum: ``(B, P, T, L, D)`` the optima.
+        basis: ``(B, P, T, M, L, D)`` their bends.
+        amplitude: ``(B, P, T, K, M)`` each draw's amplitudes.
+        fractions: ``(F,)`` in ``[0, 1]``.
+        clearance: Metres by which obstacles are inflated for the check.
+
+    Returns:
+        ``(B, P, T, K, F, D)`` points and tangents.
+    """
+    b, p, t, n_l, d = optimum.shape
+    k, m = amplitude.shape[-2:]
+    polygons = batch.polygons(clearance).offset(-1e-6)
+    blockers = Blockers(polygons.vertices, polygons.mask)
+    use_torch_threads()
+    points, tangents = _observed(float64_array(optimum).reshape(b, p * t, n_l, d),
+                                 float64_array(basis).reshape(b, p * t, m, n_l, d),
+                                 float64_array(amplitude).reshape(b, p * t, k, m), float64_array(batch.bounds),
+                                 np.asarray(PULL_BACK, dtype=np.float64), float64_array(fractions), *blockers.arrays)
+    shape = (b, p, t, k, fractions.shape[0], d)
+    return (torch.from_numpy(points).reshape(shape).to(optimum.dtype),
+            torch.from_numpy(tangents).reshape(shape).to(optimum.dtype))
+
+
+@numba.njit(cache=True, parallel=True)
+def _observed(base, basis, amplitude, bounds, scales, fractions, convex, counts, concave,
+              concave_counts):  # pragma: no cover (compiled)
+    """The loop behind :func:`observed_draws`."""
+    n_b, n_n, n_l, n_d = base.shape
+    n_k, n_m = amplitude.shape[2], amplitude.shape[3]
+    n_f = fractions.shape[0]
+    points = np.empty((n_b, n_n, n_k, n_f, n_d))
+    tangents = np.zeros((n_b, n_n, n_k, n_f, n_d))
+    for b in numba.prange(n_b):
+        box = bounding_boxes(b, convex, counts)
+        bend = np.empty((n_l, n_d))
+        path = np.empty((n_l, n_d))
+        seg = np.empty(max(n_l - 1, 1))
+        before = np.empty(max(n_l - 1, 1))
+        for i in range(n_n):
+            for k in range(n_k):
+                for j in range(n_l):
+                    for c in range(n_d):
+                        acc = 0.0
+                        for a in range(n_m):
+                            acc += amplitude[b, i, k, a] * basis[b, i, a, j, c]
+                        bend[j, c] = acc
+                chosen = scales[-1]
+                for t in scales:
+                    if bent_clear(b, base[b, i], bend, t, bounds, convex, counts, box, concave, concave_counts):
+                        chosen = t
+                        break
+                total = 0.0
+                last_real = 0
+                for j in range(n_l):
+                    for c in range(n_d):
+                        path[j, c] = base[b, i, j, c] + chosen * bend[j, c]
+                    if j:
+                        sq = 0.0
+                        for c in range(n_d):
+                            sq += (path[j, c] - path[j - 1, c]) ** 2
+                        seg[j - 1] = math.sqrt(sq)
+                        before[j - 1] = total
+                        total += seg[j - 1]
+                        if seg[j - 1] > 0:
+                            last_real = j - 1
+                for f in range(n_f):  # as geometry.points_at_arc_length finds the segment holding the point
+                    target = fractions[f] * total
+                    index = -1
+                    for j in range(n_l - 1):
+                        if before[j] <= target:
+                            index += 1
+                    index = min(max(index, 0), n_l - 2)
+                    if seg[index] <= 0:
+                        index = min(index, last_real)
+                    local = min(max((target - before[index]) / max(seg[index], 1e-12), 0.0), 1.0)
+                    for c in range(n_d):
+                        step = path[index + 1, c] - path[index, c]
+                        points[b, i, k, f, c] = path[index, c] + local * step
+                        if seg[index] > 0:
+                            tangents[b, i, k, f, c] = step / seg[index]
+    return points, tangents

@@ -64,6 +64,7 @@ class CostExpansion:
         hessian: ``(..., E, E)``, symmetric.
         offset: ``(..., D)`` ``Q* − a``, or ``None``.
         slope: ``(...)`` the cone's slope, or ``None``.
+        quadratic: ``False`` when the gradient and Hessian are zero (the cone is the whole expansion).
     """
 
     value: Tensor
@@ -71,6 +72,7 @@ class CostExpansion:
     hessian: Tensor
     offset: Tensor | None = None
     slope: Tensor | None = None
+    quadratic: bool = True
 
     @property
     def total(self) -> Tensor:
@@ -89,9 +91,12 @@ class CostExpansion:
         Returns:
             ``(B, P, T, K)``.
         """
-        linear = torch.einsum("bpte,bpke->bptk", self.gradient, delta)
-        curved = torch.einsum("bptef,bpkf->bptke", self.hessian, delta)
-        out = self.value.unsqueeze(-1) + linear + 0.5 * (curved * delta.unsqueeze(2)).sum(-1)
+        if self.quadratic:
+            linear = torch.einsum("bpte,bpke->bptk", self.gradient, delta)
+            curved = torch.einsum("bptef,bpkf->bptke", self.hessian, delta)
+            out = self.value.unsqueeze(-1) + linear + 0.5 * (curved * delta.unsqueeze(2)).sum(-1)
+        else:
+            out = self.value.unsqueeze(-1).expand(*self.value.shape, delta.shape[-2])
         if self.offset is None or self.slope is None:
             return out
         d = self.offset.shape[-1]
@@ -110,7 +115,7 @@ class CostExpansion:
         hessian = self.hessian.clone()
         hessian[..., :d, :d] = hessian[..., :d, :d] - (slope / r)[..., None, None] * (
             eye - unit[..., :, None] * unit[..., None, :])
-        return CostExpansion(self.value - slope * r, gradient, hessian, offset, slope)
+        return CostExpansion(self.value - slope * r, gradient, hessian, offset, slope, self.quadratic)
 
 
 def couplings(coefficients: np.ndarray, segments: int) -> int:
@@ -338,10 +343,15 @@ def shortest_path_expansion(waypoints: Tensor, cost: Tensor) -> CostExpansion:
     length = (waypoints[..., 1:, :] - waypoints[..., :1, :]).norm(dim=-1)
     first = (length > 1e-12).to(torch.int64).argmax(-1)  # the first point away from the source
     corner = torch.gather(waypoints[..., 1:, :], -2, first[..., None, None].expand(*first.shape, 1, d))[..., 0, :]
-    offset = waypoints[..., 0, :] - corner
+    return corner_cone(waypoints[..., 0, :] - corner, cost)
+
+
+def corner_cone(offset: Tensor, cost: Tensor) -> CostExpansion:
+    """The expansion ``|Q − c| + V(c)`` of route lengths ``cost`` ``(...)`` with ``offset = Q* − c`` ``(..., D)``."""
+    d = offset.shape[-1]
     ok = cost.isfinite()
     offset = torch.where(ok[..., None], offset, torch.zeros_like(offset))
     slope = ok.to(cost.dtype)
     rest = torch.where(ok, cost - offset.norm(dim=-1), cost)
     zeros = torch.zeros((*cost.shape, d), dtype=cost.dtype)
-    return CostExpansion(rest, zeros, torch.zeros((*cost.shape, d, d), dtype=cost.dtype), offset, slope)
+    return CostExpansion(rest, zeros, torch.zeros((*cost.shape, d, d), dtype=cost.dtype), offset, slope, False)

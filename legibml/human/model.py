@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from legibml.human.distribution import Spread, keep_free, mode_basis
+from legibml.human.distribution import Spread, keep_free, mode_basis, observed_draws
 from legibml.human.domain import ModelDomain
 from legibml.human.expansion import CostExpansion
 from legibml.human.frame import ModelFrame
@@ -240,6 +240,36 @@ class HumanModel(ABC):
             (:func:`~legibml.human.distribution.keep_free`); an unreachable
             pair's draws are its planned path.
         """
+        waypoints, basis, amplitude = self._bends(scene, paths, noise)
+        bend = torch.einsum("bptkm,bptmld->bptkld", amplitude, basis)
+        if scene is None:
+            return waypoints.unsqueeze(-3) + bend
+        return keep_free(scene, waypoints, bend, self.clearance)
+
+    def draw_observed(self, scene: SceneBatch, paths: Paths, noise: Tensor, fractions: Tensor,
+                      heading: bool) -> tuple[Tensor, Tensor | None]:
+        """Where :meth:`draw`'s trajectories pass at fractions of their arc length, without the trajectories.
+
+        The same draws, pulled back into free space alike, in one compiled
+        loop (:func:`~legibml.human.distribution.observed_draws`); values
+        only (no gradient).
+
+        Args:
+            scene: ``B`` layouts.
+            paths, noise: As :meth:`draw`.
+            fractions: ``(F,)`` in ``[0, 1]``.
+            heading: Also give the draws' unit tangents there.
+
+        Returns:
+            ``(B, P, T, K, F, D)`` points and, with ``heading``, tangents (else ``None``).
+        """
+        waypoints, basis, amplitude = self._bends(scene, paths, noise)
+        points, tangents = observed_draws(scene, waypoints, basis, amplitude, fractions, self.clearance)
+        return points, tangents if heading else None
+
+    def _bends(self, scene: SceneBatch | None, paths: Paths, noise: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The waypoints draws bend ``(B, P, T, L', D)``, their bends ``(B, P, T, M, L', D)`` and each draw's
+        amplitudes ``(B, P, T, K, M)`` (zero for an unreachable pair)."""
         if self.spread is None:
             raise ValueError(f"the {self.name} model has no spread: it draws no trajectories")
         waypoints = self.draw_waypoints(paths)
@@ -247,10 +277,7 @@ class HumanModel(ABC):
         factor = self.bend_factor(scene, waypoints, basis)
         amplitude = torch.einsum("bptmn,ptkn->bptkm", factor, noise.to(factor.dtype))
         amplitude = torch.where(paths.reachable[..., None, None], amplitude, torch.zeros_like(amplitude))
-        bend = torch.einsum("bptkm,bptmld->bptkld", amplitude, basis)
-        if scene is None:
-            return waypoints.unsqueeze(-3) + bend
-        return keep_free(scene, waypoints, bend, self.clearance)
+        return waypoints, basis, amplitude
 
     @abstractmethod
     def cost_to_go_expansion(

@@ -47,7 +47,7 @@ from legibml.geometry import (
     safe_norm,
 )
 from legibml.human.distribution import Spread
-from legibml.human.expansion import CostExpansion, shortest_path_expansion
+from legibml.human.expansion import CostExpansion, corner_cone, shortest_path_expansion
 from legibml.human.model import HumanModel, Observation, Paths
 from legibml.human.perturbations import densify
 from legibml.human.visibility import (
@@ -232,13 +232,21 @@ class ShortestPathModel(HumanModel):
     ) -> CostExpansion:
         """Route lengths and their exact local expansion in the source
         (:func:`~legibml.human.expansion.shortest_path_expansion`); ``heading`` is ignored."""
-        with torch.no_grad():
-            paths = self.plan(scene, sources, targets)
-        found = shortest_path_expansion(paths.waypoints, paths.cost)
-        if pairs is None:
-            return found
-        value = torch.where(pairs[None], found.value, torch.full_like(found.value, math.nan))
-        return CostExpansion(value, found.gradient, found.hessian, found.offset, found.slope)
+        if scene is None or sources.shape[-1] != 2:
+            with torch.no_grad():
+                paths = self.plan(scene, sources, targets)
+            found = shortest_path_expansion(paths.waypoints, paths.cost)
+            if pairs is None:
+                return found
+            value = torch.where(pairs[None], found.value, torch.full_like(found.value, math.nan))
+            return CostExpansion(value, found.gradient, found.hessian, found.offset, found.slope, found.quadratic)
+        g = self._graph(scene, reuse=True)
+        cost, direct, head, _, _, _ = _routes(g, sources, targets, pairs, False)
+        p = sources.shape[1]
+        corner = targets.detach()[:, None].expand(-1, p, -1, -1)
+        if g.nodes.shape[1]:
+            corner = torch.where(direct[..., None], corner, _gather_points(g.nodes.detach(), head))
+        return corner_cone(sources.detach()[:, :, None] - corner, cost)
 
     def _solve(
         self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool, pairs: Tensor | None = None
@@ -246,12 +254,7 @@ class ShortestPathModel(HumanModel):
         g = self._graph(scene, reuse=not want_paths)
         b, n = g.nodes.shape[:2]
         p, t = sources.shape[1], targets.shape[1]
-        wanted = np.ones((p, t), dtype=np.bool_) if pairs is None else np.ascontiguousarray(pairs.numpy())
-        use_torch_threads()
-        cost, direct, head, last, chain, waypoints = (torch.from_numpy(a) for a in _route(
-            float64_array(sources), float64_array(targets), float64_array(g.nodes), np.ascontiguousarray(g.valid.numpy()),
-            float64_array(g.dist), np.ascontiguousarray(g.next_hop.numpy()), want_paths, wanted, *g.blockers.arrays))
-        cost = cost.to(sources.dtype)  # (B, P, T); inf where unreachable
+        cost, direct, head, last, chain, waypoints = _routes(g, sources, targets, pairs, want_paths)  # cost inf: none
         records = _records(sources, targets, g)
         if records:
             # The gradient of the same routes' lengths, recomputed from the coordinates; the values stay the loop's.
@@ -278,6 +281,19 @@ class ShortestPathModel(HumanModel):
             tracked = torch.where(reachable[..., None, None], tracked, src.expand_as(tracked))
             waypoints = waypoints + (tracked - tracked.detach())
         return cost, waypoints
+
+
+def _routes(graph: _Graph, sources: Tensor, targets: Tensor, pairs: Tensor | None,
+            want_paths: bool) -> tuple[Tensor, ...]:
+    """:func:`_route`'s outputs as tensors, the cost in the sources' dtype (the pairs ``(P, T)`` asked for)."""
+    wanted = (np.ones((sources.shape[1], targets.shape[1]), dtype=np.bool_) if pairs is None
+              else np.ascontiguousarray(pairs.numpy()))
+    use_torch_threads()
+    cost, *rest = (torch.from_numpy(a) for a in _route(
+        float64_array(sources), float64_array(targets), float64_array(graph.nodes),
+        np.ascontiguousarray(graph.valid.numpy()), float64_array(graph.dist),
+        np.ascontiguousarray(graph.next_hop.numpy()), want_paths, wanted, *graph.blockers.arrays))
+    return (cost.to(sources.dtype), *rest)
 
 
 def _records(sources: Tensor, targets: Tensor, graph: _Graph) -> bool:

@@ -60,8 +60,8 @@ class Blockers:
         stays inside ``bounds`` and every segment passes clear (:meth:`visible`'s test); the last scale if none.
 
         Args:
-            base: ``(B, N, L, 2)`` polylines, metres.
-            bend: ``(B, N, K, L, 2)`` bends of each.
+            base: ``(B, N, L, D)`` polylines, metres (the first two coordinates count).
+            bend: ``(B, N, K, L, D)`` bends of each.
             bounds: ``(B, 2, 2)`` the workspace's lower and upper corners.
             scales: Scales to try, in order.
         """
@@ -269,30 +269,37 @@ def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarra
     return out
 
 
+@numba.njit(cache=True, inline="always")
+def bent_clear(b: int, base: np.ndarray, bend: np.ndarray, t: float, bounds: np.ndarray, convex: np.ndarray,
+               counts: np.ndarray, box: np.ndarray, concave: np.ndarray,
+               concave_counts: np.ndarray) -> bool:  # pragma: no cover (compiled)
+    """Whether ``base + t · bend`` (each ``(L, D)``; the first two coordinates count) stays inside layout ``b``'s
+    ``bounds`` ``(B, 2, 2)`` and every segment of it passes clear (:func:`segment_clear`)."""
+    lo_x, lo_y = bounds[b, 0, 0] - 1e-9, bounds[b, 0, 1] - 1e-9
+    hi_x, hi_y = bounds[b, 1, 0] + 1e-9, bounds[b, 1, 1] + 1e-9
+    px, py = base[0, 0] + t * bend[0, 0], base[0, 1] + t * bend[0, 1]
+    for j in range(1, base.shape[0]):
+        qx, qy = base[j, 0] + t * bend[j, 0], base[j, 1] + t * bend[j, 1]
+        if qx < lo_x or qx > hi_x or qy < lo_y or qy > hi_y or not segment_clear(
+                b, px, py, qx, qy, convex, counts, box, concave, concave_counts):
+            return False
+        px, py = qx, qy
+    return True
+
+
 @numba.njit(cache=True, parallel=True)
 def _pull_back(base: np.ndarray, bend: np.ndarray, bounds: np.ndarray, scales: np.ndarray, convex: np.ndarray,
                counts: np.ndarray, concave: np.ndarray, concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover
     """The loop behind :meth:`Blockers.pull_back`."""
-    n_batch, n, n_k, n_l = bend.shape[0], bend.shape[1], bend.shape[2], bend.shape[3]
+    n_batch, n, n_k = bend.shape[0], bend.shape[1], bend.shape[2]
     out = np.full((n_batch, n, n_k), scales[-1])
     for b in numba.prange(n_batch):
         box = bounding_boxes(b, convex, counts)
-        lo_x, lo_y, hi_x, hi_y = bounds[b, 0, 0] - 1e-9, bounds[b, 0, 1] - 1e-9, bounds[b, 1, 0] + 1e-9, \
-            bounds[b, 1, 1] + 1e-9
         for i in range(n):
             for k in range(n_k):
                 for t in scales:
-                    ok = True
-                    px, py = base[b, i, 0, 0] + t * bend[b, i, k, 0, 0], base[b, i, 0, 1] + t * bend[b, i, k, 0, 1]
-                    for j in range(1, n_l):
-                        qx = base[b, i, j, 0] + t * bend[b, i, k, j, 0]
-                        qy = base[b, i, j, 1] + t * bend[b, i, k, j, 1]
-                        if qx < lo_x or qx > hi_x or qy < lo_y or qy > hi_y or not segment_clear(
-                                b, px, py, qx, qy, convex, counts, box, concave, concave_counts):
-                            ok = False
-                            break
-                        px, py = qx, qy
-                    if ok:
+                    if bent_clear(b, base[b, i], bend[b, i, k], t, bounds, convex, counts, box, concave,
+                                  concave_counts):
                         out[b, i, k] = t
                         break
     return out

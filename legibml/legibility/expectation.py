@@ -34,7 +34,13 @@ from torch import Tensor
 
 from legibml.geometry import points_at_arc_length, tangent_at_arc_length
 from legibml.human import HumanModel
-from legibml.legibility.posterior import _others_max, exact_env_legibility, goal_posterior, smooth_env_legibility
+from legibml.legibility.posterior import (
+    _others_max,
+    expanded_env_legibility,
+    expected_env_legibility,
+    goal_posterior,
+    smooth_env_legibility,
+)
 from legibml.scene import SceneBatch
 
 if TYPE_CHECKING:
@@ -48,9 +54,19 @@ CHUNK = 8
 
 
 def draw_noise(model: HumanModel, sources: int, goals: int, dim: int, count: int, seed: int) -> Tensor:
-    """``(S, G, K, M)`` the standard normal numbers of the draws: a function of the seed and the shape only."""
-    generator = torch.Generator().manual_seed(int(seed))
-    return torch.randn((sources, goals, count, model.bend_count(dim)), generator=generator, dtype=torch.float64)
+    """``(S, G, K, M)`` the standard normal numbers of the draws: a function of the seed and the shape only.
+
+    Randomised quasi-Monte Carlo: consecutive blocks of ``K`` points of one
+    Sobol sequence in ``M`` dimensions, scrambled by ``seed`` (Owen), mapped
+    through the normal quantile. Each block is as evenly spread as ``K``
+    points of the sequence can be, so ``K`` draws estimate an expectation
+    about as well as many times more independent ones; another seed gives
+    an independent scrambling.
+    """
+    m = model.bend_count(dim)
+    engine = torch.quasirandom.SobolEngine(m, scramble=True, seed=int(seed))
+    uniform = engine.draw(sources * goals * count, dtype=torch.float64).clamp(1e-12, 1 - 1e-12)
+    return torch.special.ndtri(uniform).reshape(sources, goals, count, m)
 
 
 def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: HumanModel, temperature: float | None,
@@ -94,32 +110,33 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
     k = objective.draws if count is None else min(int(count), objective.draws)
     noise = draw_noise(model, s, m, d, objective.draws, objective.draw_seed)[:, :, :k]
     with torch.set_grad_enabled(grad):
-        drawn = model.draw(batch, paths, noise)  # (B, S, m, K, L', D)
-        points, _ = points_at_arc_length(drawn, fractions)  # (B, S, m, K, F, D)
-        heading = None
         observed = model.observe(batch, paths, fractions)
-        if observed.heading is not None:
-            heading = tangent_at_arc_length(drawn, fractions)
+        if grad:  # the draws themselves, differentiable in the layout (reparameterised)
+            drawn = model.draw(batch, paths, noise)  # (B, S, m, K, L', D)
+            points, _ = points_at_arc_length(drawn, fractions)  # (B, S, m, K, F, D)
+            heading = None if observed.heading is None else tangent_at_arc_length(drawn, fractions)
+        else:
+            points, heading = model.draw_observed(batch, paths, noise, fractions, observed.heading is not None)
     needed = objective._needed  # (S, m, m): (start, true goal, goal) pairs some state uses
-    if method == "expansion":
-        from_q = _expanded(batch, model, observed.points, observed.heading, points, heading, goals, needed)
-    else:
-        from_q = _solved(batch, model, points, heading, goals, needed)
-    # from_q: (B, S, m, K, F, m) costs-to-go from each draw's Q to each goal.
     pk, pg = objective._pair_group, objective._pair_goal
     n_pairs = len(pk)
     sp = objective._start_index[pk]
     pair = sp * m + pg
-    from_q = from_q.reshape(b, s * m, k, f, m).index_select(1, pair).permute(0, 2, 1, 3, 4)  # (B, K, P, F, m)
-    from_s = paths.cost.index_select(1, sp)[:, None].expand(b, k, n_pairs, m)  # (B, K, P, m)
-    prefix = torch.zeros((b, k, n_pairs, f), dtype=from_q.dtype)
     valid = objective._valid[pk]  # (P, m)
-    if temperature is None:
-        post, leg = exact_env_legibility(prefix.reshape(b * k, n_pairs, f), from_q.reshape(b * k, n_pairs, f, m),
-                                         from_s.reshape(b * k, n_pairs, m), valid, pg, objective.beta,
-                                         objective.penalty)
-        post, leg = post.reshape(b, k, n_pairs, f, m), leg.reshape(b, k, n_pairs, f)
+    if method == "expansion":
+        post, leg, correct = _expanded(batch, model, observed.points, observed.heading, points, heading, goals,
+                                       needed, pair, paths.cost.index_select(1, sp), valid, pg, objective)
     else:
+        from_q = _solved(batch, model, points, heading, goals, needed)  # (B, S, m, K, F, m)
+        from_q = from_q.reshape(b, s * m, k, f, m).index_select(1, pair).permute(0, 2, 1, 3, 4)  # (B, K, P, F, m)
+    if method == "expansion":
+        pass  # the fused loop gave them
+    elif temperature is None:
+        post, leg, correct = expected_env_legibility(from_q, paths.cost.index_select(1, sp), valid, pg,
+                                                     objective.beta, objective.penalty)
+    else:
+        from_s = paths.cost.index_select(1, sp)[:, None].expand(b, k, n_pairs, m)  # (B, K, P, m)
+        prefix = torch.zeros((b, k, n_pairs, f), dtype=from_q.dtype)
         mask = valid[None, None, :, None, :].expand(b, k, n_pairs, f, m)
         post = goal_posterior(prefix, from_q, from_s[:, :, :, None, :].expand(b, k, n_pairs, f, m), mask,
                               objective.beta)
@@ -127,10 +144,9 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
         leg = smooth_env_legibility(post, true, mask, objective.penalty, temperature)
         true_ok = paths.cost.index_select(1, sp).gather(2, pg.view(1, n_pairs, 1).expand(b, n_pairs, 1)).isfinite()
         leg = torch.where(true_ok[:, None], leg, torch.full_like(leg, -objective.penalty))
-    true = pg.view(1, 1, n_pairs, 1).expand(b, k, n_pairs, f)
-    p_true, p_rival = _others_max(post, true, valid[None, None, :, None, :].expand_as(post))
-    correct = (p_true > p_rival).to(post.dtype).mean(1)  # (B, P, F)
-    post, leg = post.mean(1), leg.mean(1)
+        p_true, p_rival = _others_max(post, true, mask)
+        correct = (true_ok[:, None] & (p_true > p_rival)).to(post.dtype).mean(1)  # (B, P, F)
+        post, leg = post.mean(1), leg.mean(1)
     per_group = leg.new_zeros((b, len(objective.groups))).index_add(1, pk, leg.sum(-1))
     total = (per_group * objective._weight.to(leg.dtype)).sum(-1)
     groups = len(objective.groups)
@@ -146,8 +162,10 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
 
 
 def _expanded(batch: SceneBatch, model: HumanModel, centre: Tensor, centre_heading: Tensor | None, points: Tensor,
-              heading: Tensor | None, goals: Tensor, needed: Tensor) -> Tensor:
-    """``(B, S, m, K, F, m)`` costs-to-go from the drawn points by each expansion about the optimum's."""
+              heading: Tensor | None, goals: Tensor, needed: Tensor, pair: Tensor, from_s: Tensor, valid: Tensor,
+              true: Tensor, objective: TaskObjective) -> tuple[Tensor, Tensor, Tensor]:
+    """Mean posterior, EnvLegibility and share right over the draws, each draw's costs-to-go from the expansions
+    about the optimum's points (:func:`legibml.legibility.posterior.expanded_env_legibility`)."""
     b, s, m, k, f, d = points.shape
     sources = centre.reshape(b, s * m * f, d)
     head = None if centre_heading is None else centre_heading.reshape(b, s * m * f, d)
@@ -162,8 +180,8 @@ def _expanded(batch: SceneBatch, model: HumanModel, centre: Tensor, centre_headi
         raise ValueError(f"the {model.name} model's expansion has {found.gradient.shape[-1]} variables, "
                          f"the draws move {e}")
     move = move.permute(0, 1, 2, 4, 3, 5).reshape(b, s * m * f, k, e)
-    cost = found.at(move)  # (B, S·m·F, m, K)
-    return cost.reshape(b, s, m, f, m, k).permute(0, 1, 2, 5, 3, 4)
+    rows = (pair[:, None] * f + torch.arange(f)[None, :])  # (P, F): each pair's row at each fraction
+    return expanded_env_legibility(found, move, rows, from_s, valid, true, objective.beta, objective.penalty)
 
 
 def _solved(batch: SceneBatch, model: HumanModel, points: Tensor, heading: Tensor | None, goals: Tensor,

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.human.expansion import CostExpansion
 from legibml.human.visibility import use_torch_threads
 
 
@@ -227,3 +228,170 @@ def _env_legibility_loop(prefix: np.ndarray, from_q: np.ndarray, from_s: np.ndar
                 else:
                     leg[b, p, f] = mine - other if mine > other else -penalty
     return post, leg
+
+
+@numba.njit(cache=True, inline="always")
+def _sums(n_b, n_p, n_f, n_g):  # pragma: no cover (compiled)
+    """Zeroed sums over draws: the posterior ``(B, P, F, G)``, EnvLegibility and right ``(B, P, F)``."""
+    return np.zeros((n_b, n_p, n_f, n_g)), np.zeros((n_b, n_p, n_f)), np.zeros((n_b, n_p, n_f))
+
+
+@numba.njit(cache=True, inline="always")
+def _scratch(n_g):  # pragma: no cover (compiled)
+    """A draw's logits, probabilities and usable goals, ``(G,)`` each."""
+    return np.empty(n_g), np.empty(n_g), np.empty(n_g, dtype=np.bool_)
+
+
+@numba.njit(cache=True, inline="always")
+def _tally(logits, ok, top, prob, valid, true, true_ok, draws, penalty, post, leg, right,
+           f):  # pragma: no cover (compiled)
+    """Add one draw's posterior (from its ``logits`` over the goals that are ``ok``, largest ``top``) to
+    ``post`` ``(G,)``, and its EnvLegibility and whether the true goal is the strict argmax to ``leg[f]``
+    and ``right[f]``, each divided by the number of ``draws``."""
+    n_g = logits.shape[0]
+    if not math.isfinite(top):
+        top = 0.0
+    total = 0.0
+    for g in range(n_g):
+        prob[g] = math.exp(logits[g] - top) if ok[g] else 0.0
+        total += prob[g]
+    for g in range(n_g):
+        if total > 0.0:
+            prob[g] /= total
+        post[g] += prob[g] / draws
+    other = 0.0
+    for g in range(n_g):
+        if valid[g] and g != true:
+            other = max(other, prob[g])
+    mine = prob[true]
+    if true_ok and mine > other:
+        leg[f] += (mine - other) / draws
+        right[f] += 1.0 / draws
+    else:
+        leg[f] -= penalty / draws
+
+
+def expected_env_legibility(cost_from_q: Tensor, cost_from_s: Tensor, valid: Tensor, true_goal: Tensor, beta: float,
+                            penalty: float) -> tuple[Tensor, Tensor, Tensor]:
+    """EnvLegibility averaged over draws, in one compiled loop, without gradient.
+
+    For every draw ``k`` of an observed point, the posterior of
+    :func:`exact_env_legibility` with the part walked left out (it is the
+    same for every goal and cancels).
+
+    Args:
+        cost_from_q: ``(B, K, P, F, G)`` ``C(ξ*_{Q_k→G})`` from each draw's point.
+        cost_from_s: ``(B, P, G)`` ``C(ξ*_{S→G})``.
+        valid: ``(P, G)`` the goals in each pair's 𝒢.
+        true_goal: ``(P,)`` each pair's true goal.
+        beta: Rationality, per unit of cost.
+        penalty: The cost ``c`` of a wrong prediction.
+
+    Returns:
+        ``(B, P, F, G)`` the mean posterior, ``(B, P, F)`` the mean
+        EnvLegibility and ``(B, P, F)`` the share of draws whose true goal is
+        the posterior's strict argmax (an unreachable true goal scores
+        ``-penalty`` and is never right).
+    """
+    use_torch_threads()
+    post, leg, right = _expected_loop(
+        np.ascontiguousarray(cost_from_q.detach().to(torch.float64).numpy()),
+        np.ascontiguousarray(cost_from_s.detach().to(torch.float64).numpy()),
+        np.ascontiguousarray(valid.numpy()), np.ascontiguousarray(true_goal.to(torch.int64).numpy()),
+        float(beta), float(penalty))
+    dtype = cost_from_q.dtype
+    return torch.from_numpy(post).to(dtype), torch.from_numpy(leg).to(dtype), torch.from_numpy(right).to(dtype)
+
+
+@numba.njit(cache=True, parallel=True)
+def _expected_loop(from_q: np.ndarray, from_s: np.ndarray, valid: np.ndarray, true: np.ndarray, beta: float,
+                   penalty: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
+    """The loop behind :func:`expected_env_legibility`."""
+    n_b, n_k, n_p, n_f, n_g = from_q.shape
+    post, leg, right = _sums(n_b, n_p, n_f, n_g)
+    for b in numba.prange(n_b):
+        logits, prob, ok = _scratch(n_g)
+        for p in range(n_p):
+            t = true[p]
+            for f in range(n_f):
+                for k in range(n_k):
+                    top = -np.inf
+                    for g in range(n_g):
+                        ok[g] = valid[p, g] and math.isfinite(from_q[b, k, p, f, g]) and math.isfinite(from_s[b, p, g])
+                        if ok[g]:
+                            logits[g] = -beta * (from_q[b, k, p, f, g] - from_s[b, p, g])
+                            top = max(top, logits[g])
+                    _tally(logits, ok, top, prob, valid[p], t, math.isfinite(from_s[b, p, t]), n_k, penalty,
+                           post[b, p, f], leg[b, p], right[b, p], f)
+    return post, leg, right
+
+
+def expanded_env_legibility(expansion: CostExpansion, move: Tensor, rows: Tensor, cost_from_s: Tensor, valid: Tensor,
+                            true_goal: Tensor, beta: float, penalty: float) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`expected_env_legibility` with each draw's costs-to-go from expansions, fused into one compiled loop.
+
+    Args:
+        expansion: ``(B, R, G)`` expansions of the costs-to-go from ``R`` observed points to every goal
+            (:class:`~legibml.human.expansion.CostExpansion`, with a cone).
+        move: ``(B, R, K, E)`` each draw's move of each point (and heading).
+        rows: ``(P, F)`` the row of each scored pair at each fraction.
+        cost_from_s, valid, true_goal, beta, penalty: As :func:`expected_env_legibility`.
+
+    Returns:
+        As :func:`expected_env_legibility`.
+    """
+    if expansion.offset is None or expansion.slope is None:
+        raise ValueError("expanded_env_legibility takes expansions with a cone")
+    use_torch_threads()
+    b = move.shape[0]
+    p, f = rows.shape
+    e = move.shape[-1]
+    gradient = expansion.gradient if expansion.quadratic else expansion.gradient.new_zeros((b, 0, 0, e))
+    hessian = expansion.hessian if expansion.quadratic else expansion.hessian.new_zeros((b, 0, 0, e, e))
+    post, leg, right = _expanded_loop(
+        *(np.ascontiguousarray(t.detach().to(torch.float64).numpy()) for t in (
+            expansion.value, gradient, hessian, expansion.offset, expansion.slope, move, cost_from_s)),
+        bool(expansion.quadratic), np.ascontiguousarray(rows.to(torch.int64).numpy()),
+        np.ascontiguousarray(valid.numpy()), np.ascontiguousarray(true_goal.to(torch.int64).numpy()),
+        float(beta), float(penalty))
+    dtype = move.dtype
+    return torch.from_numpy(post).to(dtype), torch.from_numpy(leg).to(dtype), torch.from_numpy(right).to(dtype)
+
+
+@numba.njit(cache=True, parallel=True)
+def _expanded_loop(value, gradient, hessian, offset, slope, move, from_s, quadratic, rows, valid, true, beta,
+                   penalty):  # pragma: no cover (compiled)
+    """The loop behind :func:`expanded_env_legibility`."""
+    n_b, n_r, n_k, n_e = move.shape
+    n_p, n_f = rows.shape
+    n_g = value.shape[2]
+    n_d = offset.shape[3]
+    post, leg, right = _sums(n_b, n_p, n_f, n_g)
+    for b in numba.prange(n_b):
+        logits, prob, ok = _scratch(n_g)
+        for p in range(n_p):
+            t = true[p]
+            for f in range(n_f):
+                r = rows[p, f]
+                for k in range(n_k):
+                    top = -np.inf
+                    for g in range(n_g):
+                        cost = value[b, r, g]
+                        ok[g] = valid[p, g] and math.isfinite(cost) and math.isfinite(from_s[b, p, g])
+                        if not ok[g]:
+                            continue
+                        sq = 0.0
+                        for i in range(n_d):
+                            sq += (offset[b, r, g, i] + move[b, r, k, i]) ** 2
+                        cost += slope[b, r, g] * math.sqrt(sq)
+                        if quadratic:
+                            for i in range(n_e):
+                                acc = 0.0
+                                for j in range(n_e):
+                                    acc += hessian[b, r, g, i, j] * move[b, r, k, j]
+                                cost += (gradient[b, r, g, i] + 0.5 * acc) * move[b, r, k, i]
+                        logits[g] = -beta * (cost - from_s[b, p, g])
+                        top = max(top, logits[g])
+                    _tally(logits, ok, top, prob, valid[p], t, math.isfinite(from_s[b, p, t]), n_k, penalty,
+                           post[b, p, f], leg[b, p], right[b, p], f)
+    return post, leg, right
