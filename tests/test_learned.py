@@ -229,6 +229,7 @@ def _warehouse_job(weights: list[float] | None = None, scales: list[float] | Non
     ``weights``, ``scales`` and ``beta`` replace the shipped model's, keeping its settings.
     """
     from legibml.human import resolve_human
+    from legibml.legibility import TaskObjective
     from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
 
     config = load_search_config(ROOT / "search" / "warehouse.toml")
@@ -242,8 +243,13 @@ def _warehouse_job(weights: list[float] | None = None, scales: list[float] | Non
     model.iterations = config.model_iterations
     enc = LayoutEncoding(scene, barriers=config.layout.barriers, barrier_size=tuple(config.layout.barrier_size),
                          move_items=config.layout.move_items)
+    chosen = setup.beta if beta is None else beta
+    # The exact objective at the fractions these checks were measured at: they test the walking model's
+    # gradients and optima, which the expected objective's draws would blur.
+    exact = TaskObjective(scene.task, scene.goal_indices(), chosen, scene.spec.legibility.penalty, [0.2, 0.4, 0.6],
+                          scene.spec.task.start_mode, scene.turns)
     problem = LayoutProblem(scene, model, enc, list(config.archive.measures), config.algorithm.temperature,
-                            config.algorithm.constraint_weight, beta=setup.beta if beta is None else beta)
+                            config.algorithm.constraint_weight, beta=chosen, objective=exact)
     return problem, enc, model
 
 

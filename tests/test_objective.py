@@ -45,7 +45,7 @@ def test_shipped_scenes_dp_equals_enumeration(tabletop_barriers, warehouse) -> N
     for scene in (tabletop_barriers, warehouse, Scene.from_dict(uniform)):
         model = ShortestPathModel(scene.clearance)
         with torch.no_grad():
-            fast = float(TaskObjective.from_scene(scene)(scene.to_batch(), model)[0])
+            fast = float(TaskObjective.from_scene(scene).with_draws(None)(scene.to_batch(), model)[0])
         assert fast == pytest.approx(enumerated_objective([scene], model)[0], abs=1e-9)
 
 

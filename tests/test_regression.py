@@ -19,9 +19,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = [
     ("tabletop.toml", None, -77.92513492916743),  # the expected objective: 32 quasi-random draws, spread 0.1445
     ("tabletop-barriers.toml", None, -19.72438535033409),
-    ("warehouse.toml", None, 578.5399954323298),
+    ("warehouse.toml", None, 189.61611389681153),
     ("tabletop.toml", "models/reaching.pt", 295.7734010305553),  # expected: the exact objective gives 589.86
-    ("warehouse.toml", "models/walking.pt", 720.9292193907834),
+    ("warehouse.toml", "models/walking.pt", 426.6152642427692),
 ]
 
 

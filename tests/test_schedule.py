@@ -114,9 +114,10 @@ def test_score_reads_a_schedule(tmp_path: Path, capsys) -> None:
     path.write_text(tomli_w.dumps(warehouse(varied_schedule())))
     assert main(["score", str(path), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
-    objective, batches = ScheduleObjective.from_scene(Scene.from_file(path))
+    scene = Scene.from_file(path)
+    objective, batches = ScheduleObjective.from_scene(scene)
     with torch.no_grad():
-        expected = float(objective(batches, ShortestPathModel(0.3))[0])
+        expected = float(objective(batches, ShortestPathModel(0.3, spread=scene.spec.human.shortest_path_spread))[0])
     assert report["objective"] == pytest.approx(expected, rel=1e-12) and report["schedule"] == len(varied_schedule())
     assert sum(st["weight"] * st["score"] for st in report["states"]) == pytest.approx(expected, rel=1e-12)
 
