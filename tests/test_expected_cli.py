@@ -52,7 +52,7 @@ def test_a_search_report_and_its_best_scene_reproduce_through_score(tmp_path: Pa
                                                                     capsys: pytest.CaptureFixture[str]) -> None:
     """``legibml score best.toml`` gives the search's best objective without flags: the scene names the model."""
     scene = tmp_path / "tabletop.toml"
-    text = (SCENES / "tabletop.toml").read_text().replace("draws = 32", "draws = 8").replace("draw_seed = 0",
+    text = (SCENES / "tabletop.toml").read_text().replace("draws = 128", "draws = 8").replace("draw_seed = 0",
                                                                                           "draw_seed = 3")
     scene.write_text(text)
     config = tiny_config(tmp_path, "map-elites", iterations=2)

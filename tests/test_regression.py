@@ -17,11 +17,11 @@ from legibml.cli import main
 ROOT = Path(__file__).resolve().parents[1]
 
 SHIPPED = [
-    ("tabletop.toml", None, -77.92513492916743),  # the expected objective: 32 quasi-random draws, spread 0.1445
-    ("tabletop-barriers.toml", None, -19.72438535033409),
-    ("warehouse.toml", None, 189.61611389681153),
-    ("tabletop.toml", "models/reaching.pt", 295.7734010305553),  # expected: the exact objective gives 589.86
-    ("warehouse.toml", "models/walking.pt", 426.6152642427692),
+    ("tabletop.toml", None, -72.54612074761906),  # the expected objective: 128 quasi-random draws, spread 0.1445
+    ("tabletop-barriers.toml", None, -13.16189319743448),
+    ("warehouse.toml", None, 189.81788375360844),
+    ("tabletop.toml", "models/reaching.pt", 286.9734170427936),  # expected: the exact objective gives 589.86
+    ("warehouse.toml", "models/walking.pt", 420.74511150551814),
 ]
 
 

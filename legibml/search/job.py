@@ -515,12 +515,15 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
     return report
 
 
-def _scored_by(config: SearchConfig, config_path: Path, out: Path, model: object) -> tuple[str, int | None]:
-    """``[human] model`` and ``iterations`` for the scenes a search writes into ``out``: the model that scored
-    them (a ``.pt`` path relative to ``out``), so that ``legibml score`` of such a scene reproduces its objective."""
+def _scored_by(config: SearchConfig, config_path: Path, folder: Path, model: object) -> tuple[str, int | None]:
+    """``[human] model`` and ``iterations`` for the scenes a search writes into ``folder``: the model that scored
+    them, so that ``legibml score`` of such a scene reproduces its objective. A ``.pt`` path is relative to
+    ``folder`` when the two share a top-level folder, else absolute."""
     name = config.model
     if name.endswith(".pt"):
-        name = os.path.relpath(relative_to(config_path, name).resolve(), out.resolve())
+        path, here = relative_to(config_path, name).resolve(), folder.resolve()
+        shared = os.path.commonpath([path, here]) != path.anchor
+        name = os.path.relpath(path, here) if shared else str(path)
     return name, model.iterations if isinstance(model, LearnedModel) else None
 
 
@@ -548,13 +551,13 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         outside: dict[str, float | None] = {
             "baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0]), "best": None,
             "elites_max": None}
-    scored_by = _scored_by(config, config_path, out, model)
     if len(frame):
+        in_elites = _scored_by(config, config_path, elites, model)
         for idx, sol in zip(data["index"], data["solution"]):
-            encoding.to_scene(sol).with_human(*scored_by).save(elites / f"cell-{int(idx)}.toml")
+            encoding.to_scene(sol).with_human(*in_elites).save(elites / f"cell-{int(idx)}.toml")
         best = archive.best_elite
         best_objective = float(best["objective"])
-        best_scene = encoding.to_scene(best["solution"]).with_human(*scored_by)
+        best_scene = encoding.to_scene(best["solution"]).with_human(*_scored_by(config, config_path, out, model))
         best_scene.save(out / "best.toml")
         with torch.no_grad():
             outside["best"] = float(problem.objective.outside_domain(best_scene.to_batch(), model)[0])
