@@ -407,10 +407,12 @@ def _print_settings(report: dict[str, Any]) -> None:
 def _print_search(report: dict[str, Any], out: Path) -> None:
     print(f"algorithm  {report['algorithm']} with {report['model']}")
     _print_settings(report)
-    print(f"archive    {report['elites']} elites, coverage {report['coverage']:.3f}, QD score {report['qd_score']:.1f}")
-    best = report["best_objective"]
+    print(f"archive    {report['elites']} elites, coverage {report['coverage']:.3f}, QD score {report['qd_score']:.1f}, "
+          f"{report['qd_above_baseline']:.1f} above the baseline")
+    best, kind = report["best_objective"], report["objective"]
+    drawn = f" over {kind['draws']} draws, seed {kind['draw_seed']}" if kind["kind"] == "expected" else ""
     print(f"objective  best {best if best is None else format(best, '.3f')}, "
-          f"baseline {report['baseline_objective']:.3f}")
+          f"baseline {report['baseline_objective']:.3f}, ceiling {report['ceiling']:g} ({kind['kind']}{drawn})")
     found = report["best_found_at"]
     print(f"evaluated  {report['evaluations']} layouts in {report['wall_seconds']:.1f} s"
           + ("" if found is None else f"; the best at evaluation {found}"))

@@ -476,7 +476,8 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
                             static_report: dict[str, Any], results: list[StateResult], out: Path,
                             wall: float) -> dict[str, Any]:
     """Write ``best.toml`` (the schedule) and ``report.json`` of a schedule search; return the report."""
-    scheduled = schedule_scene(fixed, config.layout, results)
+    scheduled = schedule_scene(fixed, config.layout, results).with_human(
+        *_scored_by(config, config_path, out, setup.model))
     for stale in ("best.toml", "report.json"):
         (out / stale).unlink(missing_ok=True)
     scheduled.save(out / "best.toml")
@@ -487,6 +488,8 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
     state_evals = sum(r.evaluations for r in results)
     report = {
         "best_objective": best,
+        "ceiling": objective.objective.ceiling,
+        "objective": static_report["objective"],
         "static_objective": static_report["best_objective"],
         "baseline_objective": static_report["baseline_objective"],
         "evaluations": static_report["evaluations"] + state_evals,
