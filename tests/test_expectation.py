@@ -178,20 +178,26 @@ def test_expected_objective_settings_are_checked() -> None:
         objective.with_draws(4, -1)
     model = ShortestPathModel(spread=0.1)
     with pytest.raises(ValueError, match="surrogate"):
-        objective.with_draws(4).evaluate(scene.to_batch(), model, temperature=0.05, method="expansion")
+        objective.with_draws(4).evaluate(scene.to_batch(), model, temperature=0.05, method="optimiser")
     with pytest.raises(ValueError, match="observed"):
         objective.with_draws(4).evaluate(scene.to_batch(), model, observed=lambda p: p)
 
 
-def test_expected_surrogate_gradient_matches_central_differences() -> None:
-    """The smooth expected objective (through the optimiser and the reparameterised draws) against central
-    differences of the same function, in the items' and barriers' positions."""
+@pytest.mark.parametrize("kind", ["shortest-path", "learned"])
+def test_expected_surrogate_gradient_matches_central_differences(kind: str) -> None:
+    """The smooth expected objective (by the expansions, through the optima, the reparameterised draws and the
+    envelope gradients) against central differences of the same function, in the items' and barriers' poses."""
     from legibml.search import LayoutEncoding, LayoutProblem
 
-    scene = Scene.from_file(SCENES / "tabletop-barriers.toml")
-    model = ShortestPathModel(clearance=scene.clearance, spread=0.15)
+    scene = Scene.from_file(SCENES / ("tabletop-barriers.toml" if kind == "shortest-path" else "tabletop.toml"))
+    if kind == "learned":
+        model = _reaching(1.66)
+        model.iterations = 80
+        objective = TaskObjective.from_scene(scene, model.beta).with_draws(16, 0)
+    else:
+        model = ShortestPathModel(clearance=scene.clearance, spread=0.15)
+        objective = TaskObjective.from_scene(scene).with_draws(16, 0)
     encoding = LayoutEncoding(scene, barriers=2, barrier_size=(0.1, 0.02))
-    objective = TaskObjective.from_scene(scene).with_draws(16, 0)
     problem = LayoutProblem(scene, model, encoding, ["min_item_distance"], temperature=0.05, objective=objective)
     x0 = torch.as_tensor(encoding.encode(scene), dtype=torch.float64)
     x = x0.clone().requires_grad_(True)

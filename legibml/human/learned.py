@@ -52,7 +52,7 @@ from legibml.human.features import (
 )
 from legibml.human.frame import ModelFrame
 from legibml.human.model import HumanModel, Observation, Paths
-from legibml.human.optimiser import minimise_trajectories
+from legibml.human.optimiser import RELATIVE_TOLERANCE, TOLERANCE, minimise_trajectories
 from legibml.human.shortest_path import ShortestPathModel
 from legibml.scene import SceneBatch
 from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
@@ -61,6 +61,12 @@ from legibml.validation import Finite, Integer, NonNegative, Positive, Strict
 #: L-BFGS iterations of the optimiser when gradients are taken (:meth:`LearnedModel.for_gradients`):
 #: enough for every row of the shipped tabletop to stop by its own tolerance.
 GRADIENT_ITERATIONS = 300
+
+#: The optimiser's stopping tolerances when gradients are taken (the gradient's max-norm, the relative
+#: decrease): at the values' (:data:`~legibml.human.optimiser.TOLERANCE`, 1e-7, and 1e-10) an optimum moves
+#: with the layout in steps of about 1e-5 m, which make the smooth objective jump at the points a reach is
+#: observed at early (5 % of the way); at these it is smooth to central differences of 1e-5.
+GRADIENT_TOLERANCES = (1e-12, 1e-16)
 
 #: Version of the checkpoint layout written by :meth:`LearnedModel.save` (2: with frame and domain; 3: with
 #: the spacing weight; 4: with the heading lead; 5: with the heading continuation; 6: with the spread).
@@ -205,6 +211,7 @@ class LearnedModel(HumanModel):
             raise ValueError(f"a {dim}-D model cannot work in a {frame.kind} frame ({frame.dim}-D)")
         self.frame = frame
         self.domain = domain
+        self.tolerances = (TOLERANCE, RELATIVE_TOLERANCE)
 
     def __repr__(self) -> str:
         w = ", ".join(f"{n}={float(v):.3g}" for n, v in zip(FEATURES, self.weights) if float(v) != 0)
@@ -255,11 +262,11 @@ class LearnedModel(HumanModel):
         return None if shoulder is None else shoulder[:, None, None]
 
     def for_gradients(self) -> LearnedModel:
-        """A copy whose optimiser runs to :data:`GRADIENT_ITERATIONS` (rows stop earlier by their tolerance)."""
-        if self.iterations >= GRADIENT_ITERATIONS:
-            return self
+        """A copy whose optimiser runs to :data:`GRADIENT_ITERATIONS` at least, to the tighter
+        :data:`GRADIENT_TOLERANCES` (rows stop earlier by them)."""
         model = self.with_weights(self.weights, self.scales)
-        model.iterations = GRADIENT_ITERATIONS
+        model.iterations = max(self.iterations, GRADIENT_ITERATIONS)
+        model.tolerances = GRADIENT_TOLERANCES
         return model
 
     def with_weights(self, weights: Tensor, scales: Tensor) -> LearnedModel:
@@ -319,11 +326,13 @@ class LearnedModel(HumanModel):
         start = init.reshape(b * r, n, d)
         if heading is not None and self.heading_continuation:
             start, _ = minimise_trajectories(start, self.metric_terms(n - 1, False), layout, context.detach(),
-                                             self.coefficients, None, self.iterations)
+                                             self.coefficients, None, self.iterations, tolerance=self.tolerances[0],
+                                             relative_tolerance=self.tolerances[1])
         flat_heading = None if heading is None else heading.detach().reshape(b * r, d)
         best, _ = minimise_trajectories(start, self.metric_terms(n - 1, heading is not None),
                                         layout, context.detach(), self.coefficients, flat_heading,
-                                        self.iterations)
+                                        self.iterations, tolerance=self.tolerances[0],
+                                        relative_tolerance=self.tolerances[1])
         return best.reshape(b, r, n, d)
 
     def metric_terms(self, segments: int, heading: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -492,9 +501,17 @@ class LearnedModel(HumanModel):
         pairs: Tensor | None = None,
     ) -> CostExpansion:
         """The optima of the pairs asked for, expanded in their source and heading
-        (:func:`~legibml.human.expansion.learned_expansion`); see :meth:`HumanModel.cost_to_go_expansion`."""
-        with torch.no_grad():
-            paths = self._plan(scene, sources, targets, heading, trajectories=False, pairs=pairs)
+        (:func:`~legibml.human.expansion.learned_expansion`); see :meth:`HumanModel.cost_to_go_expansion`.
+
+        The value and the cone's offset are differentiable in the sources, targets and scene (the envelope
+        theorem); the slope, gradient and Hessian are the compiled ones, held.
+        """
+        context = self.context(scene)
+        differentiable = _records(self._lift(sources), self._lift(targets),
+                                  None if heading is None else self._lift(heading), context)
+        # The optima: their cost differentiable by the envelope theorem, and with a gradient to record their
+        # interior too (the implicit function theorem), for the expansion's gradient below.
+        paths = self._plan(scene, sources, targets, heading, trajectories=differentiable, pairs=pairs)
         b, p, t = paths.cost.shape
         d = self.dim
         e = 2 * d if heading is not None else d
@@ -506,19 +523,48 @@ class LearnedModel(HumanModel):
             head = None
             if heading is not None:
                 head = self._lift(heading)[:, :, None, :].expand(b, p, t, d).reshape(-1, d).index_select(0, rows)
-            found = learned_expansion(paths.waypoints.reshape(b * p * t, -1, d).index_select(0, rows), layout,
-                                      self.context(scene).detach(), self.coefficients, head)
+            found = learned_expansion(paths.waypoints.detach().reshape(b * p * t, -1, d).index_select(0, rows),
+                                      layout, self.context(scene).detach(), self.coefficients,
+                                      None if head is None else head.detach())
             gradient = gradient.index_copy(0, rows, found.gradient)
             hessian = hessian.index_copy(0, rows, found.hessian)
         gradient, hessian = gradient.reshape(b, p, t, e), hessian.reshape(b, p, t, e, e)
+        if differentiable and len(rows):  # the envelope gradient as a function of the layout, through the optima
+            gradient = self._envelope_gradient(paths, context, heading, rows, gradient)
         offset = self._lift(sources)[:, :, None, :] - self._lift(targets)[:, None, :, :]  # the cone about the goal
         slope = gradient[..., :d].norm(dim=-1)
-        return CostExpansion(paths.cost, gradient, hessian).with_cone(offset.detach(), slope)
+        return CostExpansion(paths.cost, gradient, hessian).with_cone(offset, slope)
+
+    def _envelope_gradient(self, paths: Paths, context: Context, heading: Tensor | None, rows: Tensor,
+                           gradient: Tensor) -> Tensor:
+        """``(B, P, T, E)`` ``∂C/∂(x_0, h)`` of the optima ``paths`` at the ``rows`` asked for, differentiable in
+        the layout (the optima's interior by the implicit function theorem); ``gradient`` elsewhere."""
+        b, p, t, n, d = paths.waypoints.shape
+        full = paths.waypoints.reshape(b, p * t, n, d)
+        finite = full.isfinite().all(-1).all(-1)[..., None, None]
+        safe = torch.where(finite, full, torch.zeros_like(full))
+        source = safe[..., :1, :]
+        head = None
+        if heading is not None:
+            head = self._lift(heading)[:, :, None, :].expand(b, p, t, d).reshape(b, p * t, d)
+        with torch.enable_grad():
+            cost = self.cost(torch.cat([source, safe[..., 1:, :]], -2), context, head)
+            wrt = [source] if head is None else [source, head]
+            found = torch.autograd.grad(cost.sum(), wrt, create_graph=True, allow_unused=True)
+        parts = [torch.zeros_like(w) if g is None else g for g, w in zip(found, wrt)]
+        exact = torch.cat([parts[0][..., 0, :]] + parts[1:], -1).reshape(b * p * t, -1)
+        return gradient.reshape(b * p * t, -1).index_copy(0, rows, exact.index_select(0, rows)).reshape(gradient.shape)
 
     def bend_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
-        """The Laplace approximation of ``exp(−β C / κ²)`` along the bends (see :mod:`legibml.human.distribution`)."""
+        """The Laplace approximation of ``exp(−β C / κ²)`` along the bends (see :mod:`legibml.human.distribution`).
+
+        With a gradient to record, the precision is taken by autograd's Hessian-vector products instead of
+        the compiled differences, so that the factor is differentiable in the layout too.
+        """
         b, p, t, n, d = waypoints.shape
         m = basis.shape[3]
+        if torch.is_grad_enabled() and (waypoints.requires_grad or basis.requires_grad) and self.spread.scale > 0:
+            return self._differentiable_factor(scene, waypoints, basis)
         flat = waypoints.detach().reshape(b * p * t, n, d)
         ok = flat.isfinite().all(-1).all(-1)
         factor = torch.zeros((b * p * t, m, m), dtype=waypoints.dtype)
@@ -528,6 +574,27 @@ class LearnedModel(HumanModel):
                                           basis.detach().reshape(b * p * t, m, n, d).index_select(0, rows),
                                           rows // (p * t), self.context(scene).detach(), self.coefficients)
             factor = factor.index_copy(0, rows, precision_factor(precision * (self.beta / self.spread.scale**2)))
+        return factor.reshape(b, p, t, m, m)
+
+    def _differentiable_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
+        """:meth:`bend_factor` by autograd, differentiable in the waypoints, the bends and the scene."""
+        b, p, t, n, d = waypoints.shape
+        m = basis.shape[3]
+        ends = waypoints.reshape(b, p * t, n, d)
+        bends = basis.reshape(b, p * t, m, n, d)[..., 1:-1, :]
+        finite = ends.isfinite().all(-1).all(-1)  # (B, P·T)
+        ends = torch.where(finite[..., None, None], ends, torch.zeros_like(ends))
+        inner = ends[..., 1:-1, :]
+        if not inner.requires_grad:
+            inner = inner.clone().requires_grad_(True)
+        cost = self.cost(torch.cat([ends[..., :1, :], inner, ends[..., -1:, :]], -2), self.context(scene))
+        (grad,) = torch.autograd.grad(cost.sum(), inner, create_graph=True)
+        columns = [torch.autograd.grad((grad * bends[:, :, j]).sum(), inner, create_graph=True)[0] for j in range(m)]
+        precision = torch.einsum("jbrkd,brikd->brji", torch.stack(columns), bends)
+        precision = 0.5 * (precision + precision.transpose(-1, -2)) * (self.beta / self.spread.scale**2)
+        eye = torch.eye(m, dtype=precision.dtype)
+        precision = torch.where(finite[..., None, None], precision, eye)
+        factor = precision_factor(precision) * finite[..., None, None]
         return factor.reshape(b, p, t, m, m)
 
     def _lift(self, points: Tensor) -> Tensor:

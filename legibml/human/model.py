@@ -226,7 +226,7 @@ class HumanModel(ABC):
         """
         raise NotImplementedError(f"the {self.name} model draws no trajectories")
 
-    def draw(self, scene: SceneBatch | None, paths: Paths, noise: Tensor) -> Tensor:
+    def draw(self, scene: SceneBatch | None, paths: Paths, noise: Tensor, free: bool = True) -> Tensor:
         """Trajectories drawn about planned optima (the model's distribution, G_H).
 
         Args:
@@ -234,6 +234,8 @@ class HumanModel(ABC):
             paths: ``(B, P, T, L, D)`` optima from :meth:`plan`.
             noise: ``(P, T, K, M)`` standard normal numbers (``M`` from
                 :meth:`bend_count`), the same for every layout.
+            free: Keep the draws in free space; ``False`` leaves them as
+                drawn (smooth in the layout: a pull-back's switch is a step).
 
         Returns:
             ``(B, P, T, K, L', D)`` draws, kept in free space
@@ -242,7 +244,7 @@ class HumanModel(ABC):
         """
         waypoints, basis, amplitude = self._bends(scene, paths, noise)
         bend = torch.einsum("bptkm,bptmld->bptkld", amplitude, basis)
-        if scene is None:
+        if scene is None or not free:
             return waypoints.unsqueeze(-3) + bend
         return keep_free(scene, waypoints, bend, self.clearance)
 

@@ -242,11 +242,13 @@ class ShortestPathModel(HumanModel):
             return CostExpansion(value, found.gradient, found.hessian, found.offset, found.slope, found.quadratic)
         g = self._graph(scene, reuse=True)
         cost, direct, head, _, _, _ = _routes(g, sources, targets, pairs, False)
+        if _records(sources, targets, g):  # the routes' lengths and corners differentiable in the layout
+            cost = self._solve(scene, sources, targets, want_paths=False, pairs=pairs)[0]
         p = sources.shape[1]
-        corner = targets.detach()[:, None].expand(-1, p, -1, -1)
+        corner = targets[:, None].expand(-1, p, -1, -1)
         if g.nodes.shape[1]:
-            corner = torch.where(direct[..., None], corner, _gather_points(g.nodes.detach(), head))
-        return corner_cone(sources.detach()[:, :, None] - corner, cost)
+            corner = torch.where(direct[..., None], corner, _gather_points(g.nodes, head))
+        return corner_cone(sources[:, :, None] - corner, cost)
 
     def _solve(
         self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool, pairs: Tensor | None = None

@@ -19,10 +19,13 @@ deterministic. Two ways to get the costs-to-go from the drawn points:
   ``V(Q, h → G')`` expanded to second order about the optimum's ``Q*`` and
   heading (:meth:`~legibml.human.HumanModel.cost_to_go_expansion`), so the
   ``K`` draws cost one expansion per (state, true goal, fraction, goal);
+  with a temperature, the smooth surrogate whose gradient the gradient
+  emitters follow: differentiable through the optima, the reparameterised
+  draws and the costs-to-go at the optimum's points (the envelope theorem),
+  smooth because no draw's trajectory is solved and no draw is pulled back
+  from an obstacle (a pull-back switches in steps as the layout moves);
 * ``"optimiser"``: every draw's cost-to-go solved (``K`` times the work):
-  the reference the expansion is checked against, and, with a
-  temperature, the smooth surrogate whose gradient the gradient emitters
-  follow (through the reparameterised draws and the envelope theorem).
+  the reference the expansion is checked against (values only).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from torch import Tensor
 
 from legibml.geometry import points_at_arc_length, tangent_at_arc_length
 from legibml.human import HumanModel
+from legibml.human.expansion import CostExpansion
 from legibml.legibility.posterior import (
     _others_max,
     expanded_env_legibility,
@@ -77,9 +81,10 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
         objective: The objective (its draws and seed).
         batch: ``B`` layouts.
         model: The human model; it must have a :attr:`~legibml.human.HumanModel.spread`.
-        temperature: ``None`` for EnvLegibility itself; a positive τ for the smooth surrogate (with
-            ``method="optimiser"``: its value is differentiable in the layout).
-        method: ``"expansion"`` or ``"optimiser"``.
+        temperature: ``None`` for EnvLegibility itself; a positive τ for the smooth surrogate, by the
+            expansions, differentiable in the layout (through the optima, the reparameterised draws and the
+            costs-to-go at the optimum's points; the expansions' slopes and curvature are held).
+        method: ``"expansion"`` or ``"optimiser"`` (values only).
         count: Draws to use (the first ``count`` of the objective's); ``None``: all.
 
     Returns:
@@ -90,8 +95,10 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
 
     if method not in ("expansion", "optimiser"):
         raise ValueError(f"method must be 'expansion' or 'optimiser', got {method!r}")
-    if temperature is not None and method != "optimiser":
-        raise ValueError("the smooth surrogate of the expected objective is computed through the optimiser")
+    if temperature is not None and method != "expansion":
+        raise ValueError("the smooth surrogate of the expected objective is taken by the expansions")
+    if objective.draws is None:
+        raise ValueError("the exact objective has no draws")
     b = batch.size
     goals = batch.items[:, objective.goal_items]  # (B, m, 2)
     m = goals.shape[1]
@@ -104,15 +111,12 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
     grad = temperature is not None and torch.is_grad_enabled()
     with torch.set_grad_enabled(grad):
         paths = model.plan(batch, starts, goals)  # (B, S, m, L, D)
-    d = paths.waypoints.shape[-1]
-    if objective.draws is None:
-        raise ValueError("the exact objective has no draws")
-    k = objective.draws if count is None else min(int(count), objective.draws)
-    noise = draw_noise(model, s, m, d, objective.draws, objective.draw_seed)[:, :, :k]
-    with torch.set_grad_enabled(grad):
+        d = paths.waypoints.shape[-1]
+        k = objective.draws if count is None else min(int(count), objective.draws)
+        noise = draw_noise(model, s, m, d, objective.draws, objective.draw_seed)[:, :, :k]
         observed = model.observe(batch, paths, fractions)
-        if grad:  # the draws themselves, differentiable in the layout (reparameterised)
-            drawn = model.draw(batch, paths, noise)  # (B, S, m, K, L', D)
+        if temperature is not None:  # the surrogate's draws, reparameterised, smooth: not pulled back
+            drawn = model.draw(batch, paths, noise, free=False)  # (B, S, m, K, L', D)
             points, _ = points_at_arc_length(drawn, fractions)  # (B, S, m, K, F, D)
             heading = None if observed.heading is None else tangent_at_arc_length(drawn, fractions)
         else:
@@ -123,30 +127,23 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
     sp = objective._start_index[pk]
     pair = sp * m + pg
     valid = objective._valid[pk]  # (P, m)
-    if method == "expansion":
-        post, leg, correct = _expanded(batch, model, observed.points, observed.heading, points, heading, goals,
-                                       needed, pair, paths.cost.index_select(1, sp), valid, pg, objective)
+    rows = pair[:, None] * f + torch.arange(f)[None, :]  # (P, F): each pair's row at each fraction
+    from_s = paths.cost.index_select(1, sp)  # (B, P, m)
+    if method == "optimiser":
+        from_q = _solved(batch, model, points, heading, goals, needed).reshape(b, s * m, k, f, m)
+        from_q = from_q.index_select(1, pair).permute(0, 2, 1, 3, 4)  # (B, K, P, F, m)
+        post, leg, correct = expected_env_legibility(from_q, from_s, valid, pg, objective.beta, objective.penalty)
     else:
-        from_q = _solved(batch, model, points, heading, goals, needed)  # (B, S, m, K, F, m)
-        from_q = from_q.reshape(b, s * m, k, f, m).index_select(1, pair).permute(0, 2, 1, 3, 4)  # (B, K, P, F, m)
-    if method == "expansion":
-        pass  # the fused loop gave them
-    elif temperature is None:
-        post, leg, correct = expected_env_legibility(from_q, paths.cost.index_select(1, sp), valid, pg,
-                                                     objective.beta, objective.penalty)
-    else:
-        from_s = paths.cost.index_select(1, sp)[:, None].expand(b, k, n_pairs, m)  # (B, K, P, m)
-        prefix = torch.zeros((b, k, n_pairs, f), dtype=from_q.dtype)
-        mask = valid[None, None, :, None, :].expand(b, k, n_pairs, f, m)
-        post = goal_posterior(prefix, from_q, from_s[:, :, :, None, :].expand(b, k, n_pairs, f, m), mask,
-                              objective.beta)
-        true = pg.view(1, 1, n_pairs, 1).expand(b, k, n_pairs, f)
-        leg = smooth_env_legibility(post, true, mask, objective.penalty, temperature)
-        true_ok = paths.cost.index_select(1, sp).gather(2, pg.view(1, n_pairs, 1).expand(b, n_pairs, 1)).isfinite()
-        leg = torch.where(true_ok[:, None], leg, torch.full_like(leg, -objective.penalty))
-        p_true, p_rival = _others_max(post, true, mask)
-        correct = (true_ok[:, None] & (p_true > p_rival)).to(post.dtype).mean(1)  # (B, P, F)
-        post, leg = post.mean(1), leg.mean(1)
+        with torch.set_grad_enabled(grad):
+            found, move = _expansions(batch, model, observed.points, observed.heading, points, heading, goals,
+                                      needed)
+        if temperature is None:
+            post, leg, correct = expanded_env_legibility(found, move, rows, from_s, valid, pg, objective.beta,
+                                                         objective.penalty)
+        else:
+            from_q = found.at(move)  # (B, S·m·F, m, K)
+            from_q = from_q.index_select(1, rows.reshape(-1)).reshape(b, n_pairs, f, m, k).permute(0, 4, 1, 2, 3)
+            post, leg, correct = _smooth(from_q, from_s, valid, pg, objective, temperature)
     per_group = leg.new_zeros((b, len(objective.groups))).index_add(1, pk, leg.sum(-1))
     total = (per_group * objective._weight.to(leg.dtype)).sum(-1)
     groups = len(objective.groups)
@@ -161,17 +158,32 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
                       paths.cost.index_select(1, objective._start_index), reachable, full_correct)
 
 
-def _expanded(batch: SceneBatch, model: HumanModel, centre: Tensor, centre_heading: Tensor | None, points: Tensor,
-              heading: Tensor | None, goals: Tensor, needed: Tensor, pair: Tensor, from_s: Tensor, valid: Tensor,
-              true: Tensor, objective: TaskObjective) -> tuple[Tensor, Tensor, Tensor]:
-    """Mean posterior, EnvLegibility and share right over the draws, each draw's costs-to-go from the expansions
-    about the optimum's points (:func:`legibml.legibility.posterior.expanded_env_legibility`)."""
+def _smooth(from_q: Tensor, from_s: Tensor, valid: Tensor, true_goal: Tensor, objective: TaskObjective,
+            temperature: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Mean posterior, smooth EnvLegibility and share right over the draws ``(B, K, P, F, m)``, differentiably."""
+    b, k, n_pairs, f, m = from_q.shape
+    prefix = torch.zeros((b, k, n_pairs, f), dtype=from_q.dtype)
+    mask = valid[None, None, :, None, :].expand(b, k, n_pairs, f, m)
+    post = goal_posterior(prefix, from_q, from_s[:, None, :, None, :].expand(b, k, n_pairs, f, m), mask,
+                          objective.beta)
+    true = true_goal.view(1, 1, n_pairs, 1).expand(b, k, n_pairs, f)
+    leg = smooth_env_legibility(post, true, mask, objective.penalty, temperature)
+    true_ok = from_s.gather(2, true_goal.view(1, n_pairs, 1).expand(b, n_pairs, 1)).isfinite()  # (B, P, 1)
+    leg = torch.where(true_ok[:, None], leg, torch.full_like(leg, -objective.penalty))
+    p_true, p_rival = _others_max(post, true, mask)
+    correct = (true_ok[:, None] & (p_true > p_rival)).to(post.dtype).mean(1)  # (B, P, F)
+    return post.mean(1), leg.mean(1), correct
+
+
+def _expansions(batch: SceneBatch, model: HumanModel, centre: Tensor, centre_heading: Tensor | None, points: Tensor,
+                heading: Tensor | None, goals: Tensor, needed: Tensor) -> tuple[CostExpansion, Tensor]:
+    """The costs-to-go from the optimum's points ``(B, S·m·F, m)`` expanded, and each draw's move
+    ``(B, S·m·F, K, E)`` of point (and heading) from them."""
     b, s, m, k, f, d = points.shape
     sources = centre.reshape(b, s * m * f, d)
     head = None if centre_heading is None else centre_heading.reshape(b, s * m * f, d)
     pairs = needed[:, :, None, :].expand(s, m, f, m).reshape(s * m * f, m)
-    with torch.no_grad():
-        found = model.cost_to_go_expansion(batch, sources, goals, heading=head, pairs=pairs)
+    found = model.cost_to_go_expansion(batch, sources, goals, heading=head, pairs=pairs)
     move = points - centre[:, :, :, None]  # (B, S, m, K, F, D)
     if heading is not None and centre_heading is not None:
         move = torch.cat([move, heading - centre_heading[:, :, :, None]], -1)
@@ -179,9 +191,7 @@ def _expanded(batch: SceneBatch, model: HumanModel, centre: Tensor, centre_headi
     if found.gradient.shape[-1] != e:
         raise ValueError(f"the {model.name} model's expansion has {found.gradient.shape[-1]} variables, "
                          f"the draws move {e}")
-    move = move.permute(0, 1, 2, 4, 3, 5).reshape(b, s * m * f, k, e)
-    rows = (pair[:, None] * f + torch.arange(f)[None, :])  # (P, F): each pair's row at each fraction
-    return expanded_env_legibility(found, move, rows, from_s, valid, true, objective.beta, objective.penalty)
+    return found, move.permute(0, 1, 2, 4, 3, 5).reshape(b, s * m * f, k, e)
 
 
 def _solved(batch: SceneBatch, model: HumanModel, points: Tensor, heading: Tensor | None, goals: Tensor,

@@ -38,10 +38,6 @@ from legibml.scene import Scene, SceneBatch
 from legibml.task import StartMode, Task, TurnTaking, mask_indices
 
 
-#: Draws the smooth surrogate of the expected objective (its gradient) averages over: the first of the draws.
-GRADIENT_DRAWS = 16
-
-
 @dataclass(frozen=True)
 class StateGroup:
     """Task states that share a start and a set of valid goals.
@@ -324,8 +320,8 @@ class TaskObjective:
 
         The expected objective (:attr:`draws` set) is
         :func:`~legibml.legibility.expectation.expected_evaluation`'s: by
-        ``method`` ``"expansion"`` (the default) or, for a ``temperature``
-        (the smooth surrogate, differentiable) and as the reference,
+        ``method`` ``"expansion"`` (the default; with a ``temperature``, the
+        smooth surrogate, differentiable) or, as the reference,
         ``"optimiser"``; ``observed`` is then not allowed.
 
         Args:
@@ -349,9 +345,7 @@ class TaskObjective:
         if self.draws is not None:
             if observed is not None:
                 raise ValueError("the expected objective watches its own draws: no observed trajectories")
-            chosen = method if method is not None else ("expansion" if temperature is None else "optimiser")
-            return expected_evaluation(self, batch, model, temperature, chosen,
-                                       None if temperature is None else GRADIENT_DRAWS)
+            return expected_evaluation(self, batch, model, temperature, "expansion" if method is None else method)
         b = batch.size
         dtype = batch.dtype
         goals = batch.items[:, self.goal_items]  # (B, m, 2)
