@@ -144,10 +144,9 @@ def predictor_commitments(source: str = "predictor.json") -> str:
     return "\n".join(lines)
 
 
-def gradient_check() -> str:
+def gradient_check(sources: tuple[str, ...] = ("gradient_check.json", "gradient_check_warehouse.json")) -> str:
     """Relative error and cosine of the search gradient against central differences, per job, layout and step."""
-    rows = [r for r in _load("gradient_check.json")["rows"] + _load("gradient_check_warehouse.json")["rows"]
-            if "step" in r]
+    rows = [r for source in sources for r in _load(source)["rows"] if "step" in r]
     steps = sorted({r["step"] for r in rows}, reverse=True)
     lines = [_header(["job", "model", "layout", *(f"relative error, h = {s:g}" for s in steps),
                       *(f"cosine, h = {s:g}" for s in steps)])]
@@ -231,7 +230,119 @@ def objective_profile() -> str:
     return "\n".join(lines) + f"\n\nThe whole objective: {data['seconds'] * 1e3:.1f} ms per batch under cProfile."
 
 
+def spread_calibration() -> str:
+    """The draws' spread against recorded people at 10-40 % of the way, per model card (held-out blocks)."""
+    lines = [_header(["model card", "model", "κ", "blocks", "trajectories",
+                      *(f"{f} recorded / drawn (ratio)" for f in ("0.1", "0.2", "0.3", "0.4"))])]
+    for card in ("reaching", "walking"):
+        data = json.loads((HERE.parent / "models" / f"{card}.json").read_text())
+        for label, entry in (("learned", data["spread"]), ("shortest path", data["shortest_path_spread"])):
+            cells = [f"`models/{card}.json`", label, _num(entry["scale"], 4), str(entry["check"].split()[1]),
+                     str(entry["trajectories"])]
+            cells += [f"{_num(r['recorded'])} / {_num(r['drawn'])} ({_num(r['ratio'], 2)})" for r in entry["fractions"]]
+            lines.append(_row(cells))
+    return "\n".join(lines)
+
+
+def expected_estimator() -> str:
+    """The expansion estimator against solving every draw, per model and draw count."""
+    data = _load("expected_objective.json")
+    lines = [_header(["model", "draws", "MARE", "mean |error| / ceiling", "max |error| / ceiling", "Spearman"])]
+    for name, entry in data["models"].items():
+        rows = [("512 (the reference's)", entry["expansion_at_512"])]
+        rows += [(k, figures) for k, figures in entry["draws"].items()]
+        for draws, figures in rows:
+            lines.append(_row([name, str(draws), _num(figures["mare"], 4), _num(figures["mae_of_ceiling"], 4),
+                               _num(figures["max_of_ceiling"], 4), _num(figures["spearman"], 4)]))
+    lines.append("")
+    lines.append(f"{data['layouts']} random layouts of `{data['scene']}`, reference {data['reference_draws']} draws "
+                 f"through the model; {data['machine']}; load {data['load']:.2f}.")
+    return "\n".join(lines)
+
+
+def expected_speed() -> str:
+    """Layouts per second of the exact and the expected objective, per model, batch and draw count."""
+    data = _load("expected_objective.json")
+    draws = sorted({int(k.split("_")[1]) for e in data["models"].values() for k in e["speed"]
+                    if k.startswith("expected_")})
+    lines = [_header(["model", "batch", "exact", *(f"expected, {k} draws" for k in draws)])]
+    for name, entry in data["models"].items():
+        speed = entry["speed"]
+        lines.append(_row([name, str(speed["batch"]), f"{speed['exact_layouts_per_s']:,.0f}",
+                           *(f"{speed[f'expected_{k}_layouts_per_s']:,.0f}" for k in draws)]))
+    lines.append("")
+    lines.append(f"{data['machine']}; load {data['load']:.2f}.")
+    return "\n".join(lines)
+
+
+def fraction_choice() -> str:
+    """Spearman of each candidate fraction set's objective with accuracy on independent draws, per job."""
+    data = _load("fraction_choice.json")
+    lines = [_header(["job", "fractions", "expected: ρ at 10 / 20 / 30 %", "exact: ρ at 10 / 20 / 30 %",
+                      "best / ceiling"])]
+    for job, entry in data.items():
+        for row in entry["candidates"]:
+            lines.append(_row([job, str(row["fractions"]), " / ".join(_num(v, 2) for v in row["spearman_expected"]),
+                               " / ".join(_num(v, 2) for v in row["spearman_exact"]), _num(row["ceiling_share"], 3)]))
+    lines.append("")
+    lines.append("; ".join(f"{job}: {entry['layouts']} layouts, objective on {entry['draws']} draws, accuracy on "
+                           f"{entry['check_draws']} others" for job, entry in data.items()) + ".")
+    return "\n".join(lines)
+
+
+def search_ranking() -> str:
+    """A timed tabletop search through the CLI, and its top elites against independent draws."""
+    data = _load("search_ranking.json")
+    acc = " / ".join(_num(v, 2) for v in data["spearman_accuracy"].values())
+    fractions = " / ".join(data["spearman_accuracy"])
+    lines = [_header(["search s", "layouts / s", "best / ceiling", "baseline", "elites", "outside the domain",
+                      f"top {data['top']}: ρ with accuracy at {fractions}", "ρ with their objective"])]
+    outside = max(v for v in data["out_of_domain"].values() if v is not None)
+    lines.append(_row([f"{data['search_seconds']:.0f}", f"{data['layouts_per_second']:.0f}",
+                       f"{data['best']:.1f} / {data['ceiling']:g} ({_num(data['best_of_ceiling'])})",
+                       f"{data['baseline']:.1f}", str(data["elites"]), f"{outside:.0%}", acc,
+                       _num(data["spearman_independent_objective"], 2)]))
+    lines.append("")
+    lines.append(f"{data['algorithm']}, seed {data['seed']}, the job's {data['objective']['draws']} draws; the check on "
+                 f"{data['draws']} draws of seed {data['draw_seed']}; {data['machine']}, {data['threads']} threads; "
+                 f"load {data['load']:.2f}.")
+    return "\n".join(lines)
+
+
+def search_algorithms(job: str) -> str:
+    """QD score above the baseline, mean elite and best per algorithm over seeds, against MAP-Elites."""
+    data = _load(f"search_algorithms_{job}.json")
+    lines = [_header(["algorithm", "QD above baseline, median (range)", "× MAP-Elites'", "coverage",
+                      "mean elite (range)", "best (range)", "beats MAP-Elites' mean elite / best on every seed",
+                      "evaluations"])]
+    for name, row in data["algorithms"].items():
+        seeds, med = row["seeds"], row["median"]
+
+        def span(key: str, digits: int = 1, seeds: dict = seeds) -> str:
+            return f"{min(seeds[key]):,.{digits}f}–{max(seeds[key]):,.{digits}f}"
+
+        beats = row.get("beats_map_elites_every_seed", {})
+        lines.append(_row([name, f"{med['qd_above_baseline']:,.0f} ({span('qd_above_baseline', 0)})",
+                           _num(row.get("qd_above_baseline_to_map_elites"), 2), _num(med["coverage"]),
+                           f"{med['mean_elite_objective']:.1f} ({span('mean_elite_objective')})",
+                           f"{med['best_objective']:.1f} ({span('best_objective')})",
+                           " / ".join("yes" if beats.get(k) else "no" for k in ("mean_elite_objective",
+                                                                                 "best_objective")),
+                           f"{med['evaluations']:,.0f}"]))
+    first = next(iter(data["algorithms"].values()))
+    lines.append("")
+    lines.append(f"`{data['job']}`, {data['seconds']:g} s a run, {len(first['seeds']['qd_score'])} seeds; baseline "
+                 f"{first['baseline']:.1f} of a ceiling of {first['ceiling']:g}; {data['machine']}; "
+                 f"load {data['load']:.2f}.")
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
+    "spread-calibration": spread_calibration,
+    "expected-estimator": expected_estimator,
+    "expected-speed": expected_speed,
+    "fraction-choice": fraction_choice,
+    "search-ranking": search_ranking,
     "objective-throughput": objective_throughput,
     "objective-profile": objective_profile,
     "block-validation": block_validation,
@@ -244,6 +355,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "predictor-latency": predictor_latency,
     "predictor-faithfulness": predictor_faithfulness,
     "gradient-check": gradient_check,
+    "gradient-check-expected": lambda: gradient_check(("gradient_check_expected.json",)),
     "gradient-scan": gradient_scan,
     "threads": threads,
 }

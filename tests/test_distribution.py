@@ -75,15 +75,18 @@ def test_learned_precision_is_the_cost_hessian_along_the_bends() -> None:
                           float(reference.abs().max()))
 
 
-def test_precision_factor_inverts_the_precision_and_floors_flat_directions() -> None:
+def test_precision_factor_inverts_the_precision_with_a_small_ridge() -> None:
     gen = torch.Generator().manual_seed(1)
     a = torch.randn((4, 3, 3), generator=gen, dtype=torch.float64)
     precision = a @ a.transpose(1, 2) + 0.5 * torch.eye(3, dtype=torch.float64)
     factor = precision_factor(precision)
-    assert torch.allclose(factor @ factor.transpose(1, 2), torch.linalg.inv(precision), atol=1e-10)
-    flat = torch.diag(torch.tensor([1.0, 0.0, -2.0], dtype=torch.float64))[None]
+    ridge = PRECISION_FLOOR * precision.diagonal(dim1=1, dim2=2).amax(-1)[:, None, None] * torch.eye(3)
+    assert torch.allclose(factor @ factor.transpose(1, 2), torch.linalg.inv(precision + ridge), atol=1e-10)
+    flat = torch.diag(torch.tensor([1.0, 0.0, 1e-9], dtype=torch.float64))[None]
     cov = precision_factor(flat) @ precision_factor(flat).transpose(1, 2)
     assert torch.isfinite(cov).all() and cov.diagonal(dim1=1, dim2=2).max() == pytest.approx(1 / PRECISION_FLOOR)
+    broken = torch.full((1, 3, 3), float("nan"), dtype=torch.float64)
+    assert torch.equal(precision_factor(broken)[0], torch.eye(3, dtype=torch.float64))
 
 
 def test_shortest_path_bends_have_the_spectrum_sd_kappa_chord_over_j() -> None:

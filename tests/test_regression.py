@@ -20,8 +20,8 @@ SHIPPED = [
     ("tabletop.toml", None, -72.54612074761906),  # the expected objective: 128 quasi-random draws, spread 0.1445
     ("tabletop-barriers.toml", None, -13.16189319743448),
     ("warehouse.toml", None, 189.81788375360844),
-    ("tabletop.toml", "models/reaching.pt", 286.9734170427936),  # expected: the exact objective gives 589.86
-    ("warehouse.toml", "models/walking.pt", 420.74511150551814),
+    ("tabletop.toml", "models/reaching.pt", 292.64722466345995),  # expected: the exact objective gives 589.86
+    ("warehouse.toml", "models/walking.pt", 421.75980115087725),
 ]
 
 

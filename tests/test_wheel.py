@@ -49,7 +49,7 @@ def test_an_installed_wheel_runs_the_demo_and_loads_its_data(tmp_path: Path) -> 
     demo = subprocess.run([sys.executable, "-m", "legibml", "demo", "--iterations", "1", "--quiet", "--out", "demo"],
                           cwd=work, env=env, capture_output=True, text=True, timeout=300)
     assert demo.returncode == 0, demo.stderr
-    assert "baseline 286.973" in demo.stdout
+    assert "baseline 292.647" in demo.stdout
     report = json.loads((work / "demo" / "report.json").read_text())
     assert report["evaluations"] >= 64 and (work / "demo" / "best.toml").is_file()
     # The best layout, scored with the demo's model at the job's iterations, is the best the search reported: the

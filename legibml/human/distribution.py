@@ -49,7 +49,7 @@ from legibml.scene import SceneBatch
 #: Fractions of a draw's bend tried, largest first, when the whole bend leaves free space (:func:`keep_free`).
 PULL_BACK = (1.0, 0.5, 0.25, 0.125, 0.0)
 
-#: The smallest eigenvalue a learned draw precision keeps, relative to its largest (a bend the cost does
+#: The ridge added to a learned draw precision, relative to its largest diagonal entry (a bend the cost does
 #: not resist, such as one along a flat valley of the cost, is not drawn arbitrarily far).
 PRECISION_FLOOR = 1e-3
 
@@ -193,15 +193,24 @@ def _bend_hessians(paths, basis, head, has_heading, layout, coef, edges, n_edges
 
 
 def precision_factor(precision: Tensor) -> Tensor:
-    """``(..., M, M)`` ``F`` with ``F Fᵀ = P⁻¹`` for symmetric precisions ``P``, eigenvalues floored.
+    """``(..., M, M)`` ``F`` with ``F Fᵀ = (P + εI)⁻¹`` for symmetric precisions ``P``, differentiably.
 
-    Eigenvalues below :data:`PRECISION_FLOOR` × the largest (or not
-    positive) are raised to it, so every bend keeps a finite spread.
+    ``F = L⁻ᵀ`` with ``L`` the Cholesky factor of ``P`` plus a ridge ``ε`` of
+    :data:`PRECISION_FLOOR` × its largest diagonal entry, so that every bend
+    keeps a finite spread (a bend the cost does not resist is not drawn
+    arbitrarily far). Rows that are not finite or not positive definite
+    (a path inside a hard constraint) get ``F = I``.
     """
-    values, vectors = torch.linalg.eigh(precision)
-    top = values[..., -1:].clamp(min=1e-300)
-    floored = torch.maximum(values, PRECISION_FLOOR * top)
-    return vectors * floored.rsqrt().unsqueeze(-2)
+    m = precision.shape[-1]
+    eye = torch.eye(m, dtype=precision.dtype)
+    finite = precision.isfinite().all(-1).all(-1)[..., None, None]
+    precision = torch.where(finite, precision, eye)
+    ridge = PRECISION_FLOOR * precision.diagonal(dim1=-2, dim2=-1).amax(-1).clamp(min=1e-300)[..., None, None]
+    factor, info = torch.linalg.cholesky_ex(precision + ridge * eye)
+    ok = (info == 0)[..., None, None] & finite
+    factor = torch.where(ok, factor, eye.expand_as(factor))
+    inverse = torch.linalg.solve_triangular(factor.transpose(-1, -2), eye.expand_as(factor), upper=True)
+    return torch.where(ok, inverse, eye.expand_as(inverse))
 
 
 def keep_free(batch: SceneBatch, optimum: Tensor, bend: Tensor, clearance: float) -> Tensor:

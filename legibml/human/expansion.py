@@ -1,6 +1,6 @@
 """The cost-to-go expanded to second order about its optimum, in the source and the heading.
 
-The expected legibility objective (:class:`legibml.legibility.ExpectedObjective`)
+The expected legibility objective (:mod:`legibml.legibility.expectation`)
 needs the optimal cost ``V(Q, h → G)`` from many points ``Q``, moving along
 ``h``, scattered about the point ``Q*`` a planned trajectory passes at some
 fraction of the way: one per draw of the human's variable motion. Solving
@@ -15,13 +15,15 @@ theorem ``g = ∂C/∂u`` at the optimum, and by the implicit function theorem
 ``S = C_uu − C_uy C_yy⁻¹ C_yu`` (the Schur complement of the cost's Hessian
 in ``y``); a cone about the goal, as steep as ``V`` is at ``Q*``, is split
 off (:meth:`CostExpansion.with_cone`), so that draws near the goal keep
-``V``'s kink there. :func:`learned_expansion` takes the cost's Hessian by finite
-differences of its compiled gradient (:func:`~legibml.human.kernel.row_cost`
-with the source's gradient), perturbing at once the waypoints the cost does
-not couple (every third one for a cost whose terms join neighbours only), so
-a 3-D reach needs 13 gradient evaluations, about what its optimisation
-took, and factorises the interior block within its band. For the shortest path, ``V(Q) = |Q − c| + V(c)`` with ``c`` the route's
-first corner ``c`` (or the goal), exactly, while the route keeps its corner:
+``V``'s kink there. :func:`learned_expansion` takes the cost's Hessian by
+finite differences of its compiled gradient
+(:func:`~legibml.human.kernel.row_cost` with the source's gradient),
+perturbing at once the waypoints the cost does not couple (every third one
+for a cost whose terms join neighbours only), so a 3-D reach needs 13
+gradient evaluations, about what its optimisation took, and factorises the
+interior block within its band. For the shortest path,
+``V(Q) = |Q − c| + V(c)`` with ``c`` the route's first corner (or the
+goal), exactly, while the route keeps its corner:
 :func:`shortest_path_expansion`.
 """
 

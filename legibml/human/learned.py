@@ -592,8 +592,6 @@ class LearnedModel(HumanModel):
         columns = [torch.autograd.grad((grad * bends[:, :, j]).sum(), inner, create_graph=True)[0] for j in range(m)]
         precision = torch.einsum("jbrkd,brikd->brji", torch.stack(columns), bends)
         precision = 0.5 * (precision + precision.transpose(-1, -2)) * (self.beta / self.spread.scale**2)
-        eye = torch.eye(m, dtype=precision.dtype)
-        precision = torch.where(finite[..., None, None], precision, eye)
         factor = precision_factor(precision) * finite[..., None, None]
         return factor.reshape(b, p, t, m, m)
 

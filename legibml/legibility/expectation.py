@@ -11,9 +11,10 @@ fractions; the posterior scores its ``Q`` and heading with the model's
 costs-to-go, and the prior term ``C(ξ*_{S→G})`` stays the optimum's (the
 part walked, ``C(ξ_{S→Q})``, is the same for every goal and cancels).
 
-The draws come from standard normal numbers seeded once (``draw_seed``),
-the same for every layout: common random numbers, so a layout's value is
-deterministic. Two ways to get the costs-to-go from the drawn points:
+The draws come from quasi-random normal numbers seeded once
+(``draw_seed``, :func:`draw_noise`), the same for every layout: common
+random numbers, so a layout's value is deterministic. Two ways to get the
+costs-to-go from the drawn points:
 
 * ``"expansion"`` (the default, what the search stores): each
   ``V(Q, h → G')`` expanded to second order about the optimum's ``Q*`` and
