@@ -343,6 +343,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "expected-speed": expected_speed,
     "fraction-choice": fraction_choice,
     "search-ranking": search_ranking,
+    "search-algorithms-tabletop": lambda: search_algorithms("tabletop"),
+    "search-algorithms-warehouse": lambda: search_algorithms("warehouse"),
     "objective-throughput": objective_throughput,
     "objective-profile": objective_profile,
     "block-validation": block_validation,
