@@ -382,6 +382,14 @@ class LearnedModel(HumanModel):
         # Without any smoothness weight, chord · I: still linear in the chord, as :meth:`metric_terms` needs.
         return torch.where(size > 0, metric + 1e-6 * size * eye, chord[:, None, None] * eye)
 
+    def _detour_planner(self) -> ShortestPathModel:
+        """The shortest path at this model's clearance, kept so that it reuses a layout's visibility graph."""
+        planner = self.__dict__.get("_planner")
+        if planner is None or planner.clearance != self.clearance:
+            planner = ShortestPathModel(self.clearance)
+            self.__dict__["_planner"] = planner
+        return planner
+
     def _initial(
         self, scene: SceneBatch | None, context: Context, sources: Tensor, targets: Tensor
     ) -> tuple[Tensor, Tensor | None]:
@@ -402,7 +410,7 @@ class LearnedModel(HumanModel):
             line = s + frac[:, None] * (t - s)
             if scene is None or context.polygons is None or not context.polygons.mask.any():
                 return line, None
-            paths = ShortestPathModel(self.clearance).plan(scene, sources[..., :2], targets[..., :2])
+            paths = self._detour_planner().plan(scene, sources[..., :2], targets[..., :2])
             planar = resample_polyline(paths.waypoints, self.waypoints + 1)
             # Reaching around barriers: the planar detour, with heights interpolated along it.
             detour = planar if self.dim == 2 else torch.cat([planar, line[..., 2:]], -1)

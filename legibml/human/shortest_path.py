@@ -128,10 +128,11 @@ class ShortestPathModel(HumanModel):
     def _graph(self, scene: SceneBatch, reuse: bool) -> _Graph:
         """The visibility graph of a batch.
 
-        :meth:`plan` always builds it; :meth:`cost_to_go` reuses the last one
-        when asked about the same batch object (with the same clearance and
-        autograd mode), as the objective does right after planning from the
-        starts, and the predictor does at every update.
+        :meth:`cost_to_go`, and :meth:`plan` without autograd, reuse the last
+        one when asked about the same batch object (with the same clearance
+        and autograd mode), as the objective does right after planning from
+        the starts, and the predictor does at every update; :meth:`plan` with
+        autograd always builds it.
         """
         grad = torch.is_grad_enabled()
         cached = self._graph_cache
@@ -253,7 +254,7 @@ class ShortestPathModel(HumanModel):
     def _solve(
         self, scene: SceneBatch, sources: Tensor, targets: Tensor, want_paths: bool, pairs: Tensor | None = None
     ) -> tuple[Tensor, Tensor | None]:
-        g = self._graph(scene, reuse=not want_paths)
+        g = self._graph(scene, reuse=not (want_paths and torch.is_grad_enabled()))
         b, n = g.nodes.shape[:2]
         p, t = sources.shape[1], targets.shape[1]
         cost, direct, head, last, chain, waypoints = _routes(g, sources, targets, pairs, want_paths)  # cost inf: none
