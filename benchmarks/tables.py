@@ -337,6 +337,54 @@ def search_algorithms(job: str) -> str:
     return "\n".join(lines)
 
 
+#: The study tables' columns: (measure, heading, digits).
+STUDY_COLUMNS = {
+    "tabletop": (("fraction_at_correct_commit", "fraction of the reach at the first correct commitment", 3),
+                 ("time_to_correct_commit", "time to it, s", 2), ("wrong_commit_rate", "wrong first", 3),
+                 ("no_commit_rate", "none", 3), ("task_time", "task time, s", 1), ("robot_idle", "robot idle, s", 1),
+                 ("both_moving", "both moving, s", 1)),
+    "warehouse": (("replans_per_trip", "replans per trip", 2),
+                  ("fraction_at_correct_commit", "fraction of the walk at the first correct commitment", 3),
+                  ("wrong_commit_rate", "wrong first", 3), ("robot_task_time", "robot task time, s", 1),
+                  ("min_distance", "least distance, m", 2), ("near_collisions_per_trip", "near-collisions per trip", 3)),
+}
+
+
+def study(name: str) -> str:
+    """A study's rows under each kind of people, then each row's paired difference against its Baseline."""
+    data = _load(f"study_{name}.json")
+    columns = STUDY_COLUMNS[name]
+
+    def cell(value: Any, digits: int, sign: bool = False) -> str:
+        fmt = f"+.{digits}f" if sign else f".{digits}f"
+        if isinstance(value, dict):
+            return (f"{value['mean']:{fmt}} [{value['low']:{fmt}}, {value['high']:{fmt}}]").replace("-", "−")
+        return f"{value:{fmt}}".replace("-", "−")
+
+    lines = [_header(["people", "condition", "model", *(c[1] for c in columns)])]
+    for report in data["reports"]:
+        for entry in report["conditions"]:
+            lines.append(_row([report["humans"], entry["name"], Path(entry["model"]).name,
+                               *(cell(entry[key], digits) for key, _, digits in columns)]))
+    lines.append("")
+    lines.append("Paired differences against the Baseline of the same model (mean and 95 % interval):")
+    lines.append("")
+    lines.append(_header(["people", "condition", "model", *(c[1] for c in columns)]))
+    for report in data["reports"]:
+        rows: dict[tuple[str, str], dict[str, Any]] = {}
+        for d in report["differences"]:
+            rows.setdefault((d["condition"], d["model"]), {})[d["metric"]] = d
+        for (condition, model), metrics in rows.items():
+            lines.append(_row([report["humans"], condition, Path(model).name,
+                               *(cell(metrics[key], digits, sign=True) for key, _, digits in columns)]))
+    first = data["reports"][0]
+    lines.append("")
+    reused = f", {data['reused_episode_files']} (row, kind) results reused" if data["reused_episode_files"] else ""
+    lines.append(f"`{data['command']}`: {first['episodes']} simulated people a row and kind; "
+                 f"{data['seconds']:.0f} s{reused}; {data['machine']}; load {data['load']:.2f}.")
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -360,6 +408,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-check-expected": lambda: gradient_check(("gradient_check_expected.json",)),
     "gradient-scan": gradient_scan,
     "threads": threads,
+    "study-tabletop": lambda: study("tabletop"),
+    "study-warehouse": lambda: study("warehouse"),
 }
 
 

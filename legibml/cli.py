@@ -447,6 +447,65 @@ def _cmd_search(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_study(args: argparse.Namespace) -> int:
+    from legibml.study import run_study
+    from legibml.study.report import table
+
+    if args.logs:
+        return _study_logs(args)
+    if args.config is None:
+        raise ConfigError("<command line>", "CONFIG", "expected a study config (or --logs)")
+    recorded = None
+    if args.dataset is not None or args.trajectories is not None:
+        recorded, _, _ = _recordings(args)
+    result = run_study(args.config, output=args.out, humans=args.humans, recorded=recorded,
+                       episodes=args.episodes, progress=not args.quiet and not args.json,
+                       log=(lambda _: None) if args.json else print)
+    if args.json:  # one object per kind of people, a line each
+        for report in result.reports.values():
+            sys.stdout.write(json.dumps(report) + "\n")
+        return 0
+    for kind, report in result.reports.items():
+        print(f"\npeople     {kind}: {report['episodes']} simulated people a row (95 % intervals by bootstrap over them)")
+        print(table(report["study"], report))
+    print(f"\noutputs    {result.output}: report.json, study.md, commit.png"
+          + (", replans.png" if "warehouse" in {r["study"] for r in result.reports.values()} else "")
+          + ", conditions/, episodes/")
+    return 0
+
+
+def _study_logs(args: argparse.Namespace) -> int:
+    from legibml.predictor import GoalPredictor
+    from legibml.study.logs import log_report, reaches_from_bag, reaches_from_lines
+
+    reaches = []
+    for path in args.logs:
+        if path.suffix in (".mcap", ".db3") or path.is_dir():
+            if args.topic is None or args.goal_topic is None or args.model is None or args.scene is None:
+                raise ConfigError("<command line>", "--topic/--goal-topic/--model/--scene",
+                                  f"a bag ({path}) needs the pose and goal topics, and a model and scene to predict with")
+            predictor = GoalPredictor.load(args.model, args.scene)
+            reaches += reaches_from_bag(path, predictor, args.topic, args.goal_topic, args.replan_topic, args.frame)
+        else:
+            try:
+                with path.open(encoding="utf-8") as lines:
+                    reaches += reaches_from_lines(lines, str(path))
+            except OSError as exc:
+                raise ConfigError(path, "", f"cannot read the log ({exc.strerror})") from None
+    report = log_report(reaches, len(args.logs))
+    if args.json:
+        sys.stdout.write(json.dumps(report) + "\n")
+        return 0
+    print(f"logs       {report['sessions']} sessions, {report['reaches']} complete reaches "
+          "(95 % intervals by bootstrap over the reaches)")
+    for key in ("fraction_at_correct_commit", "time_to_correct_commit", "replans_per_trip"):
+        v = report[key]
+        print(f"  {key:28s} {v['mean']:.3f} [{v['low']:.3f}, {v['high']:.3f}]")
+    print(f"  {'wrong_commit_rate':28s} {report['wrong_commit_rate']:.3f}")
+    print(f"  {'no_commit_rate':28s} {report['no_commit_rate']:.3f}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from legibml.search import load_search_config, run_search
 
@@ -657,6 +716,41 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--quiet", action="store_true", help="no progress bar")
     search.set_defaults(func=_cmd_search)
 
+    study = sub.add_parser(
+        "study",
+        help="simulate the paper's study (H1 tabletop, H3 warehouse) in closed loop, with a robot on the predictor",
+        description="Run a study config (studies/tabletop.toml, studies/warehouse.toml): every condition searched "
+        "with each model (cached in OUT/conditions), simulated people of each kind (model, cross, recorded) with a "
+        "robot acting on the goal predictor, and every measure with 95 % bootstrap intervals and paired differences "
+        "against the Baseline; resumable (OUT/episodes).",
+    )
+    study.add_argument("config", type=Path, nargs="?", help="study config (e.g. studies/tabletop.toml)")
+    study.add_argument("--humans", nargs="+", choices=["model", "cross", "recorded"], default=None,
+                       help="kinds of simulated people (default: the config's)")
+    study.add_argument("--episodes", type=_positive_int, default=None, help="simulated people a row and kind")
+    study.add_argument("--out", type=Path, default=None, help="output folder (overrides output)")
+    study.add_argument("--json", action="store_true", help="print one JSON object a kind of people, a line each")
+    study.add_argument("--quiet", action="store_true", help="no progress bar")
+    recorded = study.add_argument_group("recorded people (default: the config's held-out split)")
+    recorded.add_argument("--dataset", choices=["thor-magni", "kinect"], help="a known dataset by name")
+    recorded.add_argument("--data", type=Path, default=None, help="where the named dataset's files are")
+    recorded.add_argument("--trajectories", type=Path, help="a recordings file")
+    recorded.add_argument("--goals", type=Path, help="its goals file (canonical: goal,x,y[,z])")
+    recorded.add_argument("--format", choices=["canonical", "thor-magni", "kinect"], default="canonical",
+                          help="format of --trajectories (default canonical)")
+    recorded.add_argument("--split", choices=["all", "train", "test"], default="test",
+                          help="which split of them (default test)")
+    logs = study.add_argument_group("a lab's sessions instead of a simulation (legibml.study.logs)")
+    logs.add_argument("--logs", type=Path, nargs="+", default=None, metavar="FILE",
+                      help="JSON lines of legibml predict's requests and replies, or ROS 2 bags (.mcap, .db3)")
+    logs.add_argument("--topic", help="a bag's pose topic (PoseStamped, PointStamped, or /tf)")
+    logs.add_argument("--frame", help="with /tf: the person's child frame id")
+    logs.add_argument("--goal-topic", help="a bag's topic of completed goals (std_msgs/String: the goal id)")
+    logs.add_argument("--replan-topic", help="a bag's topic of the robot's replans (each message counts)")
+    logs.add_argument("--model", help="a bag's predictor: a trained model's .pt or 'shortest-path'")
+    logs.add_argument("--scene", type=Path, help="a bag's predictor: the scene (its goals and task)")
+    study.set_defaults(func=_cmd_study)
+
     demo = sub.add_parser("demo", help="a short tabletop search on the shipped defaults; prints where its pictures are")
     demo.add_argument("--iterations", type=_positive_int, default=None,
                       help="search iterations (default: search/tabletop.toml's budget)")
@@ -758,7 +852,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         resumable = args.func in (_cmd_train, _cmd_search)
-        print("legibml: interrupted" + (" (resume from the last checkpoint with --resume)" if resumable else ""),
+        again = " (run it again: the episodes done are kept)" if args.func is _cmd_study else ""
+        print("legibml: interrupted" + (" (resume from the last checkpoint with --resume)" if resumable else again),
               file=sys.stderr)
         return 130
     finally:

@@ -330,6 +330,12 @@ class GoalPredictor:
         self._task_state()
         self._reset_state()
 
+    def restart_task(self) -> None:
+        """Begin the task again: no subtask done, every first goal valid, no reach under way."""
+        self._done.clear()
+        self._task_state()
+        self._reset_state()
+
     # ---------------------------------------------------------------- stream
     def reset(self, start: np.ndarray | list[float] | None = None, t: float | None = None) -> None:
         """Begin a new reach at ``start`` (at time ``t``; without one, ``hold`` before the next observation),

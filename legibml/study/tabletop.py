@@ -1,0 +1,226 @@
+"""H1, the tabletop study: a person and a Sawyer take turns placing cubes while the robot watches the reaches.
+
+An episode is one task with one simulated person. On each of the person's
+turns they choose their next cube among those valid now (uniformly, from
+the episode's seeded numbers) and reach for it; the robot runs the
+:class:`~legibml.predictor.GoalPredictor` on the reach's samples as they
+arrive (:func:`watch`). The robot's next pick must be valid once the
+person's cube is done, so it needs the person's goal:
+
+* once the belief commits to a cube ``c``, the robot starts picking the
+  first cube of the task's order valid after ``c`` (and not ``c``);
+* if the commitment switches, or the reach ends at another cube than the
+  robot assumed, a pick that is no longer valid is undone: the arm returns
+  (as long as it had moved) and starts the right pick;
+* with no commitment, it starts when the reach ends.
+
+The person places their cube (``place_seconds``) and waits for the robot's
+step (``pick_seconds``) before their next turn. Per reach: the time and
+fraction of the reach's duration until the first correct commitment (the
+whole reach if none), whether the first commitment was wrong, the
+commitments to a wrong cube, and whether the belief never committed. Per
+task: the robot's idle time (the task's duration less the robot's motion)
+and the time both move at once (the person's reach and placement while the
+robot moves), the objective halves of H1 and H2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from legibml.predictor import GoalPredictor
+from legibml.study.people import Stream, fit_dimension
+from legibml.task import Task
+
+
+@dataclass(frozen=True)
+class Reach:
+    """What the robot saw of one reach.
+
+    Attributes:
+        goal: The cube reached for.
+        duration: The reach's duration, seconds.
+        commitments: ``(t, goal)`` each time the belief committed to a goal (or switched), seconds from the
+            reach's start.
+        changes: How often the most likely goal changed.
+    """
+
+    goal: str
+    duration: float
+    commitments: tuple[tuple[float, str], ...]
+    changes: int
+
+    @property
+    def first_correct(self) -> float | None:
+        """Seconds until the first commitment to the true goal, or ``None``."""
+        return next((t for t, g in self.commitments if g == self.goal), None)
+
+    @property
+    def time_to_correct(self) -> float:
+        """:attr:`first_correct`, or the whole reach's duration without one."""
+        first = self.first_correct
+        return self.duration if first is None else first
+
+    @property
+    def fraction_at_correct(self) -> float:
+        """:attr:`time_to_correct` as a fraction of the reach's duration."""
+        return self.time_to_correct / self.duration if self.duration > 0 else 1.0
+
+    @property
+    def wrong_first(self) -> bool:
+        """Whether the first commitment was to another goal."""
+        return bool(self.commitments) and self.commitments[0][1] != self.goal
+
+    @property
+    def wrong_commitments(self) -> int:
+        """Commitments to another goal than the true one."""
+        return sum(g != self.goal for _, g in self.commitments)
+
+
+def watch(predictor: GoalPredictor, stream: Stream, goal: str) -> Reach:
+    """Feed a reach's samples to the predictor as they arrive and record its commitments.
+
+    The reach begins at its first sample (:meth:`GoalPredictor.reset` with the start); the predictor is told
+    nothing else until the reach ends.
+    """
+    t, points = stream
+    points = fit_dimension(points, predictor.dim)
+    predictor.reset(points[0], float(t[0]))
+    commitments: list[tuple[float, str]] = []
+    committed: str | None = None
+    most_likely: str | None = None
+    changes = 0
+    for k in range(1, len(t)):
+        belief = predictor.update(float(t[k]), points[k])
+        if belief.committed is not None and belief.committed != committed:
+            commitments.append((float(t[k] - t[0]), belief.committed))
+        committed = belief.committed
+        if most_likely is not None and belief.most_likely != most_likely:
+            changes += 1
+        most_likely = belief.most_likely
+    return Reach(goal, float(t[-1] - t[0]), tuple(commitments), changes)
+
+
+@dataclass
+class TurnTaking:
+    """The robot's side of the tabletop task.
+
+    Attributes:
+        pick_seconds: The robot's pick and place of one cube.
+        place_seconds: The person's placing of the cube they reached for, after the reach.
+    """
+
+    pick_seconds: float = 4.0
+    place_seconds: float = 1.0
+
+
+@dataclass
+class TabletopEpisode:
+    """One task's measures.
+
+    Attributes:
+        reaches: The person's reaches, in order.
+        task_time: From the first reach's start to the last step's end, seconds.
+        robot_idle: The task's duration less the robot's motion (picks and undone picks), seconds.
+        both_moving: Time the person (reaching or placing) and the robot move at once, seconds.
+        undone: Robot picks undone because the person's goal was not the one assumed.
+    """
+
+    reaches: list[Reach] = field(default_factory=list)
+    task_time: float = 0.0
+    robot_idle: float = 0.0
+    both_moving: float = 0.0
+    undone: int = 0
+
+
+def _first_valid(task: Task, done: int, exclude: int | None = None) -> int | None:
+    valid = task.valid_goals(done)
+    for i in range(task.size):
+        if (valid >> i) & 1 and i != exclude:
+            return i
+    return None
+
+
+def _overlap(a: list[tuple[float, float]], b: list[tuple[float, float]]) -> float:
+    return sum(max(0.0, min(a1, b1) - max(a0, b0)) for a0, a1 in a for b0, b1 in b)
+
+
+def run_episode(predictor: GoalPredictor, task: Task, streams: Callable[[int, int], Stream],
+                choices: np.ndarray, robot: TurnTaking) -> TabletopEpisode:
+    """Simulate one task, the person first, turns alternating.
+
+    Args:
+        predictor: The robot's predictor (its task is restarted).
+        task: The task (subtasks in the predictor's goal order).
+        streams: ``(step, goal index) → stream`` of the person's ``step``-th reach to that subtask.
+        choices: ``(steps,)`` uniform numbers in ``[0, 1)`` choosing the person's cube among the valid ones.
+        robot: The robot's timing.
+    """
+    predictor.restart_task()
+    names = task.subtasks
+    index = {name: i for i, name in enumerate(names)}
+    done = 0
+    clock = 0.0  # when the person may begin the next reach
+    human: list[tuple[float, float]] = []
+    motion: list[tuple[float, float]] = []
+    episode = TabletopEpisode()
+    step = 0
+    while done != task.full:
+        valid = [i for i in range(task.size) if (task.valid_goals(done) >> i) & 1]
+        goal = valid[min(int(choices[step] * len(valid)), len(valid) - 1)]
+        start = clock
+        reach = watch(predictor, streams(step, goal), names[goal])
+        episode.reaches.append(reach)
+        end = start + reach.duration
+        human.append((start, end + robot.place_seconds))
+        done |= 1 << goal
+        predictor.complete(names[goal])
+        clock = end + robot.place_seconds
+        if done == task.full:
+            episode.task_time = clock
+            break
+        # The robot's step: follow the commitments during the reach, then the truth at its end.
+        before = done & ~(1 << goal)
+        pick: int | None = None
+        since = 0.0  # when the robot began its current pick (or is free to begin one)
+        for at, believed in [(start + t, index[g]) for t, g in reach.commitments] + [(end, goal)]:
+            if pick is not None and _still_valid(task, before, believed, pick):
+                continue
+            if pick is not None:  # undo the pick: the arm returns as long as it had moved
+                moved = max(0.0, at - since)
+                motion.append((since, at + moved))
+                episode.undone += 1
+                since = at + moved
+            pick = _first_valid(task, before | (1 << believed), exclude=believed)
+            since = max(since, at)
+        assert pick is not None  # the task is not full, so some subtask is valid after the person's
+        finish = since + robot.pick_seconds
+        motion.append((since, finish))
+        done |= 1 << pick
+        predictor.complete(names[pick])
+        clock = max(clock, finish)
+        step += 1
+        episode.task_time = clock
+    moved = sum(b - a for a, b in _union(motion))
+    episode.robot_idle = episode.task_time - moved
+    episode.both_moving = _overlap(human, _union(motion))
+    return episode
+
+
+def _still_valid(task: Task, before: int, human_goal: int, pick: int) -> bool:
+    """Whether the robot's ``pick`` is valid once ``human_goal`` is done after the subtasks in ``before``."""
+    after = before | (1 << human_goal)
+    return pick != human_goal and bool((task.valid_goals(after) >> pick) & 1)
+
+
+def _union(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    out: list[tuple[float, float]] = []
+    for a, b in sorted(i for i in intervals if i[1] > i[0]):
+        if out and a <= out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
