@@ -487,3 +487,17 @@ def test_the_kit_streams_a_ros2_bag_through_the_predictor(tmp_path: Path, capsys
     assert report["fraction_at_correct_commit"]["mean"] < 1.0  # the walk to bin A commits before it ends
     assert main([*argv[:4], "/nope", *argv[5:]]) == 2
     assert "no topic '/nope'" in capsys.readouterr().err
+
+
+def test_a_shortest_path_robot_predicts_at_the_beta_fitted_on_the_recordings() -> None:
+    from legibml.study.study import Row, _predictor_beta
+
+    path = ROOT / "studies" / "tabletop.toml"
+    config = load_study_config(path)
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
+    card = json.loads((ROOT / "models" / "reaching.json").read_text())
+    shortest = Row("Baseline", "shortest-path", Path("x"), scene)
+    assert _predictor_beta(shortest, config, path) == card["evaluation"]["shortest_path_beta"]
+    assert _predictor_beta(Row("Baseline", "../models/reaching.pt", Path("x"), scene), config, path) is None
+    pinned = config.model_copy(update={"predictor": config.predictor.model_copy(update={"shortest_path_beta": 7.0})})
+    assert _predictor_beta(shortest, pinned, path) == 7.0

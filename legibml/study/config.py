@@ -61,6 +61,9 @@ class PredictorSpec(_Strict):
 
     commit_threshold: Fraction = 0.85
     release_threshold: Fraction = 0.6
+    shortest_path_beta: Positive | None = Field(
+        default=None, description="β of the shortest-path rows' predictor, per metre (default: the one fitted on "
+        "the training recordings, the learned model's card's evaluation.shortest_path_beta; else the scene's)")
 
 
 class TabletopSpec(_Strict):

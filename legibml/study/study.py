@@ -217,9 +217,11 @@ def run_study(
     episodes_dir.mkdir(exist_ok=True)
     results: dict[str, dict[str, dict[str, list[float]]]] = {kind: {} for kind in kinds}
     predictors: dict[str, GoalPredictor] = {}
+    betas = {row.slug: _predictor_beta(row, config, path) for row in rows}
+    drawn: dict[tuple[str, str], dict[str, list[float]]] = {}  # (row, model drawn) → measures: cross may equal model
     for kind in kinds:
         for row in rows:
-            source = _source_digest(kind, row, config, count, recordings)
+            source = _source_digest(kind, row, config, count, recordings, betas[row.slug])
             cache = episodes_dir / f"{row.slug}-{kind}.json"
             if cache.is_file():
                 stored = json.loads(cache.read_text())
@@ -227,16 +229,22 @@ def run_study(
                     results[kind][row.slug] = stored["measures"]
                     bar.update(count)
                     continue
-            if row.slug not in predictors:
-                predictors[row.slug] = _predictor(row, models[row.model], config)
-            predictor = predictors[row.slug]
-            streams = _streams(kind, row, models, learned, config, timing, speed, spread, steps, recordings)
-            measures: dict[str, list[float]] = {}
-            for e in range(count):
-                episode = _episode(config, predictor, row, functools.partial(streams, e), choices[e])
-                for key, value in _measures(config.study, episode).items():
-                    measures.setdefault(key, []).append(value)
-                bar.update(1)
+            people = _drawn_model(kind, row, config, learned)
+            if people is not None and (row.slug, people) in drawn:
+                measures = drawn[row.slug, people]
+                bar.update(count)
+            else:
+                if row.slug not in predictors:
+                    predictors[row.slug] = _predictor(row, models[row.model], config, betas[row.slug])
+                streams = _streams(kind, row, models, people, config, timing, speed, spread, steps, recordings)
+                measures = {}
+                for e in range(count):
+                    episode = _episode(config, predictors[row.slug], row, functools.partial(streams, e), choices[e])
+                    for key, value in _measures(config.study, episode).items():
+                        measures.setdefault(key, []).append(value)
+                    bar.update(1)
+                if people is not None:
+                    drawn[row.slug, people] = measures
             results[kind][row.slug] = measures
             write_text_atomically(cache, json.dumps({"digest": source, "measures": measures}) + "\n")
     bar.close()
@@ -255,24 +263,56 @@ def _progress(total: int, enabled: bool) -> Any:
 
 
 def _source_digest(kind: str, row: Row, config: StudyConfig, count: int,
-                   recordings: TrajectoryDataset | None) -> str:
+                   recordings: TrajectoryDataset | None, beta: float | None) -> str:
+    """What a (row, kind)'s episodes depend on: the config, the layout, the predictor's β, the recordings."""
     parts: list[object] = [kind, row.condition, row.model, file_digest(row.layout), count,
-                           config.model_dump(exclude={"output", "humans", "episodes"})]
+                           config.model_dump(exclude={"output": True, "humans": True, "episodes": True,
+                                                      "predictor": {"shortest_path_beta"}})]
     if kind == "recorded" and recordings is not None:
         parts.append([(r.id, r.positions.tolist()[:: max(1, len(r) // 8)]) for r in recordings])
+    if beta is not None:
+        parts.append(beta)
     return _digest(*parts)
 
 
-def _predictor(row: Row, model: HumanModel, config: StudyConfig) -> GoalPredictor:
+def _predictor_beta(row: Row, config: StudyConfig, path: Path) -> float | None:
+    """The β of a row's predictor: ``None`` (the model's own) for a learned row; for a shortest-path row the
+    config's, else the one fitted on the training recordings (the learned model's card), else the scene's."""
+    if row.model != "shortest-path":
+        return None
+    if config.predictor.shortest_path_beta is not None:
+        return float(config.predictor.shortest_path_beta)
+    for model in config.models:
+        card = relative_to(path, model).with_suffix(".json") if model != "shortest-path" else None
+        if card is not None and card.is_file():
+            fitted = json.loads(card.read_text()).get("evaluation", {}).get("shortest_path_beta")
+            if fitted is not None:
+                return float(fitted)
+    return None
+
+
+def _predictor(row: Row, model: HumanModel, config: StudyConfig, beta: float | None) -> GoalPredictor:
+    options: dict[str, Any] = {} if beta is None else {"beta": beta}
     return GoalPredictor.load(model, row.scene, commit_threshold=config.predictor.commit_threshold,
                               release_threshold=min(config.predictor.release_threshold,
-                                                    config.predictor.commit_threshold), detect_end=False)
+                                                    config.predictor.commit_threshold), detect_end=False, **options)
 
 
-def _streams(kind: str, row: Row, models: dict[str, HumanModel], learned: str | None, config: StudyConfig,
+def _drawn_model(kind: str, row: Row, config: StudyConfig, learned: str | None) -> str | None:
+    """The model whose draws a kind of people are (``None`` for recorded people)."""
+    if kind == "recorded":
+        return None
+    if kind == "model":
+        return learned
+    return next(m for m in config.models if m != row.model)  # cross: the other model than the row's
+
+
+def _streams(kind: str, row: Row, models: dict[str, HumanModel], drawn: str | None, config: StudyConfig,
              timing: Timing, speed: np.ndarray, spread: np.ndarray, steps: int,
              recordings: TrajectoryDataset | None) -> Callable[[int, int, int], Any]:
-    """``(episode, step, subtask) → stream`` of one kind of people in a row's layout."""
+    """``(episode, step, subtask) → stream`` of one kind of people in a row's layout (``drawn``: the model
+    whose draws they are, from :func:`_drawn_model`)."""
+    learned = next((m for m in config.models if isinstance(models[m], LearnedModel)), None)
     scene = row.scene
     subtask_item = [scene.item_ids.index(name) for name in scene.task.subtasks]
     goal_column = {item: j for j, item in enumerate(scene.goal_indices())}
@@ -283,10 +323,6 @@ def _streams(kind: str, row: Row, models: dict[str, HumanModel], learned: str | 
                                 scene.clearance, models[learned] if learned is not None else None)
         bases = people.bases(scene)
         return lambda e, s, g: people.stream(scene, bases, goal_column[subtask_item[g]], e, s)
-    if kind == "model":
-        drawn = learned
-    else:  # cross: the other model than the row's
-        drawn = next(m for m in config.models if m != row.model)
     assert drawn is not None
     setup = resolve_human(scene, models[drawn])
     draws_seed = config.seed + 10 + config.models.index(drawn)
