@@ -216,16 +216,20 @@ def _recordings(args: argparse.Namespace) -> tuple[Any, str, str]:
     return dataset.split(args.split), f"{args.trajectories} ({args.format}), split {args.split}", goals_note
 
 
-def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
-    """The data options of ``evaluate`` and ``predict``."""
-    title = "data (one of --dataset, --trajectories)" if required else "replay recordings (one of --dataset, --trajectories)"
-    source = parser.add_argument_group(title)
+def _add_recording_source(source: Any) -> None:
+    """``--dataset``/``--data`` or ``--trajectories``/``--goals``/``--format`` (what :func:`_recordings` reads)."""
     source.add_argument("--dataset", choices=["thor-magni", "kinect"], help="a known dataset by name")
     source.add_argument("--data", type=Path, default=None, help="where the named dataset's files are (Kinect: actor_a.csv)")
     source.add_argument("--trajectories", type=Path, help="a recordings file")
     source.add_argument("--goals", type=Path, help="its goals file (canonical: goal,x,y[,z])")
     source.add_argument("--format", choices=["canonical", "thor-magni", "kinect"], default="canonical",
                         help="format of --trajectories (default canonical)")
+
+
+def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
+    """The data options of ``evaluate`` and ``predict``."""
+    title = "data (one of --dataset, --trajectories)" if required else "replay recordings (one of --dataset, --trajectories)"
+    _add_recording_source(parser.add_argument_group(title))
     parser.add_argument("--split", choices=["all", "train", "test"], default="all",
                         help="which split (default all; held-out figures: test)")
     parser.add_argument("--fractions", type=_fractions, default=list(DEFAULT_FRACTIONS),
@@ -732,12 +736,7 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--json", action="store_true", help="print one JSON object a kind of people, a line each")
     study.add_argument("--quiet", action="store_true", help="no progress bar")
     recorded = study.add_argument_group("recorded people (default: the config's held-out split)")
-    recorded.add_argument("--dataset", choices=["thor-magni", "kinect"], help="a known dataset by name")
-    recorded.add_argument("--data", type=Path, default=None, help="where the named dataset's files are")
-    recorded.add_argument("--trajectories", type=Path, help="a recordings file")
-    recorded.add_argument("--goals", type=Path, help="its goals file (canonical: goal,x,y[,z])")
-    recorded.add_argument("--format", choices=["canonical", "thor-magni", "kinect"], default="canonical",
-                          help="format of --trajectories (default canonical)")
+    _add_recording_source(recorded)
     recorded.add_argument("--split", choices=["all", "train", "test"], default="test",
                           help="which split of them (default test)")
     logs = study.add_argument_group("a lab's sessions instead of a simulation (legibml.study.logs)")

@@ -18,7 +18,7 @@ Two kinds of log:
 
 A reach runs from its first belief that is reaching (or its first
 observation after a completion) to the completion of its goal; its
-measures are those of :class:`~legibml.study.tabletop.Reach`: the time and
+measures are those of :class:`~legibml.study.reach.Reach`: the time and
 fraction of its duration until the first correct commitment, a wrong first
 commitment, none, and the replans (the most likely goal's changes, or the
 robot's own replan messages where their topic is given).
@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,39 +37,7 @@ import numpy as np
 from legibml.errors import ConfigError
 from legibml.predictor import GoalPredictor
 from legibml.study.statistics import bootstrap_mean
-from legibml.study.tabletop import Reach
-
-
-@dataclass
-class _Open:
-    """A reach being read: its beliefs' times, commitments and most-likely changes."""
-
-    start: float | None = None
-    last: float | None = None
-    committed: str | None = None
-    most_likely: str | None = None
-    commitments: list[tuple[float, str]] = field(default_factory=list)
-    changes: int = 0
-    replans: int = 0
-
-    def belief(self, t: float, committed: str | None, most_likely: str | None, reaching: bool) -> None:
-        if self.start is None:
-            if not reaching:
-                return
-            self.start = t
-        self.last = t
-        if committed is not None and committed != self.committed:
-            self.commitments.append((t - self.start, committed))
-        self.committed = committed
-        if self.most_likely is not None and most_likely != self.most_likely:
-            self.changes += 1
-        self.most_likely = most_likely
-
-    def close(self, goal: str, replans_from_robot: bool) -> Reach | None:
-        if self.start is None or self.last is None or self.last <= self.start:
-            return None
-        return Reach(goal, self.last - self.start, tuple(self.commitments),
-                     self.replans if replans_from_robot else self.changes)
+from legibml.study.reach import Reach, ReachRecorder
 
 
 def reaches_from_lines(lines: Iterable[str], source: str = "<log>") -> list[Reach]:
@@ -80,7 +47,7 @@ def reaches_from_lines(lines: Iterable[str], source: str = "<log>") -> list[Reac
         ConfigError: A line that is not a JSON object (naming the file and line).
     """
     reaches: list[Reach] = []
-    current = _Open()
+    current = ReachRecorder()
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -94,12 +61,12 @@ def reaches_from_lines(lines: Iterable[str], source: str = "<log>") -> list[Reac
             current.belief(float(message["t"]), message.get("committed"), message.get("most_likely"),
                            bool(message.get("reaching", True)))
         elif "complete" in message:
-            reach = current.close(str(message["complete"]), False)
+            reach = current.close(str(message["complete"]))
             if reach is not None:
                 reaches.append(reach)
-            current = _Open()
+            current = ReachRecorder()
         elif message.get("reset") is True and "goals" not in message:  # a reset request, not its acknowledgement
-            current = _Open()
+            current = ReachRecorder()
     return reaches
 
 
@@ -159,18 +126,18 @@ def reaches_from_bag(path: str | Path, predictor: GoalPredictor, topic: str, goa
         reader.close()
     events.sort(key=lambda e: (e[0], e[1]))
     reaches: list[Reach] = []
-    current = _Open()
+    current = ReachRecorder()
     last = -math.inf
     for t, _, kind, value in events:
         if kind == "goal":
-            reach = current.close(value, replan_topic is not None)
+            reach = current.close(value, robot=replan_topic is not None)
             if reach is not None:
                 reaches.append(reach)
             if value in predictor.goals:
                 predictor.complete(value)
             else:  # a goal the task does not allow now (or unknown): the reach ends all the same
                 predictor.reset()
-            current = _Open()
+            current = ReachRecorder()
         elif kind == "replan":
             current.replans += current.start is not None
         elif t > last:

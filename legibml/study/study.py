@@ -41,7 +41,7 @@ from legibml.study import tabletop, warehouse
 from legibml.study.config import StudyConfig, load_study_config
 from legibml.study.people import ModelPeople, RecordedPeople, person_factors, recording_choice
 from legibml.study.statistics import bootstrap_mean, paired_difference
-from legibml.study.tabletop import Reach
+from legibml.study.reach import Reach
 from legibml.study.timing import PersonVariation, Timing
 
 #: Measures reported as intervals (per kind and row), and as paired differences against the Baseline.

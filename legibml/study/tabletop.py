@@ -33,51 +33,8 @@ import numpy as np
 
 from legibml.predictor import GoalPredictor
 from legibml.study.people import Stream, fit_dimension
+from legibml.study.reach import Reach, ReachRecorder
 from legibml.task import Task
-
-
-@dataclass(frozen=True)
-class Reach:
-    """What the robot saw of one reach.
-
-    Attributes:
-        goal: The cube reached for.
-        duration: The reach's duration, seconds.
-        commitments: ``(t, goal)`` each time the belief committed to a goal (or switched), seconds from the
-            reach's start.
-        changes: How often the most likely goal changed.
-    """
-
-    goal: str
-    duration: float
-    commitments: tuple[tuple[float, str], ...]
-    changes: int
-
-    @property
-    def first_correct(self) -> float | None:
-        """Seconds until the first commitment to the true goal, or ``None``."""
-        return next((t for t, g in self.commitments if g == self.goal), None)
-
-    @property
-    def time_to_correct(self) -> float:
-        """:attr:`first_correct`, or the whole reach's duration without one."""
-        first = self.first_correct
-        return self.duration if first is None else first
-
-    @property
-    def fraction_at_correct(self) -> float:
-        """:attr:`time_to_correct` as a fraction of the reach's duration."""
-        return self.time_to_correct / self.duration if self.duration > 0 else 1.0
-
-    @property
-    def wrong_first(self) -> bool:
-        """Whether the first commitment was to another goal."""
-        return bool(self.commitments) and self.commitments[0][1] != self.goal
-
-    @property
-    def wrong_commitments(self) -> int:
-        """Commitments to another goal than the true one."""
-        return sum(g != self.goal for _, g in self.commitments)
 
 
 def watch(predictor: GoalPredictor, stream: Stream, goal: str) -> Reach:
@@ -89,19 +46,13 @@ def watch(predictor: GoalPredictor, stream: Stream, goal: str) -> Reach:
     t, points = stream
     points = fit_dimension(points, predictor.dim)
     predictor.reset(points[0], float(t[0]))
-    commitments: list[tuple[float, str]] = []
-    committed: str | None = None
-    most_likely: str | None = None
-    changes = 0
+    recorder = ReachRecorder(start=float(t[0]))
     for k in range(1, len(t)):
         belief = predictor.update(float(t[k]), points[k])
-        if belief.committed is not None and belief.committed != committed:
-            commitments.append((float(t[k] - t[0]), belief.committed))
-        committed = belief.committed
-        if most_likely is not None and belief.most_likely != most_likely:
-            changes += 1
-        most_likely = belief.most_likely
-    return Reach(goal, float(t[-1] - t[0]), tuple(commitments), changes)
+        recorder.belief(float(t[k]), belief.committed, belief.most_likely)
+    reach = recorder.close(goal, float(t[-1]))
+    assert reach is not None  # a stream lasts at least one sample interval
+    return reach
 
 
 @dataclass

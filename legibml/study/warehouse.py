@@ -34,7 +34,7 @@ from legibml.human import ShortestPathModel
 from legibml.predictor import GoalPredictor
 from legibml.scene import Scene
 from legibml.study.people import Stream, fit_dimension
-from legibml.study.tabletop import Reach
+from legibml.study.reach import Reach, ReachRecorder
 from legibml.task import Task
 
 #: Metres under which the worker and the robot count as a near-collision.
@@ -189,20 +189,12 @@ def run_episode(predictor: GoalPredictor, task: Task, scene: Scene, streams: Cal
         planar = points[:, :2]
         observed = fit_dimension(points, predictor.dim)
         predictor.reset(observed[0], float(t[0]))
-        most_likely: str | None = None
-        committed: str | None = None
-        commitments: list[tuple[float, str]] = []
-        changes = 0
+        recorder = ReachRecorder(start=float(t[0]))
         nearest = np.inf
         for k in range(1, len(t)):
             belief = predictor.update(float(t[k]), observed[k])
-            if belief.committed is not None and belief.committed != committed:
-                commitments.append((float(t[k] - t[0]), belief.committed))
-            committed = belief.committed
-            if most_likely is not None and belief.most_likely != most_likely:
-                changes += 1
-            most_likely = belief.most_likely
-            predicted = items.get(most_likely) if most_likely is not None else None
+            recorder.belief(float(t[k]), belief.committed, belief.most_likely)
+            predicted = items.get(belief.most_likely) if belief.most_likely is not None else None
             ticks = np.arange(t[k - 1], t[k], TICK)
             worker = _positions_at(t, planar, np.append(ticks[1:], t[k]))
             for j, at in enumerate(ticks):
@@ -222,7 +214,9 @@ def run_episode(predictor: GoalPredictor, task: Task, scene: Scene, streams: Cal
         predictor.complete(names[goal])
         done |= 1 << goal
         now += float(away[-1])
-        episode.reaches.append(Reach(names[goal], walked, tuple(commitments), changes))
+        reach = recorder.close(names[goal], float(t[-1]))
+        assert reach is not None  # a stream lasts at least one sample interval
+        episode.reaches.append(reach)
         episode.min_distances.append(nearest)
         trip += 1
     alone = now
