@@ -367,15 +367,16 @@ def study(name: str) -> str:
             lines.append(_row([report["humans"], entry["name"], Path(entry["model"]).name,
                                *(cell(entry[key], digits) for key, _, digits in columns)]))
     lines.append("")
-    lines.append("Paired differences against the Baseline of the same model (mean and 95 % interval):")
+    lines.append("Paired differences (mean and 95 % interval, the same simulated people): each row against the "
+                 "Baseline of its model, and each learned row against the same condition's shortest-path row:")
     lines.append("")
-    lines.append(_header(["people", "condition", "model", *(c[1] for c in columns)]))
+    lines.append(_header(["people", "condition", "model", "against", *(c[1] for c in columns)]))
     for report in data["reports"]:
-        rows: dict[tuple[str, str], dict[str, Any]] = {}
+        rows: dict[tuple[str, str, str], dict[str, Any]] = {}
         for d in report["differences"]:
-            rows.setdefault((d["condition"], d["model"]), {})[d["metric"]] = d
-        for (condition, model), metrics in rows.items():
-            lines.append(_row([report["humans"], condition, Path(model).name,
+            rows.setdefault((d["condition"], d["model"], d["against"]), {})[d["metric"]] = d
+        for (condition, model, against), metrics in rows.items():
+            lines.append(_row([report["humans"], condition, Path(model).name, against,
                                *(cell(metrics[key], digits, sign=True) for key, _, digits in columns)]))
     first = data["reports"][0]
     lines.append("")

@@ -501,3 +501,28 @@ def test_a_shortest_path_robot_predicts_at_the_beta_fitted_on_the_recordings() -
     assert _predictor_beta(Row("Baseline", "../models/reaching.pt", Path("x"), scene), config, path) is None
     pinned = config.model_copy(update={"predictor": config.predictor.model_copy(update={"shortest_path_beta": 7.0})})
     assert _predictor_beta(shortest, pinned, path) == 7.0
+
+
+def test_the_report_pairs_each_row_with_its_baseline_and_the_learned_with_the_shortest_path() -> None:
+    from legibml.study.study import INTERVALS, RATES, Row, _report
+    from legibml.study.timing import PersonVariation
+
+    config = load_study_config(ROOT / "studies" / "warehouse.toml")
+    scene = _warehouse_scene()
+    rows = [Row(c, m, Path("x"), scene) for c in ("Baseline", "Virtual Obstacle Optimized")
+            for m in ("../models/walking.pt", "shortest-path")]
+    rng = np.random.default_rng(0)
+    results = {row.slug: {k: rng.random(5).tolist() for k in INTERVALS["warehouse"] + RATES["warehouse"]}
+               for row in rows}
+    timing = Timing(np.linspace(0, 1, 101), 1.0, 0.4, "t")
+    report = _report(config, "model", rows, results, 5, timing, PersonVariation(0.1, 0.2, 3, "v"))
+    assert [(c["name"], c["model"]) for c in report["conditions"]] == [(r.condition, r.model) for r in rows]
+    against = {(d["condition"], d["model"], d["against"], d["metric"]): d for d in report["differences"]}
+    voo, base = rows[2].slug, rows[0].slug
+    d = against["Virtual Obstacle Optimized", "../models/walking.pt", "Baseline", "replans_per_trip"]
+    assert d["mean"] == pytest.approx(np.mean(np.subtract(results[voo]["replans_per_trip"],
+                                                          results[base]["replans_per_trip"])))
+    d = against["Virtual Obstacle Optimized", "../models/walking.pt", "shortest-path", "min_distance"]
+    assert d["mean"] == pytest.approx(np.mean(np.subtract(results[voo]["min_distance"],
+                                                          results[rows[3].slug]["min_distance"])))
+    assert ("Baseline", "shortest-path", "Baseline", "replans_per_trip") not in against

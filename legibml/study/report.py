@@ -42,14 +42,16 @@ def table(study: str, report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def differences_table(study: str, report: dict[str, Any]) -> str:
-    """A kind's paired differences against the Baseline (mean and 95 % interval), one row per condition."""
+def differences_table(study: str, report: dict[str, Any], against: str = "Baseline") -> str:
+    """A kind's paired differences against the Baseline (or, with ``against="shortest-path"``, of each learned row
+    against the same condition's shortest-path row): mean and 95 % interval, one row per condition."""
     columns = COLUMNS[study]
     lines = ["| condition | model | " + " | ".join(c[1] for c in columns) + " |",
              "|---|---|" + "---|" * len(columns)]
     rows: dict[tuple[str, str], dict[str, dict[str, float]]] = {}
     for d in report["differences"]:
-        rows.setdefault((d["condition"], d["model"]), {})[d["metric"]] = d
+        if d["against"] == against:
+            rows.setdefault((d["condition"], d["model"]), {})[d["metric"]] = d
     for (name, model), metrics in rows.items():
         cells = [f"{metrics[key]['mean']:+{fmt}} [{metrics[key]['low']:+{fmt}}, {metrics[key]['high']:+{fmt}}]"
                  for key, _, fmt in columns]
@@ -65,6 +67,9 @@ def write_outputs(folder: Path, study: str, reports: dict[str, dict[str, Any]]) 
         parts.append(table(study, report) + "\n")
         parts.append("Paired differences against the Baseline (same model, same simulated people):\n")
         parts.append(differences_table(study, report) + "\n")
+        parts.append("Each condition searched against learned motion against the same condition searched against the "
+                     "shortest path (each predicted with its own model; same people):\n")
+        parts.append(differences_table(study, report, "shortest-path") + "\n")
     write_text_atomically(folder / "study.md", "\n".join(parts))
     _plot(folder / "commit.png", reports, "fraction_at_correct_commit",
           "fraction of the way at the first correct commitment")

@@ -345,7 +345,8 @@ def _episode(config: StudyConfig, predictor: GoalPredictor, row: Row, streams: C
 
 def _report(config: StudyConfig, kind: str, rows: list[Row], results: dict[str, dict[str, list[float]]],
             count: int, timing: Timing, variation: PersonVariation) -> dict[str, Any]:
-    """The ``--json`` object of one kind of people."""
+    """The ``--json`` object of one kind of people: every row's measures, each row's paired difference against
+    the Baseline of its model, and each condition's learned row against its shortest-path row."""
     conditions, differences = [], []
     baseline = {row.model: row for row in rows if row.condition == "Baseline"}
     for row in rows:
@@ -362,6 +363,20 @@ def _report(config: StudyConfig, kind: str, rows: list[Row], results: dict[str, 
         for key in INTERVALS[config.study] + RATES[config.study]:
             diff = paired_difference(measures[key], results[base.slug][key], seed=config.seed)
             differences.append({"condition": row.condition, "model": row.model, "against": "Baseline",
+                                "metric": key, "mean": diff.mean, "low": diff.low, "high": diff.high})
+    # The design's claim: a layout searched against learned motion (and predicted with it) against one searched
+    # against the shortest path (and predicted with it), in the same condition, by the same people.
+    by_condition: dict[str, dict[str, Row]] = {}
+    for row in rows:
+        by_condition.setdefault(row.condition, {})[row.model] = row
+    for condition, pair in by_condition.items():
+        learned = [m for m in pair if m != "shortest-path"]
+        if not learned or "shortest-path" not in pair:
+            continue
+        mine, theirs = results[pair[learned[0]].slug], results[pair["shortest-path"].slug]
+        for key in INTERVALS[config.study] + RATES[config.study]:
+            diff = paired_difference(mine[key], theirs[key], seed=config.seed)
+            differences.append({"condition": condition, "model": learned[0], "against": "shortest-path",
                                 "metric": key, "mean": diff.mean, "low": diff.low, "high": diff.high})
     return {"study": config.study, "humans": kind, "episodes": count, "conditions": conditions,
             "differences": differences, "timing": timing.to_json(), "variation": variation.to_json()}
