@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import math
 import os
@@ -234,8 +235,10 @@ def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
 
 def _cmd_predict(args: argparse.Namespace) -> int:
     from legibml.predictor import GoalPredictor, replay
-    from legibml.stream import DEFAULT_LISTEN, run_lines, serve
+    from legibml.stream import DEFAULT_LISTEN, check_name, run_lines, serve
 
+    if args.serve:
+        check_name(args.name)
     model = load_model(args.model)
     options = {"commit_threshold": args.threshold, "release_threshold": min(args.release, args.threshold)}
     if args.dataset is not None or args.trajectories is not None:
@@ -267,7 +270,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         raise ConfigError("<command line>", "--scene", "streaming needs the scene the person works in")
     predictor = GoalPredictor.load(model, args.scene, **options)
     if not args.serve:
-        run_lines(predictor, sys.stdin, sys.stdout)
+        run_lines(predictor, getattr(sys.stdin, "buffer", sys.stdin), sys.stdout)  # bytes: decoded line by line
         return 0
     stop = threading.Event()
     listen = args.listen or list(DEFAULT_LISTEN)
@@ -493,11 +496,14 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from legibml.configfile import read_config_file
+    from legibml.stream import check_name
     from legibml.viewer import DEFAULT_CONNECT, serve, tls_context, view_content
 
     def log(line: str) -> None:
         print(line, file=sys.stderr, flush=True)
 
+    if args.predict_from == "zenoh":
+        check_name(args.name)
     scene = Scene.from_file(_scene_or_run(args.scene))
     message = None if args.message is None else read_config_file(args.message)
     if (args.cert is None) != (args.key is None):
@@ -506,6 +512,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
     tls = None if args.cert is None else tls_context(args.cert, args.key)
     content = view_content(scene, message, args.model, args.height, str(args.message or scene.source), log)
     try:
+        if args.predict_from == "stdin" and isinstance(sys.stdin, io.TextIOWrapper):
+            sys.stdin.reconfigure(errors="replace")  # a line that is not UTF-8 is then not JSON: the feed says so
         serve(content, args.host, args.port, args.predict_from, sys.stdin, args.name, args.connect or DEFAULT_CONNECT,
               args.listen or [], tls, log)
     except OSError as exc:

@@ -54,7 +54,16 @@ release level (hysteresis).
 **Bad input.** A position that is not finite, has the wrong dimension, or
 arrives at a time not after the last one raises ``ValueError``; a position
 farther than ``max_distance`` outside the workspace gives a flagged belief
-(``flags``) and is not used. Neither changes the predictor's state.
+(``flags``) and is not used. The workspace is the layout's bounds and, for a
+3-D model, the heights above the table of its training domain (the table up
+to the workspace's larger side without a domain). Neither changes the
+predictor's state; nor does a reset whose start lies outside the workspace
+(``ValueError``).
+
+**Cost per update.** The reach keeps its samples with their running arc
+lengths, so an update's cost does not grow with the reach's length (the
+observed path's cost is that of its resampling by arc length, or its length);
+the samples' memory does, 40 bytes each.
 """
 
 from __future__ import annotations
@@ -71,7 +80,7 @@ import torch
 
 from legibml.evaluation import data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
-from legibml.human import HumanModel, LearnedModel, load_model, resolve_human
+from legibml.human import HumanModel, LearnedModel, ShortestPathModel, load_model, resolve_human
 from legibml.human.cost_to_go import CostToGoTable, tabulable
 from legibml.human.tracker import CostTracker, admissible
 from legibml.scene import Scene, SceneBatch
@@ -118,12 +127,19 @@ class Belief:
 
 
 class _Reach:
-    """A reach under way: its samples so far (in growing arrays), its costs from the start, whether it moved."""
+    """A reach under way: its samples so far (in growing arrays) with their arc lengths, its costs from the
+    start, whether it moved.
+
+    The arc lengths are a running sum, so that an update resamples the observed path (:meth:`resampled`) at a
+    cost that does not grow with the reach's length.
+    """
 
     def __init__(self, t: float, start: np.ndarray) -> None:
         self._times = np.empty(64)
         self._points = np.empty((64, start.shape[0]))
+        self._arcs = np.empty(64)
         self.count = 0
+        self.last_moved = 0  # the last segment of positive length (0 while there is none)
         self.from_start: np.ndarray | None = None  # (G,) C*(S→G) over all goals
         self.tabulated = False  # whether from_start came from the layout's cost-to-go table (it is then final)
         self.source = start  # S as the model plans from it (lifted onto the table's tolerance)
@@ -134,8 +150,19 @@ class _Reach:
         if self.count == len(self._times):
             self._times = np.concatenate([self._times, np.empty(self.count)])
             self._points = np.concatenate([self._points, np.empty_like(self._points)])
+            self._arcs = np.concatenate([self._arcs, np.empty(self.count)])
+        arc = 0.0
+        if self.count:
+            sq = 0.0
+            for a, b in zip(point.tolist(), self._points[self.count - 1].tolist()):  # as _arc_length_loop sums
+                sq += (a - b) * (a - b)
+            step = math.sqrt(sq)
+            arc = float(self._arcs[self.count - 1]) + step
+            if step > 0:
+                self.last_moved = self.count - 1
         self._times[self.count] = t
         self._points[self.count] = point
+        self._arcs[self.count] = arc
         self.count += 1
 
     @property
@@ -147,6 +174,54 @@ class _Reach:
     def points(self) -> np.ndarray:
         """``(K, D)`` sample positions (a view)."""
         return self._points[:self.count]
+
+    @property
+    def length(self) -> float:
+        """The observed path's length, metres."""
+        return float(self._arcs[self.count - 1])
+
+    def resampled(self, fractions: np.ndarray) -> np.ndarray:
+        """``(F, D)`` the points at ``fractions`` ``(F,)`` of the observed path's arc length.
+
+        The values :func:`~legibml.geometry.points_at_arc_length` gives for :attr:`points`, in
+        ``O(F log K)``.
+        """
+        return _resampled(self.points, self._arcs[:self.count], self.last_moved, fractions)
+
+
+@numba.njit(cache=True)
+def _resampled(points, arcs, last_moved, fractions):  # pragma: no cover (compiled)
+    """Points ``(F, D)`` at ``fractions`` of a polyline ``(K, D)`` with running arc lengths ``arcs`` ``(K,)``.
+
+    The segment and the point on it are those of :func:`~legibml.geometry._arc_length_loop`, found by
+    bisection: the last segment starting at or before the target (a zero-length one stepped back to
+    ``last_moved``, the last of positive length).
+    """
+    n, d = points.shape
+    out = np.empty((fractions.shape[0], d))
+    if n == 1:
+        for f in range(fractions.shape[0]):
+            out[f] = points[0]
+        return out
+    total = arcs[n - 1]
+    for f in range(fractions.shape[0]):
+        target = fractions[f] * total
+        index = np.searchsorted(arcs[:n - 1], target, side="right") - 1
+        index = min(max(index, 0), n - 2)
+        sq = 0.0
+        for j in range(d):
+            step = points[index + 1, j] - points[index, j]
+            sq += step * step
+        if math.sqrt(sq) <= 0:
+            index = min(index, last_moved)
+            sq = 0.0
+            for j in range(d):
+                step = points[index + 1, j] - points[index, j]
+                sq += step * step
+        local = min(max((target - arcs[index]) / max(math.sqrt(sq), 1e-12), 0.0), 1.0)
+        for j in range(d):
+            out[f, j] = points[index, j] + local * (points[index + 1, j] - points[index, j])
+    return out
 
 
 class GoalPredictor:
@@ -240,6 +315,7 @@ class GoalPredictor:
         self.max_distance = float(max_distance)
         self.detect_end = bool(detect_end)
         self.heading_window = float(model.heading_window or 0.0) or None
+        self._heights = self._height_range(scene)
         self._done: set[str] = set()
         self.amortised = bool(amortised)
         self.warm_iterations = int(warm_iterations)
@@ -316,6 +392,18 @@ class GoalPredictor:
         margin = self.max_distance
         self._bounds = (low_x - margin, low_y - margin, high_x + margin, high_y + margin)  # beyond: outside
 
+    def _height_range(self, scene: SceneBatch) -> tuple[float, float]:
+        """The heights above the table (m) a 3-D observation may have: the model's training domain's sample
+        heights (relative to their start, on the table), or without a domain from the table up to the
+        workspace's larger side; widened by ``max_distance``."""
+        domain = getattr(self.model, "domain", None)
+        if domain is not None and len(domain.positions) == 3:
+            low, high = domain.positions[2]
+        else:
+            (low_x, low_y), (high_x, high_y) = scene.bounds[0].tolist()
+            low, high = 0.0, max(high_x - low_x, high_y - low_y)
+        return float(low) - self.max_distance, float(high) + self.max_distance
+
     def complete(self, goal: str) -> None:
         """A subtask is done: the valid goals follow the precedence, and the current reach ends.
 
@@ -336,11 +424,17 @@ class GoalPredictor:
         or with ``None`` wait for its onset in the stream.
 
         Raises:
-            ValueError: ``start`` is not a finite point of the model's dimension.
+            ValueError: ``start`` is not a finite point of the model's dimension, lies outside the workspace
+                (as a flagged observation would), or ``t`` is not finite (nothing changes).
         """
+        point = None if start is None else self._checked(start)
+        if t is not None and not math.isfinite(float(t)):
+            raise ValueError(f"time must be finite, got {float(t)}")
+        if point is not None and self._outside(point):
+            raise ValueError(f"start {point.tolist()} lies outside the workspace (more than max_distance = "
+                             f"{self.max_distance:g} m beyond its bounds{' or heights' if self.dim == 3 else ''})")
         self._reset_state()
-        if start is not None:
-            point = self._checked(start)
+        if point is not None:
             self._begin(point, -math.inf if t is None else float(t))
 
     def update(self, t: float, position: np.ndarray | list[float]) -> Belief:
@@ -419,7 +513,9 @@ class GoalPredictor:
     def _outside(self, point: np.ndarray) -> bool:
         low_x, low_y, high_x, high_y = self._bounds
         x, y = float(point[0]), float(point[1])
-        return x < low_x or y < low_y or x > high_x or y > high_y
+        if x < low_x or y < low_y or x > high_x or y > high_y:
+            return True
+        return self.dim == 3 and not self._heights[0] <= float(point[2]) <= self._heights[1]
 
     def _speed(self) -> float | None:
         """m/s over the recent window, once it spans ``hold`` seconds (``None`` before)."""
@@ -534,16 +630,33 @@ class GoalPredictor:
                 tracker.forget()  # should a later update need the solves, they start afresh
             else:
                 from_q = tracker.cost_to_go(here, heading)[index]
-            prefix = tracker.path_cost(points)
+            prefix = tracker.resampled_cost(reach.resampled(tracker.fractions))
         else:
             with torch.no_grad():
                 q, _ = self.model.admissible(torch.as_tensor(points[-1])[None, None])
                 head = None if heading is None else torch.as_tensor(heading)[None, None]
                 from_q = self.model.cost_to_go(self.scene, q, self.goal_points[index][None], heading=head)[0, 0].numpy()
-                prefix = float(self.model.trajectory_cost(self.scene, torch.as_tensor(points)[None, None])[0, 0])
+                prefix = self._prefix_cost(reach)
         assert reach.from_start is not None  # set by _begin, which makes every reach
         return _joint_belief(float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
                              np.ascontiguousarray(reach.from_start[index], dtype=np.float64), self.betas, self.dim)
+
+
+    def _prefix_cost(self, reach: _Reach) -> float:
+        """``C(ξ_{S→Q})`` of the reach so far, as the model's ``trajectory_cost`` gives it.
+
+        A learned model's cost is that of the path resampled to ``L + 1`` waypoints by arc length, the
+        shortest-path model's the path's length: both from the reach's running arc lengths, at a cost that
+        does not grow with the reach. Another model costs the whole path.
+        """
+        model = self.model
+        if isinstance(model, LearnedModel):
+            fractions = torch.linspace(0.0, 1.0, model.waypoints + 1, dtype=torch.float64)  # as resample_polyline
+            path = torch.from_numpy(reach.resampled(fractions.numpy()))
+            return float(model.cost(path[None, None], model.context(self.scene))[0, 0])
+        if isinstance(model, ShortestPathModel):
+            return reach.length
+        return float(model.trajectory_cost(self.scene, torch.as_tensor(reach.points)[None, None])[0, 0])
 
 
 @numba.njit(cache=True)

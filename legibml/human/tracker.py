@@ -137,6 +137,17 @@ class CostTracker:
         return _path_cost(np.ascontiguousarray(np.asarray(points, dtype=np.float64)), self._fractions,
                           self.coefficients, *self.context, self._work)
 
+    @property
+    def fractions(self) -> np.ndarray:
+        """``(L + 1,)`` the fractions of arc length :meth:`path_cost` resamples a path at."""
+        return self._fractions
+
+    def resampled_cost(self, path: np.ndarray) -> float:
+        """The cost of a path already resampled at :attr:`fractions`, ``(L + 1, D)``: :meth:`path_cost` after its
+        resampling (for a caller that keeps a growing path's arc lengths, :class:`~legibml.predictor.GoalPredictor`)."""
+        return _resampled_cost(np.ascontiguousarray(np.asarray(path, dtype=np.float64)), self.coefficients,
+                               *self.context, self._work)
+
 
 def admissible(model: LearnedModel, point: np.ndarray) -> np.ndarray:
     """:meth:`LearnedModel.admissible` for one point: a 3-D point under the table is lifted onto its tolerance."""
@@ -178,9 +189,16 @@ def _path_cost(points, fractions, coef, edges, n_edges, bounds, items, shoulder,
                work):  # pragma: no cover (compiled)
     """The cost of ``points`` ``(K, D)`` resampled at ``fractions`` of its arc length (no heading)."""
     d = points.shape[1]
-    n = fractions.shape[0]
     resampled, _ = _arc_length_loop(points.reshape((1, points.shape[0], d)), fractions)
-    path = resampled[0]
+    return _resampled_cost(resampled[0], coef, edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder,
+                           scales, work)
+
+
+@numba.njit(cache=True)
+def _resampled_cost(path, coef, edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales,
+                    work):  # pragma: no cover (compiled)
+    """The cost of a resampled path ``(L + 1, D)`` (no heading)."""
+    n, d = path.shape
     grad = np.zeros((n, d))
     return row_cost(path, grad, np.zeros(d), False, coef, 0, edges, n_edges, bounds, items, shoulder, has_bounds,
                     has_shoulder, scales, work)

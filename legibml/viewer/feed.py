@@ -13,7 +13,9 @@ snapshot the page polls:
 * ``done`` — the subtasks completed so far, in order, from the
   acknowledgements of ``{"complete": id}``; ``goals`` — the goals valid
   now, from the last acknowledgement (``None`` before one);
-* ``error`` — the last error reply or unreadable line, or ``None``;
+* ``error`` — the last error reply, or what was wrong with the last line that
+  is not a reply of the schema (not UTF-8 or JSON, or a field of another
+  type), or ``None``;
 * ``ended`` — whether the stream has ended.
 """
 
@@ -25,7 +27,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
-from legibml.stream import open_session, zenoh_config
+from legibml.stream import ECHO_LIMIT, check_name, open_session, zenoh_config
 
 #: Where the viewer's Zenoh peer connects by default: a predictor served on this machine.
 DEFAULT_CONNECT = ("tcp/127.0.0.1:7447",)
@@ -45,24 +47,22 @@ class LiveFeed:
         self._error: str | None = None
         self._ended = False
 
-    def push(self, text: str) -> None:
-        """Take one reply line of the predictor."""
+    def push(self, text: str | bytes) -> None:
+        """Take one reply line of the predictor; a line that is not a well-formed reply is kept as the error."""
         try:
-            reply = json.loads(text)
-        except json.JSONDecodeError:
-            reply = {"error": f"not a JSON line: {text.strip()[:80]!r}"}
-        if not isinstance(reply, dict):
-            reply = {"error": f"not a JSON object: {text.strip()[:80]!r}"}
+            reply = _parsed(text)
+        except ValueError as exc:
+            reply = {"error": str(exc)}
         with self._lock:
             self._seq += 1
             if "error" in reply:
-                self._error = str(reply["error"])
+                self._error = reply["error"]
             elif "probabilities" in reply:
                 self._belief = {key: reply.get(key) for key in _BELIEF_KEYS}
             elif "goals" in reply:
                 if "completed" in reply:
-                    self._done.append(str(reply["completed"]))
-                self._goals = [str(goal) for goal in reply["goals"]]
+                    self._done.append(reply["completed"])
+                self._goals = reply["goals"]
                 self._belief = None
 
     def end(self) -> None:
@@ -78,8 +78,47 @@ class LiveFeed:
                     "error": self._error, "ended": self._ended}
 
 
-def read_lines(feed: LiveFeed, source: Iterable[str]) -> None:
-    """Push every non-empty line of ``source`` (e.g. stdin) to ``feed``, then end it."""
+def _parsed(text: str | bytes) -> dict[str, Any]:
+    """A reply line as a dict whose fields the snapshot takes have the schema's types.
+
+    Raises:
+        ValueError: The line is not UTF-8, not a JSON object, or a field the snapshot takes has another type
+            (naming the line, cut to 80 characters).
+    """
+    if isinstance(text, bytes):
+        try:
+            text = text.decode("utf-8")
+        except UnicodeDecodeError:
+            raise ValueError(f"not a UTF-8 line: {text.strip()[:80]!r}") from None
+    shown = repr(text.strip()[:80])
+    try:
+        reply = json.loads(text)
+    except (ValueError, RecursionError):  # (not JSON, or nested too deep)
+        raise ValueError(f"not a JSON line: {shown}") from None
+    if not isinstance(reply, dict):
+        raise ValueError(f"not a JSON object: {shown}")
+    if "error" in reply:
+        return {"error": str(reply["error"])[:ECHO_LIMIT]}
+    if "probabilities" in reply:
+        probabilities = reply["probabilities"]
+        if not (isinstance(probabilities, dict) and all(_is_number(p) for p in probabilities.values())
+                and _is_number(reply.get("t")) and _is_number(reply.get("confidence"))
+                and all(isinstance(reply.get(key), (str, type(None))) for key in ("most_likely", "committed"))):
+            raise ValueError(f"not a belief of the schema: {shown}")
+    elif "goals" in reply:
+        goals = reply["goals"]
+        if not (isinstance(goals, list) and all(isinstance(g, str) for g in goals)
+                and isinstance(reply.get("completed", ""), str)):
+            raise ValueError(f"not an acknowledgement of the schema: {shown}")
+    return reply
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def read_lines(feed: LiveFeed, source: Iterable[str | bytes]) -> None:
+    """Push every non-empty line of ``source`` (e.g. stdin, as text or bytes) to ``feed``, then end it."""
     try:
         for line in source:
             if line.strip():
@@ -102,8 +141,10 @@ def subscription(feed: LiveFeed, name: str, connect: Sequence[str] = DEFAULT_CON
         listen: Zenoh endpoints to listen on (default none).
 
     Raises:
-        ConfigError: An endpoint is malformed.
+        ConfigError: ``name`` is not one key chunk (:func:`~legibml.stream.check_name`), or an endpoint is
+            malformed.
     """
+    check_name(name)
     with open_session(zenoh_config(listen, connect)) as session:
-        session.declare_subscriber(f"legibml/{name}/belief", lambda sample: feed.push(sample.payload.to_string()))
+        session.declare_subscriber(f"legibml/{name}/belief", lambda sample: feed.push(sample.payload.to_bytes()))
         yield

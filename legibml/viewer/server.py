@@ -161,7 +161,7 @@ class _Handler(BaseHTTPRequestHandler):
 
 
 def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict_from: str | None = None,
-          stdin: Iterable[str] = (), name: str = "predictor", connect: Sequence[str] = DEFAULT_CONNECT,
+          stdin: Iterable[str | bytes] = (), name: str = "predictor", connect: Sequence[str] = DEFAULT_CONNECT,
           listen: Sequence[str] = (), tls: ssl.SSLContext | None = None,
           log: Callable[[str], None] = lambda _: None) -> None:
     """Serve the page until interrupted (Ctrl-C raises :class:`KeyboardInterrupt` here, after closing).
@@ -172,7 +172,7 @@ def serve(content: dict[str, Any], host: str = LOCALHOST, port: int = 0, predict
         port: The port; 0 lets the system choose.
         predict_from: ``"stdin"`` (the predictor's reply lines in ``stdin``),
             ``"zenoh"`` (its replies on ``legibml/NAME/belief``), or ``None``.
-        stdin: The lines read with ``predict_from="stdin"``.
+        stdin: The lines read with ``predict_from="stdin"`` (text, or bytes decoded line by line).
         name: The predictor's NAME with Zenoh.
         connect: Zenoh endpoints to connect to.
         listen: Zenoh endpoints to listen on.
