@@ -16,7 +16,7 @@ from typing import Any
 import torch
 
 from legibml import __version__
-from legibml.atomic import write_bytes_atomically
+from legibml.atomic import write_bytes_atomically, write_text_atomically
 from legibml.errors import ConfigError
 from legibml.evaluation import BOOTSTRAP_RESAMPLES, DEFAULT_FRACTIONS
 from legibml.resources import shipped
@@ -525,7 +525,10 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_schema(args: argparse.Namespace) -> int:
     text = json_schema()
     if args.output:
-        Path(args.output).write_text(text, encoding="utf-8")
+        try:
+            write_text_atomically(args.output, text)
+        except OSError as exc:  # (a folder that is a file or missing, no permission, a full disk)
+            raise ConfigError("<command line>", "-o", f"cannot write {args.output} ({exc.strerror or exc})") from None
     else:
         sys.stdout.write(text)
     return 0

@@ -29,6 +29,14 @@ from legibml.errors import ConfigError
 #: them: 2^m for m subtasks without precedence (14 took 55 s and 0.9 GB when issue 14 measured it).
 MAX_DOWN_SETS = 4096
 
+#: The most states (a set of completed subtasks, with ``previous-goal`` also the last one) a task may have:
+#: 12 subtasks without precedence starting from the previous goal have 24,565, and took 42 s and 858 MB to
+#: score one layout when issue 36 measured it (about 1.7 ms and 35 kB a state).
+MAX_STATES = 8192
+
+#: Seconds and megabytes that scoring one layout takes per state (as :data:`MAX_STATES` was measured).
+STATE_SECONDS, STATE_MEGABYTES = 1.7e-3, 0.035
+
 
 class StartMode(str, Enum):
     """Where the human starts each subtask.
@@ -270,6 +278,19 @@ class Task:
                     self._completions[mask | (1 << i)] for i in mask_indices(valid)
                 )
         return self._completions[done]
+
+    def state_count(self, mode: StartMode | str = StartMode.FIXED) -> int:
+        """Number of states :meth:`states` gives with the human taking every step (without building them)."""
+        mode = StartMode(mode)
+        count = 0
+        for done in self.down_sets():
+            if self.valid_goals(done) == 0:
+                continue
+            if mode is StartMode.FIXED or done == 0:
+                count += 1
+            else:
+                count += sum(1 for last in mask_indices(done) if self._is_last_possible(done, last))
+        return count
 
     def _is_last_possible(self, done: int, i: int) -> bool:
         """Whether subtask ``i`` can be the last completed of ``done`` (no successor of it is done)."""

@@ -66,6 +66,17 @@ def test_schema(capsys: pytest.CaptureFixture[str]) -> None:
     assert {"workspace", "items", "task"} <= set(schema["required"])
 
 
+def test_schema_output_that_cannot_be_written_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "afile"
+    afile.write_text("")
+    for target, reason in ((afile / "x.json", "Not a directory"), (tmp_path / "none" / "x.json", "No such file")):
+        assert main(["schema", "-o", str(target)]) == 2
+        assert capsys.readouterr().err == f"legibml: error: <command line>: -o: cannot write {target} ({reason}" + \
+            ("" if reason == "Not a directory" else " or directory") + ")\n"
+    assert main(["schema", "-o", str(tmp_path / "scene.schema.json")]) == 0
+    assert json.loads((tmp_path / "scene.schema.json").read_text())["title"] == "legibml scene"
+
+
 MODELS = ROOT / "models"
 
 

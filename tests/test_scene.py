@@ -102,7 +102,17 @@ BAD = [
      r"items\[2\]: no path .* 'yellow-square': its centre lies inside obstacles\[0\] inflated by human.clearance"),
     (edited(**{"legibility.fractions": [0.0, 0.5]}), r"legibility.fractions\[0\]: input should be greater than 0"),
     (edited(**{"workspace.bounds": [[1.0, 0.0], [0.0, 1.0]]}), r"workspace.bounds: .*expected xmin < xmax"),
-    (edited(**{"items.0.size": [0.05, -0.05]}), r"items\[0\].size\[1\]: input should be greater than 0"),
+    (edited(**{"items.0.size": [0.05, -0.05]}), r"items\[0\].size\[1\]: input should be greater than or equal to 0.000001"),
+    # Hostile sizes and coordinates (issue 36): no overflow, and the reason that is the reason.
+    (edited(**{"barriers.0.size": [0.1, 1e-300]}), r"barriers\[0\].size\[1\]: input should be greater than or equal to 0.000001"),
+    (edited(**{"obstacles.0.polygon": [[0.5, 0.3], [1e300, 0.15], [0.7, 0.35], [0.5, 0.35]]}),
+     r"obstacles\[0\].polygon\[1\]\[0\]: input should be less than or equal to 1000000"),
+    (edited(**{"workspace.bounds": [[0.0, 0.0], [1e200, 1e200]], "items.0.position": [1e199, 1e199]}),
+     r"workspace.bounds\[1\]\[0\]: input should be less than or equal to 1000000"),
+    (edited(**{"workspace.bounds": [[0.0, 0.0], [1500.0, 0.8]]}),
+     r"workspace.bounds: .*the workspace spans 1500 m by 0.8 m \(at most 1000 m a side\)"),
+    (edited(**{"legibility.fractions": [0.5] * 100_000}), r"legibility.fractions: list should have at most 64 items"),
+    (edited(**{"items.0.size": [2000.0, 0.05]}), r"items\[0\].size\[0\]: input should be less than or equal to 1000"),
     (edited(**{"task.subtasks": ["red-square", "red-square", "yellow-square"]}), r"task.subtasks\[1\]: duplicate subtask 'red-square'"),
     (edited(**{"items.1.id": "red-square"}), r"items\[1\].id: duplicate item id 'red-square'"),
     (edited(**{"task.start_mode": "teleport"}), r"task.start_mode: input should be 'fixed' or 'previous-goal'"),
@@ -125,6 +135,30 @@ def test_bad_scene_names_file_field_and_expectation(tmp_path: Path, data: dict[s
     path = write(tmp_path, data, "bad-scene.json")
     with pytest.raises(ConfigError, match=r"bad-scene.json: " + pattern):
         Scene.from_file(path)
+
+
+def test_a_task_with_too_many_states_is_refused_with_what_it_would_take(tmp_path: Path) -> None:
+    """12 items starting from the previous goal took 42 s and 858 MB a layout; refused, saying so."""
+    names = [f"cube-{k}" for k in range(12)]
+    data = edited(items=[{"id": n, "position": [0.1 + 0.09 * k, 0.6], "size": [0.04, 0.04]} for k, n in enumerate(names)],
+                  obstacles=[], barriers=[], task={"subtasks": names, "start_mode": "previous-goal"})
+    with pytest.raises(ConfigError, match=r"bad-scene.json: task.start_mode: with start_mode = 'previous-goal' the task "
+                       r"has 24,565 states \(.*limit 8,192\): scoring one layout would take about 42 s and 860 MB"):
+        Scene.from_file(write(tmp_path, data, "bad-scene.json"))
+    data["task"]["start_mode"] = "fixed"  # 4,095 states
+    assert Scene.from_dict(data).task.state_count("fixed") == 4095
+    data["task"] = {"subtasks": names, "start_mode": "previous-goal", "precedence": [names[:6], names[6:]]}
+    scene = Scene.from_dict(data)
+    assert scene.task.state_count("previous-goal") == len(scene.task.states("previous-goal"))
+
+
+def test_normalise_polygon_does_not_overflow() -> None:
+    from legibml.scene.schema import normalise_polygon
+
+    huge = [(0.0, 0.0), (1e300, 0.0), (1e300, 1e300), (0.0, 1e300)]
+    assert normalise_polygon(huge) == huge
+    with pytest.raises(ValueError, match="at least 3 distinct, non-collinear"):  # 1 m off a line of 1e300 m
+        normalise_polygon([(0.0, 0.0), (1e300, 0.15), (1.0, 1.0), (0.0, 1.0)])
 
 
 def test_missing_section_and_bad_syntax(tmp_path: Path) -> None:

@@ -28,7 +28,7 @@ from legibml.errors import ConfigError
 from legibml.scene.batch import SceneBatch, merge_barriers
 from legibml.scene.schedule import Schedule
 from legibml.scene.schema import SceneSpec
-from legibml.task import RobotPolicy, Task, Turns, TurnTaking
+from legibml.task import MAX_STATES, STATE_MEGABYTES, STATE_SECONDS, RobotPolicy, StartMode, Task, Turns, TurnTaking
 
 
 class Scene:
@@ -60,6 +60,7 @@ class Scene:
         self.item_ids: tuple[str, ...] = tuple(item.id for item in spec.items)
         self._check_items_and_task()
         self.task = Task(spec.task.subtasks, spec.task.precedence, source=self.source, field="task")
+        self._check_state_count()
         self.turns = TurnTaking(Turns(spec.task.turns), spec.task.first, RobotPolicy(spec.task.robot_policy))
         self._check_geometry()
         self.schedule = Schedule(self)
@@ -254,6 +255,17 @@ class Scene:
                         f"task.precedence[{k}][{j}]",
                         f"item {name!r} is not one of task.subtasks (expected a subtask)",
                     )
+
+    def _check_state_count(self) -> None:
+        """At most :data:`~legibml.task.MAX_STATES` task states, with the time and memory they would take."""
+        mode = self.spec.task.start_mode
+        count = self.task.state_count(mode)
+        if count > MAX_STATES:
+            raise ConfigError(self.source, "task.start_mode", f"with start_mode = {StartMode(mode).value!r} the task "
+                              f"has {count:,} states (sets of completed subtasks and the last one; limit "
+                              f"{MAX_STATES:,}): scoring one layout would take about {count * STATE_SECONDS:.0f} s and "
+                              f"{count * STATE_MEGABYTES:,.0f} MB; add precedence, split the task, or start every "
+                              "subtask at workspace.start (start_mode = 'fixed')")
 
     def _check_geometry(self) -> None:
         src = self.source

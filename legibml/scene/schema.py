@@ -24,15 +24,32 @@ from legibml.validation import Strict as _Strict
 #: 512 in about 27 s.
 MAX_OBSTACLE_VERTICES = 256
 
-Point = tuple[Finite, Finite]
-Size = tuple[Positive, Positive]
+#: Metres a coordinate may lie from the origin at most: beyond, a float's resolution passes a micrometre and
+#: products of coordinates (areas, cross products) near overflow.
+MAX_COORDINATE = 1e6
+
+#: Metres the workspace may span on either axis at most (paths, distances and the grids of cost-to-go
+#: tables are sized for a room or a hall, not a country).
+MAX_SPAN = 1000.0
+
+#: Metres an item's or a barrier's side must measure at least (smaller ones have no area to plan around).
+MIN_SIZE = 1e-6
+
+#: Fractions of the way a scene may score at most: each is a point on every path, and the objective's
+#: time and memory grow with them (100,000 took more than 120 s and 1.3 GB to load and score).
+MAX_FRACTIONS = 64
+
+Coordinate = Annotated[float, Field(strict=True, ge=-MAX_COORDINATE, le=MAX_COORDINATE, allow_inf_nan=False)]
+Length = Annotated[float, Field(strict=True, ge=MIN_SIZE, le=MAX_SPAN, allow_inf_nan=False)]
+Point = tuple[Coordinate, Coordinate]
+Size = tuple[Length, Length]
 
 
 class WorkspaceSpec(_Strict):
     """The workspace rectangle and the human's start."""
 
     bounds: tuple[Point, Point] = Field(
-        description="[[xmin, ymin], [xmax, ymax]] in metres; paths stay inside it"
+        description=f"[[xmin, ymin], [xmax, ymax]] in metres, at most {MAX_SPAN:g} m a side; paths stay inside it"
     )
     start: Point = Field(description="the human's start (hand rest, repository), metres")
     name: str | None = Field(default=None, description="a name for plots and reports")
@@ -43,6 +60,8 @@ class WorkspaceSpec(_Strict):
         (x0, y0), (x1, y1) = v
         if not (x0 < x1 and y0 < y1):
             raise ValueError(f"expected xmin < xmax and ymin < ymax, got {[list(v[0]), list(v[1])]}")
+        if max(x1 - x0, y1 - y0) > MAX_SPAN:
+            raise ValueError(f"the workspace spans {x1 - x0:g} m by {y1 - y0:g} m (at most {MAX_SPAN:g} m a side)")
         return v
 
 
@@ -106,9 +125,11 @@ def normalise_polygon(polygon: list[tuple[float, float]], tolerance: float = 1e-
         n = len(points)
         for i in range(n):
             a, b, c = points[i - 1], points[i], points[(i + 1) % n]
-            extent = max(abs(a[0] - c[0]), abs(a[1] - c[1]), 1e-300) ** 2
-            cross = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-            if b == a or abs(cross) <= tolerance * extent:
+            extent = max(abs(a[0] - c[0]), abs(a[1] - c[1]), 1e-300)
+            # The cross product of b - a and c - a over extent², from the vectors over extent (no overflow).
+            cross = ((b[0] - a[0]) / extent) * ((c[1] - a[1]) / extent) - \
+                ((b[1] - a[1]) / extent) * ((c[0] - a[0]) / extent)
+            if b == a or abs(cross) <= tolerance:
                 del points[i]
                 changed = True
                 break
@@ -168,7 +189,9 @@ class LegibilitySpec(_Strict):
     fractions: list[Fraction] = Field(
         default_factory=lambda: [0.2, 0.4, 0.6],
         min_length=1,
-        description="where Q lies on the optimal path to the true goal, by arc length, in (0, 1]",
+        max_length=MAX_FRACTIONS,
+        description=f"where Q lies on the optimal path to the true goal, by arc length, in (0, 1]; at most "
+        f"{MAX_FRACTIONS}",
     )
     objective: Literal["exact", "expected"] = Field(
         default="exact", description="'exact': EnvLegibility of the model's optimal trajectories (Tung et al.); "
