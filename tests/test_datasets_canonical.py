@@ -218,6 +218,15 @@ def test_bad_input_names_file_and_row(tmp_path: Path, case: str) -> None:
         read_canonical(*paths)
 
 
+@pytest.mark.parametrize("which", ["traj.csv", "goals.csv"])
+def test_a_binary_file_is_named(tmp_path: Path, which: str) -> None:
+    paths = _write(tmp_path, HEADER + "a,0,0,0,g1\na,1,0,1,g1\n")
+    (tmp_path / which).write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\xff\xfe")
+    with pytest.raises(ConfigError, match=re.escape(f"{which}: not a UTF-8 text file (byte ") + r"\d+: invalid start "
+                       r"byte; expected a CSV table with columns"):
+        read_canonical(*paths)
+
+
 def test_missing_file(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="goals.csv"):
         read_canonical(tmp_path / "traj.csv", tmp_path / "goals.csv")

@@ -370,12 +370,19 @@ def test_checkpoint_round_trip_and_bad_files(walker: LearnedModel, tmp_path: Pat
     assert again.config() == walker.config()
     corrupt = tmp_path / "corrupt.pt"
     corrupt.write_bytes(path.read_bytes()[:50])
-    with pytest.raises(ConfigError, match=r"corrupt.pt: not a loadable legibml checkpoint"):
+    with pytest.raises(ConfigError, match=r"corrupt.pt: not a loadable legibml checkpoint \(") as caught:
         LearnedModel.load(corrupt)
+    assert "\n" not in str(caught.value) and "weights_only" not in str(caught.value)
     unsafe = tmp_path / "unsafe.pt"
     torch.save({"weights": walker.weights, "scales": walker.scales, "config": Path("x")}, unsafe)
-    with pytest.raises(ConfigError, match=r"unsafe.pt: not a loadable legibml checkpoint"):
+    with pytest.raises(ConfigError, match=r"unsafe.pt: not a loadable legibml checkpoint \(it holds the Python object "
+                       r"'pathlib.PosixPath' besides tensors and plain values, and legibml never runs a file's code\)$"):
         LearnedModel.load(unsafe)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"garbage" * 10)
+    with pytest.raises(ConfigError, match=r"garbage.pt: not a loadable legibml checkpoint \(not a file of tensors and "
+                       r"plain values: damaged, or of another format\)$"):
+        LearnedModel.load(garbage)
     state = torch.load(path, weights_only=True)
     cfg = json.loads(state["config"])
     cfg["features"] = ["length"]
@@ -490,7 +497,8 @@ def test_training_resume_refuses_changed_data(tmp_path: Path, monkeypatch) -> No
     _interrupt_in_round_2(monkeypatch, config, tmp_path / "out")
     with open(data / "Scenario_5.csv", "a") as fh:
         fh.write("\n")  # the same samples, another file
-    with pytest.raises(ConfigError, match="config_digest: cannot resume"):
+    with pytest.raises(ConfigError, match="config_digest: cannot resume: the checkpoint was made with another "
+                       r"Scenario_5.csv \(delete it or train without --resume\)"):
         train(config, output=tmp_path / "out", resume=True, progress=False, log=lambda _: None)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -171,7 +172,8 @@ def test_resume_refuses_another_config(tmp_path: Path) -> None:
     with stopping_after(iterations=1), pytest.raises(KeyboardInterrupt):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
     config.write_text(config.read_text().replace("seed = 1", "seed = 2"))
-    with pytest.raises(ConfigError, match=r"checkpoint.pt: config_digest: cannot resume"):
+    with pytest.raises(ConfigError, match=r"checkpoint.pt: config_digest: cannot resume: the checkpoint was made "
+                       r"with other settings \(delete it or search without --resume\)"):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
 
 
@@ -312,8 +314,145 @@ def test_resume_refuses_a_changed_scene_or_an_altered_record(tmp_path: Path) -> 
     with pytest.raises(ConfigError, match="does not match its digest"):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
     scene.write_text(scene.read_text().replace("penalty = 1.0", "penalty = 2.0"))
-    with pytest.raises(ConfigError, match="config_digest: cannot resume"):
+    with pytest.raises(ConfigError, match="config_digest: cannot resume: the checkpoint was made with another "
+                       r"scene.toml \(delete it"):
         run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+
+
+def _forged(ckpt: Path, edit) -> None:
+    """Edit a checkpoint's state and recompute its record's digest, as anyone can."""
+    from legibml.checkpoint import record_digest
+
+    state = torch.load(ckpt, weights_only=True)
+    edit(state)
+    if isinstance(state.get("calls"), list) and all(isinstance(c, dict) for c in state["calls"]):
+        try:
+            state["calls_digest"] = record_digest(state["calls"])
+        except (AttributeError, TypeError):  # a retyped field: the digest cannot be recomputed either
+            pass
+    torch.save(state, ckpt)
+
+
+def _set(state: dict, call: int, key: str, value) -> None:
+    state["calls"][call][key] = value
+
+
+def _best_row(state: dict) -> tuple[int, int]:
+    """The call and row of the record's best feasible objective."""
+    best = max(((k, row) for k, call in enumerate(state["calls"]) for row in np.flatnonzero(call["feasible"].numpy())),
+               key=lambda kr: float(state["calls"][kr[0]]["objective"][kr[1]]))
+    return best[0], int(best[1])
+
+
+def _infeasible_row(state: dict) -> tuple[int, int]:
+    return next((k, int(np.flatnonzero(~c["feasible"].numpy())[0])) for k, c in enumerate(state["calls"])
+                if not c["feasible"].all())
+
+
+def _raise_best(state: dict) -> None:
+    k, row = _best_row(state)
+    state["calls"][k]["objective"][row] = 99999.0
+
+
+def _move_best(state: dict) -> None:
+    k, row = _best_row(state)
+    state["calls"][k]["measures"][row, 0] = 0.199  # another cell of min_item_distance
+
+
+def _make_feasible(state: dict) -> None:
+    k, row = _infeasible_row(state)
+    state["calls"][k]["feasible"][row] = True
+    state["calls"][k]["objective"][row] = 5.0
+
+
+def _set(state: dict, call: int, key: str, value) -> None:
+    state["calls"][call][key] = value
+
+
+FORGERIES = [
+    (_raise_best, r"calls\[\d+\]: cannot resume: layouts 0-\d+ of this call score otherwise than the record says"),
+    (_move_best, r"calls\[\d+\]: cannot resume: layouts 0-\d+ of this call score otherwise"),
+    (_make_feasible, r"calls(\[\d+\])?: cannot resume: (layouts 0-\d+ of this call score otherwise|the record's "
+     "layouts are not those)"),
+    (lambda s: s["calls"][1]["solutions"].__setitem__((0, 0), 0.123),
+     r"calls: cannot resume: the record's layouts are not those this search proposes"),
+    (lambda s: s["calls"][0].pop("measures"), r"calls\[0\]: cannot resume: expected solutions, objective, measures, "
+     r"feasible \(and jacobian\), got feasible, objective, solutions"),
+    (lambda s: _set(s, 0, "objective", s["calls"][0]["objective"].tolist()),
+     r"calls\[0\].objective: cannot resume: expected a \(12,\) torch.float64 tensor, got list"),
+    (lambda s: _set(s, 1, "feasible", s["calls"][1]["feasible"].double()),
+     r"calls\[1\].feasible: cannot resume: expected a \(4,\) torch.bool tensor, got \(4,\) torch.float64"),
+    (lambda s: _set(s, 1, "objective", torch.full((4,), float("nan"), dtype=torch.float64)),
+     r"calls\[1\].objective: cannot resume: expected finite objectives"),
+    (lambda s: s.__setitem__("iterations", "2"), r"iterations: cannot resume: expected a count of iterations, got str"),
+    (lambda s: s.__setitem__("calls", {}), r"calls: cannot resume: expected a list of calls, got dict"),
+]
+
+
+@pytest.mark.parametrize("edit, pattern", FORGERIES)
+def test_a_forged_or_malformed_checkpoint_is_refused_in_one_line(tmp_path: Path, edit, pattern: str) -> None:
+    """The record's digest is unkeyed: a resume re-evaluates the replayed elites, and checks the types."""
+    config = tiny_config(tmp_path, "map-elites", iterations=3)
+    with stopping_after(iterations=2), pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
+    ckpt = tmp_path / "cut" / "checkpoint.pt"
+    _forged(ckpt, edit)
+    with pytest.raises(ConfigError, match=r"cut/checkpoint.pt: " + pattern) as caught:
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+    assert "\n" not in str(caught.value)
+
+
+def test_no_forged_call_reaches_the_outputs(tmp_path: Path) -> None:
+    """Every call's objectives raised in turn (the digest recomputed), on CMA-ME: the resume refuses the record,
+    or the forgery changed nothing the search reports (the archive is the uninterrupted run's)."""
+    config = tiny_config(tmp_path, "cma-me", iterations=4)
+    full = run_search(config, output=tmp_path / "full", progress=False, log=lambda _: None).archive.data()
+    with stopping_after(iterations=3), pytest.raises(KeyboardInterrupt):
+        run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None)
+    ckpt = tmp_path / "cut" / "checkpoint.pt"
+    genuine = ckpt.read_bytes()
+    calls = len(torch.load(ckpt, weights_only=True)["calls"])
+    refused = 0
+    for k in range(calls):
+        ckpt.write_bytes(genuine)
+        _forged(ckpt, lambda s, k=k: s["calls"][k]["objective"].add_(0.25))
+        try:
+            result = run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+        except ConfigError as exc:
+            assert re.search(r"cut/checkpoint.pt: calls(\[\d+\])?: cannot resume", str(exc)), exc
+            refused += 1
+            continue
+        data = result.archive.data()  # accepted: the forged call held no elite and changed no proposal
+        oa, ob = np.argsort(full["index"]), np.argsort(data["index"])
+        np.testing.assert_array_equal(full["index"][oa], data["index"][ob])
+        np.testing.assert_array_equal(full["objective"][oa], data["objective"][ob])
+        with stopping_after(iterations=3), pytest.raises(KeyboardInterrupt):
+            run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, overwrite=True)
+        genuine = ckpt.read_bytes()
+    assert refused >= 1
+
+
+def test_a_one_measure_archive_of_one_elite_writes_its_report_and_heatmap(tmp_path: Path) -> None:
+    path = tiny_config(tmp_path, "map-elites", iterations=2)
+    text = path.read_text().replace('measures = ["min_item_distance", "active_barriers"]', 'measures = ["min_item_distance"]')
+    text = text.replace("dims = [6, 3]", "dims = [3]").replace("ranges = [[0.05, 0.2], [-0.5, 2.5]]", "ranges = [[0.05, 0.2]]")
+    path.write_text(text.replace("barriers = 2", "barriers = 1\nmove_items = false"))
+    result = run_search(path, output=tmp_path / "out", progress=False, log=lambda _: None)
+    assert result.report["elites"] == 1 and json.loads((tmp_path / "out" / "report.json").read_text())["elites"] == 1
+    assert (tmp_path / "out" / "heatmap.png").stat().st_size > 0
+
+
+def test_a_picture_that_fails_never_costs_the_report(tmp_path: Path, monkeypatch) -> None:
+    def broken(*args) -> None:
+        raise ValueError("setting an array element with a sequence.")
+
+    monkeypatch.setattr(job, "_heatmap", broken)
+    lines: list[str] = []
+    run_search(tiny_config(tmp_path, "map-elites", iterations=2), output=tmp_path / "out", progress=False,
+               log=lines.append)
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["elites"] >= 1
+    assert (tmp_path / "out" / "best.png").exists() and not (tmp_path / "out" / "heatmap.png").exists()
+    assert f"warning: {tmp_path / 'out' / 'heatmap.png'} not drawn (ValueError: setting an array element" in "\n".join(lines)
 
 
 def test_a_rerun_leaves_no_stale_elites(tmp_path: Path) -> None:

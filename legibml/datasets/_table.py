@@ -59,7 +59,7 @@ def read_table(
 
     Raises:
         FileNotFoundError: The file does not exist.
-        ConfigError: The file is empty, a required column is missing, a
+        ConfigError: The file is empty or not UTF-8 text, a required column is missing, a
             column is repeated or (when strict) unexpected, or a row between
             others is blank.
     """
@@ -70,6 +70,9 @@ def read_table(
         frame = pd.read_csv(path, dtype=str, keep_default_na=False, na_filter=False, skip_blank_lines=False)
     except pd.errors.EmptyDataError:
         raise ConfigError(path, "", f"empty file (expected a header with columns {expected})") from None
+    except UnicodeDecodeError as error:  # e.g. a binary file
+        raise ConfigError(path, "", f"not a UTF-8 text file (byte {error.start}: {error.reason}; expected a CSV "
+                          f"table with columns {expected})") from None
     except pd.errors.ParserError as error:
         fields = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(error))
         if fields:  # pandas counts the lines of the file, as our rows are counted

@@ -33,7 +33,7 @@ import torch
 from pydantic import Field
 from torch import Tensor
 
-from legibml.checkpoint import save_tensors
+from legibml.checkpoint import load_failure, save_tensors
 from legibml.errors import ConfigError, validation_error
 from legibml.geometry import points_at_arc_length, resample_polyline, tangent_at_arc_length
 from legibml.human.arm import DEFAULT_SHOULDER, FOREARM_LENGTH, UPPER_ARM_LENGTH
@@ -653,7 +653,7 @@ class LearnedModel(HumanModel):
         except FileNotFoundError:
             raise ConfigError(path, "", "no such model file") from None
         except Exception as exc:  # torch raises several kinds for corrupt or unsafe files
-            raise ConfigError(path, "", f"not a loadable legibml checkpoint ({type(exc).__name__}: {exc})") from None
+            raise ConfigError(path, "", f"not a loadable legibml checkpoint ({load_failure(exc)})") from None
         if not isinstance(state, dict) or not {"weights", "scales", "config"} <= set(state):
             raise ConfigError(path, "", "not a legibml model checkpoint (expected weights, scales and config)")
         try:

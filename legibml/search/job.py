@@ -41,6 +41,7 @@ mid-search is searched again, with its own seed, to the same result).
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -69,7 +70,7 @@ from legibml.search.algorithms import Searcher
 from legibml.search.config import DistributedSpec, SearchConfig, load_search_config
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import MEASURES
-from legibml.search.problem import LayoutProblem
+from legibml.search.problem import LayoutProblem, ReplayMismatch
 from legibml.search.schedule import (
     StateResult,
     gap_share,
@@ -263,7 +264,7 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
     with _evaluator(config, config_path, definition) as evaluator, FolderLock(out):
         ckpt = out / "checkpoint.pt"
         digest = _digest(config, scene, model_name)
-        calls, replayed, before = _resumed(ckpt, digest, resume, overwrite, log)
+        calls, replayed, before = _resumed(ckpt, digest, resume, overwrite, log, definition)
         problem = definition.running(calls, evaluator)
         with torch.no_grad():
             baseline = float(problem.objective(scene.to_batch(), setup.model)[0])
@@ -271,7 +272,7 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
         iteration, searched = _loop(config, searcher, problem, archive, ckpt, digest, replayed, before, progress,
                                     None if phase else _Stop.after_iterations)
         report = _write_outputs(config, config_path, scene, setup, problem, archive, out, baseline, iteration,
-                                searched, time.perf_counter() - started)
+                                searched, time.perf_counter() - started, log)
         ckpt.unlink(missing_ok=True)
     log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
         f"baseline {report['baseline_objective']:.3f})")
@@ -296,13 +297,20 @@ def _problem(config: SearchConfig, config_path: Path, scene: Scene,
     return encoding, problem
 
 
-def _resumed(ckpt: Path, digest: str, resume: bool, overwrite: bool,
-             log: Callable[[str], None]) -> tuple[list[dict[str, torch.Tensor]], int, float]:
+#: Relative and absolute tolerance of a re-evaluated objective or measure against its record.
+RECORD_TOLERANCE = (1e-6, 1e-9)
+
+
+def _resumed(ckpt: Path, digest: str, resume: bool, overwrite: bool, log: Callable[[str], None],
+             problem: LayoutProblem) -> tuple[list[dict[str, torch.Tensor]], int, float]:
     """The checkpoint to resume: its record of calls, iterations and seconds (nothing, 0, 0 without one).
+
+    The record is checked for its shapes and types (:func:`_record_of`) and its digest; what the digest
+    cannot vouch for (anyone can recompute it) is re-evaluated once replayed (:func:`_verify_replayed`).
 
     Raises:
         ConfigError: A checkpoint is there but neither ``resume`` nor
-            ``overwrite`` was given; or it is of another job, or altered.
+            ``overwrite`` was given; or it is of another job, malformed, or altered.
     """
     if not resume and ckpt.exists() and not overwrite:
         raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
@@ -310,12 +318,91 @@ def _resumed(ckpt: Path, digest: str, resume: bool, overwrite: bool,
     state = load_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, "search") if resume else None
     if state is None:
         return [], 0, 0.0
-    if state.get("calls_digest") != record_digest(state["calls"]):
+    calls, replayed, seconds = _record_of(ckpt, state, problem)
+    if state.get("calls_digest") != record_digest(calls):
         raise ConfigError(ckpt, "calls", "cannot resume: the record of evaluations does not match its digest "
                           "(the file was altered or damaged)")
-    replayed = int(state["iterations"])
     log(f"resuming from {ckpt} after {replayed} iterations")
-    return list(state["calls"]), replayed, float(state["seconds"])
+    return calls, replayed, seconds
+
+
+def _record_of(ckpt: Path, state: dict[str, Any],
+               problem: LayoutProblem) -> tuple[list[dict[str, torch.Tensor]], int, float]:
+    """A checkpoint's calls, iterations and seconds, each call's tensors of the shapes and types it records.
+
+    Raises:
+        ConfigError: A key is missing or another, or a value of another type, shape or dtype (naming it).
+    """
+    def refuse(field: str, what: str) -> ConfigError:
+        return ConfigError(ckpt, field, f"cannot resume: {what} (the file was altered or damaged)")
+
+    iterations, seconds, calls = state.get("iterations"), state.get("seconds"), state.get("calls")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+        raise refuse("iterations", f"expected a count of iterations, got {type(iterations).__name__}")
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not 0 <= seconds < math.inf:
+        raise refuse("seconds", f"expected the seconds searched, got {type(seconds).__name__}")
+    if not isinstance(calls, list):
+        raise refuse("calls", f"expected a list of calls, got {type(calls).__name__}")
+    n, m = problem.encoding.solution_dim, len(problem.measures)
+    for k, call in enumerate(calls):
+        field = f"calls[{k}]"
+        if not isinstance(call, dict):
+            raise refuse(field, f"expected a call's tensors, got {type(call).__name__}")
+        keys = set(call) - {"jacobian"}
+        if keys != {"solutions", "objective", "measures", "feasible"}:
+            raise refuse(field, f"expected solutions, objective, measures, feasible (and jacobian), got "
+                         f"{', '.join(sorted(map(str, call))) or 'nothing'}")
+        solutions = call["solutions"]
+        rows = solutions.shape[0] if isinstance(solutions, torch.Tensor) and solutions.dim() == 2 else -1
+        shapes = {"solutions": ((rows, n), torch.float64), "objective": ((rows,), torch.float64),
+                  "measures": ((rows, m), torch.float64), "feasible": ((rows,), torch.bool),
+                  "jacobian": ((rows, 1 + m, n), torch.float64)}
+        for key, value in call.items():
+            shape, dtype = shapes[key]
+            if not isinstance(value, torch.Tensor) or tuple(value.shape) != shape or value.dtype != dtype:
+                got = f"{tuple(value.shape)} {value.dtype}" if isinstance(value, torch.Tensor) else type(value).__name__
+                raise refuse(f"{field}.{key}", f"expected a {shape} {dtype} tensor, got {got}")
+        if not bool(torch.isfinite(call["objective"]).all()):
+            raise refuse(f"{field}.objective", "expected finite objectives")
+    return calls, iterations, float(seconds)
+
+
+def _verify_replayed(ckpt: Path, problem: LayoutProblem, archive: GridArchive, count: int) -> None:
+    """Re-evaluate the replayed layouts that are elites of the archive once the replay is over; refuse a
+    record that disagrees.
+
+    What a resume reports comes from the archive's elites (their objectives, measures and cells), so every
+    elite that a replayed call (the first ``count`` calls of ``problem.log``) brought is evaluated again,
+    with the rest of its piece of ``chunk_size`` layouts (as the search evaluated it: equal pieces give
+    equal results), and compared within :data:`RECORD_TOLERANCE`. A replayed layout that is no elite
+    reaches the outputs only through what the search proposed next, which the replay checks
+    (:class:`~legibml.search.problem.ReplayMismatch`). Recorded Jacobians are not re-evaluated.
+
+    Raises:
+        ConfigError: A re-evaluated objective, measure or feasibility disagrees with the record.
+    """
+    where = {}
+    for k, call in enumerate(problem.log[:count]):
+        for row, solution in enumerate(call["solutions"].numpy()):
+            where[solution.tobytes()] = (k, row)
+    size = problem.chunk_size
+    pieces = set()
+    for solution in archive.data("solution"):
+        found = where.get(np.ascontiguousarray(solution, dtype=np.float64).tobytes())
+        if found is not None:
+            k, row = found
+            rows = len(problem.log[k]["objective"])
+            pieces.add((k, 0, rows) if size is None else (k, row - row % size, min(row - row % size + size, rows)))
+    rtol, atol = RECORD_TOLERANCE
+    for k, lo, hi in sorted(pieces):
+        call = problem.log[k]
+        fresh = problem.compute(call["solutions"][lo:hi].numpy())
+        same = np.array_equal(fresh["feasible"], call["feasible"][lo:hi].numpy()) and all(
+            np.allclose(fresh[key], call[key][lo:hi].numpy(), rtol=rtol, atol=atol, equal_nan=True)
+            for key in ("objective", "measures"))
+        if not same:
+            raise ConfigError(ckpt, f"calls[{k}]", f"cannot resume: layouts {lo}-{hi - 1} of this call score "
+                              "otherwise than the record says (the file was altered, or made by another version)")
 
 
 def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, archive: GridArchive, ckpt: Path,
@@ -332,6 +419,7 @@ def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, arch
     """
     budget = config.budget
     iteration = 0
+    replaying = len(problem.replay)  # calls to replay, verified once replayed (0: verified)
 
     def save(done: int) -> None:
         save_checkpoint(ckpt, "search", CHECKPOINT_FORMAT, digest, iterations=done,
@@ -352,11 +440,17 @@ def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, arch
                 break
             try:
                 searcher.step(None if budget.seconds is None else clock + budget.seconds - before)
+            except ReplayMismatch:
+                raise ConfigError(ckpt, "calls", "cannot resume: the record's layouts are not those this search "
+                                  "proposes (the file was altered, or made by another version)") from None
             except _Abort:
                 if iteration >= replayed:  # what this iteration evaluated so far is replayed on resume
                     save(iteration)
                 raise KeyboardInterrupt(f"search stopped at once in iteration {iteration + 1}, after "
                                         f"{problem.evaluations} evaluations; resume with --resume") from None
+            if replaying and not problem.replay:
+                _verify_replayed(ckpt, problem, archive, replaying)
+                replaying = 0
             iteration += 1
             stats = archive.stats
             bar.set_postfix(evals=problem.evaluations, qd=f"{float(stats.qd_score):.1f}",
@@ -532,7 +626,11 @@ def _scored_by(config: SearchConfig, config_path: Path, folder: Path, model: obj
 
 def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup: HumanSetup, problem: LayoutProblem,
                    archive: GridArchive, out: Path, baseline: float, iterations: int, searched: float,
-                   wall: float) -> dict[str, Any]:
+                   wall: float, log: Callable[[str], None]) -> dict[str, Any]:
+    """Write the archive, the elites, ``best.toml`` and ``report.json``, then the pictures; return the report.
+
+    A picture that fails is a warning (``log``): it never costs the report.
+    """
     model, encoding = setup.model, problem.encoding
     data = archive.data()
     stats = archive.stats
@@ -549,7 +647,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
     elites.mkdir()
     for stale in ("best.toml", "best.png", "heatmap.png"):
         (out / stale).unlink(missing_ok=True)
-    best_objective = None
+    best_objective = best_scene = None
     with torch.no_grad():
         outside: dict[str, float | None] = {
             "baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0]), "best": None,
@@ -566,11 +664,6 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
             outside["best"] = float(problem.objective.outside_domain(best_scene.to_batch(), model)[0])
             outside["elites_max"] = float(problem.objective.outside_domain(
                 encoding.decode(torch.as_tensor(data["solution"], dtype=torch.float64)), model).max())
-        from legibml.plot import plot_scene
-
-        plot_scene(best_scene, out / "best.png", model,
-                   title=f"best layout: objective {best_objective:.3f} (baseline {baseline:.3f}, {model.name})")
-        _heatmap(archive, names, out / "heatmap.png")
     objective = problem.objective
     report = {
         "qd_score": float(stats.qd_score),
@@ -603,6 +696,17 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "settings": config.model_dump(mode="json"),
     }
     write_text_atomically(out / "report.json", json.dumps(report, indent=2) + "\n")
+    if best_scene is not None:
+        from legibml.plot import plot_scene
+
+        for picture, draw in (
+                ("best.png", lambda path: plot_scene(best_scene, path, model, title=f"best layout: objective "
+                                                     f"{best_objective:.3f} (baseline {baseline:.3f}, {model.name})")),
+                ("heatmap.png", lambda path: _heatmap(archive, names, path))):
+            try:
+                draw(out / picture)
+            except Exception as exc:  # matplotlib and pyribs fail in several ways; the results are written
+                log(f"warning: {out / picture} not drawn ({type(exc).__name__}: {exc})")
     return report
 
 
@@ -625,7 +729,15 @@ def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
     from ribs.visualize import grid_archive_heatmap
 
     title = "archive: objective of the elite in each cell"
-    if len(names) > 2:  # the best elite over the third measure in each cell of the first two
+    if len(names) == 1:  # as a grid of one row (pyribs' 1-D heatmap fails on an archive of one elite)
+        flat = GridArchive(solution_dim=archive.solution_dim, dims=[*archive.dims, 1],
+                           ranges=[(archive.lower_bounds[0], archive.upper_bounds[0]), (0.0, 1.0)])
+        data = archive.data()
+        if len(data["objective"]):
+            flat.add(data["solution"], data["objective"], np.column_stack([data["measures"],
+                                                                           np.full(len(data["objective"]), 0.5)]))
+        archive = flat
+    elif len(names) > 2:  # the best elite over the third measure in each cell of the first two
         flat = GridArchive(solution_dim=archive.solution_dim, dims=archive.dims[:2],
                            ranges=list(zip(archive.lower_bounds[:2], archive.upper_bounds[:2])))
         data = archive.data()
@@ -638,6 +750,8 @@ def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
     ax.set_xlabel(names[0])
     if len(names) > 1:
         ax.set_ylabel(names[1])
+    else:
+        ax.set_yticks([])
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -25,6 +25,10 @@ from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import measure_values
 
 
+class ReplayMismatch(RuntimeError):
+    """A replayed call asks for other solutions than the record holds (another search, or an altered record)."""
+
+
 class LayoutProblem:
     """Objective and measures of layouts of one scene.
 
@@ -121,7 +125,7 @@ class LayoutProblem:
         recorded = call["solutions"].numpy()
         if recorded.shape != solutions.shape or not np.allclose(recorded, solutions, rtol=0, atol=1e-12) or \
                 (jacobian != ("jacobian" in call)):
-            raise RuntimeError("the checkpoint does not match this search (another config, seed or version)")
+            raise ReplayMismatch("the checkpoint does not match this search (another config, seed or version)")
         return call
 
     def _record(self, solutions: np.ndarray, results: dict[str, np.ndarray]) -> None:
