@@ -4,12 +4,15 @@ Each request is one JSON object — ``{"t": s, "position": [...]}``,
 ``{"complete": id}`` or ``{"reset": true[, "start": [...], "t": s]}`` — and
 gets one reply: a belief (:meth:`~legibml.predictor.Belief.to_json`), an
 acknowledgement with the goals valid now, or ``{"error": "line N: ..."}``
-(the predictor's state unchanged). Every reply carries ``"version":``
+(the predictor's state unchanged). Every line gets its reply and the stream
+goes on, whatever the line holds (:func:`handle`): numbers are JSON numbers
+only (not booleans or strings) and finite. Every reply carries ``"version":``
 :data:`STREAM_VERSION`. The JSON Schema is ``legibml/schemas/predictor.schema.json``.
 
 Over Zenoh (the transport ROS 2 uses through rmw_zenoh) a predictor named
-``NAME`` subscribes to ``legibml/NAME/observation`` and publishes each
-reply on ``legibml/NAME/belief``. By default it listens on
+``NAME`` (one key chunk: :func:`check_name`) subscribes to
+``legibml/NAME/observation`` and publishes each reply on
+``legibml/NAME/belief``. By default it listens on
 ``tcp/127.0.0.1:7447`` only, with multicast scouting off, so nothing leaves
 the machine unless other endpoints are given.
 """

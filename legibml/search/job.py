@@ -18,7 +18,12 @@ record of every evaluation so far (tensors only, loaded with
 ``weights_only=True``). ``--resume`` replays that record through the same
 seeded algorithm, which asks for the same layouts again and is told the
 recorded results without evaluating them, so the resumed search reaches
-exactly the state, and then the result, of an uninterrupted one.
+exactly the state, and then the result, of an uninterrupted one. The
+record's digest is no signature (anyone can recompute it), so a resume
+checks the record's keys, shapes and dtypes, refuses a record whose layouts
+are not those the search proposes, and once the replay is over evaluates
+again every replayed layout that is then an elite (what the outputs report)
+and refuses the checkpoint if one scores otherwise than recorded.
 
 With ``[distributed]`` enabled, each batch is evaluated on a Dask cluster
 (:mod:`legibml.search.distributed`), which the job closes when it ends, is
@@ -35,7 +40,9 @@ score`` computes it, ``static_objective``, ``baseline_objective``,
 ``evaluations``, ``static_objective`` and ``objective``). Its checkpoint,
 ``checkpoint.pt``, is written after the static phase and after each
 state's search; ``--resume`` skips what it holds (a state interrupted
-mid-search is searched again, with its own seed, to the same result).
+mid-search is searched again, with its own seed, to the same result). Its
+per-state objectives are taken as recorded; ``best_objective`` is scored
+afresh from the written ``best.toml``.
 """
 
 from __future__ import annotations
