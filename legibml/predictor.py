@@ -641,7 +641,6 @@ class GoalPredictor:
         return _joint_belief(float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
                              np.ascontiguousarray(reach.from_start[index], dtype=np.float64), self.betas, self.dim)
 
-
     def _prefix_cost(self, reach: _Reach) -> float:
         """``C(ξ_{S→Q})`` of the reach so far, as the model's ``trajectory_cost`` gives it.
 
