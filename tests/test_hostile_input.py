@@ -78,11 +78,11 @@ def test_every_hostile_line_gets_an_error_reply_and_the_stream_goes_on() -> None
 def test_booleans_strings_and_non_finite_numbers_are_refused(request_, message) -> None:
     predictor = _predictor()
     predictor.reset([0.2, 0.04], 0.0)
-    before = predictor.update(0.05, [0.21, 0.06])
+    predictor.update(0.05, [0.21, 0.06])
     reply = handle(predictor, json.dumps(request_), 3)
-    assert reply == {"error": f"line 3: {message}", "version": 1} or reply["error"].startswith(f"line 3: {message}")
+    assert set(reply) == {"error", "version"} and reply["error"].startswith(f"line 3: {message}")
+    # Nothing changed: the next observation gets the belief of a predictor that never saw the request.
     assert predictor.update(0.1, [0.22, 0.08]) == _twin_after([(0.05, [0.21, 0.06]), (0.1, [0.22, 0.08])])[-1]
-    assert before.t == 0.05
 
 
 def _twin_after(samples: list[tuple[float, list[float]]]) -> list:

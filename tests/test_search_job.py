@@ -432,6 +432,38 @@ def test_no_forged_call_reaches_the_outputs(tmp_path: Path) -> None:
     assert refused >= 1
 
 
+def test_the_spot_checks_reach_calls_that_hold_no_elite(tmp_path: Path, monkeypatch) -> None:
+    """A lowered value only removes a layout from the archive: a call whose forgery the elites' checks pass
+    is refused once a spot check draws it."""
+    config = tiny_config(tmp_path, "cma-me", iterations=4)
+
+    def cut() -> bytes:
+        with stopping_after(iterations=3), pytest.raises(KeyboardInterrupt):
+            run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, overwrite=True)
+        return ckpt.read_bytes()
+
+    ckpt = tmp_path / "cut" / "checkpoint.pt"
+    genuine = cut()
+    passed = []
+    for k in range(len(torch.load(ckpt, weights_only=True)["calls"])):
+        for checks in (0, 100):  # none drawn, every call drawn
+            monkeypatch.setattr(job, "SPOT_CHECKS", checks)
+            ckpt.write_bytes(genuine)
+            _forged(ckpt, lambda s, k=k: s["calls"][k]["objective"].sub_(0.5))
+            try:
+                run_search(config, output=tmp_path / "cut", progress=False, log=lambda _: None, resume=True)
+            except ConfigError as exc:
+                assert checks == 100 or "score otherwise" in str(exc) or "not those" in str(exc)
+                if checks == 100 and passed and passed[-1] == k:
+                    assert re.search(rf"calls\[{k}\]: cannot resume: layouts \d+-\d+ of this call score otherwise",
+                                     str(exc))
+                continue
+            assert checks == 0, "every call drawn: a forged call is refused"
+            passed.append(k)
+            genuine = cut()
+    assert passed  # some call held no elite: only a spot check could see its forgery
+
+
 def test_a_one_measure_archive_of_one_elite_writes_its_report_and_heatmap(tmp_path: Path) -> None:
     path = tiny_config(tmp_path, "map-elites", iterations=2)
     text = path.read_text().replace('measures = ["min_item_distance", "active_barriers"]', 'measures = ["min_item_distance"]')

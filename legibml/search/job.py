@@ -22,8 +22,9 @@ exactly the state, and then the result, of an uninterrupted one. The
 record's digest is no signature (anyone can recompute it), so a resume
 checks the record's keys, shapes and dtypes, refuses a record whose layouts
 are not those the search proposes, and once the replay is over evaluates
-again every replayed layout that is then an elite (what the outputs report)
-and refuses the checkpoint if one scores otherwise than recorded.
+again every replayed layout that is then an elite (what the outputs report),
+and a sample of the others, and refuses the checkpoint if one scores
+otherwise than recorded.
 
 With ``[distributed]`` enabled, each batch is evaluated on a Dask cluster
 (:mod:`legibml.search.distributed`), which the job closes when it ends, is
@@ -307,6 +308,9 @@ def _problem(config: SearchConfig, config_path: Path, scene: Scene,
 #: Relative and absolute tolerance of a re-evaluated objective or measure against its record.
 RECORD_TOLERANCE = (1e-6, 1e-9)
 
+#: Replayed calls drawn at random (with the job's seed) whose piece a resume re-evaluates besides the elites'.
+SPOT_CHECKS = 2
+
 
 def _resumed(ckpt: Path, digest: str, resume: bool, overwrite: bool, log: Callable[[str], None],
              problem: LayoutProblem) -> tuple[list[dict[str, torch.Tensor]], int, float]:
@@ -374,16 +378,17 @@ def _record_of(ckpt: Path, state: dict[str, Any],
     return calls, iterations, float(seconds)
 
 
-def _verify_replayed(ckpt: Path, problem: LayoutProblem, archive: GridArchive, count: int) -> None:
-    """Re-evaluate the replayed layouts that are elites of the archive once the replay is over; refuse a
-    record that disagrees.
+def _verify_replayed(ckpt: Path, problem: LayoutProblem, archive: GridArchive, count: int, seed: int) -> None:
+    """Re-evaluate the replayed layouts that are elites of the archive once the replay is over, and a sample
+    of the others; refuse a record that disagrees.
 
     What a resume reports comes from the archive's elites (their objectives, measures and cells), so every
     elite that a replayed call (the first ``count`` calls of ``problem.log``) brought is evaluated again,
     with the rest of its piece of ``chunk_size`` layouts (as the search evaluated it: equal pieces give
-    equal results), and compared within :data:`RECORD_TOLERANCE`. A replayed layout that is no elite
-    reaches the outputs only through what the search proposed next, which the replay checks
-    (:class:`~legibml.search.problem.ReplayMismatch`). Recorded Jacobians are not re-evaluated.
+    equal results), and compared within :data:`RECORD_TOLERANCE`; so is one piece of each of
+    :data:`SPOT_CHECKS` calls drawn with ``seed``. Another replayed layout reaches the outputs only through
+    what the search proposed next, which the replay checks (:class:`~legibml.search.problem.ReplayMismatch`),
+    or by its absence (a forged value that lost its cell). Recorded Jacobians are not re-evaluated.
 
     Raises:
         ConfigError: A re-evaluated objective, measure or feasibility disagrees with the record.
@@ -393,13 +398,20 @@ def _verify_replayed(ckpt: Path, problem: LayoutProblem, archive: GridArchive, c
         for row, solution in enumerate(call["solutions"].numpy()):
             where[solution.tobytes()] = (k, row)
     size = problem.chunk_size
+
+    def piece(k: int, row: int) -> tuple[int, int, int]:
+        rows = len(problem.log[k]["objective"])
+        return (k, 0, rows) if size is None else (k, row - row % size, min(row - row % size + size, rows))
+
     pieces = set()
     for solution in archive.data("solution"):
         found = where.get(np.ascontiguousarray(solution, dtype=np.float64).tobytes())
         if found is not None:
-            k, row = found
-            rows = len(problem.log[k]["objective"])
-            pieces.add((k, 0, rows) if size is None else (k, row - row % size, min(row - row % size + size, rows)))
+            pieces.add(piece(*found))
+    rng = np.random.default_rng(seed)
+    for k in rng.choice(count, size=min(SPOT_CHECKS, count), replace=False).tolist():
+        if len(problem.log[k]["objective"]):
+            pieces.add(piece(k, int(rng.integers(len(problem.log[k]["objective"])))))
     rtol, atol = RECORD_TOLERANCE
     for k, lo, hi in sorted(pieces):
         call = problem.log[k]
@@ -456,7 +468,7 @@ def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, arch
                 raise KeyboardInterrupt(f"search stopped at once in iteration {iteration + 1}, after "
                                         f"{problem.evaluations} evaluations; resume with --resume") from None
             if replaying and not problem.replay:
-                _verify_replayed(ckpt, problem, archive, replaying)
+                _verify_replayed(ckpt, problem, archive, replaying, config.seed)
                 replaying = 0
             iteration += 1
             stats = archive.stats
