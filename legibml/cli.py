@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from legibml import __version__
@@ -232,20 +233,45 @@ def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
                         help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
 
 
+def _model_keys(names: Sequence[str]) -> list[str]:
+    """Each ``--model``'s key in the predictor prior (:func:`~legibml.adaptation.model_key`), all distinct."""
+    from legibml.adaptation import model_key
+
+    keys = [model_key(n) for n in names]
+    if len(set(keys)) != len(keys):
+        raise ConfigError("<command line>", "--model", f"expected distinct models, got {', '.join(names)}")
+    return keys
+
+
 def _cmd_predict(args: argparse.Namespace) -> int:
+    from legibml.adaptation import AdaptivePredictor, ModelPrior, load_prior
     from legibml.predictor import GoalPredictor, replay
     from legibml.stream import DEFAULT_LISTEN, run_lines, serve
 
-    model = load_model(args.model)
+    keys = _model_keys(args.model)
+    models = [load_model(name) for name in args.model]
+    prior: ModelPrior | None = load_prior(keys, args.prior) if len(models) > 1 else None
+    if args.adapt_by is not None and args.dataset is None and args.trajectories is None:
+        raise ConfigError("<command line>", "--adapt-by", "only a replay (--dataset or --trajectories) has groups")
     options = {"commit_threshold": args.threshold, "release_threshold": min(args.release, args.threshold)}
+    predictor: GoalPredictor | AdaptivePredictor
     if args.dataset is not None or args.trajectories is not None:
         if args.scene is not None:
             raise ConfigError("<command line>", "--scene", "a replay predicts over the recordings' own goals")
         dataset, origin, _ = _recordings(args)
-        if model.frame is not None:
-            dataset = model.frame.map(dataset, "--dataset" if args.dataset is not None else str(args.trajectories))
-        predictor = GoalPredictor.for_dataset(model, dataset, detect_end=False, **options)
-        result = replay(predictor, dataset, args.fractions)
+        frames = {m.frame.description: m.frame for m in models if m.frame is not None}
+        if len(frames) > 1:
+            raise ConfigError("<command line>", "--model", f"the models are trained in different frames "
+                              f"({'; '.join(frames)}): a replay streams one frame's positions")
+        for frame in frames.values():
+            dataset = frame.map(dataset, "--dataset" if args.dataset is not None else str(args.trajectories))
+        if prior is None:
+            predictor = GoalPredictor.for_dataset(models[0], dataset, detect_end=False, **options)
+            adapt_by = args.adapt_by
+        else:
+            predictor = AdaptivePredictor.for_dataset(models, keys, dataset, prior, detect_end=False, **options)
+            adapt_by = args.adapt_by or "file"
+        result = replay(predictor, dataset, args.fractions, adapt_by)
         if args.json:
             json.dump(result.to_json(), sys.stdout, indent=2)
             sys.stdout.write("\n")
@@ -258,6 +284,9 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         print(f"commit     threshold {c['threshold']:g}: {c['correct']} correct, {c['wrong']} wrong, {c['none']} none; "
               f"median at a correct commitment: fraction {c['median_fraction_at_correct_commit']}, "
               f"{c['median_seconds_at_correct_commit']} s")
+        if result.model_belief is not None:
+            for group, belief in result.model_belief.items():
+                print(f"models     {group}: " + ", ".join(f"{k} {v:.3f}" for k, v in belief.items()))
         if args.plot:
             from legibml.plot import plot_beliefs
 
@@ -265,7 +294,10 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         return 0
     if args.scene is None:
         raise ConfigError("<command line>", "--scene", "streaming needs the scene the person works in")
-    predictor = GoalPredictor.load(model, args.scene, **options)
+    if prior is None:
+        predictor = GoalPredictor.load(models[0], args.scene, **options)
+    else:
+        predictor = AdaptivePredictor.load(args.model, args.scene, prior, **options)
     if not args.serve:
         run_lines(predictor, sys.stdin, sys.stdout)
         return 0
@@ -281,8 +313,17 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from legibml.adaptation import fraction_indices, load_prior
     from legibml.evaluation import goal_costs, outside_domain, paired_bootstrap, results_to_json, score_costs
 
+    models = args.model or ["shortest-path"]
+    keys = _model_keys(models) if args.adapt else [str(m) for m in models]
+    if args.adapt and len(models) < 2:
+        raise ConfigError("<command line>", "--adapt", f"a belief over models needs at least two --model, got {len(models)}")
+    if not args.adapt and (args.adapt_by is not None or args.prior is not None):
+        raise ConfigError("<command line>", "--adapt-by" if args.adapt_by is not None else "--prior", "needs --adapt")
+    prior = load_prior(keys, args.prior) if args.adapt else None
+    every, report_at, learn_at = fraction_indices(args.fractions) if args.adapt else (args.fractions, [], [])
     dataset, origin, goals_note = _recordings(args)
     scene_batch = None
     if args.scene is not None:
@@ -292,13 +333,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         scene_batch = scene.to_batch()
     curves = {}
     posteriors = {}
+    every_costs = []
     notes: dict[str, dict[str, Any]] = {}
-    models = args.model or ["shortest-path"]
     betas = args.beta or [None]
     if len(betas) not in (1, len(models)):
         raise ConfigError("--beta", "", f"expected one value, or one per --model ({len(models)}), got {len(betas)}")
-    for name, given in zip(models, betas * len(models) if len(betas) == 1 else betas):
+    for name, key, given in zip(models, keys, betas * len(models) if len(betas) == 1 else betas):
         model = load_model(name, args.clearance)
+        if given is None and prior is not None:
+            given = prior.betas.get(key)
         data = dataset
         if model.frame is not None and not args.in_model_frame:
             data = model.frame.map(dataset, "--dataset" if args.dataset is not None else str(args.trajectories))
@@ -308,7 +351,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         outside = outside_domain(data, model)
         if outside.any():
             _warn(f"{name}: {int(outside.sum())} of {len(data)} trajectories lie outside the model's training domain")
-        costs = goal_costs(data, model, args.fractions, scene_batch)
+        costs = goal_costs(data, model, every, scene_batch)
+        every_costs.append(costs)
+        if args.adapt:
+            costs = costs.at(report_at)
         beta = model.beta if given is None else given
         curves[name] = score_costs(costs, args.fractions, beta)
         posteriors[name] = costs.log_posterior(beta)
@@ -338,6 +384,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         "beta": args.beta[0] if args.beta and len(args.beta) == 1 else None,
         "models": [{"model": name, **notes[name], "results": results_to_json(res)} for name, res in curves.items()],
     }
+    if prior is not None:
+        report["adaptive"] = _adaptive_report(args, dataset, every_costs, [notes[n]["beta"] for n in names], keys,
+                                              prior, report_at, learn_at, posteriors, truth, blocks)
     if args.plot:
         from legibml.plot import plot_accuracy
 
@@ -359,9 +408,80 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
                   f"{impossible}")
         if "difference" in notes[name]:
             _print_difference(notes[name]["difference"])
+    if "adaptive" in report:
+        _print_adaptive(report["adaptive"])
     if args.plot:
         print(f"\npicture    {report['plot']}")
     return 0
+
+
+#: ``evaluate --adapt``: figures are also counted over trajectories with at least this many earlier ones of their group.
+ADAPT_AFTER = (3, 10)
+
+#: The fields of each ``"adaptive"`` result.
+ADAPT_FIELDS = ("fraction", "accuracy", "mean_log_prob", "brier", "ece")
+
+
+def _adaptive_report(args: argparse.Namespace, dataset: Any, costs: list[Any], betas: list[float], keys: list[str],
+                     prior: Any, report_at: list[int], learn_at: list[int], posteriors: dict[str, Any], truth: Any,
+                     blocks: Any) -> dict[str, Any]:
+    """The ``"adaptive"`` block of ``evaluate --adapt``: the belief over models, each group in recorded order."""
+    from legibml.adaptation import adaptive_log_posteriors
+    from legibml.evaluation import paired_bootstrap, results_to_json, score_log_posteriors
+
+    groups = [t.group if args.adapt_by == "group" else "all" for t in dataset]
+    truth = np.asarray(truth)
+    run = adaptive_log_posteriors(costs, betas, dataset.dim, groups, keys, [prior.weights[k] for k in keys],
+                                  report_at, learn_at, [prior.beta_priors.get(k) for k in keys])
+
+    def figures(mask: Any, logp: Any = run.log_posterior) -> list[dict[str, Any]]:
+        if not mask.any():
+            return []
+        rows = results_to_json(score_log_posteriors(np.asarray(logp)[mask], truth[mask], args.fractions))
+        return [{k: row[k] for k in ADAPT_FIELDS} for row in rows]
+
+    block: dict[str, Any] = {
+        "adapt_by": args.adapt_by or "file",
+        "prior": {"weights": prior.weights, "beta_priors": prior.beta_priors, "from": prior.source},
+        "betas": dict(zip(keys, betas)),
+        "results": figures(run.earlier >= 0),
+        "after": {str(k): figures(run.earlier >= k) for k in ADAPT_AFTER},
+        "after_n": {str(k): int((run.earlier >= k).sum()) for k in ADAPT_AFTER},
+        "models_after": {str(k): {name: figures(run.earlier >= k, logp) for name, logp in posteriors.items()}
+                         for k in ADAPT_AFTER},
+        "model_belief": run.model_belief,
+    }
+    if args.resamples:
+        block["difference"] = []
+        for name, logp in posteriors.items():
+            d = paired_bootstrap(logp, run.log_posterior, truth, blocks, resamples=args.resamples)
+            block["difference"].append({
+                "against": name, "by": args.resample_by, "units": d.units, "resamples": d.resamples,
+                "level": d.level,
+                "fractions": [{"fraction": f, "accuracy": list(acc), "mean_log_prob": None if lp is None else list(lp),
+                               "ece": list(ece)} for f, acc, lp, ece in zip(args.fractions, d.accuracy,
+                                                                           d.mean_log_prob, d.ece)],
+                "pooled_ece": list(d.pooled_ece)})
+    return block
+
+
+def _print_adaptive(block: dict[str, Any]) -> None:
+    """``evaluate --adapt``'s belief over models: its figures overall and after earlier trajectories."""
+    weights = ", ".join(f"{k} {v:.3f}" for k, v in block["prior"]["weights"].items())
+    print(f"\nadaptive   belief over models by {block['adapt_by']}; prior {weights} ({block['prior']['from']})")
+    for label, rows in [("all", block["results"])] + [(f"after {k}", block["after"][k]) for k in block["after"]]:
+        count = "" if label == "all" else f" ({block['after_n'][label.split()[1]]} trajectories)"
+        print(f"  {label}{count}")
+        if rows:
+            print("  fraction  accuracy  mean log P(true)   Brier     ECE")
+        for r in rows:
+            log_p = "—" if r["mean_log_prob"] is None else f"{r['mean_log_prob']:.3f}"
+            print(f"  {r['fraction']:8.2f}  {r['accuracy']:8.3f}  {log_p:>16s}  {r['brier']:6.3f}  {r['ece']:6.3f}")
+    for d in block.get("difference", []):
+        print("  adaptive")
+        _print_difference(d)
+    for group, belief in block["model_belief"].items():
+        print(f"  final belief, {group}: " + ", ".join(f"{k} {v:.3f}" for k, v in belief.items()))
 
 
 def _print_difference(d: dict[str, Any]) -> None:
@@ -523,6 +643,17 @@ def _cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_adaptation(parser: argparse.ArgumentParser) -> None:
+    """``--adapt-by`` and ``--prior`` of ``evaluate`` and ``predict``."""
+    parser.add_argument("--adapt-by", choices=["group", "file"], default=None,
+                        help="who is one person: each group (THÖR-MAGNI's helmets, Kinect segments, a canonical "
+                        "CSV's group column), or the whole file (default file; predict: a replay of one model "
+                        "learns per person only with this option)")
+    parser.add_argument("--prior", type=Path, default=None, metavar="JSON",
+                        help="the prior over models and their beta (default the shipped models/predictor-prior.json; "
+                        "a set of models it does not list gets a uniform prior and each model's own beta)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the ``legibml`` command."""
     parser = argparse.ArgumentParser(
@@ -597,6 +728,13 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--resample-by", choices=["trajectory", "group"], default="trajectory",
                           help="the bootstrap's units: trajectories, or the data's groups (people, sessions: "
                           "helmets of THÖR-MAGNI, segments of the Kinect file) drawn whole (default trajectory)")
+    evaluate.add_argument("--adapt", action="store_true",
+                          help="also predict with a belief over the --model set (two or more) that adapts to each "
+                          "person: trajectories in recorded order, each predicted from its group's earlier ones "
+                          "only, then learned from; JSON key 'adaptive' ('results', 'after' 3 and 10 earlier "
+                          "trajectories, 'models_after' each model's on the same ones, 'model_belief' per group, 'difference' "
+                          "against each model)")
+    _add_adaptation(evaluate)
     evaluate.set_defaults(func=_cmd_evaluate)
 
     predict = sub.add_parser(
@@ -609,7 +747,9 @@ def build_parser() -> argparse.ArgumentParser:
         "accuracy and mean log P at each fraction (as evaluate counts samples) and each trajectory's first "
         "commitment.",
     )
-    predict.add_argument("--model", required=True, help="human model: a trained model's .pt or 'shortest-path'")
+    predict.add_argument("--model", required=True, action="append",
+                         help="human model: a trained model's .pt or 'shortest-path'; repeatable: two or more hold a "
+                         "belief over the models that adapts to the person (each belief carries 'models')")
     predict.add_argument("--scene", type=Path, default=None, help="the scene file (goals, task, workspace)")
     predict.add_argument("--serve", action="store_true",
                          help="serve over Zenoh: legibml/NAME/observation in, legibml/NAME/belief out")
@@ -622,7 +762,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="a commitment may switch once its probability falls below this (default 0.6)")
     _add_recordings(predict, required=False)
     predict.add_argument("--json", action="store_true",
-                         help='replay: print {"n", "results": [{"fraction", "accuracy", "mean_log_prob"}], "commit"}')
+                         help='replay: print {"n", "results": [{"fraction", "accuracy", "mean_log_prob"}], "commit"'
+                         '[, "model_belief"]}')
+    _add_adaptation(predict)
     predict.add_argument("--plot", type=Path, default=None, metavar="PATH",
                          help="replay: a PNG of the belief in the true goal over time for a few trajectories")
     predict.set_defaults(func=_cmd_predict)

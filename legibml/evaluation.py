@@ -185,6 +185,12 @@ class GoalCosts:
         return cls(*(torch.cat([getattr(p, name) for p in parts]) for name in
                      ("prefix", "from_q", "from_s", "truth", "moved")))
 
+    def at(self, fractions: Sequence[int]) -> GoalCosts:
+        """The costs at some of the fractions (by index), in that order."""
+        index = torch.as_tensor(list(fractions), dtype=torch.long)
+        return GoalCosts(self.prefix[:, index], self.from_q[:, index], self.from_s[:, index], self.truth,
+                         self.moved[:, index])
+
     def log_posterior(self, beta: float) -> torch.Tensor:
         """``(N, F, G)`` log-posteriors at rationality ``beta``."""
         valid = torch.ones_like(self.from_q, dtype=torch.bool)
@@ -265,12 +271,28 @@ def goal_log_posteriors(
 
 def score_costs(costs: GoalCosts, fractions: Sequence[float], beta: float) -> list[FractionResult]:
     """Accuracy, mean log-probability and Brier score of precomputed costs at rationality ``beta``."""
-    logp = costs.log_posterior(beta)  # (N, F, G)
+    return score_log_posteriors(costs.log_posterior(beta), costs.truth, fractions, costs.moved)
+
+
+def score_log_posteriors(logp: torch.Tensor | np.ndarray, truth: torch.Tensor | np.ndarray, fractions: Sequence[float],
+                         moved: torch.Tensor | None = None) -> list[FractionResult]:
+    """Accuracy, mean log-probability, Brier score and ECE of log posteriors at each fraction.
+
+    Args:
+        logp: ``(N, F, G)`` log posteriors over the goals.
+        truth: ``(N,)`` index of each trajectory's true goal.
+        fractions: The ``F`` fractions observed.
+        moved: ``(N, F)`` whether each observed point was moved into the
+            model's admissible region (default none was).
+    """
+    logp = torch.as_tensor(logp, dtype=torch.float64)
+    truth = torch.as_tensor(truth)
     outcomes = {k: torch.from_numpy(v) for k, v in
-                prediction_outcomes(logp.detach().numpy(), costs.truth.numpy()).items()}   # (N, F) each
+                prediction_outcomes(logp.detach().numpy(), truth.numpy()).items()}   # (N, F) each
     correct, true_logp, confidence = outcomes["correct"], outcomes["log_p"], outcomes["confidence"]
-    onehot = torch.nn.functional.one_hot(costs.truth, logp.shape[-1])[:, None, :]
+    onehot = torch.nn.functional.one_hot(truth, logp.shape[-1])[:, None, :]
     brier = ((logp.exp() - onehot.to(logp.dtype)) ** 2).sum(-1)
+    moved = torch.zeros(logp.shape[:2], dtype=torch.bool) if moved is None else moved
     return [
         FractionResult(
             fraction=float(frac),
@@ -279,7 +301,7 @@ def score_costs(costs: GoalCosts, fractions: Sequence[float], beta: float) -> li
             brier=float(brier[:, j].mean()),
             ece=expected_calibration_error(confidence[:, j], correct[:, j]),
             impossible=int(torch.isneginf(true_logp[:, j]).sum()),
-            moved=int(costs.moved[:, j].sum()),
+            moved=int(moved[:, j].sum()),
         )
         for j, frac in enumerate(fractions)
     ]

@@ -45,6 +45,15 @@ last position before that). A reach ends when the speed stays below
 ``rest_speed`` for ``hold`` seconds; the predictor then waits for the next
 onset by itself.
 
+**Per person.** Once a reach's goal is known (:meth:`GoalPredictor.learn`,
+which :meth:`GoalPredictor.complete` calls), the belief over β becomes
+the prior of the next reach (Fisac et al. 2018): each β of the grid is
+weighed by how well it predicted that goal, ``exp`` of the mean
+log-probability it gave the goal at :data:`LEARN_FRACTIONS` of the reach.
+:meth:`GoalPredictor.new_person` forgets it (back to ``beta_prior``, flat
+by default, as at load); :meth:`GoalPredictor.reset` keeps it. A belief over several models is
+:class:`~legibml.adaptation.AdaptivePredictor`.
+
 **Commitment.** The belief commits to a goal once its probability reaches
 ``commit_threshold`` and stays committed while that goal's probability is
 at least ``release_threshold``; it switches only to another goal that
@@ -61,15 +70,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
 import torch
 
-from legibml.evaluation import data_scene, observed_samples, recorded_heading
+from legibml.evaluation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
 from legibml.human import HumanModel, LearnedModel, load_model, resolve_human
 from legibml.human.cost_to_go import CostToGoTable, tabulable
@@ -77,12 +87,18 @@ from legibml.human.tracker import CostTracker, admissible
 from legibml.scene import Scene, SceneBatch
 from legibml.task import Task
 
+if TYPE_CHECKING:
+    from legibml.adaptation import AdaptivePredictor
+
 #: A cost-to-go table's warm-start slots: the reach's start, and its current point.
 _START, _NOW = 1, 0
 
 #: β grid of the confidence-aware belief, as multiples of the model's β: the belief can grow less sure
 #: than the model (a person moving unlike it), never surer.
 BETA_FACTORS = (0.03, 0.1, 0.3, 1.0)
+
+#: Fractions of a completed reach at which :meth:`GoalPredictor.learn` scores the belief in its goal.
+LEARN_FRACTIONS = DEFAULT_FRACTIONS
 
 
 @dataclass(frozen=True)
@@ -99,6 +115,8 @@ class Belief:
         beta: Posterior mean of the rationality β.
         reaching: Whether a reach is under way.
         flags: Why an observation was not used (e.g. ``"outside the workspace"``).
+        models: Model name to probability, the belief over models of an
+            :class:`~legibml.adaptation.AdaptivePredictor` (``None`` for one model).
     """
 
     t: float
@@ -109,12 +127,16 @@ class Belief:
     beta: float
     reaching: bool
     flags: tuple[str, ...] = ()
+    models: dict[str, float] | None = None
 
     def to_json(self) -> dict:
-        """The stream's belief message (``legibml predict``)."""
-        return {"t": self.t, "probabilities": self.probabilities, "most_likely": self.most_likely,
-                "confidence": self.confidence, "committed": self.committed, "beta": self.beta,
-                "reaching": self.reaching, "flags": list(self.flags)}
+        """The stream's belief message (``legibml predict``); ``"models"`` only with a belief over models."""
+        message = {"t": self.t, "probabilities": self.probabilities, "most_likely": self.most_likely,
+                   "confidence": self.confidence, "committed": self.committed, "beta": self.beta,
+                   "reaching": self.reaching, "flags": list(self.flags)}
+        if self.models is not None:
+            message["models"] = self.models
+        return message
 
 
 class _Reach:
@@ -128,6 +150,9 @@ class _Reach:
         self.tabulated = False  # whether from_start came from the layout's cost-to-go table (it is then final)
         self.source = start  # S as the model plans from it (lifted onto the table's tolerance)
         self.moving = False  # the speed has exceeded the onset speed (only then can the reach end)
+        self.valid: tuple[str, ...] = ()  # the goals valid during the reach (set by _begin)
+        self.excess: list[tuple[int, np.ndarray]] = []  # (samples observed, e over the valid goals) of each posterior
+        self.learned = False  # whether learn() has used the reach
         self.append(t, start)
 
     def append(self, t: float, point: np.ndarray) -> None:
@@ -182,6 +207,8 @@ class GoalPredictor:
             does (the reference the amortised belief is measured against).
         warm_iterations: L-BFGS iterations of each of an amortised update's solves (from the
             start and from ``Q``, at an onset too).
+        beta_prior: A new person's prior over the β grid (one probability
+            per :data:`BETA_FACTORS`; default flat).
         tables: For an amortised learned reaching model whose cost splits at
             its first free waypoint, in a layout without obstacles: tabulate
             each goal's cost-to-go on load
@@ -210,6 +237,7 @@ class GoalPredictor:
         amortised: bool = True,
         warm_iterations: int = 10,
         tables: bool = True,
+        beta_prior: Sequence[float] | None = None,
     ) -> None:
         if not goals:
             raise ValueError("a predictor needs at least one goal")
@@ -232,6 +260,13 @@ class GoalPredictor:
         self.task = task
         centre = float(model.beta if beta is None else beta)
         self.betas = np.array([centre * f for f in BETA_FACTORS])
+        prior = np.full(len(self.betas), 1.0 / len(self.betas)) if beta_prior is None else np.asarray(beta_prior, float)
+        if prior.shape != self.betas.shape or not (prior > 0).all() or abs(prior.sum() - 1) > 1e-6:
+            raise ValueError(f"beta_prior: expected {len(self.betas)} positive probabilities summing to 1, "
+                             f"got {list(np.atleast_1d(prior))}")
+        self._person_prior = np.log(prior / prior.sum())  # a new person's, over the grid
+        self.beta_log_prior = self._person_prior.copy()  # this person's
+        self._ended: _Reach | None = None  # the last reach that ended (learn() may still use it)
         self.commit_threshold = float(commit_threshold)
         self.release_threshold = float(release_threshold)
         self.onset_speed = float(model.rest_speed if onset_speed is None else onset_speed)
@@ -326,9 +361,53 @@ class GoalPredictor:
             raise ValueError(f"unknown goal {goal!r} (expected one of {', '.join(self.goal_ids)})")
         if goal not in self.goals:
             raise ValueError(f"goal {goal!r} is not valid now (valid: {', '.join(self.goals) or 'none'})")
+        self.learn(goal)
         self._done.add(goal)
         self._task_state()
         self._reset_state()
+
+    def learn(self, goal: str, fractions: tuple[float, ...] = LEARN_FRACTIONS) -> float | None:
+        """The current (or last ended) reach went to ``goal``: this person's β belief learns from it.
+
+        Each β of the grid is weighed by ``exp`` of the mean, over
+        ``fractions`` of the reach, of the log-probability it gave ``goal``
+        (:func:`reach_log_likelihood`); the result is the prior over β of
+        the following reaches. A reach is learned from at most once.
+
+        Args:
+            goal: The goal the reach went to.
+            fractions: Fractions observed (as ``legibml evaluate`` counts samples) at which it is scored.
+
+        Returns:
+            The mean log-probability the predictor's goal marginal gave ``goal``
+            at those fractions (before learning), or ``None`` when there is
+            nothing to learn from (no reach with a posterior, already learned,
+            or ``goal`` not valid during it).
+        """
+        reach = self._reach if self._reach is not None else self._ended
+        if reach is None or reach.learned or goal not in reach.valid or not reach.excess:
+            return None
+        counts = [count for count, _ in reach.excess]
+        rows = []
+        for f in fractions:
+            at = int(np.searchsorted(counts, observed_samples(reach.count, f), side="right")) - 1
+            if at >= 0:
+                rows.append(reach.excess[at][1])
+        if not rows:
+            return None
+        reach.learned = True
+        marginal, by_beta = reach_log_likelihood(np.stack(rows), reach.valid.index(goal), self.betas, self.dim,
+                                                 self.beta_log_prior)
+        if np.isfinite(by_beta).any():
+            log_prior = self.beta_log_prior + by_beta
+            top = log_prior.max()
+            self.beta_log_prior = log_prior - (top + math.log(np.exp(log_prior - top).sum()))
+        return marginal
+
+    def new_person(self) -> None:
+        """A new person: the β belief returns to a new person's prior, ``beta_prior`` (the reach goes on)."""
+        self.beta_log_prior = self._person_prior.copy()
+        self._ended = None
 
     # ---------------------------------------------------------------- stream
     def reset(self, start: np.ndarray | list[float] | None = None, t: float | None = None) -> None:
@@ -389,6 +468,9 @@ class GoalPredictor:
     # --------------------------------------------------------------- internals
     def _reset_state(self, keep_time: bool = False) -> None:
         last: float | None = getattr(self, "_last_t", None) if keep_time else None
+        ended = getattr(self, "_reach", None)
+        if ended is not None:
+            self._ended = ended
         self._reach: _Reach | None = None
         self._recent: list[tuple[float, np.ndarray]] = []
         self._at_rest: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # id → (point, costs, answered)
@@ -449,6 +531,7 @@ class GoalPredictor:
 
     def _begin(self, start: np.ndarray, t: float) -> _Reach:
         reach = self._reach = _Reach(t, start)
+        reach.valid = self.goals
         trackers = self._trackers_now()
         if trackers is not None:
             assert isinstance(self.model, LearnedModel)
@@ -499,13 +582,8 @@ class GoalPredictor:
             p, beta = self._posterior(reach, index)
         probabilities = dict(zip(valid, p.tolist()))
         best = max(probabilities, key=probabilities.__getitem__)
-        committed = self._committed if self._committed in probabilities else None
-        if committed is None:
-            if probabilities[best] >= self.commit_threshold:
-                committed = best
-        elif probabilities[committed] < self.release_threshold and probabilities[best] >= self.commit_threshold:
-            committed = best  # the belief has clearly turned
-        self._committed = committed
+        committed = self._committed = commitment(self._committed, probabilities, self.commit_threshold,
+                                                 self.release_threshold)
         self._previous = Belief(t, probabilities, best, probabilities[best], committed, beta, reach is not None)
         return self._previous
 
@@ -542,12 +620,29 @@ class GoalPredictor:
                 from_q = self.model.cost_to_go(self.scene, q, self.goal_points[index][None], heading=head)[0, 0].numpy()
                 prefix = float(self.model.trajectory_cost(self.scene, torch.as_tensor(points)[None, None])[0, 0])
         assert reach.from_start is not None  # set by _begin, which makes every reach
-        return _joint_belief(float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
-                             np.ascontiguousarray(reach.from_start[index], dtype=np.float64), self.betas, self.dim)
+        return self._joint(reach, float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
+                           np.ascontiguousarray(reach.from_start[index], dtype=np.float64))
+
+    def _joint(self, reach: _Reach, prefix: float, from_q: np.ndarray, from_start: np.ndarray) -> tuple[np.ndarray, float]:
+        """:func:`_joint_belief` under this person's β prior, its ``e_G`` kept with the reach (for :meth:`learn`)."""
+        reach.excess.append((reach.count, from_q + prefix - from_start))
+        return _joint_belief(prefix, from_q, from_start, self.betas, self.dim, self.beta_log_prior)
+
+
+def commitment(committed: str | None, probabilities: Mapping[str, float], commit_threshold: float,
+               release_threshold: float) -> str | None:
+    """The goal committed to after a belief, by the commit rule (the module docstring), given the last one."""
+    best = max(probabilities, key=probabilities.__getitem__)
+    committed = committed if committed in probabilities else None
+    if committed is None:
+        return best if probabilities[best] >= commit_threshold else None
+    if probabilities[committed] < release_threshold and probabilities[best] >= commit_threshold:
+        return best  # the belief has clearly turned
+    return committed
 
 
 @numba.njit(cache=True)
-def _joint_belief(prefix, from_q, from_start, betas, dim):  # pragma: no cover (compiled)
+def _joint_belief(prefix, from_q, from_start, betas, dim, log_prior):  # pragma: no cover (compiled)
     """The goal marginal ``(V,)`` and posterior-mean β of the joint belief over (β, G).
 
     ``e_G = prefix + from_q − from_start`` (goals with a non-finite ``e_G``
@@ -555,8 +650,9 @@ def _joint_belief(prefix, from_q, from_start, betas, dim):  # pragma: no cover (
     not exactly additive along a path (headings, squared terms), so the best
     goal's excess can dip below 0; it is floored there, which shifts every
     goal alike (the goal posterior at one β is unchanged). The joint belief
-    has a flat prior and the likelihood ``β^{k/2} exp(−β e_G)``, ``k`` = the
-    positions' dimension ``dim``.
+    has the prior ``exp(log_prior)`` over β, uniform over goals, and the
+    likelihood ``β^{k/2} exp(−β e_G)``, ``k`` = the positions' dimension
+    ``dim`` (:func:`joint_posterior` is the same, vectorised).
     """
     n_v, n_b = from_q.shape[0], betas.shape[0]
     excess = from_q + prefix - from_start
@@ -572,7 +668,7 @@ def _joint_belief(prefix, from_q, from_start, betas, dim):  # pragma: no cover (
     for b in range(n_b):
         for v in range(n_v):
             if math.isfinite(excess[v]):
-                log_joint[b, v] = 0.5 * dim * math.log(betas[b]) - betas[b] * (excess[v] - low)
+                log_joint[b, v] = log_prior[b] + 0.5 * dim * math.log(betas[b]) - betas[b] * (excess[v] - low)
                 top = max(top, log_joint[b, v])
     marginal = np.zeros(n_v)
     by_beta = np.zeros(n_b)
@@ -589,6 +685,60 @@ def _joint_belief(prefix, from_q, from_start, betas, dim):  # pragma: no cover (
     return marginal / total, mean_beta
 
 
+def joint_posterior(excess: np.ndarray, betas: np.ndarray, dim: int,
+                    log_prior: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The joint belief over (β, goal) of :func:`_joint_belief`, for many observed parts at once.
+
+    Args:
+        excess: ``(..., V)`` ``e_G`` of each observed part over the valid
+            goals (non-finite: the goal is impossible).
+        betas: ``(B,)`` the β grid.
+        dim: The positions' dimension ``k`` of the likelihood ``β^{k/2} exp(−β e_G)``.
+        log_prior: ``(B,)`` log prior over β (default flat).
+
+    Returns:
+        ``(..., V)`` the goal marginal and ``(..., B, V)`` the log goal
+        posterior at each β (``-inf`` for an impossible goal; uniform
+        where no goal is possible).
+    """
+    excess = np.asarray(excess, dtype=np.float64)
+    betas = np.asarray(betas, dtype=np.float64)
+    log_prior = np.full(len(betas), -math.log(len(betas))) if log_prior is None else np.asarray(log_prior)
+    finite = np.isfinite(excess)
+    none = ~finite.any(-1, keepdims=True)
+    low = np.minimum(np.where(finite, excess, np.inf).min(-1, keepdims=True), 0.0)
+    shifted = np.where(finite, excess - np.where(none, 0.0, low), 0.0)[..., None, :]       # (..., 1, V)
+    logits = np.where(finite[..., None, :], -betas[:, None] * shifted, -np.inf)           # (..., B, V)
+    logits = np.where(none[..., None, :], 0.0, logits)
+    top = logits.max(-1, keepdims=True)
+    log_mass = top + np.log(np.exp(logits - top).sum(-1, keepdims=True))                  # (..., B, 1)
+    by_beta = logits - log_mass
+    log_beta = log_prior[:, None] + np.where(none[..., None, :], 0.0, 0.5 * dim * np.log(betas)[:, None] + log_mass)
+    log_beta = log_beta - log_beta.max(-2, keepdims=True)
+    weight = np.exp(log_beta) / np.exp(log_beta).sum(-2, keepdims=True)                   # (..., B, 1)
+    return (weight * np.exp(by_beta)).sum(-2), by_beta
+
+
+def reach_log_likelihood(excess: np.ndarray, goal: int, betas: np.ndarray, dim: int,
+                         log_prior: np.ndarray) -> tuple[float, np.ndarray]:
+    """How well a reach's belief predicted the goal it went to, at some fractions of it.
+
+    Args:
+        excess: ``(F, V)`` ``e_G`` over the valid goals at ``F`` fractions observed.
+        goal: Index of the goal reached among the ``V``.
+        betas: ``(B,)`` the β grid.
+        dim: The positions' dimension.
+        log_prior: ``(B,)`` the log prior over β the belief had.
+
+    Returns:
+        The mean over the fractions of the goal marginal's log-probability
+        of ``goal``, and ``(B,)`` the same of the goal posterior at each β.
+    """
+    marginal, by_beta = joint_posterior(excess, betas, dim, log_prior)
+    with np.errstate(divide="ignore"):
+        return float(np.log(marginal[:, goal]).mean()), by_beta[:, :, goal].mean(0)
+
+
 @dataclass(frozen=True)
 class ReplayResult:
     """Goal prediction of a predictor streamed through recorded trajectories.
@@ -602,19 +752,27 @@ class ReplayResult:
             ``correct``, ``wrong`` and ``none``, and the median fraction of
             the samples and seconds observed at a correct commitment.
         beliefs: Per trajectory, ``(t, probabilities in goal order)`` after every sample.
+        model_belief: With a belief over models that adapts: group (``"all"``
+            for the whole file) to the belief over models after its last
+            trajectory; else ``None``.
     """
 
     n: int
     results: list[dict[str, float]]
     commit: dict[str, float | int | None]
     beliefs: list[tuple[np.ndarray, np.ndarray]]
+    model_belief: dict[str, dict[str, float]] | None = None
 
     def to_json(self) -> dict:
-        """``{"n", "results", "commit"}``: the replay's ``--json`` output."""
-        return {"n": self.n, "results": self.results, "commit": self.commit}
+        """``{"n", "results", "commit"}`` and, adapting over models, ``"model_belief"``: the replay's ``--json`` output."""
+        out: dict = {"n": self.n, "results": self.results, "commit": self.commit}
+        if self.model_belief is not None:
+            out["model_belief"] = self.model_belief
+        return out
 
 
-def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list[float]) -> ReplayResult:
+def replay(predictor: GoalPredictor | AdaptivePredictor, dataset: TrajectoryDataset, fractions: list[float],
+           adapt_by: str | None = None) -> ReplayResult:
     """Stream every trajectory sample by sample through the predictor.
 
     Each trajectory starts a reach at its first sample
@@ -626,13 +784,30 @@ def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list
         predictor: Over the dataset's goals, every goal valid (no task).
         dataset: Recorded trajectories in the predictor's model frame.
         fractions: Fractions observed, in (0, 1].
+        adapt_by: ``None``: every trajectory is predicted by the belief of a
+            new person. ``"file"``: the whole file is one person, its
+            trajectories in recorded order, each learned from
+            (:meth:`GoalPredictor.learn`) once predicted. ``"group"``: so
+            for each group (person, session) apart, in the order of their
+            first trajectories, as ``legibml evaluate --adapt`` counts.
+
+    Raises:
+        ValueError: ``adapt_by`` is none of those.
     """
+    if adapt_by not in (None, "file", "group"):
+        raise ValueError(f"adapt_by must be None, 'file' or 'group', got {adapt_by!r}")
     ids = predictor.goal_ids
     correct = np.zeros((len(dataset), len(fractions)), dtype=bool)
     logp = np.zeros((len(dataset), len(fractions)))
-    first: list[tuple[str, float, float] | None] = []
-    beliefs = []
-    for i, traj in enumerate(dataset):
+    first: list[tuple[str, float, float] | None] = [None] * len(dataset)
+    beliefs: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros(0), np.zeros((0, len(ids))))] * len(dataset)
+    labels = [t.group if adapt_by == "group" else "all" for t in dataset]
+    order = [i for group in dict.fromkeys(labels) for i, label in enumerate(labels) if label == group]
+    model_belief: dict[str, dict[str, float]] = {}
+    for position, i in enumerate(order):
+        traj = dataset.trajectories[i]
+        if adapt_by is None or position == 0 or labels[i] != labels[order[position - 1]]:
+            predictor.new_person()
         predictor.reset(traj.positions[0], float(traj.t[0]))
         truth = ids.index(traj.goal)
         probs = np.zeros((len(traj), len(ids)))
@@ -648,8 +823,12 @@ def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list
             rivals = np.delete(row, truth)
             correct[i, j] = row[truth] > rivals.max(initial=-np.inf)
             logp[i, j] = math.log(row[truth]) if row[truth] > 0 else -math.inf
-        first.append(commit)
-        beliefs.append((traj.t.copy(), probs))
+        first[i] = commit
+        beliefs[i] = (traj.t.copy(), probs)
+        if adapt_by is not None:
+            predictor.learn(traj.goal)
+            if hasattr(predictor, "model_belief"):
+                model_belief[labels[i]] = predictor.model_belief
     right = [c for c, t in zip(first, dataset) if c is not None and c[0] == t.goal]
     wrong = sum(1 for c, t in zip(first, dataset) if c is not None and c[0] != t.goal)
     results = [{"fraction": float(f), "accuracy": float(correct[:, j].mean()), "mean_log_prob": float(logp[:, j].mean())}
@@ -662,4 +841,4 @@ def replay(predictor: GoalPredictor, dataset: TrajectoryDataset, fractions: list
         "median_fraction_at_correct_commit": float(np.median([c[1] for c in right])) if right else None,
         "median_seconds_at_correct_commit": float(np.median([c[2] for c in right])) if right else None,
     }
-    return ReplayResult(len(dataset), results, summary, beliefs)
+    return ReplayResult(len(dataset), results, summary, beliefs, model_belief or None)

@@ -1,10 +1,14 @@
 """The predictor's stream protocol: JSON lines on stdin/stdout, or Zenoh key expressions.
 
 Each request is one JSON object — ``{"t": s, "position": [...]}``,
-``{"complete": id}`` or ``{"reset": true[, "start": [...], "t": s]}`` — and
-gets one reply: a belief (:meth:`~legibml.predictor.Belief.to_json`), an
-acknowledgement with the goals valid now, or ``{"error": "line N: ..."}``
-(the predictor's state unchanged). Every reply carries ``"version":``
+``{"complete": id}``, ``{"reset": true[, "start": [...], "t": s]}`` or
+``{"person": "new"}`` — and gets one reply: a belief
+(:meth:`~legibml.predictor.Belief.to_json`), an acknowledgement with the
+goals valid now, or ``{"error": "line N: ..."}`` (the predictor's state
+unchanged). The belief about the person (β, and with several models the
+belief over them, ``"models"`` in each belief) learns from every
+``complete`` and lasts across reaches and ``reset``; ``{"person": "new"}``
+forgets it. Every reply carries ``"version":``
 :data:`STREAM_VERSION`. The JSON Schema is ``legibml/schemas/predictor.schema.json``.
 
 Over Zenoh (the transport ROS 2 uses through rmw_zenoh) a predictor named
@@ -21,6 +25,7 @@ import threading
 from collections.abc import Iterable, Sequence
 from typing import IO, Any
 
+from legibml.adaptation import AdaptivePredictor
 from legibml.errors import ConfigError
 from legibml.predictor import GoalPredictor
 
@@ -31,7 +36,7 @@ STREAM_VERSION = 1
 DEFAULT_LISTEN = ("tcp/127.0.0.1:7447",)
 
 
-def handle(predictor: GoalPredictor, text: str, number: int) -> dict[str, Any]:
+def handle(predictor: GoalPredictor | AdaptivePredictor, text: str, number: int) -> dict[str, Any]:
     """The reply to one request line (numbered ``number`` in errors)."""
     try:
         message = json.loads(text)
@@ -40,20 +45,25 @@ def handle(predictor: GoalPredictor, text: str, number: int) -> dict[str, Any]:
         if message.get("reset"):
             predictor.reset(message.get("start"), message.get("t"))
             reply: dict[str, Any] = {"reset": True, "goals": list(predictor.goals)}
+        elif "person" in message:
+            if message["person"] != "new":
+                raise ValueError(f'expected {{"person": "new"}}, got {{"person": {json.dumps(message["person"])}}}')
+            predictor.new_person()
+            reply = {"person": "new", "goals": list(predictor.goals)}
         elif "complete" in message:
             predictor.complete(str(message["complete"]))
             reply = {"completed": message["complete"], "goals": list(predictor.goals)}
         elif "t" in message and "position" in message:
             reply = predictor.update(float(message["t"]), message["position"]).to_json()
         else:
-            raise ValueError('expected {"t", "position"}, {"complete": id} or {"reset": true}')
+            raise ValueError('expected {"t", "position"}, {"complete": id}, {"reset": true} or {"person": "new"}')
     except (ValueError, TypeError) as exc:
         reply = {"error": f"line {number}: {exc}"}
     reply["version"] = STREAM_VERSION
     return reply
 
 
-def run_lines(predictor: GoalPredictor, source: Iterable[str], sink: IO[str]) -> None:
+def run_lines(predictor: GoalPredictor | AdaptivePredictor, source: Iterable[str], sink: IO[str]) -> None:
     """Answer every non-empty line of ``source`` on ``sink``, one JSON line each, flushed."""
     for number, line in enumerate(source, 1):
         if line.strip():
@@ -92,7 +102,7 @@ def open_session(config: Any) -> Any:
         raise ConfigError("<command line>", "--listen", f"cannot open a Zenoh session ({str(exc).split(' at /')[0]})") from None
 
 
-def serve(predictor: GoalPredictor, name: str, stop: threading.Event, listen: Sequence[str] = DEFAULT_LISTEN,
+def serve(predictor: GoalPredictor | AdaptivePredictor, name: str, stop: threading.Event, listen: Sequence[str] = DEFAULT_LISTEN,
           connect: Sequence[str] = (), ready: threading.Event | None = None) -> int:
     """Answer observations on ``legibml/NAME/observation`` on ``legibml/NAME/belief`` until ``stop`` is set.
 
