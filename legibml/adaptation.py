@@ -44,7 +44,7 @@ import numpy as np
 from legibml.datasets import TrajectoryDataset
 from legibml.errors import ConfigError
 from legibml.evaluation import GoalCosts
-from legibml.human import HumanModel
+from legibml.human import HumanModel, load_model
 from legibml.predictor import BETA_FACTORS, LEARN_FRACTIONS, Belief, GoalPredictor, commitment, joint_posterior
 from legibml.resources import shipped
 from legibml.scene import Scene
@@ -52,8 +52,8 @@ from legibml.scene import Scene
 #: Version of ``models/predictor-prior.json``.
 PRIOR_VERSION = 1
 
-#: Steps of the simplex grid :func:`fit_model_prior` searches (weights in multiples of 1/steps).
-PRIOR_STEPS = 20
+#: The prior weights :func:`fit_model_prior` tries for each model but the last (which takes the rest).
+PRIOR_WEIGHTS = (0.01, 0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99)
 
 
 def model_key(name: str | Path) -> str:
@@ -167,6 +167,8 @@ class AdaptivePredictor:
         for name, p in zip(names[1:], predictors[1:]):
             if p.goal_ids != first.goal_ids or p.task is not first.task:
                 raise ValueError(f"model {name!r}: its predictor has other goals or another task than {names[0]!r}'s")
+            if p.dim != first.dim:
+                raise ValueError(f"model {name!r} predicts {p.dim}-D positions, {names[0]!r} {first.dim}-D")
         weights = np.full(len(predictors), 1.0 / len(predictors)) if prior is None else np.asarray(prior, float)
         if weights.shape != (len(predictors),) or not (weights > 0).all() or abs(weights.sum() - 1) > 1e-6:
             raise ValueError(f"expected a prior of {len(predictors)} positive probabilities summing to 1, "
@@ -180,7 +182,7 @@ class AdaptivePredictor:
         self.new_person()
 
     @classmethod
-    def load(cls, models: Sequence[str | Path], scene: str | Path | Scene, prior: ModelPrior | None = None,
+    def load(cls, models: Sequence[str | Path | HumanModel], scene: str | Path | Scene, prior: ModelPrior | None = None,
              **options: object) -> AdaptivePredictor:
         """A predictor over ``models`` for a scene file (:meth:`GoalPredictor.load`), its prior recorded or given.
 
@@ -190,10 +192,16 @@ class AdaptivePredictor:
             prior: The prior over the models and their β (default :func:`load_prior`).
             options: Further :class:`~legibml.predictor.GoalPredictor` arguments.
         """
-        keys = [model_key(m) for m in models]
+        keys = [m.name if isinstance(m, HumanModel) else model_key(m) for m in models]
         prior = load_prior(keys) if prior is None else prior
         scene = scene if isinstance(scene, Scene) else Scene.from_file(scene)
-        predictors = [GoalPredictor.load(m, scene, **prior.options(k, options)) for m, k in zip(models, keys)]
+        loaded = [m if isinstance(m, HumanModel) else load_model(m) for m in models]
+        dims = {int(d) for d in (getattr(m, "dim", None) for m in loaded) if d}
+        if len(dims) > 1:
+            raise ValueError(f"the models predict positions of different dimensions ({sorted(dims)})")
+        if dims:
+            options = {"dim": dims.pop(), **options}
+        predictors = [GoalPredictor.load(m, scene, **prior.options(k, options)) for m, k in zip(loaded, keys)]
         return cls(predictors, keys, [prior.weights[k] for k in keys])
 
     @classmethod
@@ -383,17 +391,17 @@ def shrunk_beta_prior(mass: float) -> list[float]:
 
 
 #: The new-person β priors :func:`fit_model_prior` chooses among: the mass on the model's own β (a quarter: flat).
-BETA_PRIOR_MASSES = (0.25, 0.5, 0.75, 0.9, 0.97)
+BETA_PRIOR_MASSES = (0.25, 0.5, 0.75, 0.9, 0.97, 0.99)
 
 
 def fit_model_prior(costs: Sequence[GoalCosts], betas: Sequence[float], dim: int, groups: Sequence[str],
-                    names: Sequence[str], learn: Sequence[int], steps: int = PRIOR_STEPS,
+                    names: Sequence[str], learn: Sequence[int], weights: Sequence[float] = PRIOR_WEIGHTS,
                     masses: Sequence[float] = BETA_PRIOR_MASSES) -> tuple[list[float], list[list[float]], float]:
     """The prior over models, and each model's new-person β prior, under which the adaptive predictor best
     predicts held-out people (empirical Bayes).
 
-    Every prior on a grid over the simplex (weights in multiples of
-    ``1/steps``, none 0), with every choice of each model's β prior among
+    Every prior whose weights, but the last model's, come from ``weights``
+    (the last takes the rest, more than 0), with every choice of each model's β prior among
     :func:`shrunk_beta_prior` of ``masses``, is scored by the mean
     log-probability of the true goal at the ``learn`` fractions that
     :func:`adaptive_log_posteriors` gives, each group predicted from its own
@@ -405,10 +413,10 @@ def fit_model_prior(costs: Sequence[GoalCosts], betas: Sequence[float], dim: int
     """
     truth = costs[0].truth.numpy()
     best: tuple[list[float], list[list[float]], float] = ([], [], -math.inf)
-    for parts in itertools.product(range(1, steps), repeat=len(costs) - 1):
-        if sum(parts) >= steps:
+    for parts in itertools.product(weights, repeat=len(costs) - 1):
+        if sum(parts) >= 1:
             continue
-        prior = [p / steps for p in parts] + [(steps - sum(parts)) / steps]
+        prior = [*parts, 1.0 - sum(parts)]
         for choice in itertools.product(masses, repeat=len(costs)):
             grids = [shrunk_beta_prior(m) for m in choice]
             run = adaptive_log_posteriors(costs, betas, dim, groups, names, prior, learn, learn, grids)

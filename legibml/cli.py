@@ -741,7 +741,7 @@ def build_parser() -> argparse.ArgumentParser:
         "predict",
         help="online goal prediction: a JSON-lines stream, or a replay of recordings",
         description="Stream: read one JSON object per line on stdin ({\"t\": s, \"position\": [...]}, "
-        "{\"complete\": id}, {\"reset\": true[, \"start\": [...]]}) and write one belief per line "
+        "{\"complete\": id}, {\"reset\": true[, \"start\": [...]]}, {\"person\": \"new\"}) and write one belief per line "
         "(t, probabilities, most_likely, confidence, committed; see legibml/schemas/predictor.schema.json). "
         "Replay: with --dataset or --trajectories, stream every recorded trajectory sample by sample and print "
         "accuracy and mean log P at each fraction (as evaluate counts samples) and each trajectory's first "

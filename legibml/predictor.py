@@ -209,6 +209,9 @@ class GoalPredictor:
             start and from ``Q``, at an onset too).
         beta_prior: A new person's prior over the β grid (one probability
             per :data:`BETA_FACTORS`; default flat).
+        dim: The positions' dimension for a model without one of its own
+            (the straight line; default the goals'): 3 predicts reaches
+            over a table's planar goals as a 3-D model does.
         tables: For an amortised learned reaching model whose cost splits at
             its first free waypoint, in a layout without obstacles: tabulate
             each goal's cost-to-go on load
@@ -238,13 +241,14 @@ class GoalPredictor:
         warm_iterations: int = 10,
         tables: bool = True,
         beta_prior: Sequence[float] | None = None,
+        dim: int | None = None,
     ) -> None:
         if not goals:
             raise ValueError("a predictor needs at least one goal")
         if not 0 < release_threshold <= commit_threshold <= 1:
             raise ValueError("expected 0 < release_threshold <= commit_threshold <= 1")
         self.model = model
-        self.dim = int(getattr(model, "dim", len(next(iter(goals.values())))))
+        self.dim = int(getattr(model, "dim", None) or dim or len(next(iter(goals.values()))))
         self.goal_ids = tuple(goals)
         self._goal_index = {g: i for i, g in enumerate(self.goal_ids)}
         points = np.stack([np.asarray(p, dtype=np.float64) for p in goals.values()])

@@ -46,17 +46,18 @@ def entry(name: str, dataset_name: str) -> dict:
     names = [name, "shortest-path"]
     learn = list(range(len(DEFAULT_FRACTIONS)))
     prior, grids, score = fit_model_prior(costs, fold_betas, data.dim, labels, names, learn)
-    *_, uniform = fit_model_prior(costs, fold_betas, data.dim, labels, names, learn, steps=2, masses=(0.25,))
+    *_, uniform = fit_model_prior(costs, fold_betas, data.dim, labels, names, learn, weights=(0.5,), masses=(0.25,))
     straight = ShortestPathModel()
     straight_beta = fit_beta(goal_costs(train_split, straight, list(DEFAULT_FRACTIONS)))
     print(f"{name}: prior {prior}, beta priors {grids} (mean log P {score:.4f}; uniform and flat {uniform:.4f}); "
           f"{len(labels)} held-out trajectories in {len(folds)} folds", flush=True)
     return {
-        "models": [{"model": name, "prior": prior[0], "beta": shipped.beta, "beta_prior": grids[0]},
-                   {"model": "shortest-path", "prior": prior[1], "beta": straight_beta, "beta_prior": grids[1]}],
+        "models": [{"model": key, "prior": round(weight, 10), "beta": beta, "beta_prior": [round(q, 10) for q in grid]}
+                   for key, weight, beta, grid in zip(names, prior, [shipped.beta, straight_beta], grids)],
         "fitted": {
-            "method": "empirical Bayes: the prior on a 1/20 grid, and each model's new-person beta prior (mass "
-                      "0.25 (flat), 0.5, 0.75, 0.9 or 0.97 on its own beta), maximising the adaptive predictor's "
+            "method": "empirical Bayes: the prior (the learned model's weight 0.01-0.99 on the grid PRIOR_WEIGHTS), "
+                      "and each model's new-person beta prior (mass 0.25 (flat), 0.5, 0.75, 0.9, 0.97 or 0.99 on "
+                      "its own beta), maximising the adaptive predictor's "
                       "mean log P of the true goal at the learning fractions on held-out blocks, each from its own "
                       "earlier trajectories; the models of each fold trained without the block",
             "data": f"{dataset_name} training split, {len(train_split)} trajectories; held out: {how}",

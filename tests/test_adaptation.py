@@ -253,3 +253,24 @@ def test_evaluate_adapt_json_shape(tmp_path: Path, capsys) -> None:
     assert all(abs(sum(b.values()) - 1) < 1e-9 for b in block["model_belief"].values())
     assert [d["against"] for d in block["difference"]] == ["shortest-path", str(ROOT / "models" / "walking.pt")]
     assert len(report["models"]) == 2 and report["models"][0]["results"][0]["fraction"] == 0.1
+
+
+def test_predict_streams_a_belief_over_two_models(monkeypatch, capsys) -> None:
+    lines = [{"reset": True, "start": [0.2, 0.04, 0.0], "t": 0.0}, {"t": 0.05, "position": [0.22, 0.08, 0.02]},
+             {"t": 0.1, "position": [0.24, 0.12, 0.03]}, {"complete": "red-square"}, {"person": "new"},
+             {"t": 0.2, "position": [0.25, 0.15, 0.03]}]
+    monkeypatch.setattr("sys.stdin", io.StringIO("\n".join(json.dumps(x) for x in lines) + "\n"))
+    scene = ROOT / "search" / "scenes" / "tabletop.toml"
+    assert main(["predict", "--model", str(ROOT / "models" / "reaching.pt"), "--model", "shortest-path",
+                 "--scene", str(scene)]) == 0
+    replies = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(replies) == len(lines) and not any("error" in r for r in replies)
+    prior = load_prior(["reaching", "shortest-path"]).weights
+    assert replies[1]["models"] == pytest.approx(prior) and replies[4]["person"] == "new"
+    assert replies[5]["models"] == pytest.approx(prior)   # a new person starts from the prior again
+    jsonschema = pytest.importorskip("jsonschema")
+    schema = json.loads((ROOT / "legibml" / "schemas" / "predictor.schema.json").read_text())
+    for message in lines + replies:
+        jsonschema.validate(message, schema)
+    assert main(["predict", "--model", "shortest-path", "--scene", str(scene), "--adapt-by", "group"]) == 2
+    assert "--adapt-by: only a replay" in capsys.readouterr().err
