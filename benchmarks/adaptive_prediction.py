@@ -11,9 +11,10 @@ it, on people the models never saw (the block schemes of
 - ``thor-person``, ``thor-logo``, ``kinect-logo``: for each fold the
   training config is trained on the fold's training part, the straight
   line's β fitted there, and the held-out part written as canonical CSV
-  (with its people as groups) for the CLI; the prior's weights are the
-  shipped ones (fitted on the shipped training split, which holds some of
-  these folds' test people: only the two weights can carry that).
+  (with its people as groups) for the CLI; the prior's weights and new-person
+  β priors are the shipped ones (fitted on the shipped training split, which
+  holds some of these folds' test people: only those few numbers can carry
+  that), centred on the fold's β.
 
 For each scheme it prints accuracy and mean log P at 10–40 % for the
 learned model, the straight line and the adaptive predictor, overall and
@@ -44,8 +45,9 @@ import torch
 
 from legibml.cli import main as cli
 from block_validation import folds
-from legibml.datasets import write_canonical
-from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs
+from legibml.adaptation import adaptive_log_posteriors, fraction_indices, load_prior
+from legibml.datasets import TrajectoryDataset, write_canonical
+from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs, paired_bootstrap
 from legibml.human import ShortestPathModel
 from legibml.training import train
 
@@ -81,6 +83,7 @@ def trained_scheme(scheme: str) -> dict:
     weights = next(s for s in shipped["sets"] if s["models"][0]["model"] == config)["models"]
     pooled: dict[str, list] = {"learned": [], "straight": [], "adaptive": [], "adaptive_after_3": [],
                                "learned_after_3": [], "straight_after_3": []}
+    posteriors = []
     for k, fold in enumerate(folds(scheme)):
         train_part, test_part = fold.split("train"), fold.split("test")
         with tempfile.TemporaryDirectory() as tmp:
@@ -90,14 +93,15 @@ def trained_scheme(scheme: str) -> dict:
             straight.beta = fit_beta(goal_costs(train_part, straight, list(DEFAULT_FRACTIONS)))
             prior = Path(tmp) / "prior.json"
             prior.write_text(json.dumps({"version": 1, "sets": [{"models": [
-                {"model": config, "prior": weights[0]["prior"], "beta": model.beta},
-                {"model": "shortest-path", "prior": weights[1]["prior"], "beta": straight.beta}]}]}))
+                {**weights[0], "model": config, "beta": model.beta},
+                {**weights[1], "model": "shortest-path", "beta": straight.beta}]}]}))
             csv, goals = Path(tmp) / "test.csv", Path(tmp) / "goals.csv"
             write_canonical(test_part, csv, goals)
             report = run_cli(["evaluate", "--trajectories", str(csv), "--goals", str(goals), "--in-model-frame",
                               "--model", str(Path(tmp) / f"{config}.pt"), "--model", "shortest-path", "--adapt",
                               "--adapt-by", "group" if scheme.startswith("thor") else "file", "--prior", str(prior),
                               "--fractions", FRACTIONS, "--json", "--resamples", "0"])
+            posteriors.append(fold_posteriors(test_part, [model, straight], config, prior, scheme))
         n, n3 = report["n"], report["adaptive"]["after_n"]["3"]
         after = report["adaptive"]["models_after"]["3"]
         pooled["learned"].append((n, report["models"][0]["results"]))
@@ -108,7 +112,37 @@ def trained_scheme(scheme: str) -> dict:
         pooled["straight_after_3"].append((n3, list(after.values())[1]))
         print(f"  {scheme} fold {k}: {n} test trajectories ({n3} after 3), beta learned {model.beta:.3g}, "
               f"straight {straight.beta:.3g}", flush=True)
-    return {key: weighted(rows) for key, rows in pooled.items()}
+    out = {key: weighted(rows) for key, rows in pooled.items()}
+    out["difference"] = pooled_differences(posteriors, scheme)
+    return out
+
+
+def fold_posteriors(test: TrajectoryDataset, models: list, config: str, prior_path: Path, scheme: str) -> dict:
+    """The per-trajectory log posteriors the CLI's figures come from, by the same library calls, for pooling."""
+    every, report, learn = fraction_indices([float(f) for f in FRACTIONS.split(",")])
+    keys = [config, "shortest-path"]
+    prior = load_prior(keys, prior_path)
+    costs = [goal_costs(test, m, every) for m in models]
+    groups = [t.group if scheme.startswith("thor") else "all" for t in test]
+    run = adaptive_log_posteriors(costs, [m.beta for m in models], test.dim, groups, keys,
+                                  [prior.weights[k] for k in keys], report, learn, [prior.beta_priors.get(k) for k in keys])
+    return {"adaptive": run.log_posterior, "learned": costs[0].at(report).log_posterior(models[0].beta).numpy(),
+            "straight": costs[1].at(report).log_posterior(models[1].beta).numpy(), "truth": costs[0].truth.numpy(),
+            "people": np.array([t.group.split("|")[-1] for t in test]), "earlier": run.earlier}
+
+
+def pooled_differences(parts: list[dict], scheme: str) -> dict:
+    """95 % paired bootstrap intervals of adaptive − learned and adaptive − straight line, pooled over folds."""
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    out = {}
+    for against in ("learned", "straight"):
+        for units, blocks in (("walks", None), ("people", cat["people"])):
+            if units == "people" and not scheme.startswith("thor"):
+                continue
+            d = paired_bootstrap(cat[against], cat["adaptive"], cat["truth"], blocks=blocks)
+            out[f"{against}_by_{units}"] = {"accuracy": [list(v) for v in d.accuracy],
+                                            "log_p": [list(v) for v in d.mean_log_prob]}
+    return out
 
 
 def weighted(rows: list[tuple[int, list[dict]]]) -> dict:
@@ -134,7 +168,10 @@ def summarise_shipped(report: dict) -> dict:
            "adaptive": fig(a["results"], report["n"]),
            "adaptive_after_3": fig(a["after"]["3"], a["after_n"]["3"]),
            "learned_after_3": fig(after[0], a["after_n"]["3"]), "straight_after_3": fig(after[1], a["after_n"]["3"]),
-           "model_belief": a["model_belief"], "prior": a["prior"], "difference": a["difference"]}
+           "model_belief": a["model_belief"], "prior": a["prior"],
+           "difference": {f"{('learned', 'straight')[i]}_by_walks": {
+               "accuracy": [f["accuracy"] for f in d["fractions"]], "log_p": [f["mean_log_prob"] for f in d["fractions"]]}
+               for i, d in enumerate(a["difference"])}}
     replay = report["replay"]["results"]
     out["replay_accuracy"] = [r["accuracy"] for r in replay]
     out["replay_gap"] = max(abs(r["accuracy"] - s["accuracy"]) for r, s in zip(replay, a["results"]))
@@ -184,6 +221,12 @@ def print_table(results: dict) -> None:
             "—" if g is None else f"{100 * g:.0f} %" for g in kept)
         replay = f"; replay - evaluate --adapt accuracy at most {s['replay_gap']:.3f}" if "replay_gap" in s else ""
         print(f"{scheme}: {line}{gain}{replay}")
+    print("\nadaptive - each model, 95 % paired bootstrap intervals (accuracy in points):")
+    for scheme, s in results.items():
+        for key, d in s["difference"].items():
+            acc = " | ".join(f"{100 * lo:+.1f} to {100 * hi:+.1f}" for lo, hi in d["accuracy"])
+            logp = " | ".join(f"{lo:+.3f} to {hi:+.3f}" for lo, hi in d["log_p"])
+            print(f"| {scheme} | {key.replace('_', ' ')} | {acc} | {logp} |")
 
 
 def main() -> None:

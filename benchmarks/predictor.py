@@ -16,9 +16,13 @@ shipped tabletop scene with the reaching model and 3, 6, 10 and 20 goals,
 1 thread, median and 99th percentile over ``--updates`` updates of a stream
 of reaches (onsets and ends included), for the default and for the solves
 alone at the first of ``--warm-iterations``, in the same run. Writes
-``benchmarks/results/predictor.json``.
+``benchmarks/results/predictor.json``. ``--adaptive`` times only the belief
+over two models (:class:`~legibml.adaptation.AdaptivePredictor`: the
+reaching model and the straight line) at 10 goals, its load included, and
+writes ``benchmarks/results/predictor_adaptive.json``.
 
     python benchmarks/predictor.py
+    python benchmarks/predictor.py --adaptive --updates 3000
 """
 
 from __future__ import annotations
@@ -120,6 +124,45 @@ def _costs(tables: bool, warm_iterations: int) -> str:
     return "table" if tables else f"solves, {warm_iterations} iterations"
 
 
+def adaptive_latency(goals: int, updates: int) -> dict:
+    """``update`` latency of the belief over the reaching model and the straight line, as :func:`latency` times one.
+
+    Every reach is learned from (as a ``complete`` would) when the predictor
+    sees it end, so the belief over models moves during the stream.
+    """
+    from legibml.adaptation import AdaptivePredictor
+    from legibml.human import ShortestPathModel
+
+    model = LearnedModel.load(ROOT / "models" / "reaching.pt")
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
+    points = [np.asarray(p) for p in scene.item_positions]
+    rng = np.random.default_rng(goals)
+    (x0, y0), (x1, y1) = scene.bounds
+    while len(points) < goals:
+        points.append(rng.uniform([x0 + 0.05, y0 + 0.15], [x1 - 0.05, y1 - 0.03]))
+    points = points[:goals]
+    named = {f"goal-{i}": p for i, p in enumerate(points)}
+    t0 = time.perf_counter()
+    straight = ShortestPathModel()
+    straight.rest_speed = model.rest_speed
+    predictor = AdaptivePredictor([GoalPredictor(model, named, scene.to_batch()),
+                                   GoalPredictor(straight, named, scene.to_batch(), dim=3)], ["reaching", "shortest-path"])
+    load = time.perf_counter() - t0
+    times = []
+    reaching = False
+    for k, position in enumerate(reach_stream(scene, points, updates, rng)):
+        t1 = time.perf_counter()
+        belief = predictor.update(0.05 * (k + 1), position)
+        times.append(time.perf_counter() - t1)
+        if reaching and not belief.reaching and belief.most_likely is not None:
+            predictor.learn(belief.most_likely)
+        reaching = belief.reaching
+    micros = np.array(times) * 1e6
+    return {"goals": goals, "models": list(predictor.names), "tabulated": predictor.predictors[0].tabulated,
+            "load_seconds": load, "median_us": float(np.median(micros)), "p99_us": float(np.percentile(micros, 99)),
+            "max_us": float(micros.max()), "updates": updates, "model_belief": predictor.model_belief}
+
+
 def latency(goals: int, updates: int, tables: bool, warm_iterations: int) -> dict:
     """``update`` latency with ``goals`` goals on the shipped tabletop (the reaching model, every goal valid).
 
@@ -171,8 +214,21 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=10_000, help="updates timed per goal count")
     parser.add_argument("--warm-iterations", type=int, nargs="+", default=[10, 3],
                         help="iterations of an amortised update's solves (the first is the predictor's default)")
+    parser.add_argument("--adaptive", action="store_true", help="time only the belief over two models at 10 goals")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.adaptive:
+        runs = [adaptive_latency(10, args.updates) for _ in range(3)]
+        out = {"machine": machine(), "load_average": os.getloadavg()[0], "threads": torch.get_num_threads(),
+               "runs": runs}
+        for r in runs:
+            print(f"adaptive latency ({' + '.join(r['models'])}, tabletop, {r['goals']} goals, tabulated "
+                  f"{r['tabulated']}, 1 thread, {r['updates']} updates): median {r['median_us']:.0f} us, p99 "
+                  f"{r['p99_us']:.0f} us, max {r['max_us']:.0f} us; load {r['load_seconds']:.2f} s")
+        print(f"median of {len(runs)} runs: median {np.median([r['median_us'] for r in runs]):.0f} us, p99 "
+              f"{np.median([r['p99_us'] for r in runs]):.0f} us; load average {out['load_average']:.2f}")
+        (ROOT / "benchmarks" / "results" / "predictor_adaptive.json").write_text(json.dumps(out, indent=2) + "\n")
+        return
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "domains": {}}
     print(f"machine: {out['machine']}; load average {out['load_average']:.2f}")
     for domain, model, data in held_out_domains():

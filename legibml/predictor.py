@@ -81,7 +81,7 @@ import torch
 
 from legibml.evaluation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
-from legibml.human import HumanModel, LearnedModel, load_model, resolve_human
+from legibml.human import HumanModel, LearnedModel, ShortestPathModel, load_model, resolve_human
 from legibml.human.cost_to_go import CostToGoTable, tabulable
 from legibml.human.tracker import CostTracker, admissible
 from legibml.scene import Scene, SceneBatch
@@ -257,6 +257,7 @@ class GoalPredictor:
         if points.shape[1] != self.dim:
             raise ValueError(f"goals are {points.shape[1]}-D, the model is {self.dim}-D")
         self.goal_points = torch.as_tensor(points)
+        self._goal_array = points
         self._base = scene
         self._states = dict(states or {})
         if task is not None and set(task.subtasks) - set(self.goal_ids):
@@ -557,6 +558,9 @@ class GoalPredictor:
                 from_start.remember(source)
             from_q.follow(from_start)  # Q starts at S: its solves start from the start's optima
             return reach
+        if self._straight:
+            reach.from_start = np.sqrt(((self._goal_array - start) ** 2).sum(-1))
+            return reach
         with torch.no_grad():
             lifted, _ = self.model.admissible(torch.tensor(start)[None, None])
             reach.from_start = self.model.cost_to_go(self.scene, lifted, self.goal_points[None])[0, 0].numpy()
@@ -599,7 +603,10 @@ class GoalPredictor:
             heading = recorded_heading(times, points, len(points), self.heading_window, self.model.rest_speed,
                                        self.model.heading_lead)
         trackers = self._trackers_now()
-        if trackers is not None:  # a learned model: warm-started compiled solves, no tensors
+        if self._straight:  # the straight line in 3-D: lengths
+            from_q = np.sqrt(((self._goal_array[index] - points[-1]) ** 2).sum(-1))
+            prefix = float(np.sqrt((np.diff(points, axis=0) ** 2).sum(-1)).sum())
+        elif trackers is not None:  # a learned model: warm-started compiled solves, no tensors
             assert isinstance(self.model, LearnedModel)
             from_start, tracker = trackers
             if not (reach.tabulated or from_start.converged):  # the start's solves go on, a few iterations an update
@@ -626,6 +633,12 @@ class GoalPredictor:
         assert reach.from_start is not None  # set by _begin, which makes every reach
         return self._joint(reach, float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
                            np.ascontiguousarray(reach.from_start[index], dtype=np.float64))
+
+    @property
+    def _straight(self) -> bool:
+        """Whether the model's costs are plain lengths of 3-D straight lines (the straight line's for 3-D
+        points, which go straight whatever the layout): they are then computed here, with no tensors."""
+        return self.dim == 3 and isinstance(self.model, ShortestPathModel)
 
     def _joint(self, reach: _Reach, prefix: float, from_q: np.ndarray, from_start: np.ndarray) -> tuple[np.ndarray, float]:
         """:func:`_joint_belief` under this person's β prior, its ``e_G`` kept with the reach (for :meth:`learn`)."""

@@ -274,3 +274,31 @@ def test_predict_streams_a_belief_over_two_models(monkeypatch, capsys) -> None:
         jsonschema.validate(message, schema)
     assert main(["predict", "--model", "shortest-path", "--scene", str(scene), "--adapt-by", "group"]) == 2
     assert "--adapt-by: only a replay" in capsys.readouterr().err
+
+
+def test_evaluate_adapt_reproduces_the_benchmarks_held_out_helmets(capsys) -> None:
+    recorded = json.loads((ROOT / "benchmarks" / "results" / "adaptive_prediction.json").read_text())
+    figures = recorded["results"]["thor-helmets"]
+    assert main(["evaluate", "--dataset", "thor-magni", "--split", "test", "--model", str(ROOT / "models" / "walking.pt"),
+                 "--model", "shortest-path", "--adapt", "--adapt-by", "group", "--fractions", "0.1,0.2,0.3,0.4",
+                 "--json", "--resamples", "0"]) == 0
+    block = json.loads(capsys.readouterr().out)["adaptive"]
+    assert [r["accuracy"] for r in block["results"]] == pytest.approx(figures["adaptive"]["accuracy"], abs=1e-9)
+    assert [r["mean_log_prob"] for r in block["after"]["3"]] == pytest.approx(
+        figures["adaptive_after_3"]["log_p"], abs=1e-9)
+    assert block["after_n"]["3"] == figures["adaptive_after_3"]["n"]
+
+
+def test_the_straight_lines_closed_form_belief_in_3d_equals_the_models(monkeypatch) -> None:
+    goals = {"a": [0.3, 0.4, 0.0], "b": [-0.2, 0.5, 0.0], "c": [0.0, 0.6, 0.1]}
+    fast = GoalPredictor(_straight(), goals, _scene(), detect_end=False)
+    fast.reset([0.0, 0.0, 0.0], 0.0)
+    path = [np.array([0.02 * k, 0.03 * k, 0.01 * math.sin(k / 3)]) for k in range(1, 15)]
+    expected = [fast.update(0.05 * k, p) for k, p in enumerate(path, 1)]
+    monkeypatch.setattr(GoalPredictor, "_straight", property(lambda self: False))
+    slow = GoalPredictor(_straight(), goals, _scene(), detect_end=False)
+    slow.reset([0.0, 0.0, 0.0], 0.0)
+    for k, (p, belief) in enumerate(zip(path, expected), 1):
+        other = slow.update(0.05 * k, p)
+        assert other.probabilities == pytest.approx(belief.probabilities, abs=1e-12)
+        assert other.beta == pytest.approx(belief.beta, abs=1e-9)
