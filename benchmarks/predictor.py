@@ -124,11 +124,14 @@ def _costs(tables: bool, warm_iterations: int) -> str:
     return "table" if tables else f"solves, {warm_iterations} iterations"
 
 
-def adaptive_latency(goals: int, updates: int) -> dict:
+def adaptive_latency(goals: int, updates: int, alone: bool = False) -> dict:
     """``update`` latency of the belief over the reaching model and the straight line, as :func:`latency` times one.
 
     Every reach is learned from (as a ``complete`` would) when the predictor
-    sees it end, so the belief over models moves during the stream.
+    sees it end, so the belief over models moves during the stream. Each
+    update is timed by the wall clock and by this thread's CPU clock (which
+    leaves out the time the process waits for a core on a busy machine).
+    ``alone``: the reaching model's predictor by itself on the same stream.
     """
     from legibml.adaptation import AdaptivePredictor
     from legibml.human import ShortestPathModel
@@ -145,22 +148,29 @@ def adaptive_latency(goals: int, updates: int) -> dict:
     t0 = time.perf_counter()
     straight = ShortestPathModel()
     straight.rest_speed = model.rest_speed
-    predictor = AdaptivePredictor([GoalPredictor(model, named, scene.to_batch()),
-                                   GoalPredictor(straight, named, scene.to_batch(), dim=3)], ["reaching", "shortest-path"])
+    predictor: GoalPredictor | AdaptivePredictor = GoalPredictor(model, named, scene.to_batch())
+    if not alone:
+        predictor = AdaptivePredictor([predictor, GoalPredictor(straight, named, scene.to_batch(), dim=3)],
+                                      ["reaching", "shortest-path"])
     load = time.perf_counter() - t0
-    times = []
+    times, cpu = [], []
     reaching = False
     for k, position in enumerate(reach_stream(scene, points, updates, rng)):
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.thread_time()
         belief = predictor.update(0.05 * (k + 1), position)
         times.append(time.perf_counter() - t1)
+        cpu.append(time.thread_time() - c1)
         if reaching and not belief.reaching and belief.most_likely is not None:
             predictor.learn(belief.most_likely)
         reaching = belief.reaching
-    micros = np.array(times) * 1e6
-    return {"goals": goals, "models": list(predictor.names), "tabulated": predictor.predictors[0].tabulated,
+    micros, cpu_micros = np.array(times) * 1e6, np.array(cpu) * 1e6
+    first = predictor if isinstance(predictor, GoalPredictor) else predictor.predictors[0]
+    return {"goals": goals, "models": ["reaching"] if alone else ["reaching", "shortest-path"],
+            "tabulated": first.tabulated,
             "load_seconds": load, "median_us": float(np.median(micros)), "p99_us": float(np.percentile(micros, 99)),
-            "max_us": float(micros.max()), "updates": updates, "model_belief": predictor.model_belief}
+            "max_us": float(micros.max()), "cpu_median_us": float(np.median(cpu_micros)),
+            "cpu_p99_us": float(np.percentile(cpu_micros, 99)), "updates": updates,
+            "model_belief": getattr(predictor, "model_belief", None)}
 
 
 def latency(goals: int, updates: int, tables: bool, warm_iterations: int) -> dict:
@@ -218,15 +228,20 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.adaptive:
-        runs = [adaptive_latency(10, args.updates) for _ in range(3)]
+        runs = [adaptive_latency(10, args.updates, alone) for _ in range(3) for alone in (False, True)]
         out = {"machine": machine(), "load_average": os.getloadavg()[0], "threads": torch.get_num_threads(),
                "runs": runs}
         for r in runs:
             print(f"adaptive latency ({' + '.join(r['models'])}, tabletop, {r['goals']} goals, tabulated "
                   f"{r['tabulated']}, 1 thread, {r['updates']} updates): median {r['median_us']:.0f} us, p99 "
-                  f"{r['p99_us']:.0f} us, max {r['max_us']:.0f} us; load {r['load_seconds']:.2f} s")
-        print(f"median of {len(runs)} runs: median {np.median([r['median_us'] for r in runs]):.0f} us, p99 "
-              f"{np.median([r['p99_us'] for r in runs]):.0f} us; load average {out['load_average']:.2f}")
+                  f"{r['p99_us']:.0f} us, max {r['max_us']:.0f} us; thread CPU time median {r['cpu_median_us']:.0f} us, "
+                  f"p99 {r['cpu_p99_us']:.0f} us; load {r['load_seconds']:.2f} s")
+        for kind in (["reaching", "shortest-path"], ["reaching"]):
+            some = [r for r in runs if r["models"] == kind]
+            print(f"{' + '.join(kind)}, median of {len(some)} runs: median "
+                  f"{np.median([r['median_us'] for r in some]):.0f} us, p99 {np.median([r['p99_us'] for r in some]):.0f} us "
+                  f"(CPU time: {np.median([r['cpu_median_us'] for r in some]):.0f} us, p99 "
+                  f"{np.median([r['cpu_p99_us'] for r in some]):.0f} us); load average {out['load_average']:.2f}")
         (ROOT / "benchmarks" / "results" / "predictor_adaptive.json").write_text(json.dumps(out, indent=2) + "\n")
         return
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "domains": {}}

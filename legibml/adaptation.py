@@ -280,13 +280,14 @@ class AdaptivePredictor:
         if first.flags:
             return Belief(t, dict(first.probabilities), first.most_likely, first.confidence, self._committed,
                           first.beta, first.reaching, first.flags, self.model_belief)
-        probabilities = {g: float(sum(w * b.probabilities[g] for w, b in zip(self._weights, beliefs)))
-                         for g in first.probabilities}
-        if not probabilities:
+        if not first.probabilities:
             return Belief(t, {}, None, 0.0, None, first.beta, first.reaching, (), self.model_belief)
+        # Every predictor lists the same valid goals in the same order (one task, one set of goals).
+        mixed = self._weights @ np.array([list(b.probabilities.values()) for b in beliefs])
+        probabilities = dict(zip(first.probabilities, mixed.tolist()))
         best = max(probabilities, key=probabilities.__getitem__)
         self._committed = commitment(self._committed, probabilities, self.commit_threshold, self.release_threshold)
-        beta = float(sum(w * b.beta for w, b in zip(self._weights, beliefs)))
+        beta = float(self._weights @ np.array([b.beta for b in beliefs]))
         return Belief(t, probabilities, best, probabilities[best], self._committed, beta, first.reaching, (),
                       self.model_belief)
 
