@@ -32,6 +32,7 @@ that group's earlier trajectories only, then learned from.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -229,6 +230,7 @@ class AdaptivePredictor:
         for p in self.predictors:
             p.new_person()
         self._committed: str | None = None
+        self._last: Belief | None = None  # the belief after the last used observation
 
     def learn(self, goal: str) -> dict[str, float] | None:
         """The current (or last ended) reach went to ``goal``: the belief over models and each β belief learn.
@@ -253,6 +255,7 @@ class AdaptivePredictor:
         for p in self.predictors:
             p.reset(start, t)
         self._committed = None
+        self._last = None
 
     def complete(self, goal: str) -> None:
         """A subtask is done: the beliefs learn that the reach went there, then every predictor moves on.
@@ -268,6 +271,7 @@ class AdaptivePredictor:
         for p in self.predictors:
             p.complete(goal)
         self._committed = None
+        self._last = None
 
     def update(self, t: float, position: np.ndarray | list[float]) -> Belief:
         """Observe the position at time ``t``: the mixture of the models' beliefs.
@@ -277,19 +281,21 @@ class AdaptivePredictor:
         """
         first = self.predictors[0].update(t, position)  # raises before any state changes
         beliefs = [first] + [p.update(t, position) for p in self.predictors[1:]]
-        if first.flags:
-            return Belief(t, dict(first.probabilities), first.most_likely, first.confidence, self._committed,
-                          first.beta, first.reaching, first.flags, self.model_belief)
+        if first.flags:  # the last belief, flagged (every predictor ignored the observation)
+            last = self._last if self._last is not None else dataclasses.replace(first, models=self.model_belief)
+            return dataclasses.replace(last, t=t, flags=first.flags)
         if not first.probabilities:
-            return Belief(t, {}, None, 0.0, None, first.beta, first.reaching, (), self.model_belief)
+            self._last = Belief(t, {}, None, 0.0, None, first.beta, first.reaching, (), self.model_belief)
+            return self._last
         # Every predictor lists the same valid goals in the same order (one task, one set of goals).
         mixed = self._weights @ np.array([list(b.probabilities.values()) for b in beliefs])
         probabilities = dict(zip(first.probabilities, mixed.tolist()))
         best = max(probabilities, key=probabilities.__getitem__)
         self._committed = commitment(self._committed, probabilities, self.commit_threshold, self.release_threshold)
         beta = float(self._weights @ np.array([b.beta for b in beliefs]))
-        return Belief(t, probabilities, best, probabilities[best], self._committed, beta, first.reaching, (),
-                      self.model_belief)
+        self._last = Belief(t, probabilities, best, probabilities[best], self._committed, beta, first.reaching, (),
+                            self.model_belief)
+        return self._last
 
 
 # ------------------------------------------------------------------ offline

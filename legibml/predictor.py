@@ -51,8 +51,8 @@ the prior of the next reach (Fisac et al. 2018): each β of the grid is
 weighed by how well it predicted that goal, ``exp`` of the mean
 log-probability it gave the goal at :data:`LEARN_FRACTIONS` of the reach.
 :meth:`GoalPredictor.new_person` forgets it (back to ``beta_prior``, flat
-by default, as at load); :meth:`GoalPredictor.reset` keeps it. A belief over several models is
-:class:`~legibml.adaptation.AdaptivePredictor`.
+by default, as at load); :meth:`GoalPredictor.reset` keeps it. A belief
+over several models is :class:`~legibml.adaptation.AdaptivePredictor`.
 
 **Commitment.** The belief commits to a goal once its probability reaches
 ``commit_threshold`` and stays committed while that goal's probability is
@@ -207,17 +207,17 @@ class GoalPredictor:
             does (the reference the amortised belief is measured against).
         warm_iterations: L-BFGS iterations of each of an amortised update's solves (from the
             start and from ``Q``, at an onset too).
-        beta_prior: A new person's prior over the β grid (one probability
-            per :data:`BETA_FACTORS`; default flat).
-        dim: The positions' dimension for a model without one of its own
-            (the straight line; default the goals'): 3 predicts reaches
-            over a table's planar goals as a 3-D model does.
         tables: For an amortised learned reaching model whose cost splits at
             its first free waypoint, in a layout without obstacles: tabulate
             each goal's cost-to-go on load
             (:class:`~legibml.human.cost_to_go.CostToGoTable`), so that an
             update is a lookup; the solves above answer only where a table
             does not (a point off its grid, beyond the arm's reach).
+        beta_prior: A new person's prior over the β grid (one probability
+            per :data:`BETA_FACTORS`; default flat).
+        dim: The positions' dimension for a model without one of its own
+            (the straight line; default the goals'): 3 predicts reaches
+            over a table's planar goals as a 3-D model does.
     """
 
     _last_t: float | None  # time of the last used observation (set by _reset_state)

@@ -302,3 +302,17 @@ def test_the_straight_lines_closed_form_belief_in_3d_equals_the_models(monkeypat
         other = slow.update(0.05 * k, p)
         assert other.probabilities == pytest.approx(belief.probabilities, abs=1e-12)
         assert other.beta == pytest.approx(belief.beta, abs=1e-9)
+
+
+def test_a_rejected_or_flagged_observation_leaves_the_belief_over_models_unchanged() -> None:
+    adaptive, twin = _pair([0.4, 0.6]), _pair([0.4, 0.6])
+    before = _reach(adaptive, "left", 0.0, steps=5)[-1]
+    _reach(twin, "left", 0.0, steps=5)
+    with pytest.raises(ValueError, match="time must increase"):
+        adaptive.update(0.1, [0.0, 0.1])
+    with pytest.raises(ValueError, match="expected a 2-D position"):
+        adaptive.update(1.0, [0.0, 0.1, 0.0])
+    flagged = adaptive.update(1.0, [9.0, 9.0])
+    assert flagged.flags == ("outside the workspace",) and flagged.probabilities == before.probabilities
+    assert flagged.models == {"true": 0.4, "swapped": 0.6}
+    assert adaptive.update(1.05, [-0.1, 0.3]) == twin.update(1.05, [-0.1, 0.3])
