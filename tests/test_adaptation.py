@@ -316,3 +316,16 @@ def test_a_rejected_or_flagged_observation_leaves_the_belief_over_models_unchang
     assert flagged.flags == ("outside the workspace",) and flagged.probabilities == before.probabilities
     assert flagged.models == {"true": 0.4, "swapped": 0.6}
     assert adaptive.update(1.05, [-0.1, 0.3]) == twin.update(1.05, [-0.1, 0.3])
+
+
+def test_one_models_beta_per_person_in_the_replay_is_the_offline_one() -> None:
+    data = _synthetic()
+    fractions = [0.1, 0.2, 0.3, 0.4, 0.6, 0.8]
+    costs = [goal_costs(data, _straight(), fractions)]
+    run = adaptive_log_posteriors(costs, [8.0], 2, [t.group for t in data], ["line"], [1.0], [0, 2], list(range(6)))
+    result = replay(GoalPredictor(_straight(), GOALS, _scene(), detect_end=False), data, [0.1, 0.3], adapt_by="group")
+    truth = costs[0].truth.numpy()
+    offline = np.take_along_axis(run.log_posterior, truth[:, None, None].repeat(2, 1), -1)[..., 0].mean(0)
+    assert [r["mean_log_prob"] for r in result.results] == pytest.approx(offline.tolist(), abs=1e-6)
+    fresh = replay(GoalPredictor(_straight(), GOALS, _scene(), detect_end=False), data, [0.1, 0.3])
+    assert fresh.model_belief is None and fresh.results != result.results   # learning β per person changes it
