@@ -81,8 +81,8 @@ def trained_scheme(scheme: str) -> dict:
     config = "reaching" if scheme.startswith("kinect") else "walking"
     shipped = json.loads((ROOT / "models" / "predictor-prior.json").read_text())
     weights = next(s for s in shipped["sets"] if s["models"][0]["model"] == config)["models"]
-    pooled: dict[str, list] = {"learned": [], "straight": [], "adaptive": [], "adaptive_after_3": [],
-                               "learned_after_3": [], "straight_after_3": []}
+    pooled: dict[str, list] = {f"{who}{after}": [] for after in ("", "_after_3", "_after_10")
+                               for who in ("learned", "straight", "adaptive")}
     posteriors = []
     for k, fold in enumerate(folds(scheme)):
         train_part, test_part = fold.split("train"), fold.split("test")
@@ -103,13 +103,14 @@ def trained_scheme(scheme: str) -> dict:
                               "--fractions", FRACTIONS, "--json", "--resamples", "0"])
             posteriors.append(fold_posteriors(test_part, [model, straight], config, prior, scheme))
         n, n3 = report["n"], report["adaptive"]["after_n"]["3"]
-        after = report["adaptive"]["models_after"]["3"]
         pooled["learned"].append((n, report["models"][0]["results"]))
         pooled["straight"].append((n, report["models"][1]["results"]))
         pooled["adaptive"].append((n, report["adaptive"]["results"]))
-        pooled["adaptive_after_3"].append((n3, report["adaptive"]["after"]["3"]))
-        pooled["learned_after_3"].append((n3, list(after.values())[0]))
-        pooled["straight_after_3"].append((n3, list(after.values())[1]))
+        for k in ("3", "10"):
+            count, after = report["adaptive"]["after_n"][k], report["adaptive"]["models_after"][k]
+            pooled[f"adaptive_after_{k}"].append((count, report["adaptive"]["after"][k]))
+            pooled[f"learned_after_{k}"].append((count, list(after.values())[0]))
+            pooled[f"straight_after_{k}"].append((count, list(after.values())[1]))
         print(f"  {scheme} fold {k}: {n} test trajectories ({n3} after 3), beta learned {model.beta:.3g}, "
               f"straight {straight.beta:.3g}", flush=True)
     out = {key: weighted(rows) for key, rows in pooled.items()}
@@ -162,18 +163,21 @@ def summarise_shipped(report: dict) -> dict:
         return {"n": n, "accuracy": [r["accuracy"] for r in results], "log_p": [r["mean_log_prob"] for r in results]}
 
     a = report["adaptive"]
-    after = list(a["models_after"]["3"].values())
     out = {"learned": fig(report["models"][0]["results"], report["n"]),
            "straight": fig(report["models"][1]["results"], report["n"]),
-           "adaptive": fig(a["results"], report["n"]),
-           "adaptive_after_3": fig(a["after"]["3"], a["after_n"]["3"]),
-           "learned_after_3": fig(after[0], a["after_n"]["3"]), "straight_after_3": fig(after[1], a["after_n"]["3"]),
-           "model_belief": a["model_belief"], "prior": a["prior"],
+           "adaptive": fig(a["results"], report["n"])}
+    for k in ("3", "10"):
+        after = list(a["models_after"][k].values())
+        out[f"adaptive_after_{k}"] = fig(a["after"][k], a["after_n"][k])
+        out[f"learned_after_{k}"] = fig(after[0], a["after_n"][k])
+        out[f"straight_after_{k}"] = fig(after[1], a["after_n"][k])
+    out |= {"model_belief": a["model_belief"], "prior": a["prior"],
            "difference": {f"{('learned', 'straight')[i]}_by_walks": {
                "accuracy": [f["accuracy"] for f in d["fractions"]], "log_p": [f["mean_log_prob"] for f in d["fractions"]]}
                for i, d in enumerate(a["difference"])}}
     replay = report["replay"]["results"]
     out["replay_accuracy"] = [r["accuracy"] for r in replay]
+    out["replay_log_p"] = [r["mean_log_prob"] for r in replay]
     out["replay_gap"] = max(abs(r["accuracy"] - s["accuracy"]) for r, s in zip(replay, a["results"]))
     return out
 
@@ -182,7 +186,8 @@ def verdict(s: dict) -> dict:
     """Whether the issue's figures hold on a scheme."""
     checks = {}
     for label, (ad, le, st) in {"overall": ("adaptive", "learned", "straight"),
-                                "after_3": ("adaptive_after_3", "learned_after_3", "straight_after_3")}.items():
+                                "after_3": ("adaptive_after_3", "learned_after_3", "straight_after_3"),
+                                "after_10": ("adaptive_after_10", "learned_after_10", "straight_after_10")}.items():
         if not s[ad]["accuracy"]:
             continue
         acc_gap = [a - max(x, y) for a, x, y in zip(s[ad]["accuracy"], s[le]["accuracy"], s[st]["accuracy"])]
@@ -203,7 +208,7 @@ def print_table(results: dict) -> None:
     print(f"| scheme | predictor | n | {' | '.join(f'acc {f}' for f in fr)} | {' | '.join(f'logP {f}' for f in fr)} |")
     print("|---" * (3 + 2 * len(fr)) + "|")
     for scheme, s in results.items():
-        for key in ("straight", "learned", "adaptive", "straight_after_3", "learned_after_3", "adaptive_after_3"):
+        for key in [f"{who}{after}" for after in ("", "_after_3", "_after_10") for who in ("straight", "learned", "adaptive")]:
             r = s[key]
             if not r["accuracy"]:
                 continue
