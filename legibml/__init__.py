@@ -9,12 +9,16 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str) -> object:
-    """``legibml.GoalPredictor``, imported on first use (``import legibml`` stays light)."""
+    """``legibml.GoalPredictor`` and ``legibml.AdaptivePredictor``, imported on first use (``import legibml`` stays light)."""
     if name == "GoalPredictor":
         from legibml.predictor import GoalPredictor
 
         return GoalPredictor
+    if name == "AdaptivePredictor":
+        from legibml.adaptation import AdaptivePredictor
+
+        return AdaptivePredictor
     raise AttributeError(f"module 'legibml' has no attribute {name!r}")
 
 
-__all__ = ["GoalPredictor", "__version__"]
+__all__ = ["AdaptivePredictor", "GoalPredictor", "__version__"]

@@ -329,3 +329,9 @@ def test_one_models_beta_per_person_in_the_replay_is_the_offline_one() -> None:
     assert [r["mean_log_prob"] for r in result.results] == pytest.approx(offline.tolist(), abs=1e-6)
     fresh = replay(GoalPredictor(_straight(), GOALS, _scene(), detect_end=False), data, [0.1, 0.3])
     assert fresh.model_belief is None and fresh.results != result.results   # learning β per person changes it
+
+
+def test_top_level_import() -> None:
+    from legibml import AdaptivePredictor as Top
+
+    assert Top is AdaptivePredictor
