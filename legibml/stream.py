@@ -1,12 +1,16 @@
 """The predictor's stream protocol: JSON lines on stdin/stdout, or Zenoh key expressions.
 
 Each request is one JSON object — ``{"t": s, "position": [...]}``,
-``{"complete": id}`` or ``{"reset": true[, "start": [...], "t": s]}`` — and
-gets one reply: a belief (:meth:`~legibml.predictor.Belief.to_json`), an
-acknowledgement with the goals valid now, or ``{"error": "line N: ..."}``
-(the predictor's state unchanged). Every line gets its reply and the stream
-goes on, whatever the line holds (:func:`handle`): numbers are JSON numbers
-only (not booleans or strings) and finite. Every reply carries ``"version":``
+``{"complete": id}``, ``{"reset": true[, "start": [...], "t": s]}`` or
+``{"person": "new"}`` — and gets one reply: a belief
+(:meth:`~legibml.predictor.Belief.to_json`), an acknowledgement with the
+goals valid now, or ``{"error": "line N: ..."}`` (the predictor's state
+unchanged). Every line gets its reply and the stream goes on, whatever the
+line holds (:func:`handle`): numbers are JSON numbers only (not booleans or
+strings) and finite. The belief about the person (β, and with several
+models the belief over them, ``"models"`` in each belief) learns from every
+``complete`` and lasts across reaches and ``reset``; ``{"person": "new"}``
+forgets it. Every reply carries ``"version":``
 :data:`STREAM_VERSION`. The JSON Schema is ``legibml/schemas/predictor.schema.json``.
 
 Over Zenoh (the transport ROS 2 uses through rmw_zenoh) a predictor named
@@ -26,6 +30,7 @@ import threading
 from collections.abc import Iterable, Sequence
 from typing import IO, Any
 
+from legibml.adaptation import AdaptivePredictor
 from legibml.errors import ConfigError
 from legibml.predictor import GoalPredictor
 
@@ -81,7 +86,7 @@ def _point(value: Any, field: str) -> list[float]:
     return [_number(v, f"{field}[{i}]") for i, v in enumerate(value)]
 
 
-def _reply(predictor: GoalPredictor, message: Any) -> dict[str, Any]:
+def _reply(predictor: GoalPredictor | AdaptivePredictor, message: Any) -> dict[str, Any]:
     """The reply to one parsed request (``ValueError`` for a malformed one)."""
     if not isinstance(message, dict):
         raise ValueError("expected a JSON object")
@@ -92,6 +97,11 @@ def _reply(predictor: GoalPredictor, message: Any) -> dict[str, Any]:
         t = None if message.get("t") is None else _number(message["t"], "t")
         predictor.reset(start, t)
         return {"reset": True, "goals": list(predictor.goals)}
+    if "person" in message:
+        if message["person"] != "new":
+            raise ValueError(f'expected {{"person": "new"}}, got {{"person": {_cut(json.dumps(message["person"]))}}}')
+        predictor.new_person()
+        return {"person": "new", "goals": list(predictor.goals)}
     if "complete" in message:
         goal = message["complete"]
         if not isinstance(goal, str):
@@ -100,10 +110,10 @@ def _reply(predictor: GoalPredictor, message: Any) -> dict[str, Any]:
         return {"completed": goal, "goals": list(predictor.goals)}
     if "t" in message and "position" in message:
         return predictor.update(_number(message["t"], "t"), _point(message["position"], "position")).to_json()
-    raise ValueError('expected {"t", "position"}, {"complete": id} or {"reset": true}')
+    raise ValueError('expected {"t", "position"}, {"complete": id}, {"reset": true} or {"person": "new"}')
 
 
-def handle(predictor: GoalPredictor, text: str | bytes, number: int) -> dict[str, Any]:
+def handle(predictor: GoalPredictor | AdaptivePredictor, text: str | bytes, number: int) -> dict[str, Any]:
     """The reply to one request line (numbered ``number`` in errors): a reply for any content.
 
     A line that is not UTF-8, not JSON (also nested too deep to parse), or
@@ -128,7 +138,7 @@ def handle(predictor: GoalPredictor, text: str | bytes, number: int) -> dict[str
     return reply
 
 
-def run_lines(predictor: GoalPredictor, source: Iterable[str | bytes], sink: IO[str]) -> None:
+def run_lines(predictor: GoalPredictor | AdaptivePredictor, source: Iterable[str | bytes], sink: IO[str]) -> None:
     """Answer every non-empty line of ``source`` on ``sink``, one JSON line each, flushed.
 
     ``source`` may yield bytes (e.g. ``sys.stdin.buffer``): each line is then
@@ -172,7 +182,7 @@ def open_session(config: Any) -> Any:
         raise ConfigError("<command line>", "--listen", f"cannot open a Zenoh session ({str(exc).split(' at /')[0]})") from None
 
 
-def serve(predictor: GoalPredictor, name: str, stop: threading.Event, listen: Sequence[str] = DEFAULT_LISTEN,
+def serve(predictor: GoalPredictor | AdaptivePredictor, name: str, stop: threading.Event, listen: Sequence[str] = DEFAULT_LISTEN,
           connect: Sequence[str] = (), ready: threading.Event | None = None) -> int:
     """Answer observations on ``legibml/NAME/observation`` on ``legibml/NAME/belief`` until ``stop`` is set.
 

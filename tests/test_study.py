@@ -188,6 +188,9 @@ class _Scripted:
     def restart_task(self) -> None:
         self.completed.clear()
 
+    def new_person(self) -> None:
+        self.people = getattr(self, "people", 0) + 1
+
     def reset(self, start: np.ndarray, t: float) -> None:
         self.reach += 1
         self.t0 = t

@@ -104,13 +104,14 @@ def run_episode(predictor: GoalPredictor, task: Task, streams: Callable[[int, in
     """Simulate one task, the person first, turns alternating.
 
     Args:
-        predictor: The robot's predictor (its task is restarted).
+        predictor: The robot's predictor (its task is restarted, and its belief about the person).
         task: The task (subtasks in the predictor's goal order).
         streams: ``(step, goal index) → stream`` of the person's ``step``-th reach to that subtask.
         choices: ``(steps,)`` uniform numbers in ``[0, 1)`` choosing the person's cube among the valid ones.
         robot: The robot's timing.
     """
     predictor.restart_task()
+    predictor.new_person()  # each episode is another person: their β is learned afresh over their reaches
     names = task.subtasks
     index = {name: i for i, name in enumerate(names)}
     done = 0

@@ -168,7 +168,7 @@ def run_episode(predictor: GoalPredictor, task: Task, scene: Scene, streams: Cal
     """Simulate one task's trips with the robot inspecting the bins.
 
     Args:
-        predictor: The robot's predictor (its task is restarted).
+        predictor: The robot's predictor (its task is restarted, and its belief about the person).
         task: The task (subtasks in the scene's item order).
         scene: The layout (its static obstacles and bins for the robot).
         streams: ``(trip, bin index) → stream`` of the worker's walk out.
@@ -176,6 +176,7 @@ def run_episode(predictor: GoalPredictor, task: Task, scene: Scene, streams: Cal
         settings: The robot.
     """
     predictor.restart_task()
+    predictor.new_person()  # each episode is another person: their β is learned afresh over their reaches
     robot = InventoryRobot(scene, settings)
     names = task.subtasks
     items = {name: i for i, name in enumerate(scene.item_ids)}
