@@ -2,7 +2,9 @@
 
 A crash or a full disk leaves the old file (or none), never a half-written
 one, and two writers never share a temporary file; the temporary file is
-removed whatever happens.
+removed whatever happens. The file gets the permissions a plain ``open``
+would give it (``0o666`` less the user's umask), not the temporary file's
+``0o600``.
 """
 
 from __future__ import annotations
@@ -11,6 +13,13 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_atomically(path: str | Path, write: Callable[[Path], object]) -> None:
@@ -25,6 +34,7 @@ def write_atomically(path: str | Path, write: Callable[[Path], object]) -> None:
     tmp = Path(name)
     try:
         write(tmp)
+        os.chmod(tmp, 0o666 & ~_umask())
         tmp.replace(path)
     finally:
         tmp.unlink(missing_ok=True)

@@ -34,6 +34,7 @@ from legibml.configfile import relative_to
 from legibml.datasets import TrajectoryDataset, load_dataset
 from legibml.errors import ConfigError
 from legibml.human import HumanModel, LearnedModel, load_model, resolve_human
+from legibml.lock import FolderLock
 from legibml.predictor import GoalPredictor
 from legibml.scene import Scene
 from legibml.search import load_search_config, run_search
@@ -184,14 +185,21 @@ def run_study(
         log: Where stage messages go.
 
     Raises:
-        ConfigError: A bad config, search job, scene, model or recordings.
+        ConfigError: A bad config, search job, scene, model or recordings; an output folder another job is
+            writing into.
     """
     path = Path(config_path)
     config = load_study_config(path)
     kinds = list(config.humans if humans is None else humans)
     count = int(config.episodes if episodes is None else episodes)
     out = Path(output) if output is not None else relative_to(path, config.output)
-    out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out):
+        return _run(config, path, out, kinds, count, recorded, progress, log)
+
+
+def _run(config: StudyConfig, path: Path, out: Path, kinds: list[str], count: int,
+         recorded: TrajectoryDataset | None, progress: bool, log: Callable[[str], None]) -> StudyResult:
+    """:func:`run_study` inside its output folder's lock."""
     torch.manual_seed(config.seed)
     rows = _condition_rows(config, path, out, log)
     models: dict[str, HumanModel] = {
