@@ -542,3 +542,19 @@ def test_a_three_measure_archive_writes_its_report_and_heatmap(tmp_path: Path) -
 
 def test_the_default_algorithm_is_the_documented_one() -> None:
     assert AlgorithmSpec().name == "map-elites"  # README and RESULTS.md: the best under the learned models
+
+
+def test_a_count_measure_gets_whole_number_ticks_at_its_cells_and_the_colour_bar_a_label() -> None:
+    import matplotlib.pyplot as plt
+    from ribs.archives import GridArchive
+
+    from legibml.search.job import heatmap_figure
+
+    archive = GridArchive(solution_dim=2, dims=[4], ranges=[(0.0, 3.0)])
+    archive.add(np.zeros((4, 2)), np.array([1.0, 2.0, 3.0, 4.0]), np.array([[0.0], [1.0], [2.0], [3.0]]))
+    fig = heatmap_figure(archive, ["active_barriers"])
+    ax, bar = fig.axes
+    np.testing.assert_allclose(ax.get_xticks(), [0.375, 1.125, 1.875, 2.625])
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "1", "2", "3"]
+    assert bar.get_ylabel() == "objective"
+    plt.close(fig)

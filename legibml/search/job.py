@@ -741,6 +741,16 @@ def _best_found_at(problem: LayoutProblem) -> int | None:
 
 
 def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig = heatmap_figure(archive, names)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def heatmap_figure(archive: GridArchive, names: list[str]) -> Any:
+    """The archive's heatmap (a matplotlib figure): each cell's elite's objective, with the colour bar labelled
+    and a count measure's whole numbers at the centres of their cells."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -765,13 +775,19 @@ def _heatmap(archive: GridArchive, names: list[str], path: Path) -> None:
         archive = flat
         title = f"archive: objective of the best elite over {names[2]} in each cell"
     fig, ax = plt.subplots(figsize=(6, 4.5))
-    grid_archive_heatmap(archive, ax=ax)
+    grid_archive_heatmap(archive, ax=ax, cbar_kwargs={"label": "objective"})
     ax.set_xlabel(names[0])
     if len(names) > 1:
         ax.set_ylabel(names[1])
     else:
         ax.set_yticks([])
+    for i, (axis, name) in enumerate(zip((ax.xaxis, ax.yaxis), names[:2])):
+        if MEASURES[name].scale == "barriers":  # a count: each whole number at the centre of the cell it falls in
+            lo, hi, cells = float(archive.lower_bounds[i]), float(archive.upper_bounds[i]), int(archive.dims[i])
+            width = (hi - lo) / cells
+            counts = range(math.ceil(lo), math.floor(hi) + 1)
+            axis.set_ticks([lo + (min(int((k - lo) / width), cells - 1) + 0.5) * width for k in counts],
+                           [str(k) for k in counts])
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    return fig
