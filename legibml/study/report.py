@@ -72,7 +72,7 @@ def write_outputs(folder: Path, study: str, reports: dict[str, dict[str, Any]]) 
         parts.append(differences_table(study, report, "shortest-path") + "\n")
     write_text_atomically(folder / "study.md", "\n".join(parts))
     _plot(folder / "commit.png", reports, "fraction_at_correct_commit",
-          "fraction of the way at the first correct commitment")
+          "share of the reach's duration at the first correct commitment")
     if study == "warehouse":
         _plot(folder / "replans.png", reports, "replans_per_trip", "replans per trip")
 
