@@ -46,7 +46,15 @@ from legibml.datasets import TrajectoryDataset
 from legibml.errors import ConfigError
 from legibml.evaluation import GoalCosts
 from legibml.human import HumanModel, load_model
-from legibml.predictor import BETA_FACTORS, LEARN_FRACTIONS, Belief, GoalPredictor, commitment, joint_posterior
+from legibml.predictor import (
+    BETA_FACTORS,
+    LEARN_FRACTIONS,
+    Belief,
+    GoalPredictor,
+    check_completion,
+    commitment,
+    joint_posterior,
+)
 from legibml.resources import shipped
 from legibml.scene import Scene
 
@@ -263,10 +271,7 @@ class AdaptivePredictor:
         Raises:
             ValueError: ``goal`` is unknown or not valid now (nothing changes).
         """
-        if goal not in self.goal_ids:
-            raise ValueError(f"unknown goal {goal!r} (expected one of {', '.join(self.goal_ids)})")
-        if goal not in self.goals:
-            raise ValueError(f"goal {goal!r} is not valid now (valid: {', '.join(self.goals) or 'none'})")
+        check_completion(goal, self.goal_ids, self.goals)
         self.learn(goal)
         for p in self.predictors:
             p.complete(goal)

@@ -24,6 +24,7 @@ from legibml.resources import shipped
 from legibml.human import HumanSetup, LearnedModel, load_model, resolve_human
 from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective, prediction_accuracy
 from legibml.scene import Scene, json_schema
+from legibml.search.config import ALGORITHMS
 
 
 #: Environment variable giving the default number of torch threads of the ``legibml`` command.
@@ -558,12 +559,34 @@ def _print_schedule_search(report: dict[str, Any], out: Path) -> None:
     print(f"outputs    {out}: best.toml (with [[schedule]]), report.json; the static phase's in {report['static']}")
 
 
+def _search_overrides(args: argparse.Namespace) -> Any:
+    """The search config with the command line's ``--seconds``, ``--iterations``, ``--algorithm``, ``--model`` and
+    ``--seed`` in place of its own (``None`` without any: the config as it is)."""
+    from legibml.search import load_search_config
+
+    if all(getattr(args, name) is None for name in ("seconds", "iterations", "algorithm", "model", "seed")):
+        return None
+    config = load_search_config(args.config)
+    update: dict[str, Any] = {}
+    if args.seconds is not None or args.iterations is not None:  # the budget the command line gives, alone
+        update["budget"] = config.budget.model_copy(update={"seconds": args.seconds, "iterations": args.iterations,
+                                                            "evaluations": None})
+    if args.algorithm is not None:
+        update["algorithm"] = config.algorithm.model_copy(update={"name": args.algorithm})
+    if args.model is not None:  # a path on the command line is relative to where it is typed, not to the config
+        update["model"] = args.model if args.model == "shortest-path" else str(Path(args.model).resolve())
+    if args.seed is not None:
+        update["seed"] = args.seed
+    return config.model_copy(update=update)
+
+
 def _cmd_search(args: argparse.Namespace) -> int:
     from legibml.search import run_search
 
+    config = _search_overrides(args)
     try:
         result = run_search(args.config, output=args.out, progress=not args.quiet, log=print, resume=args.resume,
-                            overwrite=args.overwrite)
+                            overwrite=args.overwrite, config=config)
     except KeyboardInterrupt as exc:
         print(f"legibml: {exc}", file=sys.stderr)
         return 130
@@ -871,6 +894,14 @@ def build_parser() -> argparse.ArgumentParser:
     search.add_argument("--resume", action="store_true",
                         help="continue from OUT/checkpoint.pt (written every checkpoint_every iterations and on SIGINT)")
     search.add_argument("--quiet", action="store_true", help="no progress bar")
+    override = search.add_argument_group("in place of the config's (a copy of the config need not be made)")
+    override.add_argument("--seconds", type=_positive, default=None, help="wall-clock budget of the search loop; "
+                          "with --iterations, whichever comes first (either replaces the config's whole budget)")
+    override.add_argument("--iterations", type=_positive_int, default=None, help="iterations of the search")
+    override.add_argument("--algorithm", choices=list(ALGORITHMS), default=None, help="the QD algorithm")
+    override.add_argument("--model", default=None, help="human model: 'shortest-path' or a trained model's .pt "
+                          "(relative to the working folder)")
+    override.add_argument("--seed", type=_non_negative_int, default=None, help="the search's random seed")
     search.set_defaults(func=_cmd_search)
 
     study = sub.add_parser(

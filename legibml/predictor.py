@@ -450,10 +450,7 @@ class GoalPredictor:
         Raises:
             ValueError: ``goal`` is unknown or not valid now (nothing changes).
         """
-        if goal not in self.goal_ids:
-            raise ValueError(f"unknown goal {goal!r} (expected one of {', '.join(self.goal_ids)})")
-        if goal not in self.goals:
-            raise ValueError(f"goal {goal!r} is not valid now (valid: {', '.join(self.goals) or 'none'})")
+        check_completion(goal, self.goal_ids, self.goals)
         self.learn(goal)
         self._done.add(goal)
         self._task_state()
@@ -763,6 +760,18 @@ class GoalPredictor:
         """:func:`_joint_belief` under this person's β prior, its ``e_G`` kept with the reach (for :meth:`learn`)."""
         reach.excess.append((reach.count, from_q + prefix - from_start))
         return _joint_belief(prefix, from_q, from_start, self.betas, self.dim, self.beta_log_prior)
+
+
+def check_completion(goal: str, known: Sequence[str], valid: Sequence[str]) -> None:
+    """Refuse a completed goal that is not one of ``known``, or not one of the goals ``valid`` now.
+
+    Raises:
+        ValueError: Naming the goals expected.
+    """
+    if goal not in known:
+        raise ValueError(f"unknown goal {goal!r} (expected one of {', '.join(known)})")
+    if goal not in valid:
+        raise ValueError(f"goal {goal!r} is not valid now (valid: {', '.join(valid) or 'none'})")
 
 
 def commitment(committed: str | None, probabilities: Mapping[str, float], commit_threshold: float,

@@ -15,6 +15,8 @@ import pytest
 from legibml.cli import main
 from tests.test_search_job import tiny_config
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 def _config(tmp_path: Path, algorithm: str = "map-elites", budget: str = "iterations = 40",
             checkpoint_every: int = 1) -> Path:
@@ -139,3 +141,22 @@ def test_a_second_search_into_a_busy_folder_is_refused(tmp_path: Path, capsys: p
         assert main(["search", str(config), "--out", str(tmp_path / "busy"), "--quiet"]) == 2
     assert "another legibml job is writing into this folder" in capsys.readouterr().err
     assert not (tmp_path / "busy" / "report.json").exists()
+
+
+def test_the_command_line_overrides_the_configs_budget_algorithm_model_and_seed(tmp_path: Path,
+                                                                              capsys: pytest.CaptureFixture[str]
+                                                                              ) -> None:
+    out = tmp_path / "out"
+    argv = ["search", str(ROOT / "search" / "tabletop.toml"), "--out", str(out), "--quiet", "--iterations", "2",
+            "--algorithm", "random", "--model", "shortest-path", "--seed", "3"]
+    assert main(argv) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["algorithm"] == "random" and report["iterations"] == 2
+    assert report["model"].startswith("ShortestPathModel")
+    assert "random with ShortestPathModel" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as refused:
+        main(["search", str(ROOT / "search" / "tabletop.toml"), "--seconds", "-1"])
+    assert refused.value.code == 2
+    assert main(["search", str(ROOT / "search" / "tabletop.toml"), "--model", "no/such.pt", "--out",
+                 str(tmp_path / "other")]) == 2
+    assert "no/such.pt" in capsys.readouterr().err
