@@ -509,8 +509,14 @@ def _print_difference(d: dict[str, Any]) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from legibml.training import train
+    from legibml.configfile import relative_to
+    from legibml.training import load_training_config, train
 
+    config = load_training_config(args.config)
+    target = (args.out if args.out is not None else relative_to(args.config, config.output)) / f"{config.model.name}.pt"
+    if target.exists() and target.resolve().parent == shipped("models").resolve() and not (args.force or args.resume):
+        raise ConfigError("<command line>", "--out", f"{target} is a shipped model: give --force to replace it "
+                          "(and its card), or --out another folder")
     result = train(args.config, data=args.data, output=args.out, resume=args.resume, progress=not args.quiet)
     ev = result.card["evaluation"]
     print(f"model      {result.model_path}")
@@ -878,6 +884,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", type=Path, default=None, help="output folder (overrides output)")
     train.add_argument("--resume", action="store_true", help="continue from the checkpoint of an interrupted run")
     train.add_argument("--quiet", action="store_true", help="no progress bar")
+    train.add_argument("--force", action="store_true", help="replace a shipped model (models/NAME.pt) and its card")
     train.set_defaults(func=_cmd_train)
 
     search = sub.add_parser(

@@ -360,3 +360,10 @@ def test_score_takes_a_learned_models_iterations(capsys: pytest.CaptureFixture[s
     few = json.loads(capsys.readouterr().out)["objective"]
     assert main(["score", scene, "--model", str(MODELS / "reaching.pt"), "--json"]) == 0
     assert few != json.loads(capsys.readouterr().out)["objective"]  # the optimiser stopped earlier
+
+
+def test_train_never_replaces_a_shipped_model_without_force(capsys: pytest.CaptureFixture[str]) -> None:
+    before = (ROOT / "models" / "walking.pt").stat().st_mtime_ns
+    assert main(["train", str(ROOT / "training" / "walking.toml"), "--out", str(ROOT / "models"), "--quiet"]) == 2
+    assert "is a shipped model: give --force" in capsys.readouterr().err
+    assert (ROOT / "models" / "walking.pt").stat().st_mtime_ns == before
