@@ -506,8 +506,9 @@ def paired_bootstrap(first: np.ndarray | torch.Tensor, second: np.ndarray | torc
     and those over a few blocks only rough.
 
     Args:
-        first, second: ``(N, F, G)`` log posteriors of the same trajectories
-            at ``F`` fractions over ``G`` goals (:meth:`GoalCosts.log_posterior`).
+        first: ``(N, F, G)`` log posteriors of the trajectories at ``F``
+            fractions over ``G`` goals (:meth:`GoalCosts.log_posterior`).
+        second: ``(N, F, G)`` the other model's, of the same trajectories.
         truth: ``(N,)`` index of each trajectory's true goal.
         blocks: ``(N,)`` each trajectory's block; by default each its own.
         resamples: Bootstrap resamples, at least 1.

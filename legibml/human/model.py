@@ -258,7 +258,8 @@ class HumanModel(ABC):
 
         Args:
             scene: ``B`` layouts.
-            paths, noise: As :meth:`draw`.
+            paths: As :meth:`draw`.
+            noise: As :meth:`draw`.
             fractions: ``(F,)`` in ``[0, 1]``.
             heading: Also give the draws' unit tangents there.
 

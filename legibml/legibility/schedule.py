@@ -76,7 +76,9 @@ class ScheduleObjective:
         Args:
             batches: Per part, the ``B`` layouts showing that part's barriers
                 (the same items in every batch).
-            model, temperature, observed: As :meth:`TaskObjective.evaluate`.
+            model: As :meth:`TaskObjective.evaluate`.
+            temperature: As :meth:`TaskObjective.evaluate`.
+            observed: As :meth:`TaskObjective.evaluate`.
 
         Returns:
             The parts' evaluations concatenated (:meth:`Evaluation.concat`):
