@@ -7,8 +7,10 @@ Each generated table sits between two markers in ``RESULTS.md``::
     <!-- end table -->
 
 and is rendered from ``benchmarks/results/*.json`` by the function of that
-name below. Run after a benchmark to refresh the tables; ``--check`` exits
-with status 1 if any table differs from its JSON (the test suite runs it).
+name below; the README's headline figures are generated the same way
+(``README_TABLES``). Run after a benchmark to refresh the tables; ``--check``
+exits with status 1 if any table differs from its JSON (the test suite runs
+it).
 
     python benchmarks/tables.py [--check]
 """
@@ -26,6 +28,7 @@ from typing import Any
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 DOCUMENT = HERE / "RESULTS.md"
+README = HERE.parent / "README.md"
 
 MARKER = re.compile(r"(<!-- table: (?P<name>[a-z0-9-]+) -->\n)(?P<body>.*?)(<!-- end table -->)", re.S)
 
@@ -337,6 +340,47 @@ def search_algorithms(job: str) -> str:
     return "\n".join(lines)
 
 
+def headlines() -> str:
+    """The README's headline figures, each from its benchmark's JSON."""
+    ranking = _load("search_ranking.json")
+    blocks = _load("block_validation.json")
+    predictor = _load("predictor.json")
+    latency = next(r for r in predictor["latency"] if r["goals"] == 10 and r["costs"] == "table")
+    study = _load("study_tabletop.json")
+
+    def at_20(scheme: str) -> str:
+        learned, straight = blocks[scheme]["learned"], blocks[scheme]["straight"]
+        return f"{_num(learned['accuracy'][1])} / {_num(straight['accuracy'][1])} on {learned['n']}"
+
+    earlier = []
+    for report in study["reports"]:
+        baseline = next(c for c in report["conditions"] if c["name"] == "Baseline" and c["model"].endswith(".pt"))
+        change = next(d for d in report["differences"] if d["condition"] == "Both Optimized"
+                      and d["model"] == baseline["model"] and d["against"] == "Baseline"
+                      and d["metric"] == "fraction_at_correct_commit")
+        earlier.append((report["humans"], change["mean"] / baseline["fraction_at_correct_commit"]["mean"]))
+    lines = [_header(["what", "figure", "in RESULTS.md"])]
+    lines.append(_row([f"a {ranking['search_seconds']:.0f} s search of the tabletop job ({ranking['algorithm']}, learned "
+                       "reaching model)",
+                       f"best {ranking['best']:.1f} of a ceiling of {ranking['ceiling']:g}, from the shipped layout's "
+                       f"{ranking['baseline']:.1f}; the top {ranking['top']} elites' objective on "
+                       f"{ranking['draws']} independent draws: Spearman "
+                       f"{_num(ranking['spearman_independent_objective'], 3)}",
+                       "A search's ranking, checked on people it did not see"]))
+    lines.append(_row(["held-out goal prediction at 20 % of the way: accuracy, learned model / straight line",
+                       f"reaching {at_20('kinect-valid')} Kinect reaches; walking {at_20('thor-helmets')} THÖR-MAGNI "
+                       "walks", "Block validation of the learned cost"]))
+    lines.append(_row([f"an online predictor update, {latency['goals']} goals, reaching model's tables",
+                       f"median {latency['median_us']:.0f} µs, 99th percentile {latency['p99_us']:.0f} µs "
+                       f"({predictor['machine']})", "The online goal predictor"]))
+    lines.append(_row(["H1: the learned Both Optimized layout against the Baseline, the fraction of the reach at the "
+                       "robot's first correct commitment",
+                       " / ".join(f"{_num(100 * share, 0)} %" for _, share in earlier) + " under "
+                       + " / ".join(humans for humans, _ in earlier) + " people",
+                       "The studies in closed loop"]))
+    return "\n".join(lines)
+
+
 #: The study tables' columns: (measure, heading, digits).
 STUDY_COLUMNS = {
     "tabletop": (("fraction_at_correct_commit", "fraction of the reach at the first correct commitment", 3),
@@ -413,15 +457,26 @@ TABLES: dict[str, Callable[[], str]] = {
     "study-warehouse": lambda: study("warehouse"),
 }
 
+#: The README's generated tables.
+README_TABLES: dict[str, Callable[[], str]] = {
+    "headlines": headlines,
+}
 
-def render(text: str) -> str:
+
+def render(text: str, tables: dict[str, Callable[[], str]] | None = None) -> str:
     """``text`` with every marked table regenerated.
+
+    Args:
+        text: A document with table markers.
+        tables: The tables it may name (default ``TABLES``, RESULTS.md's).
 
     Raises:
         KeyError: A marker names no known table.
     """
+    known = TABLES if tables is None else tables
+
     def replace(match: re.Match[str]) -> str:
-        return match.group(1) + TABLES[match.group("name")]() + "\n" + match.group(4)
+        return match.group(1) + known[match.group("name")]() + "\n" + match.group(4)
 
     return MARKER.sub(replace, text)
 
@@ -430,20 +485,22 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="exit 1 if a table differs from its JSON")
     args = parser.parse_args()
-    text = DOCUMENT.read_text()
-    fresh = render(text)
-    missing = set(TABLES) - {m.group("name") for m in MARKER.finditer(text)}
-    if missing:
-        print(f"RESULTS.md has no marker for: {', '.join(sorted(missing))}", file=sys.stderr)
-        return 1
-    if args.check:
-        if fresh != text:
-            print("RESULTS.md tables differ from benchmarks/results/*.json: run python benchmarks/tables.py",
-                  file=sys.stderr)
-            return 1
-        return 0
-    DOCUMENT.write_text(fresh)
-    return 0
+    status = 0
+    for document, tables in ((DOCUMENT, TABLES), (README, README_TABLES)):
+        text = document.read_text()
+        fresh = render(text, tables)
+        missing = set(tables) - {m.group("name") for m in MARKER.finditer(text)}
+        if missing:
+            print(f"{document.name} has no marker for: {', '.join(sorted(missing))}", file=sys.stderr)
+            status = 1
+        elif args.check:
+            if fresh != text:
+                print(f"{document.name} tables differ from benchmarks/results/*.json: run python benchmarks/tables.py",
+                      file=sys.stderr)
+                status = 1
+        else:
+            document.write_text(fresh)
+    return status
 
 
 if __name__ == "__main__":

@@ -40,3 +40,10 @@ def test_a_changed_figure_changes_its_table(tmp_path: Path, monkeypatch) -> None
     (results / "threads.json").write_text(json.dumps(data))
     monkeypatch.setattr(tables, "RESULTS", results)
     assert "| 1 | 123.46 |" in tables.render(tables.DOCUMENT.read_text())
+
+
+def test_the_readme_figures_are_generated_from_the_json() -> None:
+    tables = _tables()
+    text = tables.README.read_text()
+    assert {m.group("name") for m in tables.MARKER.finditer(text)} == set(tables.README_TABLES)
+    assert tables.render(text, tables.README_TABLES) == text, "run python benchmarks/tables.py after a benchmark"
