@@ -815,7 +815,8 @@ def build_parser() -> argparse.ArgumentParser:
                           "the frame it was trained on, or refuses)")
     evaluate.add_argument("--beta", type=_positive, action="append", default=None,
                           help="rationality per unit of cost: once for every model, or once per --model in order "
-                          "(default: the model's; 1 for shortest-path)")
+                          "(default: the model's: a trained model's own, 10 per metre for shortest-path as a scene's "
+                          "[legibility] beta)")
     evaluate.add_argument("--scene", type=Path, default=None, help="a scene whose obstacles paths avoid (planar data)")
     evaluate.add_argument("--clearance", type=_non_negative, default=None,
                           help="obstacle inflation in metres with --scene (default: the model's own)")

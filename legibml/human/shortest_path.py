@@ -59,6 +59,7 @@ from legibml.human.visibility import (
     use_torch_threads,
 )
 from legibml.scene import SceneBatch
+from legibml.scene.schema import SHORTEST_PATH_BETA
 
 
 @dataclass(frozen=True)
@@ -92,6 +93,9 @@ DRAW_POINTS = 24
 class ShortestPathModel(HumanModel):
     """Shortest paths around inflated obstacles; cost = length (metres).
 
+    Its rationality :attr:`beta` is :data:`~legibml.scene.schema.SHORTEST_PATH_BETA` (10 per metre, as a
+    scene's default) until a caller sets it (a scene's ``[legibility] beta``, ``--beta``, a fitted value).
+
     Args:
         clearance: Metres by which every obstacle is inflated (the hand's or
             body's half-width and a margin).
@@ -111,6 +115,7 @@ class ShortestPathModel(HumanModel):
     def __init__(self, clearance: float = 0.0, eps: float = 1e-7, spread: float = 0.0) -> None:
         if clearance < 0:
             raise ValueError(f"clearance must be >= 0 metres, got {clearance}")
+        self.beta = SHORTEST_PATH_BETA
         self.clearance = float(clearance)
         self.eps = float(eps)
         self.spread: Spread = Spread(SPREAD_MODES, float(spread))

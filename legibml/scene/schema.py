@@ -179,10 +179,15 @@ class TaskSpec(_Strict):
     )
 
 
+#: The shortest-path model's rationality per metre where nothing else sets it: Tung et al.'s, the default of a
+#: scene's ``[legibility] beta`` and of :class:`~legibml.human.ShortestPathModel` alike.
+SHORTEST_PATH_BETA = 10.0
+
+
 class LegibilitySpec(_Strict):
     """Parameters of the legibility objective."""
 
-    beta: Positive = Field(default=10.0, description="rationality, per metre of cost")
+    beta: Positive = Field(default=SHORTEST_PATH_BETA, description="rationality, per metre of cost")
     penalty: NonNegative = Field(
         default=1.0, description="the fixed cost c of a wrong prediction"
     )
