@@ -1,9 +1,9 @@
 """``python -m legibml`` and the ``legibml`` command.
 
-The command line (:mod:`legibml.cli`) imports torch, which takes seconds.
-Ctrl-C in that time is held until the import ends (an interrupt inside
-torch's compiled import code would abort the process), then exits with
-status 130 and one line, as it does later.
+Ctrl-C while the command line (:mod:`legibml.cli`) is imported, as while a
+command of it imports torch (seconds), is held until the import ends (an
+interrupt inside torch's compiled import code would abort the process),
+then exits with status 130 and one line, as it does later.
 """
 
 import signal

@@ -1,4 +1,9 @@
-"""The ``legibml`` command line."""
+"""The ``legibml`` command line.
+
+Building the parser imports neither torch nor numba: ``legibml --help``, a
+command's ``--help`` and ``legibml schema`` start in a fraction of a second.
+Each command imports what it runs.
+"""
 
 from __future__ import annotations
 
@@ -7,24 +12,23 @@ import io
 import json
 import math
 import os
+import signal
 import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-import torch
+from typing import TYPE_CHECKING, Any
 
 from legibml import __version__
 from legibml.atomic import write_bytes_atomically, write_text_atomically
 from legibml.errors import ConfigError
-from legibml.evaluation import BOOTSTRAP_RESAMPLES, DEFAULT_FRACTIONS
 from legibml.resources import shipped
-from legibml.human import HumanSetup, LearnedModel, load_model, resolve_human
-from legibml.legibility import Evaluation, ScheduleObjective, TaskObjective, prediction_accuracy
-from legibml.scene import Scene, json_schema
 from legibml.search.config import ALGORITHMS
+
+if TYPE_CHECKING:
+    from legibml.human import HumanSetup
+    from legibml.legibility import Evaluation, TaskObjective
+    from legibml.scene import Scene
 
 
 #: Environment variable giving the default number of torch threads of the ``legibml`` command.
@@ -71,6 +75,8 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
     goal and fraction, the posterior over the valid goals, the margin and
     EnvLegibility.
     """
+    from legibml.legibility import prediction_accuracy
+
     states = evaluation.breakdown(scene.task.subtasks, objective.fractions)
     leg = scene.spec.legibility
     accuracy = prediction_accuracy(evaluation, objective.task).accuracy[0]
@@ -136,6 +142,12 @@ def _print_report(report: dict[str, Any]) -> None:
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
+    import torch
+
+    from legibml.human import LearnedModel, resolve_human
+    from legibml.legibility import ScheduleObjective
+    from legibml.scene import Scene
+
     scene = Scene.from_file(args.scene)
     setup = resolve_human(scene, args.model, args.beta, args.clearance, args.spread)
     model = setup.model
@@ -235,8 +247,16 @@ def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
     _add_recording_source(parser.add_argument_group(title))
     parser.add_argument("--split", choices=["all", "train", "test"], default="all",
                         help="which split (default all; held-out figures: test)")
-    parser.add_argument("--fractions", type=_fractions, default=list(DEFAULT_FRACTIONS),
+    parser.add_argument("--fractions", type=_fractions, default=None,
                         help="comma-separated fractions observed (default 0.1,0.2,0.3,0.4,0.6,0.8)")
+
+
+def _default_fractions(args: argparse.Namespace) -> None:
+    """``--fractions`` not given: :data:`~legibml.evaluation.DEFAULT_FRACTIONS` (read here, not by the parser)."""
+    from legibml.evaluation import DEFAULT_FRACTIONS
+
+    if args.fractions is None:
+        args.fractions = list(DEFAULT_FRACTIONS)
 
 
 def _model_keys(names: Sequence[str]) -> list[str]:
@@ -251,9 +271,11 @@ def _model_keys(names: Sequence[str]) -> list[str]:
 
 def _cmd_predict(args: argparse.Namespace) -> int:
     from legibml.adaptation import AdaptivePredictor, ModelPrior, load_prior
+    from legibml.human import load_model
     from legibml.predictor import GoalPredictor, replay
     from legibml.stream import DEFAULT_LISTEN, check_name, run_lines, serve
 
+    _default_fractions(args)
     if args.serve:
         check_name(args.name)
     keys = _model_keys(args.model)
@@ -321,9 +343,23 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from legibml.adaptation import fraction_indices, load_prior
-    from legibml.evaluation import goal_costs, outside_domain, paired_bootstrap, results_to_json, score_costs
+    import torch
 
+    from legibml.adaptation import fraction_indices, load_prior
+    from legibml.evaluation import (
+        BOOTSTRAP_RESAMPLES,
+        goal_costs,
+        outside_domain,
+        paired_bootstrap,
+        results_to_json,
+        score_costs,
+    )
+    from legibml.human import load_model
+    from legibml.scene import Scene
+
+    _default_fractions(args)
+    if args.resamples is None:
+        args.resamples = BOOTSTRAP_RESAMPLES
     models = args.model or ["shortest-path"]
     keys = _model_keys(models) if args.adapt else [str(m) for m in models]
     if args.adapt and len(models) < 2:
@@ -434,6 +470,8 @@ def _adaptive_report(args: argparse.Namespace, dataset: Any, costs: list[Any], b
                      prior: Any, report_at: list[int], learn_at: list[int], posteriors: dict[str, Any], truth: Any,
                      blocks: Any) -> dict[str, Any]:
     """The ``"adaptive"`` block of ``evaluate --adapt``: the belief over models, each group in recorded order."""
+    import numpy as np
+
     from legibml.adaptation import adaptive_log_posteriors
     from legibml.evaluation import paired_bootstrap, results_to_json, score_log_posteriors
 
@@ -689,6 +727,8 @@ def _scene_or_run(path: Path) -> Path:
 def _cmd_export(args: argparse.Namespace) -> int:
     from legibml.ar import ar_glb, ar_message
 
+    from legibml.scene import Scene
+
     source = _scene_or_run(Path(args.scene))
     scene = Scene.from_file(source)
     out = args.out or source.with_suffix(f".ar.{args.format}")
@@ -709,6 +749,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from legibml.configfile import read_config_file
     from legibml.stream import check_name
+    from legibml.scene import Scene
     from legibml.viewer import DEFAULT_CONNECT, serve, tls_context, view_content
 
     def log(line: str) -> None:
@@ -735,6 +776,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
+    from legibml.scene.schema import json_schema
+
     text = json_schema()
     if args.output:
         try:
@@ -825,9 +868,9 @@ def build_parser() -> argparse.ArgumentParser:
                           '"difference" (from the second model on: its intervals against the first)}, ...]}')
     evaluate.add_argument("--plot", type=Path, default=None, metavar="PATH",
                           help="write a PNG of accuracy against fraction observed, one line per model")
-    evaluate.add_argument("--resamples", type=_non_negative_int, default=BOOTSTRAP_RESAMPLES, metavar="N",
+    evaluate.add_argument("--resamples", type=_non_negative_int, default=None, metavar="N",
                           help="with two or more models: each model after the first gets 95%% paired bootstrap "
-                          "intervals of its figures minus the first's, from N resamples (default %(default)s; 0: none)")
+                          "intervals of its figures minus the first's, from N resamples (default 2000; 0: none)")
     evaluate.add_argument("--resample-by", choices=["trajectory", "group"], default="trajectory",
                           help="the bootstrap's units: trajectories, or the data's groups (people, sessions: "
                           "helmets of THÖR-MAGNI, segments of the Kinect file) drawn whole (default trajectory)")
@@ -1029,13 +1072,37 @@ class _PipeTolerant:
         return getattr(self.stream, name)
 
 
+def _import_torch() -> Any:
+    """torch, imported with Ctrl-C held until the import ends (an interrupt inside torch's compiled import code
+    would abort the process).
+
+    Raises:
+        KeyboardInterrupt: Ctrl-C came during the import.
+    """
+    if "torch" in sys.modules or threading.current_thread() is not threading.main_thread():
+        import torch
+
+        return torch
+    interrupted: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
+    try:
+        import torch
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if interrupted:
+        raise KeyboardInterrupt
+    return torch
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (2 for bad input, 130 after Ctrl-C)."""
     args = build_parser().parse_args(argv)
-    torch.set_num_threads(_thread_count(args.threads))
+    threads = _thread_count(args.threads)
     stdout = sys.stdout
     sys.stdout = _PipeTolerant(stdout)
     try:
+        if args.func is not _cmd_schema:  # every other command runs tensors
+            _import_torch().set_num_threads(threads)
         return args.func(args)
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"legibml: error: {exc}", file=sys.stderr)
