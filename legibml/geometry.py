@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import torch
 from torch import Tensor
+
+from legibml.compiled import njit
 
 
 def rotation(angle: Tensor) -> Tensor:
@@ -106,7 +107,7 @@ def offset_polygons(vertices: Tensor, mask: Tensor, distance: float) -> Tensor:
     return torch.where(mask.unsqueeze(-1), shifted, vertices)
 
 
-@numba.njit(cache=True)
+@njit()
 def _offset_loop(vertices: np.ndarray, mask: np.ndarray, distance: float) -> np.ndarray:  # pragma: no cover
     """:func:`offset_polygons` without gradient, for polygons ``(R, V, 2)`` and masks ``(R, V)`` (compiled)."""
     out = vertices.copy()
@@ -269,7 +270,7 @@ def points_at_arc_length(waypoints: Tensor, fractions: Tensor) -> tuple[Tensor, 
     return fast_points + (points - points.detach()), fast_arc + (target - target.detach())
 
 
-@numba.njit(cache=True)
+@njit()
 def _arc_length_loop(waypoints: np.ndarray, fractions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover
     """:func:`points_at_arc_length` for polylines ``(R, L, D)`` (compiled): points ``(R, F, D)``, arcs ``(R, F)``."""
     n_r, n_l, n_d = waypoints.shape

@@ -84,10 +84,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 import torch
 
+from legibml.compiled import njit
 from legibml.evaluation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
 from legibml.human import HumanModel, LearnedModel, ShortestPathModel, load_model, resolve_human
@@ -214,7 +214,7 @@ class _Reach:
         return _resampled(self.points, self._arcs[:self.count], self.last_moved, fractions)
 
 
-@numba.njit(cache=True)
+@njit()
 def _resampled(points, arcs, last_moved, fractions):  # pragma: no cover (compiled)
     """Points ``(F, D)`` at ``fractions`` of a polyline ``(K, D)`` with running arc lengths ``arcs`` ``(K,)``.
 
@@ -786,7 +786,7 @@ def commitment(committed: str | None, probabilities: Mapping[str, float], commit
     return committed
 
 
-@numba.njit(cache=True)
+@njit()
 def _joint_belief(prefix, from_q, from_start, betas, dim, log_prior):  # pragma: no cover (compiled)
     """The goal marginal ``(V,)`` and posterior-mean β of the joint belief over (β, G).
 

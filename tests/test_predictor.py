@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from legibml.cli import main
+from legibml.compiled import MESSAGE
 from legibml.datasets import TrajectoryDataset, load_dataset
 from legibml.evaluation import data_scene, evaluate_goal_prediction
 from legibml.human import ShortestPathModel
@@ -218,7 +219,11 @@ def test_predict_serve_ends_with_one_line_on_a_bad_endpoint_and_130_on_ctrl_c(tm
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
     job = subprocess.Popen([*base, "--listen", f"tcp/127.0.0.1:{port}"], stderr=subprocess.PIPE, text=True)
-    assert job.stderr is not None and job.stderr.readline().startswith("serving legibml/")
+    assert job.stderr is not None
+    line = job.stderr.readline()
+    if line.strip() == MESSAGE:  # a cold cache compiles first
+        line = job.stderr.readline()
+    assert line.startswith("serving legibml/")
     job.send_signal(signal.SIGINT)
     _, err = job.communicate(timeout=60)
     assert job.returncode == 130 and err.strip() == "legibml: interrupted"

@@ -11,17 +11,20 @@ from pathlib import Path
 
 import pytest
 
+from legibml.compiled import STAMP
+
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _copy_compiled_code(site: Path) -> None:
-    """Put this checkout's numba caches beside the installed modules, so the installed demo need not recompile.
+    """Put this checkout's numba caches and their stamps beside the installed modules, so the installed demo need
+    not recompile.
 
-    numba keys a cache by the hash of its module's source, so an installed
-    module whose source differs from the checkout's ignores the copy and
-    compiles. The rest of the suite compiles the same code in the checkout.
+    The caches are keyed on the compiled modules' sources (:mod:`legibml.compiled`), so an installed
+    package whose sources differ from the checkout's ignores the copy and compiles. The rest of the suite
+    compiles the same code in the checkout.
     """
-    for cache in (REPO / "legibml").rglob("__pycache__/*.nb[ci]"):
+    for cache in [*(REPO / "legibml").rglob("__pycache__/*.nb[ci]"), *(REPO / "legibml").rglob(f"__pycache__/{STAMP}")]:
         target = site / cache.relative_to(REPO)
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(cache, target)

@@ -57,6 +57,7 @@ import time
 import numba
 import numpy as np
 
+from legibml.compiled import njit
 from legibml.human.features import PENETRATION_WEIGHT, SEGMENT_ROUNDING, SMOOTHING, TABLE_TOLERANCE
 from legibml.human.kernel import (
     _ACCELERATION,
@@ -219,7 +220,7 @@ class CostToGoTable:
         self._first[slot] = self._first[other]
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _tails(goals, origin, spacing, shape, a, b, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, iterations):  # pragma: no cover (compiled)
     """``(G, nx, ny, nz)`` the tails' optimal costs ``T`` at the grid's inner nodes (the margins are left
@@ -283,7 +284,7 @@ def _tails(goals, origin, spacing, shape, a, b, coef, edges, n_edges, bounds, it
     return values, slopes
 
 
-@numba.njit(cache=True)
+@njit()
 def cone_slopes(goals, coef, bounds, items, shoulder, has_bounds, scales):  # pragma: no cover (compiled)
     """``(G,)`` each goal's ``κ = c_length + a(g)``: the slope of the tail's cost towards the goal, where it
     has a cone (``a`` the length-weighted features at the goal, :func:`~legibml.human.kernel.waypoint_terms`).
@@ -300,7 +301,7 @@ def cone_slopes(goals, coef, bounds, items, shoulder, has_bounds, scales):  # pr
     return slopes
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _catmull_rom(t):  # pragma: no cover (compiled)
     """The four Catmull-Rom weights at ``t ∈ [0, 1)``, their first and their second derivatives."""
     t2, t3 = t * t, t * t * t
@@ -315,7 +316,7 @@ def _catmull_rom(t):  # pragma: no cover (compiled)
     return (w0, w1, w2, w3), (d0, d1, d2, d3), (2 - 3 * t, 9 * t - 5, 4 - 9 * t, 3 * t - 1)
 
 
-@numba.njit(cache=True)
+@njit()
 def _interpolate(table, origin, spacing, p, grad, hess):  # pragma: no cover (compiled)
     """The tricubic interpolant of ``table`` ``(nx, ny, nz)`` at ``p`` ``(3,)``, its gradient into ``grad``
     ``(3,)`` and its Hessian into ``hess`` ``(3, 3)``; ``nan`` where the stencil leaves the grid."""
@@ -362,7 +363,7 @@ def _interpolate(table, origin, spacing, p, grad, hess):  # pragma: no cover (co
     return value
 
 
-@numba.njit(cache=True)
+@njit()
 def _first_segment(q, x1, head, has_heading, goal, coef, big, q_point, q_penalty, q_elbow, q_flexion, edges,
                    n_edges, bounds, items, keep, shoulder, has_bounds, reach_limit, scales, grad, hess, gpoint, gpen,
                    elbow, jelbow, gflex, tmp):  # pragma: no cover (compiled)
@@ -446,7 +447,7 @@ def _first_segment(q, x1, head, has_heading, goal, coef, big, q_point, q_penalty
     return total
 
 
-@numba.njit(cache=True)
+@njit()
 def _objective(x1, grad, hess, q, head, has_heading, goal, table, slope, origin, spacing, coef, big, q_terms,
                q_elbow, edges, n_edges, bounds, items, keep, shoulder, has_bounds, limit, scales, gt, ht, gpoint, gpen,
                elbow, jelbow, gflex, tmp):  # pragma: no cover (compiled)
@@ -469,7 +470,7 @@ def _objective(x1, grad, hess, q, head, has_heading, goal, table, slope, origin,
     return d + t + slope * r
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _newton_step(hess, grad, step, floor):  # pragma: no cover (compiled)
     """``step = −(H + λI)⁻¹ g`` for the smallest ``λ ≥ 0`` (from ``floor`` up, tenfold) that makes ``H + λI``
     positive definite (a 3 × 3 Cholesky factor, written out); ``−gᵀ step`` is the Newton decrement."""
@@ -499,7 +500,7 @@ def _newton_step(hess, grad, step, floor):  # pragma: no cover (compiled)
         step[c] = -grad[c] / max(shift, 1.0)
 
 
-@numba.njit(cache=True)
+@njit()
 def _costs_to_go(q, head, has_heading, goals, values, slopes, origin, spacing, first, coef, big, edges, n_edges,
                  bounds, items, shoulder, has_bounds, has_shoulder, scales):  # pragma: no cover (compiled)
     """Each goal's ``min_{x_1} D + T̃`` and whether the table answered.

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.human.features import Context
 from legibml.human.kernel import pack_context, row_cost, workspace_size
 from legibml.human.visibility import Blockers, bent_clear, bounding_boxes, float64_array, use_torch_threads
@@ -154,7 +155,7 @@ def learned_precision(paths: Tensor, basis: Tensor, layout: Tensor, context: Con
     return 0.5 * (out + out.transpose(-1, -2))
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _bend_hessians(paths, basis, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder,
                    has_bounds, has_shoulder, scales, step):  # pragma: no cover (compiled)
     rows, n, d = paths.shape
@@ -274,7 +275,7 @@ def observed_draws(batch: SceneBatch, optimum: Tensor, basis: Tensor, amplitude:
             torch.from_numpy(tangents).reshape(shape).to(optimum.dtype))
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _observed(base, basis, amplitude, bounds, scales, fractions, convex, counts, concave,
               concave_counts):  # pragma: no cover (compiled)
     """The loop behind :func:`observed_draws`."""

@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.human.features import Context
 from legibml.human.kernel import _ACCELERATION, _HEADING, _JERK, _SPACING, pack_context, row_cost, workspace_size
 from legibml.human.visibility import float64_array, use_torch_threads
@@ -167,7 +168,7 @@ def learned_expansion(paths: Tensor, layout: Tensor, context: Context, coefficie
     return CostExpansion(torch.from_numpy(values), torch.from_numpy(grads), torch.from_numpy(schur))
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _full_gradient(x, h, has_heading, coef, layout, edges, n_edges, bounds, items, shoulder, has_bounds,
                    has_shoulder, scales, work, grad, out):  # pragma: no cover (compiled)
     """The cost and, into ``out`` ``(E + (L − 1) D,)``, its gradient in ``(x_0, h, x_1 … x_{L−1})``."""
@@ -193,7 +194,7 @@ def _full_gradient(x, h, has_heading, coef, layout, edges, n_edges, bounds, item
     return value
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _expansions(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
                 has_shoulder, scales, band, colours, step):  # pragma: no cover (compiled)
     """Each row's cost, gradient ``(E,)`` in ``u = (x_0, h)`` and Schur complement ``(E, E)``.
@@ -288,7 +289,7 @@ def _expansions(paths, head, has_heading, layout, coef, edges, n_edges, bounds, 
     return values, grads, schur
 
 
-@numba.njit(cache=True)
+@njit()
 def _band_cholesky(a, width):  # pragma: no cover (compiled)
     """Lower Cholesky factor of a symmetric matrix with half-bandwidth ``width``, in place; ``False`` if not
     positive definite."""
@@ -310,7 +311,7 @@ def _band_cholesky(a, width):  # pragma: no cover (compiled)
     return True
 
 
-@numba.njit(cache=True)
+@njit()
 def _band_solve(factor, width, rhs):  # pragma: no cover (compiled)
     """Solve ``L Lᵀ X = rhs`` in place for the banded factor of :func:`_band_cholesky`."""
     n, k = rhs.shape

@@ -20,10 +20,10 @@ walking and for reaching.
 A batch's geometry reaches the compiled loops as a :class:`PackedContext`
 (:func:`pack_context`): plain float64 arrays, one row per layout.
 
-numba checks each cached loop against its own module's source only, so the
-optimiser's, the tracker's and the cost-to-go tables' caches keep an older
-:func:`row_cost` after this module changes: delete the caches
-(``find legibml -name '*.nb[ci]' -delete``) after editing it.
+The optimiser's, the tracker's, the cost-to-go tables' and the expansions'
+compiled loops inline :func:`row_cost`: their caches are keyed on this
+module's source too (:mod:`legibml.compiled`), so an edit here recompiles
+them.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.human.features import (
     EXTENSION_SCALE,
     FEATURES,
@@ -100,7 +101,7 @@ def pack_context(context: Context, layouts: int, dim: int) -> PackedContext:
                          context.shoulder is not None and dim == 3, scales)
 
 
-@numba.njit(cache=True)
+@njit()
 def _edges(vertices, counts):  # pragma: no cover (compiled)
     """The edges of polygons ``(B, O, V, 2)`` with ``counts`` ``(B, O)`` vertices, as :class:`PackedContext` holds them."""
     n_b, n_o = counts.shape
@@ -157,7 +158,7 @@ def check_coefficients(coefficients: Tensor) -> None:
                          f"their scales, then the spacing weight), got shape {tuple(coefficients.shape)}")
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _costs(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, source):  # pragma: no cover (compiled)
     rows, n, d = paths.shape
@@ -171,19 +172,19 @@ def _costs(paths, head, has_heading, layout, coef, edges, n_edges, bounds, items
     return values, grads
 
 
-@numba.njit(cache=True)
+@njit()
 def workspace_size(n: int, d: int) -> int:
     """Length of the float64 scratch buffer :func:`row_cost` takes, for ``n`` waypoints in ``d`` dimensions."""
     return 2 * (n - 1) * (d + 1) + 2 * max(n - 2, 1) * d + n * (d + 23) + 27
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _take(buf, offset, size):  # pragma: no cover (compiled)
     """The next ``size`` floats of a scratch buffer, and the offset after them."""
     return buf[offset:offset + size], offset + size
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _softplus(z):  # pragma: no cover (compiled)
     """torch's ``softplus(z, beta=200)`` (linear above its threshold 20) and its derivative."""
     bz = 200.0 * z
@@ -192,7 +193,7 @@ def _softplus(z):  # pragma: no cover (compiled)
     return math.log1p(math.exp(bz)) / 200.0, 1.0 / (1.0 + math.exp(-bz))
 
 
-@numba.njit(cache=True)
+@njit()
 def elbow_posture(hand, shoulder, upper, fore, elbow, jac, gflex, tmp):  # pragma: no cover (compiled)
     """The elbow and flexion of :func:`legibml.human.features.elbow_posture`, with their Jacobians.
 
@@ -271,7 +272,7 @@ def elbow_posture(hand, shoulder, upper, fore, elbow, jac, gflex, tmp):  # pragm
     return math.pi - math.acos(cos)
 
 
-@numba.njit(cache=True)
+@njit()
 def _obstacle_nearness(px, py, edges, n_edges, layout):  # pragma: no cover (compiled)
     """Soft distance of a point to layout ``layout``'s obstacle edges, its gradient, and whether it is inside one.
 
@@ -322,7 +323,7 @@ def _obstacle_nearness(px, py, edges, n_edges, layout):  # pragma: no cover (com
     return best - SMOOTHING * math.log(total), gx / total, gy / total, inside, True
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def waypoint_terms(p, gpoint, grad, elbow, jelbow, gflexion, tmp, penalty, coef, layout, edges, n_edges, bounds,
                    items, keep, shoulder, has_bounds, arm, reach_limit, scales):  # pragma: no cover (compiled)
     """The per-waypoint terms of :func:`row_cost` at one waypoint ``p`` ``(D,)``.
@@ -406,7 +407,7 @@ def waypoint_terms(p, gpoint, grad, elbow, jelbow, gflexion, tmp, penalty, coef,
     return point, flexion, penalty
 
 
-@numba.njit(cache=True)
+@njit()
 def row_cost(x, grad, heading, has_heading, coef, layout, edges, n_edges, bounds, items, shoulder, has_bounds,
              has_shoulder, scales, work, source=False):  # pragma: no cover (compiled)
     """The learned cost of one trajectory and, into ``grad``, its gradient in the interior waypoints.

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.human.features import Context
 from legibml.human.kernel import check_coefficients, pack_context, row_cost, workspace_size
 from legibml.human.visibility import float64_array, use_torch_threads
@@ -107,7 +108,7 @@ def minimise_trajectories(
     return torch.from_numpy(paths).to(init.dtype), torch.from_numpy(taken)
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _minimise(init, metric_a, metric_b, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder,
               has_bounds, has_shoulder, scales, iterations, memory, tolerance, relative_tolerance, armijo,
               backtracks):  # pragma: no cover (compiled)
@@ -126,7 +127,7 @@ def _minimise(init, metric_a, metric_b, head, has_heading, layout, coef, edges, 
     return out, taken
 
 
-@numba.njit(cache=True)
+@njit()
 def preconditioner(chord, a, b):  # pragma: no cover (compiled)
     """``U = chord · (Rᵀ)⁻¹`` (upper triangular) for the Cholesky factor ``R Rᵀ`` of ``chord · a + chord² · b``."""
     n = a.shape[0]
@@ -148,7 +149,7 @@ def preconditioner(chord, a, b):  # pragma: no cover (compiled)
     return inv * chord
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _place(y, base, path, unscale):  # pragma: no cover (compiled)
     """Write the interior ``base + U y`` into ``path`` (``U`` is upper triangular)."""
     n, d = base.shape
@@ -161,7 +162,7 @@ def _place(y, base, path, unscale):  # pragma: no cover (compiled)
             path[i + 1, k] = acc
 
 
-@numba.njit(cache=True)
+@njit()
 def _evaluate(y, base, path, grad, gy, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items,
               shoulder, has_bounds, has_shoulder, scales, work):  # pragma: no cover (compiled)
     """The cost at ``y`` (the path ``base + U y`` written into ``path``) and its gradient in ``y`` (into ``gy``)."""
@@ -179,7 +180,7 @@ def _evaluate(y, base, path, grad, gy, unscale, head, has_heading, layout, coef,
     return value
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _dot(a, b):  # pragma: no cover (compiled)
     total = 0.0
     for k in range(a.shape[0]):
@@ -187,7 +188,7 @@ def _dot(a, b):  # pragma: no cover (compiled)
     return total
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _max_abs(a):  # pragma: no cover (compiled)
     top = 0.0
     for k in range(a.shape[0]):
@@ -195,7 +196,7 @@ def _max_abs(a):  # pragma: no cover (compiled)
     return top
 
 
-@numba.njit(cache=True)
+@njit()
 def lbfgs(path, unscale, head, has_heading, layout, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, work, iterations, memory, tolerance, relative_tolerance, armijo,
            backtracks):  # pragma: no cover (compiled)

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.geometry import (
     compact_index,
     distances,
@@ -304,7 +305,7 @@ def _records(sources: Tensor, targets: Tensor, graph: _Graph) -> bool:
     return torch.is_grad_enabled() and any(x.requires_grad for x in (sources, targets, graph.nodes, graph.dist))
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _connect(nodes: np.ndarray, valid: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
              concave_counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
     """The visibility graph's shortest paths: lengths ``(B, N, N)`` and next hops (``-1``: unreachable).
@@ -341,7 +342,7 @@ def _connect(nodes: np.ndarray, valid: np.ndarray, convex: np.ndarray, counts: n
     return dist, hop
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _route(sources: np.ndarray, targets: np.ndarray, nodes: np.ndarray, valid: np.ndarray, dist: np.ndarray,
            hop: np.ndarray, chains: bool, wanted: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
            concave_counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,

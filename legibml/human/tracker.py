@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 import torch
 
+from legibml.compiled import njit
 from legibml.geometry import _arc_length_loop
 from legibml.human.features import TABLE_TOLERANCE
 from legibml.human.kernel import PackedContext, pack_context, row_cost, workspace_size
@@ -157,7 +157,7 @@ def admissible(model: LearnedModel, point: np.ndarray) -> np.ndarray:
     return point
 
 
-@numba.njit(cache=True)
+@njit()
 def _track(paths, source, head, has_heading, a, b, coef, edges, n_edges, bounds, items, shoulder, has_bounds,
            has_shoulder, scales, work, iterations):  # pragma: no cover (compiled)
     """Shift each goal's path to start at ``source``, re-optimise it in place: the optimal costs and iterations."""
@@ -184,7 +184,7 @@ def _track(paths, source, head, has_heading, a, b, coef, edges, n_edges, bounds,
     return costs, taken
 
 
-@numba.njit(cache=True)
+@njit()
 def _path_cost(points, fractions, coef, edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales,
                work):  # pragma: no cover (compiled)
     """The cost of ``points`` ``(K, D)`` resampled at ``fractions`` of its arc length (no heading)."""
@@ -194,7 +194,7 @@ def _path_cost(points, fractions, coef, edges, n_edges, bounds, items, shoulder,
                            scales, work)
 
 
-@numba.njit(cache=True)
+@njit()
 def _resampled_cost(path, coef, edges, n_edges, bounds, items, shoulder, has_bounds, has_shoulder, scales,
                     work):  # pragma: no cover (compiled)
     """The cost of a resampled path ``(L + 1, D)`` (no heading)."""

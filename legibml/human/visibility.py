@@ -29,6 +29,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
+
 
 
 class Blockers:
@@ -80,7 +82,7 @@ class Blockers:
         return torch.from_numpy(_visible(float64_array(p), float64_array(q), *self.arrays))
 
 
-@numba.njit(cache=True)
+@njit()
 def _pack(vertices: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
                                                             np.ndarray]:  # pragma: no cover (compiled)
     """Each layout's present polygons, split into convex and non-convex ones, packed first (:class:`Blockers`).
@@ -149,7 +151,7 @@ def use_torch_threads() -> None:
         torch.set_num_threads(wanted)
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def bounding_boxes(b: int, convex: np.ndarray, counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
     """``(O, 4)``: x_min, y_min, x_max, y_max of layout ``b``'s convex polygons (for :func:`segment_clear`)."""
     n_c = convex.shape[1]
@@ -163,7 +165,7 @@ def bounding_boxes(b: int, convex: np.ndarray, counts: np.ndarray) -> np.ndarray
     return box
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def point_free(b: int, px: float, py: float, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
                concave_counts: np.ndarray) -> bool:  # pragma: no cover (compiled)
     """Whether ``(px, py)`` lies inside none of layout ``b``'s obstacles (:meth:`Blockers.free`)."""
@@ -194,7 +196,7 @@ def point_free(b: int, px: float, py: float, convex: np.ndarray, counts: np.ndar
     return True
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def segment_clear(b: int, px: float, py: float, qx: float, qy: float, convex: np.ndarray, counts: np.ndarray,
                   box: np.ndarray, concave: np.ndarray, concave_counts: np.ndarray) -> bool:  # pragma: no cover
     """Whether segment ``p q`` passes clear of layout ``b``'s obstacles (:meth:`Blockers.visible`).
@@ -242,7 +244,7 @@ def segment_clear(b: int, px: float, py: float, qx: float, qy: float, convex: np
     return True
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _free(points: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
           concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
     """The loop behind :meth:`Blockers.free`: half-planes for convex obstacles, even–odd for the rest."""
@@ -254,7 +256,7 @@ def _free(points: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: n
     return out
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarray, concave: np.ndarray,
              concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover (compiled)
     """The loop behind :meth:`Blockers.visible` (arrays as there, in float64 and int64)."""
@@ -269,7 +271,7 @@ def _visible(p: np.ndarray, q: np.ndarray, convex: np.ndarray, counts: np.ndarra
     return out
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def bent_clear(b: int, base: np.ndarray, bend: np.ndarray, t: float, bounds: np.ndarray, convex: np.ndarray,
                counts: np.ndarray, box: np.ndarray, concave: np.ndarray,
                concave_counts: np.ndarray) -> bool:  # pragma: no cover (compiled)
@@ -287,7 +289,7 @@ def bent_clear(b: int, base: np.ndarray, bend: np.ndarray, t: float, bounds: np.
     return True
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _pull_back(base: np.ndarray, bend: np.ndarray, bounds: np.ndarray, scales: np.ndarray, convex: np.ndarray,
                counts: np.ndarray, concave: np.ndarray, concave_counts: np.ndarray) -> np.ndarray:  # pragma: no cover
     """The loop behind :meth:`Blockers.pull_back`."""

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.human.expansion import CostExpansion
 from legibml.human.visibility import use_torch_threads
 
@@ -186,7 +187,7 @@ def exact_env_legibility(
     return torch.from_numpy(post).to(prefix_cost.dtype), torch.from_numpy(leg).to(prefix_cost.dtype)
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _env_legibility_loop(prefix: np.ndarray, from_q: np.ndarray, from_s: np.ndarray, valid: np.ndarray,
                          true: np.ndarray, beta: float, penalty: float
                          ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
@@ -230,19 +231,19 @@ def _env_legibility_loop(prefix: np.ndarray, from_q: np.ndarray, from_s: np.ndar
     return post, leg
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _sums(n_b, n_p, n_f, n_g):  # pragma: no cover (compiled)
     """Zeroed sums over draws: the posterior ``(B, P, F, G)``, EnvLegibility and right ``(B, P, F)``."""
     return np.zeros((n_b, n_p, n_f, n_g)), np.zeros((n_b, n_p, n_f)), np.zeros((n_b, n_p, n_f))
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _scratch(n_g):  # pragma: no cover (compiled)
     """A draw's logits, probabilities and usable goals, ``(G,)`` each."""
     return np.empty(n_g), np.empty(n_g), np.empty(n_g, dtype=np.bool_)
 
 
-@numba.njit(cache=True, inline="always")
+@njit(inline="always")
 def _tally(logits, ok, top, prob, valid, true, true_ok, draws, penalty, post, leg, right,
            f):  # pragma: no cover (compiled)
     """Add one draw's posterior (from its ``logits`` over the goals that are ``ok``, largest ``top``) to
@@ -303,7 +304,7 @@ def expected_env_legibility(cost_from_q: Tensor, cost_from_s: Tensor, valid: Ten
     return torch.from_numpy(post).to(dtype), torch.from_numpy(leg).to(dtype), torch.from_numpy(right).to(dtype)
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _expected_loop(from_q: np.ndarray, from_s: np.ndarray, valid: np.ndarray, true: np.ndarray, beta: float,
                    penalty: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover (compiled)
     """The loop behind :func:`expected_env_legibility`."""
@@ -358,7 +359,7 @@ def expanded_env_legibility(expansion: CostExpansion, move: Tensor, rows: Tensor
     return torch.from_numpy(post).to(dtype), torch.from_numpy(leg).to(dtype), torch.from_numpy(right).to(dtype)
 
 
-@numba.njit(cache=True, parallel=True)
+@njit(parallel=True)
 def _expanded_loop(value, gradient, hessian, offset, slope, move, from_s, quadratic, rows, valid, true, beta,
                    penalty):  # pragma: no cover (compiled)
     """The loop behind :func:`expanded_env_legibility`."""

@@ -16,11 +16,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
-import numba
 import numpy as np
 import torch
 from torch import Tensor
 
+from legibml.compiled import njit
 from legibml.geometry import offset_polygons, rectangle_corners
 
 
@@ -209,7 +209,7 @@ def _merge_index(corners: np.ndarray, k: int, active: np.ndarray | None = None) 
     return index, mask
 
 
-@numba.njit(cache=True)
+@njit()
 def _hull(points: np.ndarray, members: np.ndarray, out: np.ndarray) -> int:  # pragma: no cover (compiled)
     """The convex hull of ``points[members]`` (Andrew's monotone chain), counter-clockwise from the leftmost
     (then lowest) point, collinear points on its edges dropped: indices into ``points`` written to ``out``;
@@ -237,7 +237,7 @@ def _hull(points: np.ndarray, members: np.ndarray, out: np.ndarray) -> int:  # p
     return size
 
 
-@numba.njit(cache=True)
+@njit()
 def _separated(points: np.ndarray, a: np.ndarray, na: int, b: np.ndarray, nb: int) -> bool:  # pragma: no cover
     """Whether convex polygons ``points[a[:na]]`` and ``points[b[:nb]]`` are apart (touching is not apart)."""
     for side in range(2):
@@ -257,7 +257,7 @@ def _separated(points: np.ndarray, a: np.ndarray, na: int, b: np.ndarray, nb: in
     return False
 
 
-@numba.njit(cache=True)
+@njit()
 def _merge_kernel(corners: np.ndarray, on: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # pragma: no cover
     """The merging of :func:`merge_barriers` over a batch ``(B, 4K, 2)`` of the barriers ``on`` ``(B, K)``.
 

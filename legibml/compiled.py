@@ -1,0 +1,139 @@
+"""The package's compiled loops (numba): one cache, keyed on all their sources, and a line when they compile.
+
+Every compiled function of legibml is made by :func:`njit`, numba's
+``njit(cache=True)``. numba keeps each one's machine code in a cache folder
+(``__pycache__`` beside the module, or under ``$NUMBA_CACHE_DIR``) and checks
+it against that module's own source only; but a loop that calls or inlines
+another module's compiled function (:func:`legibml.human.kernel.row_cost`
+in the optimiser, the tracker, the cost-to-go tables and the expansions), or
+reads another module's constants (:mod:`legibml.human.features`), would keep
+the older code after that module changes. So the caches are keyed on the
+:data:`SOURCES` together: a stamp in each cache folder holds their digest
+(:func:`sources_digest`), and where it differs :func:`refresh` deletes the
+folder's cached loops before the first of them loads (:func:`njit` calls it
+once per folder and process).
+
+Compiling them all takes minutes on 2 cores, once: the first compile of a
+process prints :data:`MESSAGE` to stderr, and :func:`compiled_here` tells
+whether one ran (a search then compiles the rest before its progress bar).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numba
+from numba.core import event
+
+from legibml.atomic import write_text_atomically
+
+#: The package's sources the compiled loops are built from, relative to it: every module with compiled
+#: functions, and :mod:`legibml.human.features`, whose constants they read (``tests/test_compiled.py`` checks
+#: that no other module's names reach a compiled function).
+SOURCES = (
+    "geometry.py",
+    "predictor.py",
+    "human/cost_to_go.py",
+    "human/distribution.py",
+    "human/expansion.py",
+    "human/features.py",
+    "human/kernel.py",
+    "human/optimiser.py",
+    "human/shortest_path.py",
+    "human/tracker.py",
+    "human/visibility.py",
+    "legibility/posterior.py",
+    "scene/batch.py",
+)
+
+#: The file in each cache folder that holds the digest of :data:`SOURCES` its loops were compiled from.
+STAMP = "legibml-sources.sha256"
+
+#: What the first compile of a process prints to stderr.
+MESSAGE = "legibml: compiling numba loops once, 1-3 minutes on 2 cores (cached for later runs)"
+
+_PACKAGE = Path(__file__).resolve().parent
+_refreshed: set[Path] = set()  # the cache folders checked in this process
+_compiled = False  # whether a legibml function compiled in this process
+
+
+def sources_digest() -> str:
+    """The SHA-256 of :data:`SOURCES`' contents, in their order."""
+    digest = hashlib.sha256()
+    for name in SOURCES:
+        digest.update(name.encode() + b"\0" + (_PACKAGE / name).read_bytes() + b"\0")
+    return digest.hexdigest()
+
+
+@functools.cache
+def _digest() -> str:
+    """:func:`sources_digest`, once per process."""
+    return sources_digest()
+
+
+def refresh(folder: Path, digest: str) -> None:
+    """Delete the cached loops (``*.nbi``, ``*.nbc``) in ``folder`` unless its stamp holds ``digest``; then stamp it.
+
+    A folder that cannot be written is left as it is (numba caches nothing there).
+
+    Args:
+        folder: The cache folder of legibml's compiled modules in one package folder (numba keeps a folder's
+            modules, and only theirs, together).
+        digest: :func:`sources_digest`.
+    """
+    stamp = folder / STAMP
+    try:
+        if stamp.read_text(encoding="utf-8") == digest:
+            return
+    except OSError:
+        pass  # no stamp: the cached loops, if any, are of unknown sources
+    try:
+        for pattern in ("*.nbi", "*.nbc"):
+            for path in folder.glob(pattern):
+                path.unlink(missing_ok=True)
+        write_text_atomically(stamp, digest)
+    except OSError:
+        pass
+
+
+def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
+    """``numba.njit(cache=True, **options)``, its cache folder refreshed (:func:`refresh`) first.
+
+    Args:
+        options: numba's options (``parallel``, ``inline``, ...).
+    """
+    def compile_(function: Callable[..., Any]) -> Any:
+        dispatcher = numba.njit(cache=True, **options)(function)
+        folder = Path(dispatcher.stats.cache_path)
+        if folder not in _refreshed:
+            _refreshed.add(folder)
+            refresh(folder, _digest())
+        return dispatcher
+
+    return compile_
+
+
+def compiled_here() -> bool:
+    """Whether a legibml loop compiled in this process (the cache was cold, or lacked its signature)."""
+    return _compiled
+
+
+class _Announce(event.Listener):
+    """Prints :data:`MESSAGE` when the first legibml function of the process starts compiling."""
+
+    def on_start(self, event: Any) -> None:
+        global _compiled
+        if not _compiled and event.data["dispatcher"].py_func.__module__.startswith("legibml."):
+            _compiled = True
+            print(MESSAGE, file=sys.stderr, flush=True)
+
+    def on_end(self, event: Any) -> None:
+        """Nothing: the line is printed as compiling starts."""
+
+
+event.register("numba:compile", _Announce())

@@ -1,0 +1,97 @@
+"""The compiled loops' caches are keyed on all their sources (legibml.compiled), and a cold compile says so."""
+
+from __future__ import annotations
+
+import ast
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from legibml.compiled import MESSAGE, SOURCES, STAMP, refresh
+
+PACKAGE = Path(__file__).resolve().parents[1] / "legibml"
+
+
+def _compiled_functions(tree: ast.Module) -> list[ast.FunctionDef]:
+    """The module's functions decorated with :func:`legibml.compiled.njit`."""
+    return [node for node in tree.body if isinstance(node, ast.FunctionDef) and any(
+        isinstance(d, ast.Call) and isinstance(d.func, ast.Name) and d.func.id == "njit" for d in node.decorator_list)]
+
+
+def test_sources_hold_every_module_whose_names_reach_a_compiled_function() -> None:
+    """A module with compiled functions, or one whose names (functions, constants) a compiled function reads, is
+    among :data:`SOURCES`; and no module compiles with numba's own decorator, past the cache's key."""
+    reached = set()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        text = path.read_text(encoding="utf-8")
+        if path.name != "compiled.py":
+            assert "numba.njit" not in text and "numba.jit" not in text, path
+        tree = ast.parse(text)
+        functions = _compiled_functions(tree)
+        if not functions:
+            continue
+        reached.add(path.relative_to(PACKAGE).as_posix())
+        used = {n.id for f in functions for n in ast.walk(f) if isinstance(n, ast.Name)}
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("legibml."):
+                if node.module != "legibml.compiled" and used & {alias.asname or alias.name for alias in node.names}:
+                    reached.add(node.module.removeprefix("legibml.").replace(".", "/") + ".py")
+    assert reached == set(SOURCES)
+
+
+def test_refresh_deletes_the_cached_loops_of_other_sources_only(tmp_path: Path) -> None:
+    cached = [tmp_path / "kernel.row_cost-103.py311.nbi", tmp_path / "kernel.row_cost-103.py311.1.nbc"]
+    other = tmp_path / "kernel.cpython-311.pyc"
+    for path in [*cached, other]:
+        path.write_bytes(b"x")
+    refresh(tmp_path, "one")  # no stamp: of unknown sources
+    assert not any(p.exists() for p in cached) and other.exists()
+    assert (tmp_path / STAMP).read_text() == "one"
+    for path in cached:
+        path.write_bytes(b"x")
+    refresh(tmp_path, "one")
+    assert all(p.exists() for p in cached)
+    refresh(tmp_path, "two")
+    assert not any(p.exists() for p in cached) and (tmp_path / STAMP).read_text() == "two"
+
+
+PROBE = '''
+from legibml.compiled import njit
+from legibml.human.kernel import COEFFICIENTS
+
+
+@njit()
+def coefficients():
+    return COEFFICIENTS
+'''
+
+
+def test_editing_the_kernel_recompiles_a_loop_of_another_module_that_reads_it(tmp_path: Path) -> None:
+    """In a copy of the package, a compiled function of another module than the kernel bakes in one of the
+    kernel's constants; after the kernel changes, a fresh process sees the new value (numba alone would load
+    the probe's cache, whose module did not change) and says it compiles."""
+    copy = tmp_path / "legibml"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    (copy / "human" / "probe.py").write_text(PROBE, encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def run() -> tuple[int, str]:
+        job = subprocess.run([sys.executable, "-c", "from legibml.human.probe import coefficients; "
+                              "print(coefficients())"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                             timeout=300)
+        assert job.returncode == 0, job.stderr
+        return int(job.stdout), job.stderr
+
+    first, said = run()
+    assert MESSAGE in said
+    again, said = run()
+    assert again == first and MESSAGE not in said  # the cache is warm
+    kernel = copy / "human" / "kernel.py"
+    source = kernel.read_text(encoding="utf-8")
+    assert "COEFFICIENTS = len(FEATURES) + 1\n" in source
+    kernel.write_text(source.replace("COEFFICIENTS = len(FEATURES) + 1\n", "COEFFICIENTS = len(FEATURES) + 2\n"),
+                      encoding="utf-8")
+    edited, said = run()
+    assert edited == first + 1 and MESSAGE in said
