@@ -95,6 +95,26 @@ def test_same_seed_same_archive(tmp_path: Path) -> None:
     np.testing.assert_allclose(da["objective"][order_a], db["objective"][order_b])
 
 
+@pytest.mark.parametrize("algorithm", ["map-elites", "cma-mega"])
+def test_a_cold_starts_warm_up_leaves_the_search_as_it_is(tmp_path: Path, monkeypatch, algorithm: str) -> None:
+    """After a cold start (a loop compiled), one unrecorded layout with barriers is evaluated before the loop."""
+    warm = run_search(tiny_config(tmp_path, algorithm), output=tmp_path / "warm", progress=False, log=lambda _: None)
+    original, jacobians = job._warm_up, []
+
+    def warm_up(*args, jacobian: bool) -> None:
+        jacobians.append(jacobian)
+        original(*args, jacobian=jacobian)
+
+    monkeypatch.setattr(job, "compiled_here", lambda: True)
+    monkeypatch.setattr(job, "_warm_up", warm_up)
+    cold = run_search(tiny_config(tmp_path, algorithm), output=tmp_path / "cold", progress=False, log=lambda _: None)
+    assert jacobians == [algorithm == "cma-mega"]  # the gradient emitters' Jacobians compile too
+    assert cold.report["evaluations"] == warm.report["evaluations"]
+    dw, dc = warm.archive.data(), cold.archive.data()
+    np.testing.assert_array_equal(np.sort(dw["index"]), np.sort(dc["index"]))
+    np.testing.assert_array_equal(dw["objective"][np.argsort(dw["index"])], dc["objective"][np.argsort(dc["index"])])
+
+
 def test_dqd_jacobians_match_finite_differences(tabletop_barriers: Scene) -> None:
     encoding = LayoutEncoding(tabletop_barriers, barriers=2)
     problem = LayoutProblem(tabletop_barriers, ShortestPathModel(tabletop_barriers.clearance), encoding,

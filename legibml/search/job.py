@@ -68,6 +68,7 @@ from tqdm import tqdm
 
 from legibml.atomic import write_text_atomically
 from legibml.checkpoint import config_digest, load_checkpoint, record_digest, save_checkpoint
+from legibml.compiled import compiled_here
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
 from legibml.human import HumanSetup, LearnedModel, resolve_human
@@ -276,6 +277,8 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
         problem = definition.running(calls, evaluator)
         with torch.no_grad():
             baseline = float(problem.objective(scene.to_batch(), setup.model)[0])
+        if compiled_here() and evaluator is None:  # a cold cache: the rest compiles now, not under the progress bar
+            _warm_up(definition, encoding, config.seed, jacobian=alg.name in ("cma-mega", "cma-maega"))
         searcher = Searcher(alg, problem, archive, encoding.encode(scene), config.seed, train_archive)
         iteration, searched = _loop(config, searcher, problem, archive, ckpt, digest, replayed, before, progress,
                                     None if phase else _Stop.after_iterations)
@@ -285,6 +288,23 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
     log(f"wrote {out} ({report['elites']} elites, best {report['best_objective']}, "
         f"baseline {report['baseline_objective']:.3f})")
     return SearchResult(report, archive, out)
+
+
+#: Random layouts with every barrier shown that :func:`_warm_up` draws to find a feasible one.
+WARM_UP_DRAWS = 64
+
+
+def _warm_up(definition: LayoutProblem, encoding: LayoutEncoding, seed: int, jacobian: bool) -> None:
+    """Evaluate one layout as the search does, unrecorded, so that what it compiles (the baseline's layout,
+    without barriers, leaves some loops uncompiled) compiles before the progress bar starts.
+
+    The layout is the first feasible one of :data:`WARM_UP_DRAWS` random layouts with every barrier shown
+    (the first of them where none is), drawn with their own generator: the search is unchanged.
+    """
+    drawn = encoding.sample(WARM_UP_DRAWS, np.random.default_rng(seed), p_on=1.0)
+    feasible = np.flatnonzero(encoding.feasible(drawn))
+    row = int(feasible[0]) if len(feasible) else 0
+    definition.compute(drawn[row:row + 1], jacobian)
 
 
 def _problem(config: SearchConfig, config_path: Path, scene: Scene,
