@@ -726,7 +726,6 @@ def _scene_or_run(path: Path) -> Path:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from legibml.ar import ar_glb, ar_message
-
     from legibml.scene import Scene
 
     source = _scene_or_run(Path(args.scene))
@@ -748,8 +747,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
 
 def _cmd_view(args: argparse.Namespace) -> int:
     from legibml.configfile import read_config_file
-    from legibml.stream import check_name
     from legibml.scene import Scene
+    from legibml.stream import check_name
     from legibml.viewer import DEFAULT_CONNECT, serve, tls_context, view_content
 
     def log(line: str) -> None:

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numba
-from numba.core import event
+from numba.core import event as numba_event
 
 from legibml.atomic import write_text_atomically
 
@@ -107,7 +107,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
     Args:
         options: numba's options (``parallel``, ``inline``, ...).
     """
-    def compile_(function: Callable[..., Any]) -> Any:
+    def decorate(function: Callable[..., Any]) -> Any:
         dispatcher = numba.njit(cache=True, **options)(function)
         folder = Path(dispatcher.stats.cache_path)
         if folder not in _refreshed:
@@ -115,7 +115,7 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
             refresh(folder, _digest())
         return dispatcher
 
-    return compile_
+    return decorate
 
 
 def compiled_here() -> bool:
@@ -123,7 +123,7 @@ def compiled_here() -> bool:
     return _compiled
 
 
-class _Announce(event.Listener):
+class _Announce(numba_event.Listener):
     """Prints :data:`MESSAGE` when the first legibml function of the process starts compiling."""
 
     def on_start(self, event: Any) -> None:
@@ -136,4 +136,4 @@ class _Announce(event.Listener):
         """Nothing: the line is printed as compiling starts."""
 
 
-event.register("numba:compile", _Announce())
+numba_event.register("numba:compile", _Announce())
