@@ -292,16 +292,18 @@ def test_plot_into_a_file_is_a_clear_error(tmp_path: Path, capsys: pytest.Captur
     assert "afile/x.png: cannot write the picture" in capsys.readouterr().err
 
 
-def test_thread_policy(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+def test_thread_policy(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     import torch
 
+    export = ["export", str(TABLETOP), "--out", str(tmp_path / "scene.json")]  # a quick command that runs tensors
     before = torch.get_num_threads()
     try:
         monkeypatch.delenv("LEGIBML_THREADS", raising=False)
-        assert main(["schema"]) == 0 and torch.get_num_threads() == 1
+        assert main(export) == 0 and torch.get_num_threads() == 1
         monkeypatch.setenv("LEGIBML_THREADS", "2")
-        assert main(["schema"]) == 0 and torch.get_num_threads() == 2
-        assert main(["--threads", "1", "schema"]) == 0 and torch.get_num_threads() == 1
+        assert main(export) == 0 and torch.get_num_threads() == 2
+        assert main(["--threads", "1", *export]) == 0 and torch.get_num_threads() == 1
+        assert main(["--threads", "2", "schema"]) == 0 and torch.get_num_threads() == 1  # schema runs no tensors
         monkeypatch.setenv("LEGIBML_THREADS", "zero")
         with pytest.raises(SystemExit, match="LEGIBML_THREADS: expected a whole number"):
             main(["schema"])
