@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from test_search_job import tiny_config
 
+from legibml.compiled import MESSAGE
 from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel, load_model
 from legibml.scene import Scene
@@ -181,7 +182,7 @@ def test_an_unreachable_scheduler_ends_the_command_with_one_line(tmp_path: Path)
                           "--quiet"],
                          capture_output=True, text=True, timeout=120)
     assert job.returncode == 2
-    lines = job.stderr.strip().splitlines()
+    lines = [line for line in job.stderr.strip().splitlines() if line != MESSAGE]  # (a cold cache compiles first)
     assert len(lines) == 1 and "cannot reach a Dask scheduler" in lines[0], job.stderr  # no traceback, even later
 
 
