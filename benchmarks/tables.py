@@ -189,6 +189,24 @@ def threads() -> str:
     return "\n".join(lines)
 
 
+def first_run() -> str:
+    """A newcomer's first commands on an empty numba cache and on a warm one, fresh processes."""
+    d = _load("first_run.json")
+    lines = [_header(["command", "empty cache, s", "warm cache, s", "compiled on the empty cache", "load (1 min)"])]
+    lines.append(_row(["`legibml --help` (median of 5)", _num(d["help"]["median_seconds"], 2), "—", "no",
+                       _num(d["help"]["runs"][0]["load_1min"], 2)]))
+    lines.append(_row(["`GoalPredictor.load`, reaching model, tabletop (imports apart)",
+                       _num(d["load_cold"]["load_seconds"], 1), _num(d["load_warm"]["median_load_seconds"], 2),
+                       "yes" if d["load_cold"]["compiled"] else "no", _num(d["load_cold"]["load_1min"], 2)]))
+    if "demo_cold" in d:
+        lines.append(_row(["`legibml demo --quiet`", _num(d["demo_cold"]["wall_seconds"], 1),
+                           _num(d["demo_warm"]["wall_seconds"], 1), "yes" if d["demo_cold"]["compiled"] else "no",
+                           _num(d["demo_cold"]["load_1min"], 2)]))
+    lines.append("")
+    lines.append(f"{d['cores']} cores, {d['threads']} torch thread(s), Python {d['python']}.")
+    return "\n".join(lines)
+
+
 def predictor_latency() -> str:
     """``GoalPredictor.update`` latency by number of goals and how costs are found (reaching model, one thread)."""
     data = _load("predictor.json")
@@ -453,6 +471,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-check-expected": lambda: gradient_check(("gradient_check_expected.json",)),
     "gradient-scan": gradient_scan,
     "threads": threads,
+    "first-run": first_run,
     "study-tabletop": lambda: study("tabletop"),
     "study-warehouse": lambda: study("warehouse"),
 }
