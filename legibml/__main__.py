@@ -6,19 +6,17 @@ interrupt inside torch's compiled import code would abort the process),
 then exits with status 130 and one line, as it does later.
 """
 
-import signal
 import sys
+
+from legibml.interrupts import interrupts_held
 
 
 def run() -> int:
     """Import the command line and run it; returns the exit status."""
-    interrupted: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
     try:
-        from legibml.cli import main
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if interrupted:
+        with interrupts_held():
+            from legibml.cli import main
+    except KeyboardInterrupt:
         print("legibml: interrupted", file=sys.stderr)
         return 130
     return main()

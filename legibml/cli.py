@@ -12,7 +12,6 @@ import io
 import json
 import math
 import os
-import signal
 import sys
 import threading
 from collections.abc import Sequence
@@ -22,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 from legibml import __version__
 from legibml.atomic import write_bytes_atomically, write_text_atomically
 from legibml.errors import ConfigError
+from legibml.interrupts import interrupts_held
 from legibml.resources import shipped
 from legibml.search.config import ALGORITHMS
 
@@ -1073,24 +1073,13 @@ class _PipeTolerant:
 
 
 def _import_torch() -> Any:
-    """torch, imported with Ctrl-C held until the import ends (an interrupt inside torch's compiled import code
-    would abort the process).
+    """torch, imported with Ctrl-C held until the import ends (:func:`~legibml.interrupts.interrupts_held`).
 
     Raises:
         KeyboardInterrupt: Ctrl-C came during the import.
     """
-    if "torch" in sys.modules or threading.current_thread() is not threading.main_thread():
+    with interrupts_held():
         import torch
-
-        return torch
-    interrupted: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(signum))
-    try:
-        import torch
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if interrupted:
-        raise KeyboardInterrupt
     return torch
 
 
