@@ -1,6 +1,6 @@
 """Barriers for an AR headset: a versioned JSON message and a glTF binary scene.
 
-The seed shows the optimised barriers to the person through a
+Tung et al. show the optimised barriers to the person through a
 HoloLens 2 as cyan barriers with red outlines. :func:`ar_message` describes a
 scene for any display, and :func:`ar_glb` builds the same as meshes.
 

@@ -59,7 +59,7 @@ def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, object
                  outside: float) -> dict[str, Any]:
     """The ``score`` result as a JSON-compatible dict (the ``--json`` output).
 
-    Keys: ``objective`` (the task objective, seed eq. 4, or its expectation
+    Keys: ``objective`` (the task objective, Tung et al.'s eq. 4, or its expectation
     over the model's drawn trajectories), ``ceiling`` (the most it can be),
     ``objective_kind`` (``kind``: ``"exact"`` or ``"expected"``, the
     ``draws`` and ``draw_seed``), ``prediction_accuracy`` (per fraction, the

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -18,8 +19,10 @@ from legibml.datasets import TrajectoryDataset  # noqa: E402
 from legibml.errors import ConfigError  # noqa: E402
 from legibml.evaluation import FractionResult  # noqa: E402
 from legibml.human import HumanModel  # noqa: E402
-from legibml.predictor import ReplayResult  # noqa: E402
 from legibml.scene import Scene  # noqa: E402
+
+if TYPE_CHECKING:  # a type only: drawing a search's figures does not load the predictor
+    from legibml.predictor import ReplayResult
 
 #: Colours of the AR barriers, as Tung et al.'s HoloLens interface shows them.
 BARRIER_FACE = "cyan"

@@ -16,7 +16,7 @@ true goal's excess cost is zero and no rival's is negative, so the true
 goal is (but for ties) always the argmax. :func:`sampled_prediction_accuracy`
 observes noisy reaches instead: each planned optimum plus a smooth random
 bump that keeps its end points (:func:`noisy_paths`, the perturbations of
-:func:`legibml.training.smooth_perturbations`), at an amplitude measured on
+:func:`legibml.human.smooth_perturbations`), at an amplitude measured on
 recorded trajectories (:func:`legibml.evaluation.trajectory_spread`), and
 averages the accuracy over the samples.
 """

@@ -234,21 +234,22 @@ MEASURES: dict[str, Measure] = {
     for m in [
         Measure(
             "min_item_distance",
-            "minimum distance between item centres, metres (seed)",
+            "minimum distance between item centres, metres (Tung et al.)",
             (0.0, 0.5),
             min_item_distance,
             "length",
         ),
         Measure(
             "item_ordering",
-            "normalised Kendall-tau distance of the items' left-to-right order from the file order, [0, 1] (seed)",
+            "normalised Kendall-tau distance of the items' left-to-right order from the file order, [0, 1] "
+            "(Tung et al.)",
             (0.0, 1.0),
             item_ordering,
         ),
         Measure(
             "reading_order",
             "normalised Kendall-tau distance of the items' reading order (rows from the far edge, each left to "
-            "right) from the file order, [0, 1] (seed)",
+            "right) from the file order, [0, 1] (Tung et al.)",
             (0.0, 1.0),
             reading_order,
         ),
