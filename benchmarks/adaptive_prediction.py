@@ -47,7 +47,9 @@ from legibml.cli import main as cli
 from block_validation import folds
 from legibml.adaptation import adaptive_log_posteriors, fraction_indices, load_prior
 from legibml.datasets import TrajectoryDataset, write_canonical
-from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs, paired_bootstrap
+from legibml.bootstrap import paired_bootstrap
+from legibml.evaluation import fit_beta, goal_costs
+from legibml.observation import DEFAULT_FRACTIONS
 from legibml.human import ShortestPathModel
 from legibml.training import train
 

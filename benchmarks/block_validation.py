@@ -38,14 +38,9 @@ import numpy as np
 import torch
 
 from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame
-from legibml.evaluation import (
-    DEFAULT_FRACTIONS,
-    expected_calibration_error,
-    fit_beta,
-    goal_costs,
-    paired_bootstrap,
-    prediction_outcomes,
-)
+from legibml.bootstrap import paired_bootstrap
+from legibml.evaluation import expected_calibration_error, fit_beta, goal_costs, prediction_outcomes
+from legibml.observation import DEFAULT_FRACTIONS
 from legibml.human import LearnedModel, ShortestPathModel
 from legibml.training import train
 
@@ -98,7 +93,7 @@ def summary(logp: np.ndarray, truth: np.ndarray) -> dict[str, list[float] | floa
 
 def differences(learned: np.ndarray, straight: np.ndarray, truth: np.ndarray,
                 blocks: np.ndarray | None = None) -> dict[str, list]:
-    """95 % paired bootstrap intervals of learned − straight line (:func:`legibml.evaluation.paired_bootstrap`).
+    """95 % paired bootstrap intervals of learned − straight line (:func:`legibml.bootstrap.paired_bootstrap`).
 
     Returns:
         ``{"accuracy": [[lo, hi]] * F, "log_p": [[lo, hi]] * F, "ece": [lo, hi]}``, the ECE pooled over fractions.

@@ -12,7 +12,8 @@ from __future__ import annotations
 
 from _common import machine
 from legibml.datasets import load_dataset
-from legibml.evaluation import DEFAULT_FRACTIONS, evaluate_goal_prediction, fit_beta, goal_costs
+from legibml.evaluation import evaluate_goal_prediction, fit_beta, goal_costs
+from legibml.observation import DEFAULT_FRACTIONS
 from legibml.human import ShortestPathModel
 
 FRACTIONS = DEFAULT_FRACTIONS

@@ -26,15 +26,8 @@ import torch  # noqa: E402
 
 from _common import machine  # noqa: E402
 from legibml.datasets import TrajectoryDataset, load_dataset, to_table_frame  # noqa: E402
-from legibml.evaluation import (  # noqa: E402
-    DEFAULT_FRACTIONS,
-    data_scene,
-    fit_beta,
-    goal_costs,
-    observed_samples,
-    recorded_heading,
-    score_costs,
-)
+from legibml.evaluation import fit_beta, goal_costs, score_costs  # noqa: E402
+from legibml.observation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading  # noqa: E402
 from legibml.human import LearnedModel, ShortestPathModel  # noqa: E402
 from legibml.plot import plot_accuracy  # noqa: E402
 

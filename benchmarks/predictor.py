@@ -39,7 +39,8 @@ import torch
 
 from _common import machine
 from legibml.datasets import TrajectoryDataset, load_dataset
-from legibml.evaluation import data_scene, evaluate_goal_prediction
+from legibml.evaluation import evaluate_goal_prediction
+from legibml.observation import data_scene
 from legibml.human import LearnedModel
 from legibml.human.cost_to_go import tabulable
 from legibml.predictor import GoalPredictor, replay

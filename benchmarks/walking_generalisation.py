@@ -24,7 +24,8 @@ import torch
 
 from _common import machine
 from legibml.datasets import TrajectoryDataset, load_dataset
-from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs, score_costs
+from legibml.evaluation import fit_beta, goal_costs, score_costs
+from legibml.observation import DEFAULT_FRACTIONS
 from legibml.human import ShortestPathModel
 from legibml.training import train
 

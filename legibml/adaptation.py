@@ -461,7 +461,8 @@ def leave_out_costs(config: Path, dataset: TrajectoryDataset, folds: Sequence[Se
     """
     import tempfile
 
-    from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs
+    from legibml.evaluation import fit_beta, goal_costs
+    from legibml.observation import DEFAULT_FRACTIONS
     from legibml.human import ShortestPathModel
     from legibml.training import train
 

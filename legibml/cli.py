@@ -252,8 +252,8 @@ def _add_recordings(parser: argparse.ArgumentParser, required: bool) -> None:
 
 
 def _default_fractions(args: argparse.Namespace) -> None:
-    """``--fractions`` not given: :data:`~legibml.evaluation.DEFAULT_FRACTIONS` (read here, not by the parser)."""
-    from legibml.evaluation import DEFAULT_FRACTIONS
+    """``--fractions`` not given: :data:`~legibml.observation.DEFAULT_FRACTIONS` (read here, not by the parser)."""
+    from legibml.observation import DEFAULT_FRACTIONS
 
     if args.fractions is None:
         args.fractions = list(DEFAULT_FRACTIONS)
@@ -346,14 +346,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
     from legibml.adaptation import fraction_indices, load_prior
-    from legibml.evaluation import (
-        BOOTSTRAP_RESAMPLES,
-        goal_costs,
-        outside_domain,
-        paired_bootstrap,
-        results_to_json,
-        score_costs,
-    )
+    from legibml.bootstrap import BOOTSTRAP_RESAMPLES, paired_bootstrap
+    from legibml.evaluation import goal_costs, outside_domain, results_to_json, score_costs
     from legibml.human import load_model
     from legibml.scene import Scene
 
@@ -473,7 +467,8 @@ def _adaptive_report(args: argparse.Namespace, dataset: Any, costs: list[Any], b
     import numpy as np
 
     from legibml.adaptation import adaptive_log_posteriors
-    from legibml.evaluation import paired_bootstrap, results_to_json, score_log_posteriors
+    from legibml.bootstrap import paired_bootstrap
+    from legibml.evaluation import results_to_json, score_log_posteriors
 
     groups = [t.group if args.adapt_by == "group" else "all" for t in dataset]
     truth = np.asarray(truth)

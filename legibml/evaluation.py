@@ -31,24 +31,11 @@ from legibml.datasets import TrajectoryDataset
 from legibml.geometry import resample_polyline
 from legibml.human import HumanModel, perturbation_amplitude
 from legibml.legibility import goal_log_posterior
+from legibml.observation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading
 from legibml.scene import SceneBatch
-
-#: The fractions observed by default (``legibml evaluate --fractions``).
-DEFAULT_FRACTIONS = (0.1, 0.2, 0.3, 0.4, 0.6, 0.8)
-
-#: Radians: the most a recorded heading is turned on by its ``lead`` (:func:`recorded_heading`), 20°.
-LEAD_TURN_LIMIT = math.radians(20.0)
 
 #: Equal-width confidence bins of the expected calibration error.
 CALIBRATION_BINS = 10
-
-
-def observed_samples(n: int, fraction: float) -> int:
-    """Number of samples observed at ``fraction`` of a trajectory of ``n`` samples.
-
-    ``⌊f·(n−1) + 0.5⌋ + 1``, at least 2 and at most ``n``.
-    """
-    return int(min(n, max(2, np.floor(fraction * (n - 1) + 0.5) + 1)))
 
 
 @dataclass(frozen=True)
@@ -76,86 +63,6 @@ class FractionResult:
     ece: float
     impossible: int
     moved: int
-
-
-def data_scene(dataset: TrajectoryDataset, margin: float = 1.0) -> SceneBatch:
-    """The scene a dataset implies: its goals as items, its extent as bounds, no obstacles.
-
-    The start is the mean start point of the trajectories (the hand rest,
-    for reaching data).
-
-    Args:
-        dataset: Recorded trajectories with goal positions.
-        margin: Metres added around the extent of the data.
-
-    Returns:
-        A batch of one layout; items are the goals' ``(x, y)`` in
-        ``dataset.goal_ids`` order (on the table, for 3-D reaching data).
-    """
-    goals = dataset.goal_positions()[:, :2]
-    points = np.concatenate([goals] + [t.positions[:, :2] for t in dataset])
-    lo, hi = points.min(0) - margin, points.max(0) + margin
-    rest = np.mean([t.positions[0, :2] for t in dataset], axis=0)
-    return SceneBatch.free(torch.tensor(np.stack([lo, hi]))[None], torch.tensor(rest)[None],
-                           torch.tensor(goals)[None])
-
-
-def recorded_heading(t: np.ndarray, positions: np.ndarray, k: int, window: float, rest_speed: float,
-                     lead: float = 0.0) -> np.ndarray:
-    """Unit direction of recent motion at sample ``k - 1`` of a recording, or zeros when at rest.
-
-    The heading is the direction from the sample ``window`` seconds back
-    (at least one step) to sample ``k - 1``. With a ``lead``, a person who
-    is turning is taken to keep turning: the heading is rotated on, in the
-    plane of its turn, by the turn rate times ``lead`` (at most
-    :data:`LEAD_TURN_LIMIT`). The turn rate is the angle from the heading
-    one window earlier to this one, over the time between their ends; it is
-    taken only when that earlier heading is itself motion after the first
-    sample (the first step leaves rest, and its direction is no heading to
-    turn from).
-
-    Args:
-        t: ``(n,)`` sample times, seconds.
-        positions: ``(n, D)`` metres.
-        k: Number of samples observed.
-        window: Seconds of motion to average over (at least one step).
-        rest_speed: m/s; slower average motion counts as at rest.
-        lead: Seconds ahead the heading is extrapolated at its turn rate (0: none).
-
-    Returns:
-        ``(D,)``.
-    """
-    last = k - 1
-    heading, first = _motion(t, positions, last, window, rest_speed)
-    if lead <= 0 or not heading.any():
-        return heading
-    # The last sample at most one window before this one (to a nanosecond: samples a window apart count).
-    before = min(int(t.searchsorted(t[last] - window + 1e-9, side="right")) - 1, last - 1)
-    if before < 1:
-        return heading
-    earlier, start = _motion(t, positions, before, window, rest_speed)
-    if start < 1 or not earlier.any():
-        return heading
-    along = float(earlier.dot(heading))
-    away = heading * along - earlier  # in the plane of the turn, orthogonal to the heading, away from `earlier`
-    norm = math.sqrt(away.dot(away))
-    if norm < 1e-12:
-        return heading
-    turn = math.atan2(norm, along) / max(t[last] - t[before], 1e-9)
-    angle = min(turn * lead, LEAD_TURN_LIMIT)
-    return math.cos(angle) * heading + math.sin(angle) * away / norm
-
-
-def _motion(t: np.ndarray, positions: np.ndarray, last: int, window: float,
-            rest_speed: float) -> tuple[np.ndarray, int]:
-    """Unit direction ``(D,)`` of the motion over ``window`` seconds to sample ``last`` (zeros at rest), and its first sample."""
-    first = int(t.searchsorted(t[last] - window, side="left"))
-    first = min(max(first, 0), last - 1)
-    step = positions[last] - positions[first]
-    dist = math.sqrt(step.dot(step))  # as np.linalg.norm computes it
-    if dist < rest_speed * max(t[last] - t[first], 1e-9):
-        return np.zeros_like(step), first
-    return step / dist, first
 
 
 @dataclass(frozen=True)
@@ -272,6 +179,23 @@ def goal_log_posteriors(
 def score_costs(costs: GoalCosts, fractions: Sequence[float], beta: float) -> list[FractionResult]:
     """Accuracy, mean log-probability and Brier score of precomputed costs at rationality ``beta``."""
     return score_log_posteriors(costs.log_posterior(beta), costs.truth, fractions, costs.moved)
+
+
+def prediction_outcomes(logp: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
+    """Each trajectory's prediction at each fraction, as :func:`score_costs` counts it.
+
+    Args:
+        logp: ``(N, F, G)`` log posteriors.
+        truth: ``(N,)`` index of each trajectory's true goal.
+
+    Returns:
+        ``(N, F)`` arrays: ``correct`` (the true goal is the strict argmax),
+        ``log_p`` (of the true goal) and ``confidence`` (probability of the
+        most likely goal).
+    """
+    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
+    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
+    return {"correct": true > rivals, "log_p": true, "confidence": np.exp(logp).max(-1)}
 
 
 def score_log_posteriors(logp: torch.Tensor | np.ndarray, truth: torch.Tensor | np.ndarray, fractions: Sequence[float],
@@ -407,149 +331,6 @@ def results_to_json(results: Sequence[FractionResult]) -> list[dict[str, float |
     """
     return [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(r).items()}
             for r in results]
-
-
-#: Bootstrap resamples of :func:`paired_bootstrap` by default (``legibml evaluate --resamples``).
-BOOTSTRAP_RESAMPLES = 2000
-
-
-@dataclass(frozen=True)
-class PairedDifference:
-    """Paired bootstrap intervals of one model's goal-prediction figures minus another's, on the same trajectories.
-
-    Each interval is ``(lo, hi)``, the central ``level`` of the resampled
-    differences (accuracy as a share, not in points).
-
-    Attributes:
-        accuracy: ``F`` intervals, one per fraction.
-        mean_log_prob: ``F`` intervals; ``None`` where a true goal has
-            probability 0 under either model (the difference is not finite).
-        ece: ``F`` intervals of the per-fraction ECE.
-        pooled_ece: The interval of the ECE pooled over the fractions.
-        level: Central coverage of each interval.
-        resamples: Bootstrap resamples.
-        units: How many units were resampled (trajectories or blocks of them).
-    """
-
-    accuracy: list[tuple[float, float]]
-    mean_log_prob: list[tuple[float, float] | None]
-    ece: list[tuple[float, float]]
-    pooled_ece: tuple[float, float]
-    level: float
-    resamples: int
-    units: int
-
-
-def resample_counts(blocks: np.ndarray, resamples: int, seed: int) -> np.ndarray:
-    """How often each trajectory is drawn in each bootstrap resample of whole blocks: ``(R, N)``.
-
-    Blocks are drawn with replacement, as many as there are, and a
-    trajectory counts once for every draw of its block; with one block per
-    trajectory this is the ordinary bootstrap of trajectories.
-
-    Args:
-        blocks: ``(N,)`` each trajectory's block (any labels).
-        resamples: Bootstrap resamples ``R``.
-        seed: Seed of the draw.
-    """
-    labels, inverse = np.unique(blocks, return_inverse=True)
-    draws = np.random.default_rng(seed).integers(0, len(labels), size=(resamples, len(labels)))
-    offset = np.arange(resamples)[:, None] * len(labels)
-    counts = np.bincount((offset + draws).reshape(-1), minlength=resamples * len(labels))
-    return counts.reshape(resamples, len(labels))[:, inverse]
-
-
-def resampled_ece(confidence: np.ndarray, correct: np.ndarray, counts: np.ndarray,
-                  bins: int = CALIBRATION_BINS) -> np.ndarray:
-    """:func:`expected_calibration_error` of each bootstrap resample, pooled over fractions: ``(R,)``.
-
-    Args:
-        confidence: ``(N, F)`` probability of the most likely goal.
-        correct: ``(N, F)`` whether it is the true one.
-        counts: ``(R, N)`` how often each trajectory is drawn in each resample.
-        bins: Equal-width confidence bins.
-    """
-    b = np.clip((confidence * bins).astype(np.int64), 0, bins - 1)                  # (N, F)
-    gap = np.zeros((confidence.shape[0], bins))                                       # Σ_f (correct − confidence)
-    np.add.at(gap, (np.arange(confidence.shape[0])[:, None].repeat(confidence.shape[1], 1), b),
-              correct.astype(float) - confidence)
-    return np.abs(counts @ gap).sum(1) / (counts.sum(1) * confidence.shape[1])
-
-
-def prediction_outcomes(logp: np.ndarray, truth: np.ndarray) -> dict[str, np.ndarray]:
-    """Each trajectory's prediction at each fraction, as :func:`score_costs` counts it.
-
-    Args:
-        logp: ``(N, F, G)`` log posteriors.
-        truth: ``(N,)`` index of each trajectory's true goal.
-
-    Returns:
-        ``(N, F)`` arrays: ``correct`` (the true goal is the strict argmax),
-        ``log_p`` (of the true goal) and ``confidence`` (probability of the
-        most likely goal).
-    """
-    true = np.take_along_axis(logp, truth[:, None, None].repeat(logp.shape[1], 1), -1)[..., 0]
-    rivals = np.where(np.eye(logp.shape[-1], dtype=bool)[truth][:, None, :], -np.inf, logp).max(-1)
-    return {"correct": true > rivals, "log_p": true, "confidence": np.exp(logp).max(-1)}
-
-
-def paired_bootstrap(first: np.ndarray | torch.Tensor, second: np.ndarray | torch.Tensor,
-                     truth: np.ndarray | torch.Tensor, blocks: Sequence | np.ndarray | None = None,
-                     resamples: int = BOOTSTRAP_RESAMPLES, level: float = 0.95, seed: int = 0) -> PairedDifference:
-    """How far ``second``'s goal prediction is from ``first``'s: paired bootstrap intervals of ``second − first``.
-
-    Both models' predictions of the same resampled trajectories are
-    compared, so each interval is that of the difference, not of either
-    figure. The units resampled are the trajectories, or whole blocks of
-    them (people, sessions): trajectories of one person are not
-    independent, so intervals over trajectories are if anything too narrow,
-    and those over a few blocks only rough.
-
-    Args:
-        first: ``(N, F, G)`` log posteriors of the trajectories at ``F``
-            fractions over ``G`` goals (:meth:`GoalCosts.log_posterior`).
-        second: ``(N, F, G)`` the other model's, of the same trajectories.
-        truth: ``(N,)`` index of each trajectory's true goal.
-        blocks: ``(N,)`` each trajectory's block; by default each its own.
-        resamples: Bootstrap resamples, at least 1.
-        level: Central coverage of each interval, in ``(0, 1)``.
-        seed: Seed of the resampling.
-
-    Raises:
-        ValueError: The predictions, truth or blocks are not of the same
-            trajectories, or ``level`` or ``resamples`` is out of range.
-    """
-    a, b, truth = np.asarray(first, dtype=np.float64), np.asarray(second, dtype=np.float64), np.asarray(truth)
-    n = truth.shape[0]
-    blocks = np.arange(n) if blocks is None else np.asarray(blocks)
-    if a.ndim != 3 or a.shape != b.shape or a.shape[0] != n or truth.ndim != 1 or blocks.shape != (n,):
-        raise ValueError(f"predictions of different trajectories: {a.shape} and {b.shape}, truth {truth.shape}, "
-                         f"blocks {blocks.shape} (expected (N, F, G) twice, (N,) and (N,))")
-    if not 0.0 < level < 1.0:
-        raise ValueError(f"level must be in (0, 1), got {level}")
-    if resamples < 1:
-        raise ValueError(f"resamples must be at least 1, got {resamples}")
-    counts = resample_counts(blocks, resamples, seed)
-    weights = counts / counts.sum(1, keepdims=True)
-    pa, pb = prediction_outcomes(a, truth), prediction_outcomes(b, truth)
-    q = [(1.0 - level) / 2.0, (1.0 + level) / 2.0]
-
-    def spans(values: np.ndarray) -> list[tuple[float, float]]:
-        lo, hi = np.quantile(values, q, axis=0)
-        return list(zip(np.atleast_1d(lo).tolist(), np.atleast_1d(hi).tolist()))
-
-    accuracy = spans(weights @ (pb["correct"].astype(float) - pa["correct"].astype(float)))
-    finite = np.isfinite(pa["log_p"]).all(0) & np.isfinite(pb["log_p"]).all(0)
-    log_gap = np.where(finite, pb["log_p"] - np.where(finite, pa["log_p"], 0.0), 0.0)
-    log_p = [span if ok else None for span, ok in zip(spans(weights @ log_gap), finite)]
-    per_fraction = [resampled_ece(pb["confidence"][:, [j]], pb["correct"][:, [j]], counts)
-                    - resampled_ece(pa["confidence"][:, [j]], pa["correct"][:, [j]], counts)
-                    for j in range(a.shape[1])]
-    pooled = (resampled_ece(pb["confidence"], pb["correct"], counts)
-              - resampled_ece(pa["confidence"], pa["correct"], counts))
-    (pooled_span,) = spans(pooled)
-    return PairedDifference(accuracy, log_p, spans(np.stack(per_fraction, 1)), pooled_span, level, resamples,
-                            len(np.unique(blocks)))
 
 
 def outside_domain(dataset: TrajectoryDataset, model: HumanModel) -> np.ndarray:

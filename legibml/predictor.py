@@ -8,7 +8,7 @@ one observed position at a time; each :meth:`GoalPredictor.update` returns a
 **The posterior.** For a reach that began at ``S`` and is now at ``Q``
 (moving along the heading ``h`` of its last ``heading_window`` seconds,
 turned on by the model's ``heading_lead`` at its turn rate:
-:func:`~legibml.evaluation.recorded_heading`),
+:func:`~legibml.observation.recorded_heading`),
 Dragan's posterior with rationality β is
 
     P(G | ξ_{S→Q}, β) ∝ exp(−β e_G),   e_G = C(ξ_{S→Q}) + C*(Q→G; h) − C*(S→G),
@@ -88,7 +88,7 @@ import numpy as np
 import torch
 
 from legibml.compiled import njit
-from legibml.evaluation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading
+from legibml.observation import DEFAULT_FRACTIONS, data_scene, observed_samples, recorded_heading
 from legibml.datasets import TrajectoryDataset
 from legibml.human import HumanModel, LearnedModel, ShortestPathModel, load_model, resolve_human
 from legibml.human.cost_to_go import CostToGoTable, tabulable
@@ -390,7 +390,7 @@ class GoalPredictor:
 
     @classmethod
     def for_dataset(cls, model: HumanModel, dataset: TrajectoryDataset, **options: object) -> GoalPredictor:
-        """A predictor over a dataset's goals in the scene they imply (:func:`~legibml.evaluation.data_scene`).
+        """A predictor over a dataset's goals in the scene they imply (:func:`~legibml.observation.data_scene`).
 
         The dataset must already be in the model's frame.
         """
@@ -923,7 +923,7 @@ def replay(predictor: GoalPredictor | AdaptivePredictor, dataset: TrajectoryData
     Each trajectory starts a reach at its first sample
     (:meth:`GoalPredictor.reset`); the belief after its ``k``-th sample is
     the one scored at the fraction that observes ``k`` samples
-    (:func:`~legibml.evaluation.observed_samples`).
+    (:func:`~legibml.observation.observed_samples`).
 
     Args:
         predictor: Over the dataset's goals, every goal valid (no task).

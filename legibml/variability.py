@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from legibml.datasets import Trajectory, TrajectoryDataset
-from legibml.evaluation import data_scene
+from legibml.observation import data_scene
 from legibml.geometry import points_at_arc_length, resample_polyline
 from legibml.human import HumanModel
 from legibml.human.distribution import Spread

@@ -22,7 +22,8 @@ import torch
 
 from legibml.adaptation import PRIOR_VERSION, fit_model_prior, leave_out_costs
 from legibml.datasets import load_dataset, to_table_frame
-from legibml.evaluation import DEFAULT_FRACTIONS, fit_beta, goal_costs
+from legibml.evaluation import fit_beta, goal_costs
+from legibml.observation import DEFAULT_FRACTIONS
 from legibml.human import LearnedModel, ShortestPathModel
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from legibml.datasets import Trajectory, TrajectoryDataset
-from legibml.evaluation import data_scene, trajectory_spread
+from legibml.evaluation import trajectory_spread
+from legibml.observation import data_scene
 from legibml.geometry import resample_polyline
 from legibml.human import (
     HumanModel,

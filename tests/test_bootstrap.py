@@ -8,7 +8,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from legibml.evaluation import expected_calibration_error, paired_bootstrap, resample_counts, resampled_ece
+from legibml.bootstrap import paired_bootstrap, resample_counts, resampled_ece
+from legibml.evaluation import expected_calibration_error
 
 
 def _predictions(seed: int, walks: int = 40, fractions: int = 4, goals: int = 5) -> tuple[np.ndarray, np.ndarray]:

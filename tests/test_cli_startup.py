@@ -9,7 +9,8 @@ import sys
 import pytest
 
 from legibml.cli import build_parser
-from legibml.evaluation import BOOTSTRAP_RESAMPLES, DEFAULT_FRACTIONS
+from legibml.bootstrap import BOOTSTRAP_RESAMPLES
+from legibml.observation import DEFAULT_FRACTIONS
 
 #: Top-level modules that take seconds to import, none of which a help or ``schema`` needs.
 HEAVY = ("torch", "numba", "pandas", "ribs", "shapely", "legibml.search.job", "legibml.human")

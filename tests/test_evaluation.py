@@ -10,7 +10,8 @@ import pytest
 
 from legibml.cli import main
 from legibml.datasets import Trajectory, TrajectoryDataset, load_dataset, write_canonical
-from legibml.evaluation import evaluate_goal_prediction, goal_log_posteriors, observed_samples
+from legibml.evaluation import evaluate_goal_prediction, goal_log_posteriors
+from legibml.observation import observed_samples
 from legibml.human import ShortestPathModel
 
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from legibml.evaluation import LEAD_TURN_LIMIT, recorded_heading
+from legibml.observation import LEAD_TURN_LIMIT, recorded_heading
 
 STEP = 0.4  # seconds between samples (THÖR-MAGNI's 2.5 Hz)
 

@@ -12,7 +12,8 @@ import pytest
 from legibml.cli import main
 from legibml.compiled import MESSAGE
 from legibml.datasets import TrajectoryDataset, load_dataset
-from legibml.evaluation import data_scene, evaluate_goal_prediction
+from legibml.evaluation import evaluate_goal_prediction
+from legibml.observation import data_scene
 from legibml.human import ShortestPathModel
 from legibml.predictor import GoalPredictor, replay
 

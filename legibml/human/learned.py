@@ -132,7 +132,7 @@ class LearnedModel(HumanModel):
         heading_window: Seconds of recent motion from which a recorded
             trajectory's current heading is taken.
         heading_lead: Seconds ahead a recorded heading is extrapolated at
-            its current turn rate (:func:`legibml.evaluation.recorded_heading`;
+            its current turn rate (:func:`legibml.observation.recorded_heading`;
             0 for none).
         heading_continuation: Solve each trajectory that has a heading in two
             stages, first without the heading from the shortest path, then

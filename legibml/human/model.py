@@ -83,7 +83,7 @@ class HumanModel(ABC):
             trajectory's current heading is estimated, or ``None`` when the
             model ignores headings.
         heading_lead: Seconds ahead a recorded heading is extrapolated at
-            its current turn rate (:func:`legibml.evaluation.recorded_heading`).
+            its current turn rate (:func:`legibml.observation.recorded_heading`).
         rest_speed: Speed (m/s) below which a recorded person counts as at rest.
         clearance: Metres by which obstacles are inflated for the human's path.
         frame: The frame a trained model works in (``None``: any planar

@@ -15,7 +15,7 @@ from pydantic import Field
 
 from legibml.configfile import load_config
 from legibml.errors import ConfigError
-from legibml.evaluation import DEFAULT_FRACTIONS
+from legibml.observation import DEFAULT_FRACTIONS
 from legibml.human.features import FEATURES, NONNEGATIVE
 from legibml.human.learned import LearnedSettings
 from legibml.validation import Finite, Fraction, Integer, NonNegative, Positive, Seed, Switch

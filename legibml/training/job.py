@@ -50,16 +50,8 @@ from legibml.configfile import relative_to
 from legibml.atomic import write_text_atomically
 from legibml.errors import ConfigError
 from legibml.geometry import resample_polyline
-from legibml.evaluation import (
-    FractionResult,
-    GoalCosts,
-    data_scene,
-    fit_beta,
-    goal_costs,
-    recorded_heading,
-    results_to_json,
-    score_costs,
-)
+from legibml.evaluation import fit_beta, FractionResult, goal_costs, GoalCosts, results_to_json, score_costs
+from legibml.observation import data_scene, recorded_heading
 from legibml.human import ShortestPathModel
 from legibml.human.distribution import Spread
 from legibml.human.domain import ModelDomain
