@@ -20,7 +20,7 @@ from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
 from legibml.scene import Scene
 from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, job, load_search_config, run_search
-from legibml.search.algorithms import Searcher, SwitchingEmitter
+from legibml.search.algorithms import OWN_LOOPS, SCHEDULERS, Searcher, SwitchingEmitter
 from legibml.search.config import AlgorithmSpec
 from tests.differences import central_differences
 
@@ -66,6 +66,11 @@ iterations = {iterations}
     path.write_text(text)
     return path
 
+
+
+def test_every_configurable_algorithm_has_a_scheduler_or_its_own_loop() -> None:
+    assert set(SCHEDULERS) | set(OWN_LOOPS) == set(ALGORITHMS)
+    assert not set(SCHEDULERS) & set(OWN_LOOPS)
 
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_every_algorithm_stores_only_feasible_elites(tmp_path: Path, algorithm: str) -> None:

@@ -30,6 +30,7 @@ threshold (:class:`~legibml.search.problem.LayoutProblem`).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
 from ribs.archives import GridArchive
@@ -113,52 +114,62 @@ class Searcher:
         self.archive = archive
         self.x0 = np.asarray(x0, dtype=np.float64)
         self.rng = np.random.default_rng(seed)
-        self.scheduler: Scheduler | None = None
         self._fill: np.ndarray | None = None
         self._archives = [archive] if train_archive is None else [train_archive, archive]
-        name = spec.name
+        self._train_archive = train_archive
         seeds = self.rng.integers(0, 2**31 - 1, spec.emitters)
-        starts = self._starts(spec.emitters) if name in ("cma-mega", "cma-maega", "cma-me") else []
-        emitters: list[EmitterBase]
-        if name in ("cma-mega", "cma-maega"):
-            if name == "cma-maega":
-                if train_archive is None:
-                    raise ValueError("cma-maega needs a train_archive (its annealed archive)")
-                main = train_archive
-            else:
-                main = archive
-            emitters = [
-                GradientArborescenceEmitter(
-                    main, x0=x, sigma0=spec.sigma0, lr=spec.lr, grad_opt="gradient_ascent",
-                    ranker="imp" if name == "cma-maega" else "2imp", selection_rule="mu",
-                    restart_rule="basic" if name == "cma-maega" else "no_improvement",
-                    batch_size=spec.batch_size, seed=int(s),
-                )
-                for x, s in zip(starts, seeds)
-            ]
-            if problem.encoding.barriers:
-                # The objective has no gradient in a barrier's on/off switch: an emitter beside the gradient
-                # emitters mutates elites and toggles their barriers. The gradient emitters' first tell fills
-                # the archive before it first asks, so the first step adds its random initial layouts (`_fill`).
-                emitters.append(SwitchingEmitter(main, problem.encoding.switch_slice, spec.sigma0, self.x0,
-                                                 spec.batch_size, int(self.rng.integers(2**31 - 1))))
-                self._fill = self._random(spec.initial)
-            self.scheduler = Scheduler(main, emitters, result_archive=archive if name == "cma-maega" else None)
-        elif name == "cma-me":
-            emitters = [
-                EvolutionStrategyEmitter(archive, x0=x, sigma0=spec.sigma0, ranker="2imp",
-                                         batch_size=spec.batch_size, seed=int(s))
-                for x, s in zip(starts, seeds)
-            ]
-            self.scheduler = Scheduler(archive, emitters)
-        elif name == "map-elites":
-            # Each emitter its own initial layouts: a shared array would make the emitters' first batches equal.
-            emitters = [
-                GaussianEmitter(archive, sigma=spec.sigma0, initial_solutions=self._random(spec.initial),
-                                batch_size=spec.batch_size, seed=int(s))
-                for s in seeds
-            ]
-            self.scheduler = Scheduler(archive, emitters)
+        build = SCHEDULERS.get(spec.name)
+        self.scheduler: Scheduler | None = None if build is None else build(self, seeds)
+        self._step = {"random": self._random_step, "tung2023": self._tung2023_step}.get(spec.name,
+                                                                                      self._scheduler_step)
+
+    # ------------------------------------------------- pyribs' schedulers, by name
+    def _gradient_scheduler(self, seeds: np.ndarray) -> Scheduler:
+        """CMA-MEGA and CMA-MAEGA: gradient arborescence emitters (and the barrier switching emitter)."""
+        spec = self.spec
+        starts = self._starts(spec.emitters)
+        annealed = spec.name == "cma-maega"
+        if annealed and self._train_archive is None:
+            raise ValueError("cma-maega needs a train_archive (its annealed archive)")
+        main = self._train_archive if annealed and self._train_archive is not None else self.archive
+        emitters: list[EmitterBase] = [
+            GradientArborescenceEmitter(
+                main, x0=x, sigma0=spec.sigma0, lr=spec.lr, grad_opt="gradient_ascent",
+                ranker="imp" if annealed else "2imp", selection_rule="mu",
+                restart_rule="basic" if annealed else "no_improvement",
+                batch_size=spec.batch_size, seed=int(s),
+            )
+            for x, s in zip(starts, seeds)
+        ]
+        if self.problem.encoding.barriers:
+            # The objective has no gradient in a barrier's on/off switch: an emitter beside the gradient
+            # emitters mutates elites and toggles their barriers. The gradient emitters' first tell fills
+            # the archive before it first asks, so the first step adds its random initial layouts (`_fill`).
+            emitters.append(SwitchingEmitter(main, self.problem.encoding.switch_slice, spec.sigma0, self.x0,
+                                             spec.batch_size, int(self.rng.integers(2**31 - 1))))
+            self._fill = self._random(spec.initial)
+        return Scheduler(main, emitters, result_archive=self.archive if annealed else None)
+
+    def _cma_me_scheduler(self, seeds: np.ndarray) -> Scheduler:
+        """CMA-ME: evolution strategy emitters with two-stage improvement ranking."""
+        spec = self.spec
+        emitters: list[EmitterBase] = [
+            EvolutionStrategyEmitter(self.archive, x0=x, sigma0=spec.sigma0, ranker="2imp",
+                                     batch_size=spec.batch_size, seed=int(s))
+            for x, s in zip(self._starts(spec.emitters), seeds)
+        ]
+        return Scheduler(self.archive, emitters)
+
+    def _map_elites_scheduler(self, seeds: np.ndarray) -> Scheduler:
+        """MAP-Elites: Gaussian emitters, each from its own random initial layouts (a shared array would make
+        the emitters' first batches equal)."""
+        spec = self.spec
+        emitters: list[EmitterBase] = [
+            GaussianEmitter(self.archive, sigma=spec.sigma0, initial_solutions=self._random(spec.initial),
+                            batch_size=spec.batch_size, seed=int(s))
+            for s in seeds
+        ]
+        return Scheduler(self.archive, emitters)
 
     def _starts(self, count: int, tries: int = 64) -> list[np.ndarray]:
         """Where ``count`` emitters start: the baseline, then random feasible layouts (the baseline if none is found).
@@ -190,22 +201,25 @@ class Searcher:
             deadline: ``time.perf_counter()`` value after which tung2023's
                 hill climbing stops early (the other algorithms do one batch).
         """
-        name = self.spec.name
-        if self.scheduler is not None:
-            if self._fill is not None:  # the switching emitter's random initial layouts, before the gradients
-                self._add(self._fill)
-                self._fill = None
-            if name in ("cma-mega", "cma-maega"):
-                sols = self.scheduler.ask_dqd()
-                obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
-                self.scheduler.tell_dqd(obj, meas, jac)
-            sols = self.scheduler.ask()
-            obj, meas, _ = self.problem.values(sols)
-            self.scheduler.tell(obj, meas)
-        elif name == "random":
-            self._add(self._random(self.spec.batch_size * self.spec.emitters))
-        else:
-            self._tung2023_step(deadline)
+        self._step(deadline)
+
+    def _scheduler_step(self, deadline: float | None = None) -> None:
+        """One ask–tell of pyribs' scheduler (the gradient emitters' ask_dqd–tell_dqd first)."""
+        assert self.scheduler is not None  # set for every algorithm this step is chosen for
+        if self._fill is not None:  # the switching emitter's random initial layouts, before the gradients
+            self._add(self._fill)
+            self._fill = None
+        if self.spec.name in GRADIENT_ALGORITHMS:
+            sols = self.scheduler.ask_dqd()
+            obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
+            self.scheduler.tell_dqd(obj, meas, jac)
+        sols = self.scheduler.ask()
+        obj, meas, _ = self.problem.values(sols)
+        self.scheduler.tell(obj, meas)
+
+    def _random_step(self, deadline: float | None = None) -> None:
+        """Random search: one batch of random layouts per emitter."""
+        self._add(self._random(self.spec.batch_size * self.spec.emitters))
 
     # --------------------------------------------------- Tung et al.'s algorithm
     def _tung2023_step(self, deadline: float | None = None) -> None:
@@ -247,3 +261,18 @@ class Searcher:
                 trial[place] = self.rng.normal(0.0, RANDOM_SPREAD, 3)
             out.append(trial)
         return np.stack(out)
+
+
+#: The algorithms whose emitters follow the objective's gradient (the scheduler's ask_dqd–tell_dqd each step).
+GRADIENT_ALGORITHMS = frozenset({"cma-mega", "cma-maega"})
+
+#: The algorithms that run their own loop instead of pyribs' scheduler (:meth:`Searcher.step`).
+OWN_LOOPS = ("random", "tung2023")
+
+#: How each algorithm on pyribs' scheduler builds it, by name (the others are :data:`OWN_LOOPS`).
+SCHEDULERS: dict[str, Callable[[Searcher, np.ndarray], Scheduler]] = {
+    "cma-mega": Searcher._gradient_scheduler,
+    "cma-maega": Searcher._gradient_scheduler,
+    "cma-me": Searcher._cma_me_scheduler,
+    "map-elites": Searcher._map_elites_scheduler,
+}
