@@ -62,6 +62,7 @@ CONDITIONS = {
 def layout_figures(scene: Scene, model: HumanModel, draws: int, seed: int) -> dict[str, float]:
     """The objective, the exact objective, accuracy and mean P(true) on independent draws, and active barriers."""
     setup = resolve_human(scene, model)  # the model's own beta and spread (the scene's for the shortest path)
+    model = setup.model
     objective = TaskObjective.from_scene(scene, setup.beta)
     check = TaskObjective(scene.task, scene.goal_indices(), setup.beta, objective.penalty, FRACTIONS,
                           objective.start_mode, scene.turns, None, draws, seed)  # the human's steps only

@@ -97,6 +97,7 @@ def test_beta_and_clearance_precedence(tmp_path: Path) -> None:
     assert (setup.beta, setup.origin["beta"]) == (3.0, "scene")
     setup = resolve_human(Scene.from_file(explicit), model, beta=5.0, clearance=0.1)
     assert (setup.beta, setup.origin["beta"], setup.clearance) == (5.0, "command line", 0.1)
+    assert setup.model.clearance == 0.1 and model.clearance == 0.04  # the caller's model is not changed
     shortest = resolve_human(Scene.from_file(plain), "shortest-path")
     assert shortest.origin["beta"] == "scene default" and shortest.beta == 10.0
     with pytest.raises(ValueError, match="beta must be a positive finite number"):

@@ -18,6 +18,8 @@ A relative model path in a scene file is relative to the scene file.
 
 from __future__ import annotations
 
+import copy
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -101,7 +103,8 @@ def resolve_human(
     Args:
         scene: The scene.
         model: A model, its name or path; ``None`` takes the scene's ``[human] model`` (and its
-            ``[human] iterations``, for a trained model).
+            ``[human] iterations``, for a trained model). A model passed is left as it is: the setup's
+            model is a copy with the chosen clearance and spread.
         beta: β from the caller (e.g. ``--beta``), or ``None``.
         clearance: Clearance from the caller (e.g. ``--clearance``), or ``None``.
         spread: The draws' scale ``κ`` from the caller, or ``None``.
@@ -118,7 +121,7 @@ def resolve_human(
     from_scene = model is None
     if model is None:
         model = scene_model_path(scene)
-    human = model if isinstance(model, HumanModel) else load_model(model)
+    human = copy.copy(model) if isinstance(model, HumanModel) else load_model(model)  # the caller's stays as it is
     if from_scene and scene.spec.human.iterations is not None and isinstance(human, LearnedModel):
         human.iterations = int(scene.spec.human.iterations)
     trained = isinstance(human, LearnedModel)
