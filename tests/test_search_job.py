@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
 import re
+import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -29,13 +31,33 @@ ROOT = Path(__file__).resolve().parents[1]
 
 @contextmanager
 def stopping_after(iterations: int | None = None, states: int | None = None) -> Iterator[None]:
-    """Searches in the block stop as a first SIGINT would, after this many iterations (or schedule states)."""
-    saved = (job._Stop.after_iterations, job._Stop.after_states)
-    job._Stop.after_iterations, job._Stop.after_states = iterations, states
+    """Searches in the block get one SIGINT, as a person's Ctrl-C, once this many iterations (or schedule
+    states' searches) have ended."""
+    ended = [0]
+
+    def ended_one(count: int) -> None:
+        ended[0] += 1
+        if ended[0] == count:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    step, state_search = Searcher.step, job.search_state
+
+    def counted_step(self: Searcher, deadline: float | None = None) -> None:
+        step(self, deadline)
+        if iterations is not None:
+            ended_one(iterations)
+
+    def counted_state(*args, **kwargs):
+        result = state_search(*args, **kwargs)
+        if states is not None:
+            ended_one(states)
+        return result
+
+    Searcher.step, job.search_state = counted_step, counted_state  # type: ignore[method-assign]
     try:
         yield
     finally:
-        job._Stop.after_iterations, job._Stop.after_states = saved
+        Searcher.step, job.search_state = step, state_search  # type: ignore[method-assign]
 
 
 def tiny_config(tmp_path: Path, algorithm: str, iterations: int = 2) -> Path:

@@ -58,7 +58,7 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager, closing, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -142,16 +142,7 @@ class _Stop:
     search checkpoints what it has evaluated so far before it stops (a
     resume replays those evaluations and redoes the rest of that
     iteration).
-
-    Attributes:
-        after_iterations: Stop as a first signal would after this many
-            iterations of a search that is not a schedule's static phase
-            (``None``: only on a signal); tests of ``--resume`` set it.
-        after_states: Likewise, after this many states of a schedule search.
     """
-
-    after_iterations: ClassVar[int | None] = None
-    after_states: ClassVar[int | None] = None
 
     def __init__(self) -> None:
         self.requested = False
@@ -255,8 +246,8 @@ def _digest(config: SearchConfig, scene: Scene, model_name: str) -> str:
 
 
 def _static_search(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
-                   resume: bool, overwrite: bool, started: float, phase: bool = False) -> SearchResult:
-    """The search over items and one barrier set (see :func:`run_search`; ``phase``: a schedule's static phase).
+                   resume: bool, overwrite: bool, started: float) -> SearchResult:
+    """The search over items and one barrier set (see :func:`run_search`; also a schedule's static phase).
 
     Its stages: the problem (:func:`_problem`), a cluster if the config asks
     for one, the output folder's lock, the checkpoint to resume
@@ -280,8 +271,7 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
         if compiled_here() and evaluator is None:  # a cold cache: the rest compiles now, not under the progress bar
             _warm_up(definition, encoding, config.seed, jacobian=alg.name in ("cma-mega", "cma-maega"))
         searcher = Searcher(alg, problem, archive, encoding.encode(scene), config.seed, train_archive)
-        iteration, searched = _loop(config, searcher, problem, archive, ckpt, digest, replayed, before, progress,
-                                    None if phase else _Stop.after_iterations)
+        iteration, searched = _loop(config, searcher, problem, archive, ckpt, digest, replayed, before, progress)
         report = _write_outputs(config, config_path, scene, setup, problem, archive, out, baseline, iteration,
                                 searched, time.perf_counter() - started, log)
         ckpt.unlink(missing_ok=True)
@@ -445,7 +435,7 @@ def _verify_replayed(ckpt: Path, problem: LayoutProblem, archive: GridArchive, c
 
 
 def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, archive: GridArchive, ckpt: Path,
-          digest: str, replayed: int, before: float, progress: bool, after: int | None) -> tuple[int, float]:
+          digest: str, replayed: int, before: float, progress: bool) -> tuple[int, float]:
     """Search until the budget is spent; returns the iterations run and the search's seconds (resumed ones included).
 
     Checkpoints every ``checkpoint_every`` iterations and on a signal
@@ -453,7 +443,7 @@ def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, arch
     iterations) the longer checkpoint on disk is kept.
 
     Raises:
-        KeyboardInterrupt: After a signal (or ``after`` iterations), once checkpointed.
+        KeyboardInterrupt: After a signal, once checkpointed.
         ConfigError: The checkpoint holds more evaluations than the budget.
     """
     budget = config.budget
@@ -496,7 +486,7 @@ def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, arch
                             coverage=f"{float(stats.coverage):.3f}",
                             best=f"{float(stats.obj_max):.2f}" if stats.obj_max is not None else "-")
             bar.update(1)
-            interrupted = stop.requested or (after is not None and iteration >= after)
+            interrupted = stop.requested
             # While replaying, the checkpoint on disk holds more than this run has redone: keep it.
             if (interrupted or iteration % config.checkpoint_every == 0) and iteration >= replayed:
                 save(iteration)
@@ -535,7 +525,7 @@ def _schedule_phases(config_path: Path, config: SearchConfig, out: Path, progres
     })
     if state is None:
         static = _static_search(config_path, static_config, out / "static", progress, log, resume, overwrite,
-                                started, phase=True)
+                                started)
         assert static.archive is not None
         best = static.archive.best_elite
         if best is None:
@@ -563,7 +553,6 @@ def _schedule_phases(config_path: Path, config: SearchConfig, out: Path, progres
     log(f"searching the barriers of {len(states)} task states with "
         f"{'no limit on' if evaluations is None else evaluations} evaluations")
     results: list[StateResult] = []
-    run_here = 0
     bar = tqdm(total=len(states), desc="barriers per state", unit="state", disable=not progress)
     static_values = static_terms(fixed, setup.model, setup.beta, states)
     gaps = [max(0.0, state_ceiling(whole.for_states([done])) - value) for done, value in zip(states, static_values)]
@@ -588,11 +577,9 @@ def _schedule_phases(config_path: Path, config: SearchConfig, out: Path, progres
                 finished[done] = result
                 state["states"].append(result.to_state())
                 save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
-                run_here += 1
             results.append(finished[done])
             bar.update(1)
-            due = stop.requested or (_Stop.after_states is not None and run_here >= _Stop.after_states)
-            if due and len(results) < len(states):
+            if stop.requested and len(results) < len(states):
                 bar.close()
                 raise KeyboardInterrupt(f"search stopped after {len(finished)} of {len(states)} states' searches; "
                                         "resume with --resume")
