@@ -125,6 +125,18 @@ def _costs(tables: bool, warm_iterations: int) -> str:
     return "table" if tables else f"solves, {warm_iterations} iterations"
 
 
+def tabletop_goals(goals: int) -> tuple[Scene, list[np.ndarray], np.random.Generator]:
+    """The shipped tabletop, ``goals`` goal points (its cubes, then seeded points on the table in reach) and the
+    generator that drew them (seeded by ``goals``; the stream draws on from it)."""
+    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
+    points = [np.asarray(p) for p in scene.item_positions]
+    rng = np.random.default_rng(goals)
+    (x0, y0), (x1, y1) = scene.bounds
+    while len(points) < goals:
+        points.append(rng.uniform([x0 + 0.05, y0 + 0.15], [x1 - 0.05, y1 - 0.03]))
+    return scene, points[:goals], rng
+
+
 def adaptive_latency(goals: int, updates: int, alone: bool = False) -> dict:
     """``update`` latency of the belief over the reaching model and the straight line, as :func:`latency` times one.
 
@@ -138,13 +150,7 @@ def adaptive_latency(goals: int, updates: int, alone: bool = False) -> dict:
     from legibml.human import ShortestPathModel
 
     model = LearnedModel.load(ROOT / "models" / "reaching.pt")
-    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
-    points = [np.asarray(p) for p in scene.item_positions]
-    rng = np.random.default_rng(goals)
-    (x0, y0), (x1, y1) = scene.bounds
-    while len(points) < goals:
-        points.append(rng.uniform([x0 + 0.05, y0 + 0.15], [x1 - 0.05, y1 - 0.03]))
-    points = points[:goals]
+    scene, points, rng = tabletop_goals(goals)
     named = {f"goal-{i}": p for i, p in enumerate(points)}
     t0 = time.perf_counter()
     straight = ShortestPathModel()
@@ -183,13 +189,7 @@ def latency(goals: int, updates: int, tables: bool, warm_iterations: int) -> dic
     load time includes the tables' solves.
     """
     model = LearnedModel.load(ROOT / "models" / "reaching.pt")
-    scene = Scene.from_file(ROOT / "search" / "scenes" / "tabletop.toml")
-    points = [np.asarray(p) for p in scene.item_positions]
-    rng = np.random.default_rng(goals)
-    (x0, y0), (x1, y1) = scene.bounds
-    while len(points) < goals:
-        points.append(rng.uniform([x0 + 0.05, y0 + 0.15], [x1 - 0.05, y1 - 0.03]))
-    points = points[:goals]
+    scene, points, rng = tabletop_goals(goals)
     t0 = time.perf_counter()
     predictor = GoalPredictor(model, {f"goal-{i}": p for i, p in enumerate(points)}, scene.to_batch(),
                               warm_iterations=warm_iterations, tables=tables)
