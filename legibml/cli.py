@@ -794,19 +794,8 @@ def _add_adaptation(parser: argparse.ArgumentParser) -> None:
                         "a set of models it does not list gets a uniform prior and each model's own beta)")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser of the ``legibml`` command."""
-    parser = argparse.ArgumentParser(
-        prog="legibml",
-        description="Legible human-robot workspaces: score layouts, learn human motion, search, predict.",
-    )
-    parser.add_argument("--version", action="version", version=f"legibml {__version__}")
-    parser.add_argument("--threads", type=_positive_int, default=None, metavar="N",
-                        help=f"torch threads of this process, and of the shortest-path model's compiled loops "
-                        f"(default ${THREADS_ENV} or 1: the batched tensor work is small, and more threads than "
-                        "free cores slow it down many times)")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _score_parser(sub: Any) -> None:
+    """``legibml score``'s arguments."""
     score = sub.add_parser(
         "score",
         help="print a scene's legibility objective and its per-state breakdown",
@@ -837,6 +826,9 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--plot", type=Path, default=None, metavar="PATH", help="write a PNG of the scene and its paths")
     score.set_defaults(func=_cmd_score)
 
+
+def _evaluate_parser(sub: Any) -> None:
+    """``legibml evaluate``'s arguments."""
     evaluate = sub.add_parser(
         "evaluate",
         help="goal prediction on recorded trajectories: accuracy, log-probability, Brier score",
@@ -878,6 +870,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_adaptation(evaluate)
     evaluate.set_defaults(func=_cmd_evaluate)
 
+
+def _predict_parser(sub: Any) -> None:
+    """``legibml predict``'s arguments."""
     predict = sub.add_parser(
         "predict",
         help="online goal prediction: a JSON-lines stream, or a replay of recordings",
@@ -910,6 +905,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="replay: a PNG of the belief in the true goal over time for a few trajectories")
     predict.set_defaults(func=_cmd_predict)
 
+
+def _train_parser(sub: Any) -> None:
+    """``legibml train``'s arguments."""
     train = sub.add_parser(
         "train",
         help="learn a human cost function from recorded trajectories (inverse optimal control)",
@@ -925,6 +923,9 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--force", action="store_true", help="replace a shipped model (models/NAME.pt) and its card")
     train.set_defaults(func=_cmd_train)
 
+
+def _search_parser(sub: Any) -> None:
+    """``legibml search``'s arguments."""
     search = sub.add_parser(
         "search",
         help="search layouts and AR barriers for legibility (MAP-Elites family, pyribs)",
@@ -949,6 +950,9 @@ def build_parser() -> argparse.ArgumentParser:
     override.add_argument("--seed", type=_non_negative_int, default=None, help="the search's random seed")
     search.set_defaults(func=_cmd_search)
 
+
+def _study_parser(sub: Any) -> None:
+    """``legibml study``'s arguments."""
     study = sub.add_parser(
         "study",
         help="simulate the paper's study (H1 tabletop, H3 warehouse) in closed loop, with a robot on the predictor",
@@ -979,6 +983,9 @@ def build_parser() -> argparse.ArgumentParser:
     logs.add_argument("--scene", type=Path, help="a bag's predictor: the scene (its goals and task)")
     study.set_defaults(func=_cmd_study)
 
+
+def _demo_parser(sub: Any) -> None:
+    """``legibml demo``'s arguments."""
     demo = sub.add_parser("demo", help="a short tabletop search on the shipped defaults; prints where its pictures are")
     demo.add_argument("--iterations", type=_positive_int, default=None,
                       help="search iterations (default: search/tabletop.toml's budget)")
@@ -986,6 +993,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--quiet", action="store_true", help="no progress bar")
     demo.set_defaults(func=_cmd_demo)
 
+
+def _export_parser(sub: Any) -> None:
+    """``legibml export``'s arguments."""
     export = sub.add_parser(
         "export",
         help="barriers for an AR display: a versioned JSON message or a glTF binary",
@@ -999,6 +1009,9 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--height", type=_positive, default=0.15, help="barrier height in metres (default 0.15)")
     export.set_defaults(func=_cmd_export)
 
+
+def _view_parser(sub: Any) -> None:
+    """``legibml view``'s arguments."""
     view = sub.add_parser(
         "view",
         help="serve a 3-D view of a scene in a browser, or an AR session on a headset (WebXR)",
@@ -1031,9 +1044,36 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--listen", action="append", metavar="ENDPOINT", help="with zenoh: endpoint to listen on")
     view.set_defaults(func=_cmd_view)
 
+
+def _schema_parser(sub: Any) -> None:
+    """``legibml schema``'s arguments."""
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
     schema.add_argument("-o", "--output", type=Path, default=None, help="write it to this file")
     schema.set_defaults(func=_cmd_schema)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``legibml`` command."""
+    parser = argparse.ArgumentParser(
+        prog="legibml",
+        description="Legible human-robot workspaces: score layouts, learn human motion, search, predict.",
+    )
+    parser.add_argument("--version", action="version", version=f"legibml {__version__}")
+    parser.add_argument("--threads", type=_positive_int, default=None, metavar="N",
+                        help=f"torch threads of this process, and of the shortest-path model's compiled loops "
+                        f"(default ${THREADS_ENV} or 1: the batched tensor work is small, and more threads than "
+                        "free cores slow it down many times)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _score_parser(sub)
+    _evaluate_parser(sub)
+    _predict_parser(sub)
+    _train_parser(sub)
+    _search_parser(sub)
+    _study_parser(sub)
+    _demo_parser(sub)
+    _export_parser(sub)
+    _view_parser(sub)
+    _schema_parser(sub)
     return parser
 
 
