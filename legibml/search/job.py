@@ -75,7 +75,7 @@ from legibml.human import HumanSetup, LearnedModel, resolve_human
 from legibml.lock import FolderLock
 from legibml.legibility import ScheduleObjective, TaskObjective
 from legibml.scene import Scene, done_names
-from legibml.search.algorithms import Searcher
+from legibml.search.algorithms import GRADIENT_ALGORITHMS, Searcher
 from legibml.search.config import DistributedSpec, SearchConfig, load_search_config
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import MEASURES
@@ -269,7 +269,7 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
         with torch.no_grad():
             baseline = float(problem.objective(scene.to_batch(), setup.model)[0])
         if compiled_here() and evaluator is None:  # a cold cache: the rest compiles now, not under the progress bar
-            _warm_up(definition, encoding, config.seed, jacobian=alg.name in ("cma-mega", "cma-maega"))
+            _warm_up(definition, encoding, config.seed, jacobian=alg.name in GRADIENT_ALGORITHMS)
         searcher = Searcher(alg, problem, archive, encoding.encode(scene), config.seed, train_archive)
         iteration, searched = _loop(config, searcher, problem, archive, ckpt, digest, replayed, before, progress)
         report = _write_outputs(config, config_path, scene, setup, problem, archive, out, baseline, iteration,
