@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -18,6 +17,7 @@ from legibml.human import ShortestPathModel, load_model
 from legibml.scene import Scene
 from legibml.search import LayoutEncoding, LayoutProblem, load_search_config, run_search
 from legibml.search.distributed import DaskEvaluator
+from tests.network import free_port
 
 MEASURES = ["min_item_distance", "active_barriers"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -123,9 +123,7 @@ def test_search_on_dask_equals_serial(tmp_path: Path, algorithm: str, cluster: D
 
 
 def test_unreachable_scheduler_names_the_field(tmp_path: Path) -> None:
-    with socket.socket() as s:  # a local port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), f"tcp://127.0.0.1:{port}")
     config.write_text(config.read_text() + "connect_timeout = 1\n")
     with pytest.raises(ConfigError, match=r"cma-me-dask.toml: distributed.scheduler_address: cannot reach a Dask "
@@ -173,9 +171,7 @@ def test_a_malformed_scheduler_address_is_a_clear_error(tmp_path: Path, address:
 
 
 def test_an_unreachable_scheduler_ends_the_command_with_one_line(tmp_path: Path) -> None:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     config = distributed_config(tiny_config(tmp_path, "cma-me", iterations=1), f"tcp://127.0.0.1:{port}")
     config.write_text(config.read_text() + "connect_timeout = 1\n")
     job = subprocess.run([sys.executable, "-m", "legibml", "search", str(config), "--out", str(tmp_path / "out"),

@@ -23,6 +23,7 @@ from legibml.human import LearnedModel, ShortestPathModel
 from legibml.predictor import GoalPredictor, _Reach
 from legibml.stream import ECHO_LIMIT, check_name, handle, run_lines
 from legibml.viewer.feed import LiveFeed, read_lines
+from tests.network import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLETOP = ROOT / "search" / "scenes" / "tabletop.toml"
@@ -134,14 +135,10 @@ def test_predict_on_stdin_answers_every_line_under_strict_decoding() -> None:
 
 
 def test_zenoh_answers_every_hostile_payload_on_the_belief_key() -> None:
-    import socket
-
     zenoh = pytest.importorskip("zenoh")
     from legibml.stream import serve, zenoh_config
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     stop, ready = threading.Event(), threading.Event()
     server = threading.Thread(target=serve, args=(_predictor(), "hostile", stop, [endpoint]), kwargs={"ready": ready})

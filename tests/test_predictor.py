@@ -16,6 +16,7 @@ from legibml.evaluation import evaluate_goal_prediction
 from legibml.observation import data_scene
 from legibml.human import ShortestPathModel
 from legibml.predictor import GoalPredictor, replay
+from tests.network import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLETOP = ROOT / "search" / "scenes" / "tabletop.toml"
@@ -166,16 +167,13 @@ def test_top_level_import() -> None:
 
 def test_zenoh_round_trip_on_loopback() -> None:
     """A served predictor answers observations published on legibml/NAME/observation, on 127.0.0.1 only."""
-    import socket
     import threading
     import time
 
     zenoh = pytest.importorskip("zenoh")
     from legibml.stream import serve, zenoh_config
 
-    with socket.socket() as probe:  # a free loopback port
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     stop, ready = threading.Event(), threading.Event()
     server = threading.Thread(target=serve, args=(_predictor(), "test", stop, [endpoint]), kwargs={"ready": ready})
@@ -206,7 +204,6 @@ def test_zenoh_round_trip_on_loopback() -> None:
 
 def test_predict_serve_ends_with_one_line_on_a_bad_endpoint_and_130_on_ctrl_c(tmp_path: Path) -> None:
     import signal
-    import socket
     import subprocess
     import sys
 
@@ -216,9 +213,7 @@ def test_predict_serve_ends_with_one_line_on_a_bad_endpoint_and_130_on_ctrl_c(tm
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith(
         "legibml: error: <command line>: --listen: not a Zenoh endpoint: nonsense"), bad.stderr
     assert "Traceback" not in bad.stderr
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
+    port = free_port()
     job = subprocess.Popen([*base, "--listen", f"tcp/127.0.0.1:{port}"], stderr=subprocess.PIPE, text=True)
     assert job.stderr is not None
     line = job.stderr.readline()
