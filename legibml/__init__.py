@@ -8,17 +8,17 @@ with human motion models and an online goal predictor.
 __version__ = "0.1.0"
 
 
-def __getattr__(name: str) -> object:
-    """``legibml.GoalPredictor`` and ``legibml.AdaptivePredictor``, imported on first use (``import legibml`` stays light)."""
-    if name == "GoalPredictor":
-        from legibml.predictor import GoalPredictor
+from typing import TYPE_CHECKING
 
-        return GoalPredictor
-    if name == "AdaptivePredictor":
-        from legibml.adaptation import AdaptivePredictor
+from legibml.lazy import lazy_names
 
-        return AdaptivePredictor
-    raise AttributeError(f"module 'legibml' has no attribute {name!r}")
+if TYPE_CHECKING:
+    from legibml.adaptation import AdaptivePredictor
+    from legibml.predictor import GoalPredictor
+
+#: ``legibml.GoalPredictor`` and ``legibml.AdaptivePredictor``, imported on first use (``import legibml`` stays
+#: light).
+__getattr__ = lazy_names(__name__, {"GoalPredictor": "predictor", "AdaptivePredictor": "adaptation"})
 
 
 __all__ = ["AdaptivePredictor", "GoalPredictor", "__version__"]

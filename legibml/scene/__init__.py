@@ -6,8 +6,9 @@ Each name is imported from its module on first use (PEP 562), so that
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from legibml.lazy import lazy_names
 
 if TYPE_CHECKING:
     from legibml.scene.batch import Polygons, SceneBatch, merge_barriers
@@ -21,12 +22,7 @@ _MODULES = {"Polygons": "batch", "SceneBatch": "batch", "merge_barriers": "batch
             "SceneSpec": "schema", "json_schema": "schema"}
 
 
-def __getattr__(name: str) -> object:
-    """A public name, imported from its module on first use (and kept here for the next)."""
-    if name not in _MODULES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = globals()[name] = getattr(importlib.import_module(f"{__name__}.{_MODULES[name]}"), name)
-    return value
+__getattr__ = lazy_names(__name__, _MODULES)
 
 
 __all__ = ["Polygons", "Scene", "SceneBatch", "SceneSpec", "Schedule", "ScheduleEntry", "done_names", "json_schema",

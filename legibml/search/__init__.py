@@ -7,8 +7,9 @@ loads without torch or pyribs.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from legibml.lazy import lazy_names
 
 if TYPE_CHECKING:
     from legibml.search.config import ALGORITHMS, SearchConfig, load_search_config
@@ -23,12 +24,7 @@ _MODULES = {"ALGORITHMS": "config", "SearchConfig": "config", "load_search_confi
             "measure_values": "measures", "LayoutProblem": "problem", "ReplayMismatch": "problem"}
 
 
-def __getattr__(name: str) -> object:
-    """A public name, imported from its module on first use (and kept here for the next)."""
-    if name not in _MODULES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = globals()[name] = getattr(importlib.import_module(f"{__name__}.{_MODULES[name]}"), name)
-    return value
+__getattr__ = lazy_names(__name__, _MODULES)
 
 
 __all__ = [
