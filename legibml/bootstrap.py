@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,6 +47,17 @@ class PairedDifference:
     level: float
     resamples: int
     units: int
+
+    def to_json(self, fractions: Sequence[float]) -> dict[str, Any]:
+        """``{"units", "resamples", "level", "fractions": [{"fraction", "accuracy", "mean_log_prob", "ece"}, ...],
+        "pooled_ece"}`` (each interval a ``[lo, hi]`` list; ``fractions`` are those the intervals are of)."""
+        return {
+            "units": self.units, "resamples": self.resamples, "level": self.level,
+            "fractions": [{"fraction": f, "accuracy": list(acc), "mean_log_prob": None if lp is None else list(lp),
+                           "ece": list(ece)} for f, acc, lp, ece in zip(fractions, self.accuracy, self.mean_log_prob,
+                                                                       self.ece)],
+            "pooled_ece": list(self.pooled_ece),
+        }
 
 
 def resample_counts(blocks: np.ndarray, resamples: int, seed: int) -> np.ndarray:

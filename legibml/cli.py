@@ -407,13 +407,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     blocks = [t.group for t in dataset] if args.resample_by == "group" else None
     for name in names[1:] if args.resamples else []:
         d = paired_bootstrap(posteriors[names[0]], posteriors[name], truth, blocks, resamples=args.resamples)
-        notes[name]["difference"] = {
-            "against": names[0], "by": args.resample_by, "units": d.units, "resamples": d.resamples, "level": d.level,
-            "fractions": [{"fraction": f, "accuracy": list(acc), "mean_log_prob": None if lp is None else list(lp),
-                           "ece": list(ece)} for f, acc, lp, ece in zip(args.fractions, d.accuracy, d.mean_log_prob,
-                                                                       d.ece)],
-            "pooled_ece": list(d.pooled_ece),
-        }
+        notes[name]["difference"] = {"against": names[0], "by": args.resample_by, **d.to_json(args.fractions)}
     report: dict[str, Any] = {
         "n": len(dataset),
         "results": results_to_json(first),
@@ -496,13 +490,7 @@ def _adaptive_report(args: argparse.Namespace, dataset: Any, costs: list[Any], b
         block["difference"] = []
         for name, logp in posteriors.items():
             d = paired_bootstrap(logp, run.log_posterior, truth, blocks, resamples=args.resamples)
-            block["difference"].append({
-                "against": name, "by": args.resample_by, "units": d.units, "resamples": d.resamples,
-                "level": d.level,
-                "fractions": [{"fraction": f, "accuracy": list(acc), "mean_log_prob": None if lp is None else list(lp),
-                               "ece": list(ece)} for f, acc, lp, ece in zip(args.fractions, d.accuracy,
-                                                                           d.mean_log_prob, d.ece)],
-                "pooled_ece": list(d.pooled_ece)})
+            block["difference"].append({"against": name, "by": args.resample_by, **d.to_json(args.fractions)})
     return block
 
 
