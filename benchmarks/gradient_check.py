@@ -10,7 +10,9 @@ no gradient). The model runs at its search settings: the values at the
 job's L-BFGS iterations (``model_iterations``, else the model's own), the
 gradients (and so the differences of the same function) with
 ``HumanModel.for_gradients`` (at least 300). Prints, per layout, the relative error ``|g − d| / |d|`` and
-the cosine between them at two step sizes, and writes
+the cosine between them at two step sizes, the relative error against each
+coordinate's Theil–Sen slope of 11 values within the step (robust to an
+isolated value where the optimiser settles in another local optimum), and writes
 ``results/gradient_check.json``.
 
 With ``--scan N``, each layout's smooth objective is also evaluated at ``N``
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import theilslopes
 
 from _common import machine
 from legibml.human import resolve_human
@@ -47,28 +50,32 @@ def gradient(problem: LayoutProblem, x: np.ndarray) -> np.ndarray:
     return grad
 
 
-def check(problem: LayoutProblem, x: np.ndarray, full: np.ndarray, step: float) -> tuple[float | None, float | None]:
-    """Relative error and cosine of the gradient ``full`` (:func:`gradient`) against central differences at ``x``.
+def check(problem: LayoutProblem, x: np.ndarray, full: np.ndarray,
+          step: float) -> tuple[float | None, float | None, float | None]:
+    """Relative error and cosine of the gradient ``full`` (:func:`gradient`) against central differences at ``x``,
+    and the relative error against each coordinate's Theil–Sen slope (the median of the pairwise slopes) of
+    the values at 11 points spaced ``step / 5`` within ``±step``: robust to the isolated values that an
+    optimiser's other local optimum lifts or lowers, which a central difference takes whole.
 
-    ``None`` for both where both vanish (e.g. every barrier off while only barriers move).
+    ``None`` for all three where both vanish (e.g. every barrier off while only barriers move).
     """
     enc = problem.encoding
     columns = [j for j in range(enc.solution_dim) if not enc.switch_slice.start <= j < enc.switch_slice.stop]
     grad = full[columns]
-    trials = []
-    for j in columns:
-        for sign in (1.0, -1.0):
-            y = x.copy()
-            y[j] += sign * step
-            trials.append(y)
+    offsets = np.linspace(-step, step, 11)
+    trials = np.repeat(x[None], len(columns) * len(offsets), 0).reshape(len(columns), len(offsets), -1)
+    for i, j in enumerate(columns):
+        trials[i, :, j] += offsets
     with torch.no_grad():
-        values = problem.smooth_values(torch.as_tensor(np.stack(trials)))[:, 0].numpy()
-    diff = (values[0::2] - values[1::2]) / (2 * step)
-    if not np.any(diff) and not np.any(grad):
-        return None, None
+        values = problem.smooth_values(torch.as_tensor(trials.reshape(-1, x.shape[0])))[:, 0].numpy()
+    values = values.reshape(len(columns), len(offsets))
+    diff = (values[:, -1] - values[:, 0]) / (2 * step)
+    robust = np.array([theilslopes(v, offsets).slope for v in values])
+    if np.allclose(values, values[:, 5:6], rtol=1e-12, atol=1e-9) and np.allclose(grad, 0.0, atol=1e-9):
+        return None, None, None
     relative = float(np.linalg.norm(grad - diff) / max(np.linalg.norm(diff), 1e-12))
     cosine = float(grad @ diff / max(np.linalg.norm(grad) * np.linalg.norm(diff), 1e-12))
-    return relative, cosine
+    return relative, cosine, float(np.linalg.norm(grad - robust) / max(np.linalg.norm(robust), 1e-12))
 
 
 def scan(problem: LayoutProblem, x: np.ndarray, grad: np.ndarray, spacing: float, points: int) -> dict[str, object]:
@@ -116,11 +123,11 @@ def main() -> None:
             name = "baseline" if i == 0 else f"random {i}"
             grad = gradient(problem, x)
             for step in args.steps:
-                relative, cosine = check(problem, x, grad, step)
+                relative, cosine, robust = check(problem, x, grad, step)
                 rows.append({"job": job, "model": model, "layout": name, "step": step, "relative_error": relative,
-                             "cosine": cosine})
+                             "cosine": cosine, "relative_error_theil_sen": robust})
                 text = "no dependence (both zero)" if relative is None else \
-                    f"relative error {relative:7.3f}, cosine {cosine:6.3f}"
+                    f"relative error {relative:7.3f}, cosine {cosine:6.3f}; against the Theil–Sen slopes {robust:7.3f}"
                 print(f"{job:9s} {name:9s} h={step:.0e}: {text}", flush=True)
             if args.scan:
                 line = scan(problem, x, grad, min(args.steps), args.scan)

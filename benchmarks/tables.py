@@ -151,13 +151,17 @@ def gradient_check(sources: tuple[str, ...] = ("gradient_check.json", "gradient_
     """Relative error and cosine of the search gradient against central differences, per job, layout and step."""
     rows = [r for source in sources for r in _load(source)["rows"] if "step" in r]
     steps = sorted({r["step"] for r in rows}, reverse=True)
-    lines = [_header(["job", "model", "layout", *(f"relative error, h = {s:g}" for s in steps),
-                      *(f"cosine, h = {s:g}" for s in steps)])]
+    fields = ["relative_error", "cosine"]
+    names = [*(f"relative error, h = {s:g}" for s in steps), *(f"cosine, h = {s:g}" for s in steps)]
+    if any("relative_error_theil_sen" in r for r in rows):  # against Theil–Sen slopes of 11 values within ±h
+        fields.append("relative_error_theil_sen")
+        names += [f"relative error to the Theil–Sen slope, h = {s:g}" for s in steps]
+    lines = [_header(["job", "model", "layout", *names])]
     keys = list(dict.fromkeys((r["job"], r["model"], r["layout"]) for r in rows))
     for job, model, layout in keys:
         by_step = {r["step"]: r for r in rows if (r["job"], r["model"], r["layout"]) == (job, model, layout)}
         cells = [job, model, layout]
-        for field in ("relative_error", "cosine"):
+        for field in fields:
             for s in steps:
                 value = by_step.get(s, {}).get(field)
                 cells.append("no dependence" if value is None and s in by_step else _num(value))

@@ -214,3 +214,58 @@ def test_expected_surrogate_gradient_matches_central_differences(kind: str) -> N
     numeric = float((plus - minus) / (2 * step))
     analytic = float(grad @ direction)
     assert analytic == pytest.approx(numeric, rel=0.1, abs=1e-3)
+
+
+def test_autograd_schur_complement_matches_the_compiled_expansion() -> None:
+    """The recorded curvature the surrogate differentiates (``LearnedModel.schur_complement``) and the compiled
+    expansion's, by finite differences of the compiled gradient, are the same matrices, with and without a
+    heading."""
+    model = _reaching()
+    batch = Scene.from_file(SCENES / "tabletop-barriers.toml").to_batch()
+    q = torch.tensor([[[0.25, 0.12, 0.04], [0.36, 0.1, 0.03]]], dtype=torch.float64)
+    h = torch.nn.functional.normalize(torch.tensor([[[0.2, 1.0, 0.3], [-0.4, 1.0, 0.2]]], dtype=torch.float64), dim=-1)
+    goals = batch.items[:, :4]
+    context = model.context(batch)
+    for heading in (h, None):
+        with torch.no_grad():
+            paths = model.plan(batch, q, goals, heading=heading)
+        rows = paths.waypoints.reshape(8, *paths.waypoints.shape[-2:])
+        head = None if heading is None else heading[:, :, None, :].expand(1, 2, 4, 3).reshape(8, 3)
+        compiled = learned_expansion(rows, torch.zeros(8, dtype=torch.int64), context, model.coefficients, head)
+        recorded = model.schur_complement(rows[None], context, None if head is None else head[None])[0]
+        assert recorded.shape == compiled.hessian.shape
+        scale = compiled.hessian.abs().amax((-1, -2), keepdim=True)
+        assert ((recorded.detach() - compiled.hessian).abs() / scale).max() < 1e-3  # the compiled step: ~1e-4
+
+
+def test_walking_surrogate_gradient_follows_the_curvature() -> None:
+    """A walking model's costs-to-go depend on the heading, and the curvature of their expansions moves with the
+    layout (the cost's third derivatives): the warehouse job's smooth objective at a random layout with barriers
+    against central differences, within 2 %."""
+    from legibml.human import resolve_human
+    from legibml.search import LayoutEncoding, LayoutProblem, load_search_config
+
+    config = load_search_config(ROOT / "search" / "warehouse.toml")
+    scene = Scene.from_file(ROOT / "search" / config.scene)
+    setup = resolve_human(scene, ROOT / "models" / "walking.pt")
+    setup.model.iterations = config.model_iterations or setup.model.iterations
+    layout = config.layout
+    encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=tuple(layout.barrier_size),
+                              move_items=layout.move_items)
+    objective = TaskObjective.from_scene(scene, setup.beta).with_draws(16, 0)
+    problem = LayoutProblem(scene, setup.model, encoding, list(config.archive.measures),
+                            config.algorithm.temperature, config.algorithm.constraint_weight, objective=objective,
+                            beta=setup.beta)
+    draws = encoding.sample(120, np.random.default_rng(0), p_on=1.0)
+    x0 = torch.as_tensor(draws[encoding.feasible(draws)][0], dtype=torch.float64)
+    x = x0.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(problem.smooth_values(x[None])[0, 0], x)
+    direction = grad.detach().clone()
+    direction[encoding.switch_slice] = 0.0
+    direction = direction / direction.norm()
+    step = 1e-3
+    with torch.no_grad():
+        plus, minus = problem.smooth_values(torch.stack([x0 + step * direction, x0 - step * direction]))[:, 0]
+    numeric = float((plus - minus) / (2 * step))
+    assert numeric > 1.0  # the objective depends on the layout here
+    assert float(grad @ direction) == pytest.approx(numeric, rel=0.02)

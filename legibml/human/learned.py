@@ -512,7 +512,8 @@ class LearnedModel(HumanModel):
         (:func:`~legibml.human.expansion.learned_expansion`); see :meth:`HumanModel.cost_to_go_expansion`.
 
         The value and the cone's offset are differentiable in the sources, targets and scene (the envelope
-        theorem); the slope, gradient and Hessian are the compiled ones, held.
+        theorem); the gradient, slope and Hessian keep the compiled values, with the layout derivatives of their
+        autograd twins (:meth:`_envelope_gradient`, :meth:`_curvature`).
         """
         context = self.context(scene)
         differentiable = _records(self._lift(sources), self._lift(targets),
@@ -537,8 +538,9 @@ class LearnedModel(HumanModel):
             gradient = gradient.index_copy(0, rows, found.gradient)
             hessian = hessian.index_copy(0, rows, found.hessian)
         gradient, hessian = gradient.reshape(b, p, t, e), hessian.reshape(b, p, t, e, e)
-        if differentiable and len(rows):  # the envelope gradient as a function of the layout, through the optima
+        if differentiable and len(rows):  # the envelope gradient and the curvature as functions of the layout
             gradient = self._envelope_gradient(paths, context, heading, rows, gradient)
+            hessian = self._curvature(paths, context, heading, rows, hessian)
         offset = self._lift(sources)[:, :, None, :] - self._lift(targets)[:, None, :, :]  # the cone about the goal
         slope = gradient[..., :d].norm(dim=-1)
         return CostExpansion(paths.cost, gradient, hessian).with_cone(offset, slope)
@@ -562,6 +564,66 @@ class LearnedModel(HumanModel):
         parts = [torch.zeros_like(w) if g is None else g for g, w in zip(found, wrt)]
         exact = torch.cat([parts[0][..., 0, :]] + parts[1:], -1).reshape(b * p * t, -1)
         return gradient.reshape(b * p * t, -1).index_copy(0, rows, exact.index_select(0, rows)).reshape(gradient.shape)
+
+    def schur_complement(self, waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
+        """``(B, R, E, E)`` the cost-to-go's Hessian in ``u = (x_0, h)`` at optima, by autograd, differentiably.
+
+        ``C_uu − C_uy C_yy⁻¹ C_yu`` of the cost's Hessian in ``(x_0, h, y)``
+        (``y`` the interior waypoints), as
+        :func:`~legibml.human.expansion.learned_expansion` takes it by
+        compiled differences, but recorded: its derivative takes the cost's
+        third derivatives and, through optima that carry the implicit
+        function theorem's derivative (:meth:`plan`), follows the layout. A
+        row whose interior block is not positive definite takes ``C_uu``, as
+        the compiled one does.
+
+        Args:
+            waypoints: ``(B, R, L + 1, D)`` optimal trajectories (finite), metres.
+            context: Their layouts' geometry.
+            heading: ``(B, R, D)`` incoming headings, or ``None`` (``u = x_0``, ``E = D``).
+
+        Returns:
+            The symmetric matrices (``E = 2D`` with a heading).
+        """
+        b, r, n, d = waypoints.shape
+        with torch.enable_grad():
+            moves = [torch.zeros_like(waypoints[..., :1, :], requires_grad=True),
+                     torch.zeros_like(waypoints[..., 1:-1, :], requires_grad=True)]
+            if heading is not None:
+                moves.insert(1, torch.zeros_like(heading, requires_grad=True))
+            path = torch.cat([waypoints[..., :1, :] + moves[0], waypoints[..., 1:-1, :] + moves[-1],
+                              waypoints[..., -1:, :]], -2)
+            cost = self.cost(path, context, None if heading is None else heading + moves[1])
+            grad = torch.cat([g.reshape(b, r, -1) for g in torch.autograd.grad(cost.sum(), moves, create_graph=True)],
+                             -1)  # (B, R, E + (L − 1) D)
+            nv = grad.shape[-1]
+            basis = torch.eye(nv, dtype=grad.dtype)[:, None, None, :].expand(nv, b, r, nv)
+            columns = torch.autograd.grad(grad, moves, grad_outputs=basis, create_graph=True, is_grads_batched=True)
+        full = torch.cat([c.reshape(nv, b, r, -1) for c in columns], -1).permute(1, 2, 3, 0)  # (B, R, nv, nv)
+        full = 0.5 * (full + full.transpose(-1, -2))
+        e = 2 * d if heading is not None else d
+        uu, uy, yy = full[..., :e, :e], full[..., :e, e:], full[..., e:, e:]
+        factor, info = torch.linalg.cholesky_ex(yy)
+        strict = (info == 0)[..., None, None]
+        factor = torch.where(strict, factor, torch.eye(yy.shape[-1], dtype=yy.dtype).expand_as(factor))
+        return uu - torch.where(strict, uy @ torch.cholesky_solve(uy.transpose(-1, -2), factor), torch.zeros_like(uu))
+
+    def _curvature(self, paths: Paths, context: Context, heading: Tensor | None, rows: Tensor,
+                   hessian: Tensor) -> Tensor:
+        """``(B, P, T, E, E)`` the compiled Schur complements ``hessian``, at the ``rows`` asked for with the
+        layout derivative of :meth:`schur_complement`; the values stay the compiled ones."""
+        b, p, t, n, d = paths.waypoints.shape
+        chosen = torch.unique(rows % (p * t))  # the (source, target) rows some layout asks for
+        full = paths.waypoints.reshape(b, p * t, n, d).index_select(1, chosen)
+        safe = torch.where(full.isfinite().all(-1).all(-1)[..., None, None], full, torch.zeros_like(full))
+        head = None
+        if heading is not None:
+            head = self._lift(heading)[:, :, None, :].expand(b, p, t, d).reshape(b, p * t, d).index_select(1, chosen)
+        schur = self.schur_complement(safe, context, head).flatten(0, 1)
+        schur = schur.index_select(0, (rows // (p * t)) * len(chosen) + torch.searchsorted(chosen, rows % (p * t)))
+        e = hessian.shape[-1]
+        flat = hessian.reshape(b * p * t, e, e)
+        return flat.index_copy(0, rows, flat.index_select(0, rows) + schur - schur.detach()).reshape(hessian.shape)
 
     def bend_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
         """The Laplace approximation of ``exp(−β C / κ²)`` along the bends (see :mod:`legibml.human.distribution`).

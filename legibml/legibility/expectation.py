@@ -22,7 +22,9 @@ costs-to-go from the drawn points:
   ``K`` draws cost one expansion per (state, true goal, fraction, goal);
   with a temperature, the smooth surrogate whose gradient the gradient
   emitters follow: differentiable through the optima, the reparameterised
-  draws and the costs-to-go at the optimum's points (the envelope theorem),
+  draws and the expansions at the optimum's points (their values and slopes
+  by the envelope theorem, their curvature by the cost's third
+  derivatives: :meth:`~legibml.human.LearnedModel.schur_complement`),
   smooth because no draw's trajectory is solved and no draw is pulled back
   from an obstacle (a pull-back switches in steps as the layout moves);
 * ``"optimiser"``: every draw's cost-to-go solved (``K`` times the work):
@@ -84,7 +86,7 @@ def expected_evaluation(objective: TaskObjective, batch: SceneBatch, model: Huma
         model: The human model; it must have a :attr:`~legibml.human.HumanModel.spread`.
         temperature: ``None`` for EnvLegibility itself; a positive τ for the smooth surrogate, by the
             expansions, differentiable in the layout (through the optima, the reparameterised draws and the
-            costs-to-go at the optimum's points; the expansions' slopes and curvature are held).
+            expansions' values, slopes and curvature at the optimum's points).
         method: ``"expansion"`` or ``"optimiser"`` (values only).
         count: Draws to use (the first ``count`` of the objective's); ``None``: all.
 
