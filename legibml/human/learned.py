@@ -512,8 +512,8 @@ class LearnedModel(HumanModel):
         (:func:`~legibml.human.expansion.learned_expansion`); see :meth:`HumanModel.cost_to_go_expansion`.
 
         The value and the cone's offset are differentiable in the sources, targets and scene (the envelope
-        theorem); the gradient, slope and Hessian keep the compiled values, with the layout derivatives of their
-        autograd twins (:meth:`_envelope_gradient`, :meth:`_curvature`).
+        theorem); the gradient (and slope) is autograd's, differentiable in the layout, the Hessian keeps the
+        compiled values with the layout derivative of its autograd twin (:meth:`_recorded`).
         """
         context = self.context(scene)
         differentiable = _records(self._lift(sources), self._lift(targets),
@@ -539,31 +539,10 @@ class LearnedModel(HumanModel):
             hessian = hessian.index_copy(0, rows, found.hessian)
         gradient, hessian = gradient.reshape(b, p, t, e), hessian.reshape(b, p, t, e, e)
         if differentiable and len(rows):  # the envelope gradient and the curvature as functions of the layout
-            gradient = self._envelope_gradient(paths, context, heading, rows, gradient)
-            hessian = self._curvature(paths, context, heading, rows, hessian)
+            gradient, hessian = self._recorded(paths, context, heading, rows, gradient, hessian)
         offset = self._lift(sources)[:, :, None, :] - self._lift(targets)[:, None, :, :]  # the cone about the goal
         slope = gradient[..., :d].norm(dim=-1)
         return CostExpansion(paths.cost, gradient, hessian).with_cone(offset, slope)
-
-    def _envelope_gradient(self, paths: Paths, context: Context, heading: Tensor | None, rows: Tensor,
-                           gradient: Tensor) -> Tensor:
-        """``(B, P, T, E)`` ``∂C/∂(x_0, h)`` of the optima ``paths`` at the ``rows`` asked for, differentiable in
-        the layout (the optima's interior by the implicit function theorem); ``gradient`` elsewhere."""
-        b, p, t, n, d = paths.waypoints.shape
-        full = paths.waypoints.reshape(b, p * t, n, d)
-        finite = full.isfinite().all(-1).all(-1)[..., None, None]
-        safe = torch.where(finite, full, torch.zeros_like(full))
-        source = safe[..., :1, :]
-        head = None
-        if heading is not None:
-            head = self._lift(heading)[:, :, None, :].expand(b, p, t, d).reshape(b, p * t, d)
-        with torch.enable_grad():
-            cost = self.cost(torch.cat([source, safe[..., 1:, :]], -2), context, head)
-            wrt = [source] if head is None else [source, head]
-            found = torch.autograd.grad(cost.sum(), wrt, create_graph=True, allow_unused=True)
-        parts = [torch.zeros_like(w) if g is None else g for g, w in zip(found, wrt)]
-        exact = torch.cat([parts[0][..., 0, :]] + parts[1:], -1).reshape(b * p * t, -1)
-        return gradient.reshape(b * p * t, -1).index_copy(0, rows, exact.index_select(0, rows)).reshape(gradient.shape)
 
     def schur_complement(self, waypoints: Tensor, context: Context, heading: Tensor | None = None) -> Tensor:
         """``(B, R, E, E)`` the cost-to-go's Hessian in ``u = (x_0, h)`` at optima, by autograd, differentiably.
@@ -585,6 +564,12 @@ class LearnedModel(HumanModel):
         Returns:
             The symmetric matrices (``E = 2D`` with a heading).
         """
+        return self._second_order(waypoints, context, heading)[1]
+
+    def _second_order(self, waypoints: Tensor, context: Context,
+                      heading: Tensor | None) -> tuple[Tensor, Tensor]:
+        """``(B, R, E)`` the envelope gradient ``∂C/∂(x_0, h)`` and ``(B, R, E, E)`` :meth:`schur_complement` at
+        optima, both recorded, from one evaluation of the cost."""
         b, r, n, d = waypoints.shape
         with torch.enable_grad():
             moves = [torch.zeros_like(waypoints[..., :1, :], requires_grad=True),
@@ -606,12 +591,15 @@ class LearnedModel(HumanModel):
         factor, info = torch.linalg.cholesky_ex(yy)
         strict = (info == 0)[..., None, None]
         factor = torch.where(strict, factor, torch.eye(yy.shape[-1], dtype=yy.dtype).expand_as(factor))
-        return uu - torch.where(strict, uy @ torch.cholesky_solve(uy.transpose(-1, -2), factor), torch.zeros_like(uu))
+        schur = uu - torch.where(strict, uy @ torch.cholesky_solve(uy.transpose(-1, -2), factor), torch.zeros_like(uu))
+        return grad[..., :e], schur
 
-    def _curvature(self, paths: Paths, context: Context, heading: Tensor | None, rows: Tensor,
-                   hessian: Tensor) -> Tensor:
-        """``(B, P, T, E, E)`` the compiled Schur complements ``hessian``, at the ``rows`` asked for with the
-        layout derivative of :meth:`schur_complement`; the values stay the compiled ones."""
+    def _recorded(self, paths: Paths, context: Context, heading: Tensor | None, rows: Tensor, gradient: Tensor,
+                  hessian: Tensor) -> tuple[Tensor, Tensor]:
+        """The expansion's gradient ``(B, P, T, E)`` and Hessian ``(B, P, T, E, E)`` at the ``rows`` asked for
+        as functions of the layout (:meth:`_second_order`, through the optima's implicit derivative): the
+        gradient autograd's, the Hessian the compiled ``hessian`` with autograd's derivative; both as given
+        elsewhere."""
         b, p, t, n, d = paths.waypoints.shape
         chosen = torch.unique(rows % (p * t))  # the (source, target) rows some layout asks for
         full = paths.waypoints.reshape(b, p * t, n, d).index_select(1, chosen)
@@ -619,11 +607,13 @@ class LearnedModel(HumanModel):
         head = None
         if heading is not None:
             head = self._lift(heading)[:, :, None, :].expand(b, p, t, d).reshape(b, p * t, d).index_select(1, chosen)
-        schur = self.schur_complement(safe, context, head).flatten(0, 1)
-        schur = schur.index_select(0, (rows // (p * t)) * len(chosen) + torch.searchsorted(chosen, rows % (p * t)))
+        exact, schur = self._second_order(safe, context, head)
+        where = (rows // (p * t)) * len(chosen) + torch.searchsorted(chosen, rows % (p * t))
+        exact, schur = exact.flatten(0, 1).index_select(0, where), schur.flatten(0, 1).index_select(0, where)
         e = hessian.shape[-1]
         flat = hessian.reshape(b * p * t, e, e)
-        return flat.index_copy(0, rows, flat.index_select(0, rows) + schur - schur.detach()).reshape(hessian.shape)
+        hessian = flat.index_copy(0, rows, flat.index_select(0, rows) + schur - schur.detach()).reshape(hessian.shape)
+        return gradient.reshape(b * p * t, e).index_copy(0, rows, exact).reshape(gradient.shape), hessian
 
     def bend_factor(self, scene: SceneBatch | None, waypoints: Tensor, basis: Tensor) -> Tensor:
         """The Laplace approximation of ``exp(−β C / κ²)`` along the bends (see :mod:`legibml.human.distribution`).
