@@ -9,7 +9,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,7 @@ from legibml.human import LearnedModel, ShortestPathModel
 from legibml.predictor import GoalPredictor, _Reach
 from legibml.stream import ECHO_LIMIT, check_name, handle, run_lines
 from legibml.viewer.feed import LiveFeed, read_lines
-from tests.network import free_port
+from tests.network import zenoh_round_trip
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLETOP = ROOT / "search" / "scenes" / "tabletop.toml"
@@ -135,33 +134,11 @@ def test_predict_on_stdin_answers_every_line_under_strict_decoding() -> None:
 
 
 def test_zenoh_answers_every_hostile_payload_on_the_belief_key() -> None:
-    zenoh = pytest.importorskip("zenoh")
-    from legibml.stream import serve, zenoh_config
-
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    stop, ready = threading.Event(), threading.Event()
-    server = threading.Thread(target=serve, args=(_predictor(), "hostile", stop, [endpoint]), kwargs={"ready": ready})
-    server.start()
+    pytest.importorskip("zenoh")
     payloads = [json.dumps({"reset": True, "start": [0.2, 0.04], "t": 0.0}).encode(), HOSTILE[0].encode(),
                 HOSTILE[3].encode(), b"\xff\xfe{", json.dumps({"t": 0.1, "position": [0.21, 0.06]}).encode()]
-    replies: list[dict] = []
-    try:
-        assert ready.wait(10)
-        with zenoh.open(zenoh_config(listen=[], connect=[endpoint])) as client:
-            client.declare_subscriber("legibml/hostile/belief", lambda s: replies.append(json.loads(s.payload.to_string())))
-            publisher = client.declare_publisher("legibml/hostile/observation")
-            deadline = time.monotonic() + 10
-            while not publisher.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.02)
-            for k, payload in enumerate(payloads):
-                publisher.put(payload)
-                while len(replies) <= k and time.monotonic() < deadline:
-                    time.sleep(0.01)
-    finally:
-        stop.set()
-        server.join(10)
-    assert not server.is_alive() and len(replies) == len(payloads)
+    replies, stopped = zenoh_round_trip(_predictor(), "hostile", payloads)
+    assert stopped and len(replies) == len(payloads)
     assert replies[0]["reset"] is True and "probabilities" in replies[4]
     assert replies[1]["error"].startswith("line 2: t: expected a finite number")
     assert replies[2]["error"] == "line 3: JSON nested too deep to read"

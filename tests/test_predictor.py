@@ -16,7 +16,7 @@ from legibml.evaluation import evaluate_goal_prediction
 from legibml.observation import data_scene
 from legibml.human import ShortestPathModel
 from legibml.predictor import GoalPredictor, replay
-from tests.network import free_port
+from tests.network import free_port, zenoh_round_trip
 
 ROOT = Path(__file__).resolve().parents[1]
 TABLETOP = ROOT / "search" / "scenes" / "tabletop.toml"
@@ -167,36 +167,11 @@ def test_top_level_import() -> None:
 
 def test_zenoh_round_trip_on_loopback() -> None:
     """A served predictor answers observations published on legibml/NAME/observation, on 127.0.0.1 only."""
-    import threading
-    import time
-
-    zenoh = pytest.importorskip("zenoh")
-    from legibml.stream import serve, zenoh_config
-
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    stop, ready = threading.Event(), threading.Event()
-    server = threading.Thread(target=serve, args=(_predictor(), "test", stop, [endpoint]), kwargs={"ready": ready})
-    server.start()
-    try:
-        assert ready.wait(10)
-        replies: list[dict] = []
-        with zenoh.open(zenoh_config(listen=[], connect=[endpoint])) as client:
-            client.declare_subscriber("legibml/test/belief", lambda s: replies.append(json.loads(s.payload.to_string())))
-            publisher = client.declare_publisher("legibml/test/observation")
-            deadline = time.monotonic() + 10
-            while not publisher.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.02)  # the route to the server's subscriber is set up
-            messages = [{"reset": True, "start": [0.2, 0.04], "t": 0.0}, {"t": 0.05, "position": [0.22, 0.09]},
-                        {"t": 0.04, "position": [0.22, 0.09]}]
-            for k, message in enumerate(messages):
-                publisher.put(json.dumps(message))
-                while len(replies) <= k and time.monotonic() < deadline:
-                    time.sleep(0.01)
-    finally:
-        stop.set()
-        server.join(10)
-    assert not server.is_alive()
+    pytest.importorskip("zenoh")
+    messages = [{"reset": True, "start": [0.2, 0.04], "t": 0.0}, {"t": 0.05, "position": [0.22, 0.09]},
+                {"t": 0.04, "position": [0.22, 0.09]}]
+    replies, stopped = zenoh_round_trip(_predictor(), "test", [json.dumps(m) for m in messages])
+    assert stopped
     assert [r["version"] for r in replies] == [1, 1, 1]
     assert replies[0]["reset"] is True and set(replies[1]["probabilities"]) == set(replies[0]["goals"])
     assert replies[2]["error"].startswith("line 3: time must increase")
