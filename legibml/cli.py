@@ -16,7 +16,7 @@ import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from legibml import __version__
 from legibml.atomic import write_bytes_atomically, write_text_atomically
@@ -24,11 +24,6 @@ from legibml.errors import ConfigError
 from legibml.interrupts import interrupts_held
 from legibml.resources import shipped
 from legibml.search.config import ALGORITHMS
-
-if TYPE_CHECKING:
-    from legibml.human import HumanSetup
-    from legibml.legibility import Evaluation, TaskObjective
-    from legibml.scene import Scene
 
 
 #: Environment variable giving the default number of torch threads of the ``legibml`` command.
@@ -53,59 +48,6 @@ def _warn(message: str) -> None:
 def _domain_warning(share: float, what: str) -> None:
     if share > 0:
         _warn(f"{100 * share:.0f} % of {what} lie outside the model's training domain (see its model card)")
-
-
-def score_report(scene: Scene, setup: HumanSetup, evaluation: Evaluation, objective: TaskObjective,
-                 outside: float) -> dict[str, Any]:
-    """The ``score`` result as a JSON-compatible dict (the ``--json`` output).
-
-    Keys: ``objective`` (the task objective, Tung et al.'s eq. 4, or its expectation
-    over the model's drawn trajectories), ``ceiling`` (the most it can be),
-    ``objective_kind`` (``kind``: ``"exact"`` or ``"expected"``, the
-    ``draws`` and ``draw_seed``), ``prediction_accuracy`` (per fraction, the
-    share of (valid ordering, human step) pairs whose true goal is the
-    posterior's strict argmax, on the same draws), ``orderings``,
-    ``schedule`` (the number of ``[[schedule]]`` entries; 0: static barriers),
-    ``reachable``, ``model``, ``settings`` (β and the clearance with where
-    each came from), ``out_of_domain`` (the share of planned reaches outside
-    the model's training domain) and ``states``: one entry per
-    group of task states sharing a start and valid goals (and, with a
-    ``[[schedule]]``, the barriers shown), with its weight
-    (the number of ordering steps it stands for) and, for each valid true
-    goal and fraction, the posterior over the valid goals, the margin and
-    EnvLegibility.
-    """
-    from legibml.legibility import prediction_accuracy
-
-    states = evaluation.breakdown(scene.task.subtasks, objective.fractions)
-    leg = scene.spec.legibility
-    accuracy = prediction_accuracy(evaluation, objective.task).accuracy[0]
-    return {
-        "scene": scene.source,
-        "objective": float(evaluation.objective[0]),
-        "ceiling": objective.ceiling,
-        "objective_kind": {"kind": "expected" if objective.expected else "exact", "draws": objective.draws,
-                           "draw_seed": objective.draw_seed if objective.expected else None},
-        "prediction_accuracy": [{"fraction": float(f), "accuracy": float(a)}
-                                for f, a in zip(objective.fractions, accuracy)],
-        "orderings": scene.task.count_orderings(),
-        "reachable": bool(evaluation.reachable[0]),
-        "model": repr(setup.model),
-        "out_of_domain": outside,
-        "settings": {
-            "beta": setup.beta,
-            "beta_from": setup.origin["beta"],
-            "clearance": setup.clearance,
-            "clearance_from": setup.origin["clearance"],
-            "spread": setup.spread,
-            "spread_from": setup.origin["spread"],
-            "penalty": leg.penalty,
-            "fractions": list(leg.fractions),
-            "start_mode": objective.start_mode.value,
-        },
-        "schedule": len(scene.schedule),
-        "states": states,
-    }
 
 
 def _print_report(report: dict[str, Any]) -> None:
@@ -142,36 +84,19 @@ def _print_report(report: dict[str, Any]) -> None:
 
 
 def _cmd_score(args: argparse.Namespace) -> int:
-    import torch
-
-    from legibml.human import LearnedModel, resolve_human
-    from legibml.legibility import ScheduleObjective
+    from legibml.legibility import score_scene
     from legibml.scene import Scene
 
     scene = Scene.from_file(args.scene)
-    setup = resolve_human(scene, args.model, args.beta, args.clearance, args.spread)
-    model = setup.model
-    if args.model_iterations is not None and isinstance(model, LearnedModel):
-        model.iterations = args.model_iterations
-    schedule, batches = ScheduleObjective.from_scene(scene, setup.beta)
-    if args.objective == "exact":
-        schedule = schedule.with_draws(None)
-    elif args.objective == "expected" or args.draws is not None or args.draw_seed is not None:
-        leg = scene.spec.legibility
-        schedule = schedule.with_draws(args.draws if args.draws is not None else leg.draws,
-                                       args.draw_seed if args.draw_seed is not None else leg.draw_seed)
-    objective = schedule.objective
-    if objective.expected and model.spread is None:
-        raise ConfigError(args.scene, "legibility.objective", f"the expected objective needs a model that draws "
-                          f"trajectories; the {model.name} model does not")
-    with torch.no_grad():
-        evaluation = schedule.evaluate(batches, model)
-    outside = max(float(objective.outside_domain(batch, model)[0]) for batch in batches)
-    _domain_warning(outside, "the planned reaches")
-    report = score_report(scene, setup, evaluation, objective, outside)
+    scored = score_scene(scene, args.model, beta=args.beta, clearance=args.clearance, spread=args.spread,
+                         objective=args.objective, draws=args.draws, draw_seed=args.draw_seed,
+                         model_iterations=args.model_iterations)
+    _domain_warning(scored.out_of_domain, "the planned reaches")
+    report = scored.report
     if args.plot:
         from legibml.plot import plot_scene
 
+        model = scored.setup.model
         out = plot_scene(scene, args.plot, model, title=f"{scene.spec.workspace.name or scene.source}: "
                          f"objective {report['objective']:.3f} ({model.name})")
         report["plot"] = str(out)
@@ -343,25 +268,22 @@ def _cmd_predict(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    import torch
-
-    from legibml.adaptation import fraction_indices, load_prior
-    from legibml.bootstrap import BOOTSTRAP_RESAMPLES, paired_bootstrap
-    from legibml.evaluation import goal_costs, outside_domain, results_to_json, score_costs
-    from legibml.human import load_model
+    from legibml.adaptation import load_prior
+    from legibml.bootstrap import BOOTSTRAP_RESAMPLES
+    from legibml.comparison import compare_models
     from legibml.scene import Scene
 
     _default_fractions(args)
-    if args.resamples is None:
-        args.resamples = BOOTSTRAP_RESAMPLES
     models = args.model or ["shortest-path"]
-    keys = _model_keys(models) if args.adapt else [str(m) for m in models]
+    keys = _model_keys(models) if args.adapt else None
     if args.adapt and len(models) < 2:
         raise ConfigError("<command line>", "--adapt", f"a belief over models needs at least two --model, got {len(models)}")
     if not args.adapt and (args.adapt_by is not None or args.prior is not None):
         raise ConfigError("<command line>", "--adapt-by" if args.adapt_by is not None else "--prior", "needs --adapt")
-    prior = load_prior(keys, args.prior) if args.adapt else None
-    every, report_at, learn_at = fraction_indices(args.fractions) if args.adapt else (args.fractions, [], [])
+    if args.beta and len(args.beta) not in (1, len(models)):
+        raise ConfigError("<command line>", "--beta", f"expected one value, or one per --model ({len(models)}), "
+                          f"got {len(args.beta)}")
+    prior = load_prior(keys, args.prior) if keys is not None else None
     dataset, origin, goals_note = _recordings(args)
     scene_batch = None
     if args.scene is not None:
@@ -369,56 +291,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         if dataset.dim != 2:
             raise ConfigError(args.scene, "", f"a scene is planar but the trajectories are {dataset.dim}-D")
         scene_batch = scene.to_batch()
-    curves = {}
-    posteriors = {}
-    every_costs = []
-    notes: dict[str, dict[str, Any]] = {}
-    betas = args.beta or [None]
-    if len(betas) not in (1, len(models)):
-        raise ConfigError("--beta", "", f"expected one value, or one per --model ({len(models)}), got {len(betas)}")
-    for name, key, given in zip(models, keys, betas * len(models) if len(betas) == 1 else betas):
-        model = load_model(name, args.clearance)
-        if given is None and prior is not None:
-            given = prior.betas.get(key)
-        data = dataset
-        if model.frame is not None and not args.in_model_frame:
-            data = model.frame.map(dataset, "--dataset" if args.dataset is not None else str(args.trajectories))
-        model_dim = getattr(model, "dim", data.dim)
-        if data.dim != model_dim:
-            raise ConfigError(name, "dim", f"a {model_dim}-D model cannot predict {data.dim}-D trajectories")
-        outside = outside_domain(data, model)
-        if outside.any():
-            _warn(f"{name}: {int(outside.sum())} of {len(data)} trajectories lie outside the model's training domain")
-        costs = goal_costs(data, model, every, scene_batch)
-        every_costs.append(costs)
-        if args.adapt:
-            costs = costs.at(report_at)
-        beta = model.beta if given is None else given
-        curves[name] = score_costs(costs, args.fractions, beta)
-        posteriors[name] = costs.log_posterior(beta)
-        moved = sum(r.moved for r in curves[name])
-        if moved:
-            _warn(f"{name}: {moved} observed points broke a hard constraint of the model (sensor noise) "
-                  f"and were moved into its admissible region")
-        notes[name] = {"beta": beta, "outside_domain": int(outside.sum())}
-    names = list(curves)
-    first = curves[names[0]]
-    truth = torch.tensor([dataset.goal_ids.index(t.goal) for t in dataset])
-    blocks = [t.group for t in dataset] if args.resample_by == "group" else None
-    for name in names[1:] if args.resamples else []:
-        d = paired_bootstrap(posteriors[names[0]], posteriors[name], truth, blocks, resamples=args.resamples)
-        notes[name]["difference"] = {"against": names[0], "by": args.resample_by, **d.to_json(args.fractions)}
-    report: dict[str, Any] = {
-        "n": len(dataset),
-        "results": results_to_json(first),
-        "data": origin,
-        "goals": goals_note or f"goal positions of dataset {dataset.name}",
-        "beta": args.beta[0] if args.beta and len(args.beta) == 1 else None,
-        "models": [{"model": name, **notes[name], "results": results_to_json(res)} for name, res in curves.items()],
-    }
-    if prior is not None:
-        report["adaptive"] = _adaptive_report(args, dataset, every_costs, [notes[n]["beta"] for n in names], keys,
-                                              prior, report_at, learn_at, posteriors, truth, blocks)
+    compared = compare_models(
+        dataset, models, args.fractions, betas=args.beta, clearance=args.clearance, scene=scene_batch,
+        in_model_frame=args.in_model_frame, source="--dataset" if args.dataset is not None else str(args.trajectories),
+        origin=origin, goals_note=goals_note, prior=prior, keys=keys, adapt_by=args.adapt_by,
+        resamples=BOOTSTRAP_RESAMPLES if args.resamples is None else args.resamples, resample_by=args.resample_by,
+        warn=_warn)
+    report, curves = compared.report, compared.curves
     if args.plot:
         from legibml.plot import plot_accuracy
 
@@ -431,67 +310,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     print(f"goals      {report['goals']}")
     beta_text = "each model's own" if args.beta is None else ", ".join(f"{b:g}" for b in args.beta)
     print(f"beta       {beta_text}, per unit of cost")
-    for name, results in curves.items():
-        print(f"\nmodel {name} (beta {notes[name]['beta']:g})")
+    for entry, (name, results) in zip(report["models"], curves.items()):
+        print(f"\nmodel {name} (beta {entry['beta']:g})")
         print("  fraction  accuracy  mean log P(true)   Brier     ECE")
         for r in results:
             impossible = f"  ({r.impossible} impossible)" if r.impossible else ""
             print(f"  {r.fraction:8.2f}  {r.accuracy:8.3f}  {r.mean_log_prob:16.3f}  {r.brier:6.3f}  {r.ece:6.3f}"
                   f"{impossible}")
-        if "difference" in notes[name]:
-            _print_difference(notes[name]["difference"])
+        if "difference" in entry:
+            _print_difference(entry["difference"])
     if "adaptive" in report:
         _print_adaptive(report["adaptive"])
     if args.plot:
         print(f"\npicture    {report['plot']}")
     return 0
-
-
-#: ``evaluate --adapt``: figures are also counted over trajectories with at least this many earlier ones of their group.
-ADAPT_AFTER = (3, 10)
-
-#: The fields of each ``"adaptive"`` result.
-ADAPT_FIELDS = ("fraction", "accuracy", "mean_log_prob", "brier", "ece")
-
-
-def _adaptive_report(args: argparse.Namespace, dataset: Any, costs: list[Any], betas: list[float], keys: list[str],
-                     prior: Any, report_at: list[int], learn_at: list[int], posteriors: dict[str, Any], truth: Any,
-                     blocks: Any) -> dict[str, Any]:
-    """The ``"adaptive"`` block of ``evaluate --adapt``: the belief over models, each group in recorded order."""
-    import numpy as np
-
-    from legibml.adaptation import adaptive_log_posteriors
-    from legibml.bootstrap import paired_bootstrap
-    from legibml.evaluation import results_to_json, score_log_posteriors
-
-    groups = [t.group if args.adapt_by == "group" else "all" for t in dataset]
-    truth = np.asarray(truth)
-    run = adaptive_log_posteriors(costs, betas, dataset.dim, groups, keys, [prior.weights[k] for k in keys],
-                                  report_at, learn_at, [prior.beta_priors.get(k) for k in keys])
-
-    def figures(mask: Any, logp: Any = run.log_posterior) -> list[dict[str, Any]]:
-        if not mask.any():
-            return []
-        rows = results_to_json(score_log_posteriors(np.asarray(logp)[mask], truth[mask], args.fractions))
-        return [{k: row[k] for k in ADAPT_FIELDS} for row in rows]
-
-    block: dict[str, Any] = {
-        "adapt_by": args.adapt_by or "file",
-        "prior": {"weights": prior.weights, "beta_priors": prior.beta_priors, "from": prior.source},
-        "betas": dict(zip(keys, betas)),
-        "results": figures(run.earlier >= 0),
-        "after": {str(k): figures(run.earlier >= k) for k in ADAPT_AFTER},
-        "after_n": {str(k): int((run.earlier >= k).sum()) for k in ADAPT_AFTER},
-        "models_after": {str(k): {name: figures(run.earlier >= k, logp) for name, logp in posteriors.items()}
-                         for k in ADAPT_AFTER},
-        "model_belief": run.model_belief,
-    }
-    if args.resamples:
-        block["difference"] = []
-        for name, logp in posteriors.items():
-            d = paired_bootstrap(logp, run.log_posterior, truth, blocks, resamples=args.resamples)
-            block["difference"].append({"against": name, "by": args.resample_by, **d.to_json(args.fractions)})
-    return block
 
 
 def _print_adaptive(block: dict[str, Any]) -> None:

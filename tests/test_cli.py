@@ -39,6 +39,18 @@ def test_score_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert sum(row["posterior"].values()) == pytest.approx(1.0)
 
 
+def test_the_library_scores_what_the_command_prints(capsys: pytest.CaptureFixture[str]) -> None:
+    """:func:`legibml.legibility.score_scene` gives ``score --json``'s report, the draws asked for included."""
+    from legibml.legibility import score_scene
+
+    assert main(["score", str(TABLETOP), "--draws", "8", "--draw-seed", "3", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    scored = score_scene(Scene.from_file(TABLETOP), draws=8, draw_seed=3)
+    assert json.loads(json.dumps(scored.report)) == printed
+    assert scored.objective == printed["objective"] and printed["objective_kind"]["draws"] == 8
+    assert scored.setup.beta == printed["settings"]["beta"]
+
+
 def test_score_text_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     png = tmp_path / "scene.png"
     assert main(["score", str(TABLETOP), "--plot", str(png), "--clearance", "0.01"]) == 0
@@ -141,6 +153,25 @@ def test_evaluate_compares_models_with_the_block_validation_intervals(capsys: py
     assert by_person["units"] == 2 and by_person["resamples"] == 100       # the two held-out helmets
     assert main([*argv, "--resamples", "0", "--json"]) == 0
     assert "difference" not in json.loads(capsys.readouterr().out)["models"][1]
+
+
+def test_the_library_compares_models_as_evaluate_prints(capsys: pytest.CaptureFixture[str]) -> None:
+    """:func:`legibml.comparison.compare_models` gives ``evaluate --json``'s report, intervals included, and
+    refuses βs that match neither one nor every model."""
+    from legibml.comparison import compare_models
+    from legibml.datasets import load_dataset
+
+    argv = ["evaluate", "--dataset", "thor-magni", "--split", "test", "--fractions", "0.1,0.3", "--model",
+            "shortest-path", "--model", str(MODELS / "walking.pt"), "--resamples", "50", "--json"]
+    assert main(argv) == 0
+    printed = json.loads(capsys.readouterr().out)
+    dataset = load_dataset("thor-magni", split="test")
+    compared = compare_models(dataset, ["shortest-path", str(MODELS / "walking.pt")], [0.1, 0.3], resamples=50,
+                              origin="dataset thor-magni, split test")
+    assert json.loads(json.dumps(compared.report)) == printed
+    assert list(compared.curves) == ["shortest-path", str(MODELS / "walking.pt")]
+    with pytest.raises(ValueError, match="expected one value, or one per model"):
+        compare_models(dataset, ["shortest-path"], [0.1], betas=[1.0, 2.0])
 
 
 def test_evaluate_refuses_a_beta_per_model_that_does_not_match_the_models(capsys: pytest.CaptureFixture[str]) -> None:

@@ -8,6 +8,7 @@ from legibml.legibility.accuracy import (
 )
 from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
 from legibml.legibility.schedule import ScheduleObjective
+from legibml.legibility.score import SceneScore, score_scene
 from legibml.legibility.posterior import (
     env_legibility,
     exact_env_legibility,
@@ -20,6 +21,7 @@ from legibml.legibility.posterior import (
 __all__ = [
     "Evaluation",
     "PredictionAccuracy",
+    "SceneScore",
     "ScheduleObjective",
     "StateGroup",
     "TaskObjective",
@@ -30,6 +32,7 @@ __all__ = [
     "margin",
     "prediction_accuracy",
     "sampled_prediction_accuracy",
+    "score_scene",
     "smooth_env_legibility",
     "true_goal_weights",
 ]
