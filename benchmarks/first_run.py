@@ -11,6 +11,9 @@ own caches are not used), it times
 * the same on the now warm cache, median of 3;
 * with ``--demo``, ``legibml demo --quiet`` on another empty cache, once, and
   on its warm cache, once;
+* ``legibml compile --quiet`` on a third empty cache, once, then on the
+  cache it filled ``GoalPredictor.load`` (and with ``--demo`` the demo),
+  once: what a newcomer waits for who runs the README's commands;
 
 at ``--threads`` torch threads (default 1, as the ``legibml`` command
 runs), and prints each figure with the machine's load average; the
@@ -53,7 +56,8 @@ print(json.dumps({"import_seconds": imported - start, "load_seconds": time.perf_
 
 def _run(command: list[str], cache: Path, threads: int) -> dict[str, Any]:
     """Run ``command`` in a fresh process on the numba cache ``cache``: its wall seconds, whether it said it
-    compiled, the load average after it, and what it printed as JSON (if it did)."""
+    compiled (``legibml compile``: whether it counted a loop compiled), the load average after it, and what it
+    printed as JSON (if it did)."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache), "LEGIBML_THREADS": str(threads)}
     start = time.perf_counter()
     job = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=1800)
@@ -64,6 +68,8 @@ def _run(command: list[str], cache: Path, threads: int) -> dict[str, Any]:
     last = job.stdout.strip().splitlines()[-1] if job.stdout.strip() else ""
     if last.startswith("{"):
         row.update(json.loads(last))
+    elif " loops compiled in " in last:  # legibml compile's last line: "N loops compiled in S s; cached in ..."
+        row["compiled"] = int(last.split()[0]) > 0
     return row
 
 
@@ -108,6 +114,19 @@ def main() -> None:
                 row = report[f"demo_{kind}"]
                 print(f"legibml demo {kind:<4}        {row['wall_seconds']:6.2f} s; said it compiled: {row['compiled']} "
                       f"(load {row['load_1min']:.2f})")
+        compile_cache = Path(tmp) / "numba-compile"
+        compile_cache.mkdir()
+        after: dict[str, Any] = {"compile": _run([*legibml, "compile", "--quiet"], compile_cache, args.threads)}
+        after["load"] = _run(load, compile_cache, args.threads)
+        if args.demo:
+            after["demo"] = _run([*legibml, "demo", "--quiet", "--out", str(Path(tmp) / "demo-compiled")],
+                                 compile_cache, args.threads)
+        report["after_compile"] = after
+        print(f"legibml compile          {after['compile']['wall_seconds']:6.2f} s (load {after['compile']['load_1min']:.2f})")
+        for key in ("load", "demo"):
+            if key in after:
+                seconds = after[key]["load_seconds" if key == "load" else "wall_seconds"]
+                print(f"  then {key:<18s} {seconds:6.2f} s; said it compiled: {after[key]['compiled']}")
     print(f"{report['cores']} cores, {args.threads} torch thread(s), Python {report['python']}")
     out = ROOT / "benchmarks" / "results"
     out.mkdir(exist_ok=True)

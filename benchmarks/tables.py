@@ -196,16 +196,27 @@ def threads() -> str:
 def first_run() -> str:
     """A newcomer's first commands on an empty numba cache and on a warm one, fresh processes."""
     d = _load("first_run.json")
-    lines = [_header(["command", "empty cache, s", "warm cache, s", "compiled on the empty cache", "load (1 min)"])]
-    lines.append(_row(["`legibml --help` (median of 5)", _num(d["help"]["median_seconds"], 2), "—", "no",
+    after = d["after_compile"]
+
+    def then(key: str, seconds: str, digits: int) -> str:
+        if key not in after:
+            return "—"
+        return _num(after[key][seconds], digits) + (" (compiled)" if after[key]["compiled"] else "")
+
+    lines = [_header(["command", "empty cache, s", "warm cache, s", "after `legibml compile`, s",
+                      "compiled on the empty cache", "load (1 min)"])]
+    lines.append(_row(["`legibml --help` (median of 5)", _num(d["help"]["median_seconds"], 2), "—", "—", "no",
                        _num(d["help"]["runs"][0]["load_1min"], 2)]))
+    lines.append(_row(["`legibml compile --quiet`", _num(after["compile"]["wall_seconds"], 1), "—", "—",
+                       "yes" if after["compile"]["compiled"] else "no", _num(after["compile"]["load_1min"], 2)]))
     lines.append(_row(["`GoalPredictor.load`, reaching model, tabletop (imports apart)",
                        _num(d["load_cold"]["load_seconds"], 1), _num(d["load_warm"]["median_load_seconds"], 2),
-                       "yes" if d["load_cold"]["compiled"] else "no", _num(d["load_cold"]["load_1min"], 2)]))
+                       then("load", "load_seconds", 2), "yes" if d["load_cold"]["compiled"] else "no",
+                       _num(d["load_cold"]["load_1min"], 2)]))
     if "demo_cold" in d:
         lines.append(_row(["`legibml demo --quiet`", _num(d["demo_cold"]["wall_seconds"], 1),
-                           _num(d["demo_warm"]["wall_seconds"], 1), "yes" if d["demo_cold"]["compiled"] else "no",
-                           _num(d["demo_cold"]["load_1min"], 2)]))
+                           _num(d["demo_warm"]["wall_seconds"], 1), then("demo", "wall_seconds", 1),
+                           "yes" if d["demo_cold"]["compiled"] else "no", _num(d["demo_cold"]["load_1min"], 2)]))
     lines.append("")
     lines.append(f"{d['cores']} cores, {d['threads']} torch thread(s), Python {d['python']}.")
     return "\n".join(lines)

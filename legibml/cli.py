@@ -589,6 +589,23 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compile(args: argparse.Namespace) -> int:
+    import time
+
+    from legibml.compilation import WORKLOADS, cache_folders, compile_all
+
+    count = min(os.cpu_count() or 1, len(WORKLOADS)) if args.processes is None else args.processes
+    print(f"legibml: compiling the numba loops of {len(WORKLOADS)} paths in {count} processes (about 2 minutes on "
+          "2 cores when the cache is empty)", file=sys.stderr, flush=True)
+    started = time.perf_counter()
+    times = compile_all(count, progress=not args.quiet)
+    for row in times:
+        print(f"  {row.name:40s} {row.seconds:6.1f} s, {row.compiled:3d} loops compiled")
+    print(f"{sum(row.compiled for row in times)} loops compiled in {time.perf_counter() - started:.0f} s; cached in "
+          f"{', '.join(str(p) for p in cache_folders())}")
+    return 0
+
+
 def _cmd_schema(args: argparse.Namespace) -> int:
     from legibml.scene.schema import json_schema
 
@@ -865,6 +882,21 @@ def _view_parser(sub: Any) -> None:
     view.set_defaults(func=_cmd_view)
 
 
+def _compile_parser(sub: Any) -> None:
+    """``legibml compile``'s arguments."""
+    comp = sub.add_parser(
+        "compile", help="compile the numba loops of the shipped jobs and predictors now (minutes, once)",
+        description="Run the shipped search jobs (both models, with and without gradients), predictors, score "
+        "and evaluate on one layout, a few observations or the shipped walks each, in parallel processes, "
+        "writing nothing: each numba loop they use compiles into numba's cache, so that a first search, "
+        "legibml predict or test run starts at once.",
+    )
+    comp.add_argument("--processes", type=_positive_int, default=None, metavar="N",
+                      help="worker processes (default: one per core)")
+    comp.add_argument("--quiet", action="store_true", help="no progress bar")
+    comp.set_defaults(func=_cmd_compile)
+
+
 def _schema_parser(sub: Any) -> None:
     """``legibml schema``'s arguments."""
     schema = sub.add_parser("schema", help="print the JSON Schema of scene files")
@@ -893,6 +925,7 @@ def build_parser() -> argparse.ArgumentParser:
     _demo_parser(sub)
     _export_parser(sub)
     _view_parser(sub)
+    _compile_parser(sub)
     _schema_parser(sub)
     return parser
 
@@ -945,7 +978,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     stdout = sys.stdout
     sys.stdout = _PipeTolerant(stdout)
     try:
-        if args.func is not _cmd_schema:  # every other command runs tensors
+        if args.func not in (_cmd_schema, _cmd_compile):  # every other command runs tensors here
             _import_torch().set_num_threads(threads)
         return args.func(args)
     except (ConfigError, ValueError, FileNotFoundError) as exc:

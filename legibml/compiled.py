@@ -55,11 +55,13 @@ SOURCES = (
 STAMP = "legibml-sources.sha256"
 
 #: What the first compile of a process prints to stderr.
-MESSAGE = "legibml: compiling numba loops once, 1-3 minutes on 2 cores (cached for later runs)"
+MESSAGE = ("legibml: compiling numba loops once, 1-3 minutes on 2 cores (cached for later runs; "
+           "`legibml compile` compiles every shipped job's ahead)")
 
 _PACKAGE = Path(__file__).resolve().parent
 _refreshed: set[Path] = set()  # the cache folders checked in this process
-_compiled = False  # whether a legibml function compiled in this process
+_compiles = 0  # legibml functions (signatures) compiled in this process
+_quiet = False  # whether the first compile's line is left out
 
 
 def sources_digest() -> str:
@@ -120,17 +122,30 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
 
 def compiled_here() -> bool:
     """Whether a legibml loop compiled in this process (the cache was cold, or lacked its signature)."""
-    return _compiled
+    return _compiles > 0
+
+
+def compile_count() -> int:
+    """How many legibml functions (one per signature, callees included) compiled in this process."""
+    return _compiles
+
+
+def quiet() -> None:
+    """Leave out :data:`MESSAGE` in this process (a worker of :func:`legibml.compilation.compile_all`, whose
+    parent says what it compiles)."""
+    global _quiet
+    _quiet = True
 
 
 class _Announce(numba_event.Listener):
     """Prints :data:`MESSAGE` when the first legibml function of the process starts compiling."""
 
     def on_start(self, event: Any) -> None:
-        global _compiled
-        if not _compiled and event.data["dispatcher"].py_func.__module__.startswith("legibml."):
-            _compiled = True
-            print(MESSAGE, file=sys.stderr, flush=True)
+        global _compiles
+        if event.data["dispatcher"].py_func.__module__.startswith("legibml."):
+            if not _compiles and not _quiet:
+                print(MESSAGE, file=sys.stderr, flush=True)
+            _compiles += 1
 
     def on_end(self, event: Any) -> None:
         """Nothing: the line is printed as compiling starts."""

@@ -95,3 +95,52 @@ def test_editing_the_kernel_recompiles_a_loop_of_another_module_that_reads_it(tm
                       encoding="utf-8")
     edited, said = run()
     assert edited == first + 1 and MESSAGE in said
+
+
+def test_a_workload_compiles_its_loops_once_and_counts_them(monkeypatch) -> None:
+    """:func:`legibml.compilation._run` (what each worker of ``legibml compile`` runs): its time, and how many
+    loops it compiled; a second run of the same workload in the process compiles none."""
+    import torch
+
+    from legibml import compiled
+    from legibml.compilation import WORKLOADS, _run
+
+    monkeypatch.setattr(compiled, "_quiet", compiled._quiet)  # (a worker's setting, undone after the test)
+    threads = torch.get_num_threads()
+    index = [w.name for w in WORKLOADS].index("predictor, shortest path, tabletop")
+    try:
+        first = _run(index)
+        again = _run(index)
+    finally:
+        torch.set_num_threads(threads)
+    assert first.name == again.name == "predictor, shortest path, tabletop"
+    assert first.seconds > 0 and first.compiled >= 0
+    assert again.compiled == 0
+
+
+def test_compile_refuses_a_count_of_processes_below_one(capsys) -> None:
+    from legibml.cli import main
+    from legibml.compilation import compile_all
+
+    try:
+        compile_all(processes=0)
+    except ValueError as exc:
+        assert "processes must be positive, got 0" in str(exc)
+    else:
+        raise AssertionError("compile_all(processes=0) ran")
+    try:
+        main(["compile", "--processes", "0"])
+    except SystemExit as exc:
+        assert exc.code == 2
+    assert "--processes" in capsys.readouterr().err
+
+
+def test_the_cache_folders_are_numbas_own_or_beside_the_sources(monkeypatch, tmp_path: Path) -> None:
+    import numba
+
+    from legibml.compilation import cache_folders
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path))
+    assert cache_folders() == [tmp_path]
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    assert cache_folders() == sorted({(PACKAGE / name).parent / "__pycache__" for name in SOURCES})

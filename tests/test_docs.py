@@ -63,9 +63,9 @@ def test_the_readme_test_command_is_what_ci_runs() -> None:
     assert steps[1:] == ci
 
 
-def test_the_readme_main_command_runs_the_demo() -> None:
+def test_the_readme_main_command_compiles_then_runs_the_demo() -> None:
     main = "python3 -m venv .venv && .venv/bin/pip install torch==2.13.0 && .venv/bin/pip install -e . && " \
-           ".venv/bin/legibml demo"
+           ".venv/bin/legibml compile && .venv/bin/legibml demo"
     assert main in _blocks(README.read_text(), "bash")[0]
 
 

@@ -297,6 +297,29 @@ def _warm_up(definition: LayoutProblem, encoding: LayoutEncoding, seed: int, jac
     definition.compute(drawn[row:row + 1], jacobian)
 
 
+def warm_up_search(config_path: str | Path, model: str | None = None) -> None:
+    """Compile what a search of this job runs, writing nothing: the baseline's objective, and one random
+    layout with every barrier shown without and with the gradients (:func:`_warm_up`).
+
+    Args:
+        config_path: The job's TOML config.
+        model: Another human model than the config's (``"shortest-path"``, a ``.pt``).
+
+    Raises:
+        ConfigError: A bad config, scene or model.
+    """
+    config_path = Path(config_path)
+    config = load_search_config(config_path)
+    if model is not None:
+        config = config.model_copy(update={"model": model})
+    scene, setup, _ = _setup(config, config_path, lambda _: None)
+    encoding, definition = _problem(config, config_path, scene, setup)
+    with torch.no_grad():
+        definition.objective(scene.to_batch(), setup.model)
+    for jacobian in (False, True):
+        _warm_up(definition, encoding, config.seed, jacobian)
+
+
 def _problem(config: SearchConfig, config_path: Path, scene: Scene,
              setup: HumanSetup) -> tuple[LayoutEncoding, LayoutProblem]:
     """The layout encoding and the search problem of a static search.
