@@ -7,7 +7,7 @@ runs the job twice at the same budget, counted in layouts scored:
   `--scale` times the config's `[budget] iterations`;
 * **per state**: `[layout] barriers_per_state = true` (`--share` of the
   budget for the per-state phase) with `[budget] evaluations` = the layouts
-  the static run scored (see `legibml.search.schedule`);
+  the static run scored (see `legibml.search.state_search`);
 
 with the shortest-path model by default; `--model job` runs each job's
 own model (the learned walking or reaching one) at the job's

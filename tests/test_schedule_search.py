@@ -15,7 +15,7 @@ from legibml.legibility import TaskObjective
 from legibml.scene import Scene
 from legibml.search import load_search_config, run_search
 from legibml.search.config import BudgetSpec
-from legibml.search.schedule import (
+from legibml.search.state_search import (
     gap_share,
     searched_states,
     state_batch,

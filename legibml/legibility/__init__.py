@@ -7,7 +7,7 @@ from legibml.legibility.accuracy import (
     true_goal_weights,
 )
 from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
-from legibml.legibility.schedule import ScheduleObjective
+from legibml.legibility.schedule_objective import ScheduleObjective
 from legibml.legibility.score import SceneScore, score_scene
 from legibml.legibility.posterior import (
     env_legibility,

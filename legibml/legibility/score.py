@@ -17,7 +17,7 @@ import torch
 
 from legibml.errors import ConfigError
 from legibml.legibility.accuracy import prediction_accuracy
-from legibml.legibility.schedule import ScheduleObjective
+from legibml.legibility.schedule_objective import ScheduleObjective
 
 if TYPE_CHECKING:
     from legibml.human import HumanModel, HumanSetup

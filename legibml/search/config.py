@@ -32,7 +32,7 @@ class LayoutSpec(_Strict):
     barrier_size: tuple[Positive, Positive] = Field(default=(0.2, 0.02), description="[length, thickness], metres")
     move_items: Switch = Field(default=True, description="whether movable items move")
     barriers_per_state: Switch = Field(
-        default=False, description="search one barrier set per task state (a schedule, legibml.search.schedule): "
+        default=False, description="search one barrier set per task state (a schedule, legibml.search.state_search): "
         "first the items and one barrier set as without it, then each state's barriers with the items fixed")
     state_share: Annotated[Fraction, Field(lt=1)] = Field(
         default=0.5, description="with barriers_per_state: the share of the budget spent on the per-state searches")

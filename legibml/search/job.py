@@ -31,7 +31,7 @@ With ``[distributed]`` enabled, each batch is evaluated on a Dask cluster
 interrupted or fails; replayed batches never reach the cluster.
 
 With ``[layout] barriers_per_state`` the job searches a schedule
-(:mod:`legibml.search.schedule`): the static phase writes the outputs above
+(:mod:`legibml.search.state_search`): the static phase writes the outputs above
 to ``<output>/static/`` (and checkpoints there); the per-state phase (in the
 search's process) writes ``best.toml`` (the static best's items and
 barriers, and a ``[[schedule]]`` entry per searched state) and
@@ -80,7 +80,7 @@ from legibml.search.config import DistributedSpec, SearchConfig, load_search_con
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import MEASURES
 from legibml.search.problem import LayoutProblem, ReplayMismatch
-from legibml.search.schedule import (
+from legibml.search.state_search import (
     StateResult,
     gap_share,
     schedule_scene,
@@ -522,7 +522,7 @@ def _loop(config: SearchConfig, searcher: Searcher, problem: LayoutProblem, arch
 
 def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
                      resume: bool, overwrite: bool, started: float) -> SearchResult:
-    """The static phase, then one barrier search per task state (see :mod:`legibml.search.schedule`)."""
+    """The static phase, then one barrier search per task state (see :mod:`legibml.search.state_search`)."""
     scene, setup, model_name = _setup(config, config_path, log)
     with FolderLock(out):
         return _schedule_phases(config_path, config, out, progress, log, resume, overwrite, started, scene, setup,
