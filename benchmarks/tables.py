@@ -8,9 +8,15 @@ Each generated table sits between two markers in ``RESULTS.md``::
 
 and is rendered from ``benchmarks/results/*.json`` by the function of that
 name below; the README's headline figures are generated the same way
-(``README_TABLES``). Run after a benchmark to refresh the tables; ``--check``
-exits with status 1 if any table differs from its JSON (the test suite runs
-it).
+(``README_TABLES``). A figure in prose sits between two markers of its own::
+
+    <!-- fig: FILE KEY FORMAT -->VALUE<!-- /fig -->
+
+rendered as ``format(value, FORMAT)`` of the value at ``KEY`` (dotted keys,
+list indices as numbers, and a last ``|min``, ``|max`` or ``|median`` over a
+list) in ``benchmarks/results/FILE`` (:func:`figure`). Run after a benchmark
+to refresh the tables and figures; ``--check`` exits with status 1 if any
+differs from its JSON (the test suite runs it).
 
     python benchmarks/tables.py [--check]
 """
@@ -20,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -31,6 +38,11 @@ DOCUMENT = HERE / "RESULTS.md"
 README = HERE.parent / "README.md"
 
 MARKER = re.compile(r"(<!-- table: (?P<name>[a-z0-9-]+) -->\n)(?P<body>.*?)(<!-- end table -->)", re.S)
+
+FIGURE = re.compile(r"(<!-- fig: (?P<file>[\w.-]+\.json) (?P<key>\S+) (?P<format>\S+) -->)(?P<value>[^<]*)(<!-- /fig -->)")
+
+#: How a figure's key may end: a reduction of the list it names.
+REDUCTIONS: dict[str, Callable[[list[float]], float]] = {"min": min, "max": max, "median": statistics.median}
 
 
 def _load(name: str) -> Any:
@@ -497,8 +509,23 @@ README_TABLES: dict[str, Callable[[], str]] = {
 }
 
 
+def figure(file: str, key: str, spec: str) -> str:
+    """The figure at ``key`` of ``benchmarks/results/FILE`` as ``format(value, spec)``, with a true minus sign.
+
+    Raises:
+        KeyError: No such key (or reduction).
+    """
+    key, _, reduction = key.partition("|")
+    value: Any = _load(file)
+    for part in key.split("."):
+        value = value[int(part)] if isinstance(value, list) else value[part]
+    if reduction:
+        value = REDUCTIONS[reduction](list(value))
+    return format(value, spec).replace("-", "−")
+
+
 def render(text: str, tables: dict[str, Callable[[], str]] | None = None) -> str:
-    """``text`` with every marked table regenerated.
+    """``text`` with every marked table and figure regenerated.
 
     Args:
         text: A document with table markers.
@@ -512,7 +539,10 @@ def render(text: str, tables: dict[str, Callable[[], str]] | None = None) -> str
     def replace(match: re.Match[str]) -> str:
         return match.group(1) + known[match.group("name")]() + "\n" + match.group(4)
 
-    return MARKER.sub(replace, text)
+    def replace_figure(match: re.Match[str]) -> str:
+        return match.group(1) + figure(match.group("file"), match.group("key"), match.group("format")) + match.group(6)
+
+    return FIGURE.sub(replace_figure, MARKER.sub(replace, text))
 
 
 def main() -> int:
@@ -529,7 +559,8 @@ def main() -> int:
             status = 1
         elif args.check:
             if fresh != text:
-                print(f"{document.name} tables differ from benchmarks/results/*.json: run python benchmarks/tables.py",
+                print(f"{document.name} tables or figures differ from benchmarks/results/*.json: run python "
+                      "benchmarks/tables.py",
                       file=sys.stderr)
                 status = 1
         else:
