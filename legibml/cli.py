@@ -92,6 +92,8 @@ def _cmd_score(args: argparse.Namespace) -> int:
                          objective=args.objective, draws=args.draws, draw_seed=args.draw_seed,
                          model_iterations=args.model_iterations)
     _domain_warning(scored.out_of_domain, "the planned reaches")
+    for item, metres in scored.out_of_reach.items():
+        _warn(f"a seated person's arm does not reach {item} ({100 * metres:.1f} cm short; legibml.human.ArmChain)")
     report = scored.report
     if args.plot:
         from legibml.plot import plot_scene
@@ -382,13 +384,17 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _print_settings(report: dict[str, Any]) -> None:
-    """A search report's β and clearance with where they came from, and its domain warnings."""
+    """A search report's β and clearance with where they came from, and its domain and reach warnings."""
     print(f"settings   beta {report['beta']:g} ({report['beta_from']}), clearance {report['clearance']:g} m "
           f"({report['clearance_from']})")
     names = {"baseline": "the baseline layout's", "best": "the best layout's", "elites_max": "an elite's"}
     for which, share in report["out_of_domain"].items():
         if share is not None:
             _domain_warning(share, f"{names.get(which, which)} planned reaches")
+    for which, share in report["out_of_reach"].items():
+        if share:
+            _warn(f"a seated person's arm does not reach {100 * share:.0f} % of {names.get(which, which)} goal items "
+                  "(legibml.human.ArmChain; [layout] reach)")
 
 
 def _print_search(report: dict[str, Any], out: Path) -> None:

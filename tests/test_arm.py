@@ -221,3 +221,25 @@ def test_importing_the_human_models_leaves_pytorch_kinematics_unloaded() -> None
     code = "import sys, legibml.human, legibml.cli; print('pytorch_kinematics' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"  # it loads with the first ArmChain, not with every command
+
+
+def test_reach_shortfall_is_zero_within_reach_and_the_nearest_reachable_hand_beyond() -> None:
+    """Against brute force: the least distance from a target to the hands of 200,000 random postures within the
+    joint limits (a slow reference that can only overestimate the shortfall, by its sampling)."""
+    from legibml.human import reach_shortfall
+
+    arm = ArmChain()
+    shoulder = torch.tensor([0.35, -0.08, 0.28], dtype=torch.float64)
+    targets = torch.tensor([[0.30, 0.20, 0.0], [0.20, 0.04, 0.0], [0.0, 0.34, 0.0], [0.35, 0.8, 0.28],
+                            [-0.6, 0.2, 0.28]], dtype=torch.float64)
+    got = reach_shortfall(shoulder, targets)
+    assert got[:2].max() < 1e-9
+    assert got[3] == pytest.approx(0.88 - arm.reach, abs=1e-4)  # straight ahead: the arm stretched forward
+    generator = torch.Generator().manual_seed(0)
+    lower, upper = arm.joint_limits
+    q = lower + (upper - lower) * torch.rand((200_000, 7), generator=generator, dtype=torch.float64)
+    hands = arm.forward(q) + shoulder - arm.shoulder
+    brute = torch.cdist(targets, hands).min(-1).values
+    assert (got <= brute + 1e-6).all()
+    assert torch.allclose(got[2:], brute[2:], atol=0.01)
+    assert got.shape == (5,) and reach_shortfall(shoulder[None], targets[None]).shape == (1, 5)

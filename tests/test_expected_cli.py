@@ -92,3 +92,38 @@ def test_a_layout_outside_the_models_domain_is_infeasible_unless_asked(tmp_path:
     assert kept.values(solutions)[2].tolist() == [True, True]
     with pytest.raises(ValueError, match="domain"):
         LayoutProblem(scene, model, encoding, ["min_item_distance"], domain="outside")
+
+
+def test_a_layout_with_an_item_beyond_the_seated_arm_is_infeasible_unless_asked(tmp_path: Path,
+                                                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """On the shipped table widened to the left and away from the person, a cube moved to the far-left corner
+    lies beyond the arm chain's reach from the hand rest: the layout is infeasible under ``reach = "inside"``,
+    kept under ``"warn"``; ``score`` names the item and the shortfall, and checks nothing for a model without
+    an arm."""
+    wide = tmp_path / "wide.toml"
+    wide.write_text((SCENES / "tabletop.toml").read_text().replace("bounds = [[0.0, 0.0], [0.6, 0.34]]",
+                                                                  "bounds = [[-0.3, 0.0], [0.6, 0.6]]"))
+    scene = Scene.from_file(wide)
+    model = load_model(REACHING, clearance=scene.clearance)
+    encoding = LayoutEncoding(scene, barriers=0)
+    x = encoding.encode(scene)
+    corner = scene.with_layout(item_positions=np.array([[-0.2, 0.5], *scene.item_positions[1:]]))
+    solutions = np.stack([x, encoding.encode(corner)])
+    inside = LayoutProblem(scene, model, encoding, ["min_item_distance"], domain="ignore", reach="inside")
+    kept = LayoutProblem(scene, model, encoding, ["min_item_distance"], domain="ignore", reach="warn")
+    with torch.no_grad():
+        share = inside.objective.out_of_reach(encoding.decode(torch.as_tensor(solutions)), model)
+    assert share.tolist() == [0.0, pytest.approx(1 / 6)]
+    assert inside.values(solutions)[2].tolist() == [True, False]
+    assert kept.values(solutions)[2].tolist() == [True, True]
+    with pytest.raises(ValueError, match="reach"):
+        LayoutProblem(scene, model, encoding, ["min_item_distance"], reach="outside")
+    path = tmp_path / "corner.toml"
+    corner.save(path)
+    assert main(["score", str(path), "--model", str(REACHING), "--objective", "exact", "--json"]) == 0
+    captured = capsys.readouterr()
+    short = json.loads(captured.out)["out_of_reach"]
+    assert list(short) == [scene.item_ids[0]] and short[scene.item_ids[0]] == pytest.approx(0.266, abs=0.002)
+    assert f"a seated person's arm does not reach {scene.item_ids[0]} (26.6 cm short" in captured.err
+    assert main(["score", str(path), "--model", "shortest-path", "--objective", "exact", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["out_of_reach"] == {}  # no arm to check

@@ -1,6 +1,6 @@
 """Human motion models (G_H): the interface, the shortest-path baseline, and loading by name."""
 
-from legibml.human.arm import ArmChain
+from legibml.human.arm import REACH_TOLERANCE, ArmChain, reach_shortfall
 from legibml.human.features import FEATURES, Context
 from legibml.human.learned import LearnedModel
 from legibml.human.domain import ModelDomain
@@ -19,6 +19,7 @@ from legibml.human.shortest_path import ShortestPathModel
 
 __all__ = [
     "FEATURES",
+    "REACH_TOLERANCE",
     "ArmChain",
     "Context",
     "HumanModel",
@@ -35,6 +36,7 @@ __all__ = [
     "noisy_paths",
     "perturbation_amplitude",
     "perturbation_spread",
+    "reach_shortfall",
     "resolve_human",
     "smooth_perturbations",
 ]

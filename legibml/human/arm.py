@@ -45,6 +45,7 @@ is at ``shoulder - (0, 0, 0.581)``.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from importlib import resources
@@ -426,3 +427,30 @@ class ArmChain:
             step = step * torch.clamp(_MAX_JOINT_STEP / largest.clamp_min(1e-12), max=1.0)
             q[:, :_ARM_JOINTS] = torch.clamp(arm + step, lower, upper)
         return q
+
+
+#: Metres by which the arm may fall short of a target and still count as reaching it (:func:`reach_shortfall`).
+REACH_TOLERANCE = 0.005
+
+
+@functools.cache
+def _chain_at_origin() -> ArmChain:
+    """An arm chain with its shoulder at the origin (the chain is the same wherever the shoulder is)."""
+    return ArmChain(dtype=torch.float64, shoulder=(0.0, 0.0, 0.0))
+
+
+def reach_shortfall(shoulder: Tensor, targets: Tensor) -> Tensor:
+    """How far a seated person's hand falls short of each target: the distance from it to the nearest hand
+    position the arm reaches within its joint limits (:meth:`ArmChain.inverse`; the trunk does not move).
+
+    Args:
+        shoulder: ``(..., 3)`` the shoulder in the table frame, metres.
+        targets: ``(..., N, 3)`` hand positions, metres.
+
+    Returns:
+        ``(..., N)`` metres, 0 (to rounding) where the arm reaches the target; no gradient.
+    """
+    chain = _chain_at_origin()
+    relative = (targets.detach() - shoulder.detach()[..., None, :]).to(torch.float64)
+    return torch.linalg.vector_norm(chain.forward(chain.inverse(relative)) - relative, dim=-1)
+

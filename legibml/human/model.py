@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from legibml.human.arm import reach_shortfall
 from legibml.human.distribution import Spread, keep_free, mode_basis, observed_draws
 from legibml.human.domain import ModelDomain
 from legibml.human.expansion import CostExpansion
@@ -147,6 +148,22 @@ class HumanModel(ABC):
     def _shoulder(self, scene: SceneBatch | None) -> Tensor | None:
         """``(B, 1, 1, 3)`` the reaching arm's shoulder in each layout, or ``None`` (no arm)."""
         return None
+
+    def reach_shortfall(self, scene: SceneBatch, targets: Tensor) -> Tensor | None:
+        """How far the seated person's arm falls short of each target (:func:`~legibml.human.arm.reach_shortfall`).
+
+        Args:
+            scene: ``B`` layouts (their starts place the shoulder).
+            targets: ``(B, T, 2)`` points on the table, metres.
+
+        Returns:
+            ``(B, T)`` metres (0 where the arm reaches), or ``None`` for a model without an arm.
+        """
+        shoulder = self._shoulder(scene)
+        if shoulder is None:
+            return None
+        lifted = torch.cat([targets, torch.zeros_like(targets[..., :1])], -1)  # on the table
+        return reach_shortfall(shoulder[:, 0, 0], lifted)
 
     @abstractmethod
     def cost_to_go(

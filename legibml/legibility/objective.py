@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from legibml.human import HumanModel, Paths
+from legibml.human import REACH_TOLERANCE, HumanModel, Paths
 from legibml.legibility.expectation import Method, expected_evaluation
 from legibml.legibility.posterior import (
     exact_env_legibility,
@@ -298,6 +298,15 @@ class TaskObjective:
         for group in self.groups:
             pairs[group.start + 1, list(group.valid)] = True
         return (outside & pairs).sum((1, 2)).to(torch.float64) / pairs.sum()
+
+    def out_of_reach(self, batch: SceneBatch, model: HumanModel) -> Tensor:
+        """``(B,)`` the share of goal items a seated person's arm does not reach from the layout's start, beyond
+        :data:`~legibml.human.arm.REACH_TOLERANCE` (:meth:`~legibml.human.HumanModel.reach_shortfall`); 0 for a
+        model without an arm."""
+        shortfall = model.reach_shortfall(batch, batch.items[:, self.goal_items])
+        if shortfall is None:
+            return torch.zeros(batch.size, dtype=torch.float64)
+        return (shortfall > REACH_TOLERANCE).to(torch.float64).mean(-1)
 
     @property
     def uses_previous_goal(self) -> bool:

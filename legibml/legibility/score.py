@@ -16,11 +16,13 @@ from typing import TYPE_CHECKING, Any, Literal
 import torch
 
 from legibml.errors import ConfigError
+from legibml.human.arm import REACH_TOLERANCE
 from legibml.legibility.accuracy import prediction_accuracy
 from legibml.legibility.schedule_objective import ScheduleObjective
 
 if TYPE_CHECKING:
     from legibml.human import HumanModel, HumanSetup
+    from legibml.legibility.objective import TaskObjective
     from legibml.scene import Scene
 
 
@@ -46,6 +48,12 @@ class SceneScore:
         """The share of planned reaches outside the model's training domain."""
         return float(self.report["out_of_domain"])
 
+    @property
+    def out_of_reach(self) -> dict[str, float]:
+        """Goal item to the metres by which the seated person's arm falls short of it, for those it does not
+        reach (empty for a model without an arm)."""
+        return dict(self.report["out_of_reach"])
+
 
 def score_scene(
     scene: Scene, model: str | Path | HumanModel | None = None, *, beta: float | None = None,
@@ -65,7 +73,10 @@ def score_scene(
     barriers), ``reachable``, ``model``, ``settings`` (β, the clearance and
     the spread with where each came from, the penalty, fractions and start
     mode), ``out_of_domain`` (the share of planned reaches outside the
-    model's training domain) and ``states``: one entry per group of task
+    model's training domain), ``out_of_reach`` (each goal item the seated
+    person's arm does not reach, beyond
+    :data:`~legibml.human.REACH_TOLERANCE`, with the metres it falls short;
+    empty for a model without an arm) and ``states``: one entry per group of task
     states sharing a start and valid goals (and, with a ``[[schedule]]``, the
     barriers shown), with its weight (the number of ordering steps it stands
     for) and, for each valid true goal and fraction, the posterior over the
@@ -106,6 +117,7 @@ def score_scene(
     with torch.no_grad():
         evaluation = schedule.evaluate(batches, human)
     outside = max(float(task_objective.outside_domain(batch, human)[0]) for batch in batches)
+    short = _out_of_reach(scene, human, task_objective)
     states = evaluation.breakdown(scene.task.subtasks, task_objective.fractions)
     leg = scene.spec.legibility
     accuracy = prediction_accuracy(evaluation, task_objective.task).accuracy[0]
@@ -121,6 +133,7 @@ def score_scene(
         "reachable": bool(evaluation.reachable[0]),
         "model": repr(human),
         "out_of_domain": outside,
+        "out_of_reach": short,
         "settings": {
             "beta": setup.beta,
             "beta_from": setup.origin["beta"],
@@ -136,3 +149,13 @@ def score_scene(
         "states": states,
     }
     return SceneScore(report, setup)
+
+
+def _out_of_reach(scene: Scene, model: HumanModel, objective: TaskObjective) -> dict[str, float]:
+    """Goal item id to the metres the seated person's arm falls short of it, for those beyond the tolerance."""
+    batch = scene.to_batch()
+    shortfall = model.reach_shortfall(batch, batch.items[:, objective.goal_items])
+    if shortfall is None:
+        return {}
+    ids = [scene.item_ids[i] for i in objective.goal_items]
+    return {name: float(m) for name, m in zip(ids, shortfall[0].tolist()) if m > REACH_TOLERANCE}

@@ -40,6 +40,10 @@ class LayoutSpec(_Strict):
         default="inside", description="a layout whose planned trajectories leave the human model's training "
         "domain (legibml.human.ModelDomain, with its margins) is infeasible ('inside'), kept with a warning in the "
         "report ('warn'), or kept silently ('ignore')")
+    reach: Literal["inside", "warn", "ignore"] = Field(
+        default="inside", description="a layout with a goal item the seated person's arm does not reach "
+        "(legibml.human.ArmChain: its joint limits, the trunk still; models without an arm have none to check) is "
+        "infeasible ('inside'), kept with a warning in the report ('warn'), or kept silently ('ignore')")
 
 
 class ArchiveSpec(_Strict):

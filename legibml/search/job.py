@@ -334,7 +334,8 @@ def _problem(config: SearchConfig, config_path: Path, scene: Scene,
         raise ConfigError(config_path, "layout", "nothing to search: no barrier slots (barriers = 0) and no items "
                           "to move (move_items = false, or no movable items in the scene)")
     problem = LayoutProblem(scene, setup.model, encoding, list(config.archive.measures), alg.temperature,
-                            alg.constraint_weight, config.distributed.chunk_size, setup.beta, domain=layout.domain)
+                            alg.constraint_weight, config.distributed.chunk_size, setup.beta, domain=layout.domain,
+                            reach=layout.reach)
     return encoding, problem
 
 
@@ -652,6 +653,7 @@ def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scen
         "clearance": setup.clearance,
         "clearance_from": setup.origin["clearance"],
         "out_of_domain": static_report["out_of_domain"],
+        "out_of_reach": static_report["out_of_reach"],
         "static": str(out / "static"),
         "scene": static_report["scene"],
         "config": str(config_path),
@@ -701,6 +703,9 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         outside: dict[str, float | None] = {
             "baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0]), "best": None,
             "elites_max": None}
+        short: dict[str, float | None] = {
+            "baseline": float(problem.objective.out_of_reach(scene.to_batch(), model)[0]), "best": None,
+            "elites_max": None}
     if len(frame):
         in_elites = _scored_by(config, config_path, elites, model)
         for idx, sol in zip(data["index"], data["solution"]):
@@ -711,8 +716,10 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         best_scene.save(out / "best.toml")
         with torch.no_grad():
             outside["best"] = float(problem.objective.outside_domain(best_scene.to_batch(), model)[0])
-            outside["elites_max"] = float(problem.objective.outside_domain(
-                encoding.decode(torch.as_tensor(data["solution"], dtype=torch.float64)), model).max())
+            elites_batch = encoding.decode(torch.as_tensor(data["solution"], dtype=torch.float64))
+            outside["elites_max"] = float(problem.objective.outside_domain(elites_batch, model).max())
+            short["best"] = float(problem.objective.out_of_reach(best_scene.to_batch(), model)[0])
+            short["elites_max"] = float(problem.objective.out_of_reach(elites_batch, model).max())
     objective = problem.objective
     report = {
         "qd_score": float(stats.qd_score),
@@ -740,6 +747,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         "clearance": setup.clearance,
         "clearance_from": setup.origin["clearance"],
         "out_of_domain": outside,
+        "out_of_reach": short,
         "scene": scene.source,
         "config": str(config_path),
         "settings": config.model_dump(mode="json"),

@@ -6,9 +6,11 @@ human model, and the exact measures. Gradients, for the
 gradient-arborescence emitters (CMA-MEGA, CMA-MAEGA), are those of the
 smooth surrogates: the smooth EnvLegibility at a temperature, minus a
 weighted constraint penalty, and each measure's smooth surrogate. A layout
-that breaks a constraint, or whose planned trajectories leave the model's
-training domain (``domain = "inside"``), scores below the archive's
-threshold, so it is never stored (docs/architecture.md, ideas 5 and 12).
+that breaks a constraint, whose planned trajectories leave the model's
+training domain (``domain = "inside"``), or with a goal item the seated
+person's arm does not reach (``reach = "inside"``), scores below the
+archive's threshold, so it is never stored (docs/architecture.md, ideas 5
+and 12).
 """
 
 from __future__ import annotations
@@ -53,6 +55,9 @@ class LayoutProblem:
         domain: ``"inside"``: a layout whose planned trajectories leave the
             model's training domain (:meth:`~legibml.legibility.TaskObjective.outside_domain`)
             is infeasible; ``"warn"`` and ``"ignore"`` keep it.
+        reach: ``"inside"``: a layout with a goal item the seated person's arm
+            does not reach (:meth:`~legibml.legibility.TaskObjective.out_of_reach`)
+            is infeasible; ``"warn"`` and ``"ignore"`` keep it.
 
     Attributes:
         floor: A value below every feasible objective; infeasible layouts
@@ -83,10 +88,13 @@ class LayoutProblem:
         replay: Sequence[dict[str, torch.Tensor]] = (),
         evaluator: Callable[[np.ndarray, bool], dict[str, np.ndarray]] | None = None,
         domain: str = "inside",
+        reach: str = "inside",
     ) -> None:
-        if domain not in ("inside", "warn", "ignore"):
-            raise ValueError(f"domain must be 'inside', 'warn' or 'ignore', got {domain!r}")
+        for name, value in (("domain", domain), ("reach", reach)):
+            if value not in ("inside", "warn", "ignore"):
+                raise ValueError(f"{name} must be 'inside', 'warn' or 'ignore', got {value!r}")
         self.domain = domain
+        self.reach = reach
         self.scene = scene
         self.beta = beta
         self.model = model
@@ -115,7 +123,7 @@ class LayoutProblem:
         """A new problem with this one's definition, an empty record, and the given replay and evaluator."""
         return LayoutProblem(self.scene, self.model, self.encoding, self.measures, self.temperature,
                              self.constraint_weight, self.chunk_size, self.beta, self.objective, replay, evaluator,
-                             self.domain)
+                             self.domain, self.reach)
 
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
@@ -208,6 +216,11 @@ class LayoutProblem:
                 outside = self.objective.outside_domain(self.encoding.decode(x[rows]), self.model).numpy() > 0
             feasible[rows[outside]] = False
             rows = rows[~outside]
+        if self.reach == "inside" and len(rows):
+            with torch.no_grad():
+                short = self.objective.out_of_reach(self.encoding.decode(x[rows]), self.model).numpy() > 0
+            feasible[rows[short]] = False
+            rows = rows[~short]
         with torch.no_grad():
             measures = measure_values(self.measures, self.encoding.decode(x), x, smooth=False).numpy()
             if len(rows):  # infeasible layouts score floor - 1 without the human model

@@ -205,7 +205,7 @@ def search_state(
     encoding = state_encoding(scene, layout)
     objective = TaskObjective.from_scene(scene, beta).for_states([done])
     problem = LayoutProblem(scene, model, encoding, [], algorithm.temperature, algorithm.constraint_weight,
-                            chunk_size, beta, objective, domain=layout.domain)
+                            chunk_size, beta, objective, domain=layout.domain, reach=layout.reach)
     archive = GridArchive(solution_dim=encoding.solution_dim, dims=[1], ranges=[(-1.0, 1.0)], learning_rate=1.0,
                           threshold_min=problem.floor, qd_score_offset=problem.floor, seed=seed)
     x0 = encoding.encode(scene)
