@@ -526,94 +526,119 @@ def _schedule_search(config_path: Path, config: SearchConfig, out: Path, progres
     """The static phase, then one barrier search per task state (see :mod:`legibml.search.state_search`)."""
     scene, setup, model_name = _setup(config, config_path, log)
     with FolderLock(out):
-        return _schedule_phases(config_path, config, out, progress, log, resume, overwrite, started, scene, setup,
-                                model_name)
+        job = _ScheduleJob(config_path, config, out, progress, log, setup, out / "checkpoint.pt",
+                           _digest(config, scene, model_name))
+        return job.run(scene, resume, overwrite, started)
 
 
-def _schedule_phases(config_path: Path, config: SearchConfig, out: Path, progress: bool, log: Callable[[str], None],
-                     resume: bool, overwrite: bool, started: float, scene: Scene, setup: HumanSetup,
-                     model_name: str) -> SearchResult:
-    """:func:`_schedule_search` in its locked output folder."""
-    layout = config.layout
-    ckpt = out / "checkpoint.pt"
-    digest = _digest(config, scene, model_name)
-    if not resume and ckpt.exists() and not overwrite:
-        raise ConfigError(ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or start "
-                          "afresh with --overwrite")
-    loaded = load_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, "search") if resume else None
-    state = None if loaded is None else {key: loaded[key] for key in ("static_solution", "static_elites", "static_report",
-                                                                   "states")}
-    static_config = config.model_copy(update={
-        "layout": layout.model_copy(update={"barriers_per_state": False}),
-        "budget": static_budget(config.budget, layout.state_share),
-    })
-    if state is None:
-        static = _static_search(config_path, static_config, out / "static", progress, log, resume, overwrite,
-                                started)
+@dataclass
+class _ScheduleJob:
+    """A schedule search in its locked output folder: the static phase, then each task state's barriers, with
+    the checkpoint (``ckpt``, of digest ``digest``) written after the static phase and after every state."""
+
+    config_path: Path
+    config: SearchConfig
+    out: Path
+    progress: bool
+    log: Callable[[str], None]
+    setup: HumanSetup
+    ckpt: Path
+    digest: str
+
+    def run(self, scene: Scene, resume: bool, overwrite: bool, started: float) -> SearchResult:
+        """Both phases (resumed from the checkpoint with ``resume``), then the outputs."""
+        if not resume and self.ckpt.exists() and not overwrite:
+            raise ConfigError(self.ckpt, "", "a checkpoint of an earlier run is here: resume it with --resume, or "
+                              "start afresh with --overwrite")
+        loaded = (load_checkpoint(self.ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, self.digest, "search")
+                  if resume else None)
+        state = None if loaded is None else {key: loaded[key] for key in ("static_solution", "static_elites",
+                                                                           "static_report", "states")}
+        if state is None:
+            state = self._static_phase(resume, overwrite, started)
+        static_report = json.loads(state["static_report"])
+        layout = self.config.layout
+        static_encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size,
+                                         move_items=layout.move_items)
+        fixed = static_encoding.to_scene(state["static_solution"].numpy())
+        starts = transplant(static_encoding, state["static_elites"].numpy(), fixed, layout)
+        results = self._state_phase(fixed, starts, state, static_report)
+        report = _write_schedule_outputs(self.config, self.config_path, fixed, self.setup, static_report, results,
+                                         self.out, time.perf_counter() - started)
+        self.ckpt.unlink(missing_ok=True)
+        self.log(f"wrote {self.out} (schedule of {len(results)} states, objective {report['best_objective']:.3f}, "
+                 f"static {report['static_objective']:.3f}, baseline {report['baseline_objective']:.3f})")
+        return SearchResult(report, None, self.out)
+
+    def _save(self, state: dict[str, Any]) -> None:
+        save_checkpoint(self.ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, self.digest, **state)
+
+    def _static_phase(self, resume: bool, overwrite: bool, started: float) -> dict[str, Any]:
+        """The static search on its share of the budget, in ``static/``: the checkpoint's state after it (the
+        best elite, the next best to start the states' searches from, its report)."""
+        layout = self.config.layout
+        static_config = self.config.model_copy(update={
+            "layout": layout.model_copy(update={"barriers_per_state": False}),
+            "budget": static_budget(self.config.budget, layout.state_share),
+        })
+        static = _static_search(self.config_path, static_config, self.out / "static", self.progress, self.log,
+                                resume, overwrite, started)
         assert static.archive is not None
         best = static.archive.best_elite
         if best is None:
-            raise ConfigError(config_path, "budget", "the static phase found no valid layout, so there are no items "
-                              "to search barriers for per state (raise the budget)")
+            raise ConfigError(self.config_path, "budget", "the static phase found no valid layout, so there are no "
+                              "items to search barriers for per state (raise the budget)")
         data = static.archive.data()
-        order = np.argsort(-np.asarray(data["objective"]))[1:1 + config.algorithm.batch_size]  # the best is x0
+        order = np.argsort(-np.asarray(data["objective"]))[1:1 + self.config.algorithm.batch_size]  # the best is x0
         state = {"static_solution": torch.as_tensor(np.asarray(best["solution"], dtype=np.float64)),
                  "static_elites": torch.as_tensor(np.asarray(data["solution"], dtype=np.float64)[order]),
                  "static_report": json.dumps(static.report), "states": []}
-        save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
-    assert state is not None
-    static_report = json.loads(state["static_report"])
-    static_encoding = LayoutEncoding(scene, barriers=layout.barriers, barrier_size=layout.barrier_size,
-                                     move_items=layout.move_items)
-    fixed = static_encoding.to_scene(state["static_solution"].numpy())
-    starts = transplant(static_encoding, state["static_elites"].numpy(), fixed, layout)
-    whole = TaskObjective.from_scene(fixed, setup.beta)
-    states = searched_states(whole)
-    evaluations = state_evaluations(config.budget, static_report["evaluations"], static_report["iterations"])
-    seconds = None if config.budget.seconds is None else config.budget.seconds * layout.state_share
-    finished = {int(r["done"]): StateResult.from_state(r) for r in state["states"]}
-    if finished:
-        log(f"resuming after {len(finished)} of {len(states)} states' searches")
-    log(f"searching the barriers of {len(states)} task states with "
-        f"{'no limit on' if evaluations is None else evaluations} evaluations")
-    results: list[StateResult] = []
-    bar = tqdm(total=len(states), desc="barriers per state", unit="state", disable=not progress)
-    static_values = static_terms(fixed, setup.model, setup.beta, states)
-    gaps = [max(0.0, state_ceiling(whole.for_states([done])) - value) for done, value in zip(states, static_values)]
-    with _Stop() as stop:
-        for k, done in enumerate(states):
-            if done not in finished:
-                # The state's gap's share of what is left, so what a state leaves goes to the later ones; every
-                # state's first evaluation (its static terms, scored above) is its own.
-                share = gap_share(gaps[k:])
-                free = None if evaluations is None else \
-                    evaluations - sum(r.evaluations for r in results) - (len(states) - k)
-                each = None if free is None else 1 + int(share * max(free, 0))
-                time_each = None if seconds is None else (seconds - sum(r.seconds for r in results)) * share
-                try:
-                    result = search_state(fixed, setup.model, setup.beta, done, layout, config.algorithm, each,
-                                          time_each, state_seed(config.seed, done), lambda: stop.requested,
-                                          config.distributed.chunk_size, static_values[k], starts)
-                except _Abort:  # the finished states are in the checkpoint; this one is redone on resume
-                    bar.close()
-                    raise KeyboardInterrupt(f"search stopped at once after {len(finished)} of {len(states)} "
-                                            "states' searches; resume with --resume") from None
-                finished[done] = result
-                state["states"].append(result.to_state())
-                save_checkpoint(ckpt, "schedule-search", SCHEDULE_CHECKPOINT_FORMAT, digest, **state)
-            results.append(finished[done])
-            bar.update(1)
-            if stop.requested and len(results) < len(states):
-                bar.close()
-                raise KeyboardInterrupt(f"search stopped after {len(finished)} of {len(states)} states' searches; "
-                                        "resume with --resume")
-    bar.close()
-    report = _write_schedule_outputs(config, config_path, fixed, setup, static_report, results, out,
-                                     time.perf_counter() - started)
-    ckpt.unlink(missing_ok=True)
-    log(f"wrote {out} (schedule of {len(results)} states, objective {report['best_objective']:.3f}, static "
-        f"{report['static_objective']:.3f}, baseline {report['baseline_objective']:.3f})")
-    return SearchResult(report, None, out)
+        self._save(state)
+        return state
+
+    def _state_phase(self, fixed: Scene, starts: np.ndarray, state: dict[str, Any],
+                     static_report: dict[str, Any]) -> list[StateResult]:
+        """Each searched state's barrier search with the items fixed, those in the checkpoint kept."""
+        config, setup = self.config, self.setup
+        whole = TaskObjective.from_scene(fixed, setup.beta)
+        states = searched_states(whole)
+        evaluations = state_evaluations(config.budget, static_report["evaluations"], static_report["iterations"])
+        seconds = None if config.budget.seconds is None else config.budget.seconds * config.layout.state_share
+        finished = {int(r["done"]): StateResult.from_state(r) for r in state["states"]}
+        if finished:
+            self.log(f"resuming after {len(finished)} of {len(states)} states' searches")
+        self.log(f"searching the barriers of {len(states)} task states with "
+                 f"{'no limit on' if evaluations is None else evaluations} evaluations")
+        results: list[StateResult] = []
+        static_values = static_terms(fixed, setup.model, setup.beta, states)
+        gaps = [max(0.0, state_ceiling(whole.for_states([done])) - value) for done, value in zip(states, static_values)]
+        with _Stop() as stop, tqdm(total=len(states), desc="barriers per state", unit="state",
+                                   disable=not self.progress) as bar:
+            for k, done in enumerate(states):
+                if done not in finished:
+                    # The state's gap's share of what is left, so what a state leaves goes to the later ones; every
+                    # state's first evaluation (its static terms, scored above) is its own.
+                    share = gap_share(gaps[k:])
+                    free = None if evaluations is None else \
+                        evaluations - sum(r.evaluations for r in results) - (len(states) - k)
+                    each = None if free is None else 1 + int(share * max(free, 0))
+                    time_each = None if seconds is None else (seconds - sum(r.seconds for r in results)) * share
+                    try:
+                        result = search_state(fixed, setup.model, setup.beta, done, config.layout, config.algorithm,
+                                              each, time_each, state_seed(config.seed, done), lambda: stop.requested,
+                                              config.distributed.chunk_size, static_values[k], starts)
+                    except _Abort:  # the finished states are in the checkpoint; this one is redone on resume
+                        raise KeyboardInterrupt(f"search stopped at once after {len(finished)} of {len(states)} "
+                                                "states' searches; resume with --resume") from None
+                    finished[done] = result
+                    state["states"].append(result.to_state())
+                    self._save(state)
+                results.append(finished[done])
+                bar.update(1)
+                if stop.requested and len(results) < len(states):
+                    raise KeyboardInterrupt(f"search stopped after {len(finished)} of {len(states)} states' "
+                                            "searches; resume with --resume")
+        return results
 
 
 def _write_schedule_outputs(config: SearchConfig, config_path: Path, fixed: Scene, setup: HumanSetup,

@@ -208,7 +208,38 @@ def search_state(
                             chunk_size, beta, objective, domain=layout.domain, reach=layout.reach)
     archive = GridArchive(solution_dim=encoding.solution_dim, dims=[1], ranges=[(-1.0, 1.0)], learning_rate=1.0,
                           threshold_min=problem.floor, qd_score_offset=problem.floor, seed=seed)
-    x0 = encoding.encode(scene)
+    first = _seed(archive, problem, encoding.encode(scene), static_objective, starts, evaluations)
+    scored_first = problem.evaluations
+    batch = state_batch(algorithm.batch_size, None if evaluations is None else evaluations - problem.evaluations + 1)
+    best = archive.best_elite
+    assert best is not None  # the scene's own barriers are feasible and in the archive
+    # Restart (from the one elite) only once the strategy has converged: with one cell most generations add
+    # nothing, and pyribs' default rule would restart after each of them, before the step size adapts.
+    emitter = EvolutionStrategyEmitter(archive, x0=np.asarray(best["solution"], dtype=np.float64),
+                                       sigma0=algorithm.sigma0, ranker="obj", batch_size=batch, seed=seed,
+                                       restart_rule="basic")
+    scheduler = Scheduler(archive, [emitter])
+    ceiling = state_ceiling(objective)
+    while not top_reached(archive, ceiling):
+        if evaluations is not None and problem.evaluations + batch > evaluations:
+            break
+        if problem.evaluations > scored_first and seconds is not None and time.perf_counter() - started >= seconds:
+            break
+        if stop():
+            raise KeyboardInterrupt("stopped during a state's search")
+        solutions = scheduler.ask()
+        values, _, _ = problem.values(solutions)
+        scheduler.tell(values, np.zeros((len(solutions), 1)))
+    best = archive.best_elite
+    assert best is not None  # the scene's own barriers are feasible and in the archive
+    return StateResult(done, np.asarray(best["solution"], dtype=np.float64), float(best["objective"]), first,
+                       problem.evaluations, time.perf_counter() - started)
+
+
+def _seed(archive: GridArchive, problem: LayoutProblem, x0: np.ndarray, static_objective: float | None,
+          starts: np.ndarray | None, evaluations: int | None) -> float:
+    """Put the scene's own barriers ``x0`` (scored as ``static_objective`` when given) and as many of ``starts``
+    as the evaluations allow into a state's archive; returns the scene's own barriers' value."""
     if static_objective is None:
         first = float(problem.values(x0[None])[0][0])
     else:
@@ -220,34 +251,7 @@ def search_state(
         if room:
             values, _, _ = problem.values(starts[:room])
             archive.add(starts[:room], values, np.zeros((len(values), 1)))
-    scored_first = problem.evaluations
-    batch = state_batch(algorithm.batch_size, None if evaluations is None else evaluations - problem.evaluations + 1)
-    best = archive.best_elite
-    assert best is not None  # the scene's own barriers are feasible and in the archive
-    x0 = np.asarray(best["solution"], dtype=np.float64)
-    # Restart (from the one elite) only once the strategy has converged: with one cell most generations add
-    # nothing, and pyribs' default rule would restart after each of them, before the step size adapts.
-    emitter = EvolutionStrategyEmitter(archive, x0=x0, sigma0=algorithm.sigma0, ranker="obj", batch_size=batch,
-                                       seed=seed, restart_rule="basic")
-    scheduler = Scheduler(archive, [emitter])
-    ceiling = state_ceiling(objective)
-    while True:
-        searched = problem.evaluations > scored_first
-        if top_reached(archive, ceiling):
-            break
-        if evaluations is not None and problem.evaluations + batch > evaluations:
-            break
-        if searched and seconds is not None and time.perf_counter() - started >= seconds:
-            break
-        if stop():
-            raise KeyboardInterrupt("stopped during a state's search")
-        solutions = scheduler.ask()
-        values, _, _ = problem.values(solutions)
-        scheduler.tell(values, np.zeros((len(solutions), 1)))
-    best = archive.best_elite
-    assert best is not None  # the scene's own barriers are feasible and in the archive
-    return StateResult(done, np.asarray(best["solution"], dtype=np.float64), float(best["objective"]), first,
-                       problem.evaluations, time.perf_counter() - started)
+    return first
 
 
 def top_reached(archive: GridArchive, ceiling: float) -> bool:
