@@ -148,10 +148,12 @@ def compile_all(processes: int | None = None, progress: bool = True) -> list[Wor
     with concurrent.futures.ProcessPoolExecutor(count, mp_context=context) as pool, \
             tqdm(total=len(WORKLOADS), desc="compile", unit="path", disable=not progress) as bar:
         futures = {pool.submit(_run, i): i for i in range(len(WORKLOADS))}
+        pending = list(range(len(WORKLOADS)))  # the pool takes them in order: the first `count` are running
+        bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
         for future in concurrent.futures.as_completed(futures):
-            result = future.result()
-            results[futures[future]] = result
-            bar.set_postfix_str(result.name)
+            results[futures[future]] = future.result()
+            pending.remove(futures[future])
+            bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
             bar.update()
     return [results[i] for i in range(len(WORKLOADS))]
 

@@ -298,8 +298,9 @@ def _warm_up(definition: LayoutProblem, encoding: LayoutEncoding, seed: int, jac
 
 
 def warm_up_search(config_path: str | Path, model: str | None = None) -> None:
-    """Compile what a search of this job runs, writing nothing: the baseline's objective, and one random
-    layout with every barrier shown without and with the gradients (:func:`_warm_up`).
+    """Compile what a search of this job runs, writing nothing: the baseline's objective, one random layout
+    with every barrier shown without and with the gradients (:func:`_warm_up`), and one iteration of the job's
+    algorithm into a new archive (pyribs' archive compiles loops of its own, in numpy_groupies).
 
     Args:
         config_path: The job's TOML config.
@@ -318,6 +319,11 @@ def warm_up_search(config_path: str | Path, model: str | None = None) -> None:
         definition.objective(scene.to_batch(), setup.model)
     for jacobian in (False, True):
         _warm_up(definition, encoding, config.seed, jacobian)
+    alg = config.algorithm
+    train = _archive(config, encoding, definition.floor, alg.archive_learning_rate, config.seed) \
+        if alg.name == "cma-maega" else None
+    archive = _archive(config, encoding, definition.floor, 1.0, config.seed)
+    Searcher(alg, definition.running(), archive, encoding.encode(scene), config.seed, train).step()
 
 
 def _problem(config: SearchConfig, config_path: Path, scene: Scene,
