@@ -24,6 +24,8 @@ loading the model and scoring the baseline, no longer counts against it);
 it is checked between iterations, so a search may overrun it by up to one
 iteration. The "search s" column is the job's `search_seconds`.
 
+Writes ``benchmarks/results/four_conditions.json`` (RESULTS' table is generated from it).
+
     python benchmarks/four_conditions.py [--model models/reaching.pt] [--seconds 60] [--seeds 1]
         [--draws 256] [--draw-seed 1]
 """
@@ -31,6 +33,8 @@ iteration. The "search s" column is the job's `search_seconds`.
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
 import tempfile
 from pathlib import Path
@@ -146,6 +150,12 @@ def main() -> None:
         spent = f"{row['evaluations']:.0f} | {row['seconds']:.0f}" if "seconds" in row else "— | —"
         print(f"| {name} | {row['objective']:.1f} | {row['exact']:.1f} | {accuracy} | {p_true} | {row['barriers']:g} "
               f"| {spent} |")
+    out = ROOT / "benchmarks" / "results" / "four_conditions.json"
+    out.write_text(json.dumps({"machine": machine(), "threads": torch.get_num_threads(), "load": os.getloadavg()[0],
+                               "job": path.name, "algorithm": base.algorithm.name, "model": Path(args.model).name,
+                               "seconds": args.seconds, "seeds": args.seeds, "draws": args.draws,
+                               "draw_seed": args.draw_seed, "fractions": FRACTIONS, "rows": rows}, indent=2) + "\n")
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

@@ -13,8 +13,8 @@ name below; the README's headline figures are generated the same way
     <!-- fig: FILE KEY FORMAT -->VALUE<!-- /fig -->
 
 rendered as ``format(value, FORMAT)`` of the value at ``KEY`` (dotted keys,
-list indices as numbers, and a last ``|min``, ``|max`` or ``|median`` over a
-list) in ``benchmarks/results/FILE`` (:func:`figure`). Run after a benchmark
+which may hold spaces and, where a key has them, dots; list indices as
+numbers; and a last ``|min``, ``|max`` or ``|median`` over a list) in ``benchmarks/results/FILE`` (:func:`figure`). Run after a benchmark
 to refresh the tables and figures; ``--check`` exits with status 1 if any
 differs from its JSON (the test suite runs it).
 
@@ -39,7 +39,7 @@ README = HERE.parent / "README.md"
 
 MARKER = re.compile(r"(<!-- table: (?P<name>[a-z0-9-]+) -->\n)(?P<body>.*?)(<!-- end table -->)", re.S)
 
-FIGURE = re.compile(r"(<!-- fig: (?P<file>[\w.-]+\.json) (?P<key>\S+) (?P<format>\S+) -->)(?P<value>[^<]*)(<!-- /fig -->)")
+FIGURE = re.compile(r"(<!-- fig: (?P<file>[\w.-]+\.json) (?P<key>[^>]+?) (?P<format>\S+) -->)(?P<value>[^<]*)(<!-- /fig -->)")
 
 #: How a figure's key may end: a reduction of the list it names.
 REDUCTIONS: dict[str, Callable[[list[float]], float]] = {"min": min, "max": max, "median": statistics.median}
@@ -475,6 +475,26 @@ def study(name: str) -> str:
     return "\n".join(lines)
 
 
+def four_conditions() -> str:
+    """The four conditions' best layouts: objective, exact objective, accuracy and mean P(true) on other draws."""
+    d = _load("four_conditions.json")
+    fractions = d["fractions"]
+    header = " / ".join(f"{f:.0%}" for f in fractions)
+    lines = [_header(["condition", "objective", "exact objective", f"accuracy {header}", f"mean P(true) {header}",
+                      "active barriers", "evaluations", "search s"])]
+    for name, row in d["rows"].items():
+        accuracy = " / ".join(_num(row[f"accuracy@{f:g}"]) for f in fractions)
+        p_true = " / ".join(_num(row[f"p_true@{f:g}"]) for f in fractions)
+        spent = [f"{row['evaluations']:,.0f}", _num(row["seconds"], 0)] if "seconds" in row else ["—", "—"]
+        lines.append(_row([name, _num(row["objective"], 1), _num(row["exact"], 1), accuracy, p_true,
+                           f"{row['barriers']:g}", *spent]))
+    lines.append("")
+    lines.append(f"`{d['job']}` ({d['algorithm']}, {d['model']}), {d['seconds']:g} s a search, {d['seeds']} seed(s), "
+                 f"the medians; accuracy on {d['draws']} draws of seed {d['draw_seed']}; {d['machine']}; "
+                 f"load {d['load']:.2f}.")
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -483,6 +503,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "search-ranking": search_ranking,
     "search-algorithms-tabletop": lambda: search_algorithms("tabletop"),
     "search-algorithms-warehouse": lambda: search_algorithms("warehouse"),
+    "four-conditions": four_conditions,
     "objective-throughput": objective_throughput,
     "objective-profile": objective_profile,
     "block-validation": block_validation,
@@ -517,8 +538,14 @@ def figure(file: str, key: str, spec: str) -> str:
     """
     key, _, reduction = key.partition("|")
     value: Any = _load(file)
-    for part in key.split("."):
-        value = value[int(part)] if isinstance(value, list) else value[part]
+    parts = key.split(".")
+    while parts:  # a dict's key may hold dots itself ("accuracy@0.1"): the longest that is one
+        if isinstance(value, list):
+            value = value[int(parts.pop(0))]
+            continue
+        n = next((n for n in range(len(parts), 0, -1) if ".".join(parts[:n]) in value), 1)
+        value = value[".".join(parts[:n])]
+        del parts[:n]
     if reduction:
         value = REDUCTIONS[reduction](list(value))
     return format(value, spec).replace("-", "−")
