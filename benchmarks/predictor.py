@@ -237,12 +237,17 @@ def main() -> None:
                   f"{r['tabulated']}, 1 thread, {r['updates']} updates): median {r['median_us']:.0f} us, p99 "
                   f"{r['p99_us']:.0f} us, max {r['max_us']:.0f} us; thread CPU time median {r['cpu_median_us']:.0f} us, "
                   f"p99 {r['cpu_p99_us']:.0f} us; load {r['load_seconds']:.2f} s")
+        out["summary"] = {}
         for kind in (["reaching", "shortest-path"], ["reaching"]):
             some = [r for r in runs if r["models"] == kind]
-            print(f"{' + '.join(kind)}, median of {len(some)} runs: median "
-                  f"{np.median([r['median_us'] for r in some]):.0f} us, p99 {np.median([r['p99_us'] for r in some]):.0f} us "
-                  f"(CPU time: {np.median([r['cpu_median_us'] for r in some]):.0f} us, p99 "
-                  f"{np.median([r['cpu_p99_us'] for r in some]):.0f} us); load average {out['load_average']:.2f}")
+            summary = {key: float(np.median([r[key] for r in some]))
+                       for key in ("median_us", "p99_us", "cpu_median_us", "cpu_p99_us")}
+            summary |= {"runs": len(some), "load_seconds_min": min(r["load_seconds"] for r in some),
+                        "load_seconds_max": max(r["load_seconds"] for r in some)}
+            out["summary"][" + ".join(kind)] = summary
+            print(f"{' + '.join(kind)}, median of {len(some)} runs: median {summary['median_us']:.0f} us, p99 "
+                  f"{summary['p99_us']:.0f} us (CPU time: {summary['cpu_median_us']:.0f} us, p99 "
+                  f"{summary['cpu_p99_us']:.0f} us); load average {out['load_average']:.2f}")
         (ROOT / "benchmarks" / "results" / "predictor_adaptive.json").write_text(json.dumps(out, indent=2) + "\n")
         return
     out: dict = {"machine": machine(), "load_average": os.getloadavg()[0], "domains": {}}

@@ -495,6 +495,22 @@ def four_conditions() -> str:
     return "\n".join(lines)
 
 
+def predictor_adaptive() -> str:
+    """``update`` latency of the belief over two models and of the reaching model alone (medians of the runs)."""
+    d = _load("predictor_adaptive.json")
+    names = {"reaching + shortest-path": "reaching model and straight line (`AdaptivePredictor`)",
+             "reaching": "reaching model alone (`GoalPredictor`), same stream"}
+    lines = [_header(["predictor", "median µs", "p99 µs", "load s"])]
+    for key, row in d["summary"].items():
+        lines.append(_row([names[key], f"{row['median_us']:,.0f} ({row['cpu_median_us']:,.0f})",
+                           f"{row['p99_us']:,.0f} ({row['cpu_p99_us']:,.0f})",
+                           f"{row['load_seconds_min']:.1f}–{row['load_seconds_max']:.1f}"]))
+    lines.append("")
+    lines.append(f"{d['machine']}; {next(iter(d['summary'].values()))['runs']} runs each; load "
+                 f"{d['load_average']:.2f}.")
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -514,6 +530,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "predictor-commitments": predictor_commitments,
     "peer-commitments": lambda: predictor_commitments("peer_intent_rule.json"),
     "predictor-latency": predictor_latency,
+    "predictor-adaptive": predictor_adaptive,
     "predictor-faithfulness": predictor_faithfulness,
     "gradient-check": gradient_check,
     "gradient-check-expected": lambda: gradient_check(("gradient_check_expected.json",)),
