@@ -511,6 +511,25 @@ def predictor_adaptive() -> str:
     return "\n".join(lines)
 
 
+def adaptive_schemes() -> str:
+    """The straight line, the learned model and the adaptive predictor per block scheme: accuracy and mean log P
+    at 10-40 %, overall and over trajectories with at least 3 and 10 earlier ones of their group."""
+    d = _load("adaptive_prediction.json")["results"]
+    fractions = ("0.1", "0.2", "0.3", "0.4")
+    lines = [_header(["scheme", "predictor", "n", *(f"acc {f}" for f in fractions), *(f"log P {f}" for f in fractions)])]
+    names = {"straight": "straight line", "learned": "learned", "adaptive": "**adaptive**"}
+    for scheme, entry in d.items():
+        for after in ("", "_after_3", "_after_10"):
+            for kind, name in names.items():
+                row = entry.get(kind + after)
+                if row is None or not row["n"]:
+                    continue
+                label = name + (f", after {after.rsplit('_', 1)[1]}" if after else "")
+                lines.append(_row([scheme, label, str(row["n"]), *(_num(a) for a in row["accuracy"]),
+                                   *(_num(v) for v in row["log_p"])]))
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -524,6 +543,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "objective-profile": objective_profile,
     "block-validation": block_validation,
     "block-intervals": block_intervals,
+    "adaptive-schemes": adaptive_schemes,
     "calibration": calibration,
     "recording-conditions": recording_conditions,
     "predictor-replay": predictor_replay,
