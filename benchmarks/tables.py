@@ -530,6 +530,28 @@ def adaptive_schemes() -> str:
     return "\n".join(lines)
 
 
+def adaptive_intervals() -> str:
+    """The adaptive predictor minus each model: 95 % paired bootstrap intervals by walks (and people), per scheme."""
+    d = _load("adaptive_prediction.json")["results"]
+    fractions = ("0.1", "0.2", "0.3", "0.4")
+
+    def span(bounds: list[float], scale: float, digits: int) -> str:
+        lo, hi = (f"{scale * v:+.{digits}f}".replace("-", "−") for v in bounds)
+        return f"{lo} to {hi}"
+
+    lines = [_header(["scheme", "adaptive −", *(f"acc {f} (points)" for f in fractions),
+                      *(f"log P {f}" for f in fractions)])]
+    for scheme, entry in d.items():
+        for kind, name in (("learned", "learned"), ("straight", "straight line")):
+            for by in ("walks", "people"):
+                row = entry["difference"].get(f"{kind}_by_{by}")
+                if row is None:
+                    continue
+                lines.append(_row([scheme, f"{name} ({by})", *(span(b, 100.0, 1) for b in row["accuracy"]),
+                                   *(span(b, 1.0, 3) for b in row["log_p"])]))
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -544,6 +566,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "block-validation": block_validation,
     "block-intervals": block_intervals,
     "adaptive-schemes": adaptive_schemes,
+    "adaptive-intervals": adaptive_intervals,
     "calibration": calibration,
     "recording-conditions": recording_conditions,
     "predictor-replay": predictor_replay,
