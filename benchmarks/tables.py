@@ -552,6 +552,30 @@ def adaptive_intervals() -> str:
     return "\n".join(lines)
 
 
+def adaptive_verdicts() -> str:
+    """Per block scheme, whether the adaptive predictor keeps within the issue's margins of the better model."""
+    d = _load("adaptive_prediction.json")["results"]
+
+    def signed(values: list[float], scale: float, digits: int) -> str:
+        return " / ".join(f"{scale * v:+.{digits}f}".replace("-", "−") for v in values)
+
+    labels = {"overall": "overall", "after_3": "after 3", "after_10": "after 10"}
+    lines = []
+    for scheme, entry in d.items():
+        v = entry["verdict"]
+        parts = [f"{labels[k]}: {'met' if c['met'] else '**not met**'} (accuracy − better "
+                 f"{signed(c['accuracy_minus_better'], 100.0, 1)} points, log P − better "
+                 f"{signed(c['log_p_minus_better'], 1.0, 3)})" for k, c in v.items() if isinstance(c, dict)]
+        kept = v.get("gain_kept_after_3")
+        if kept is not None:
+            parts.append("learned model's gain kept after 3: " + " / ".join(
+                "—" if g is None else f"{100 * g:.0f} %" for g in kept))
+        if "replay_gap" in entry:
+            parts.append(f"replay − evaluate --adapt accuracy ≤ {entry['replay_gap']:.3f}")
+        lines.append(f"- `{scheme}`: " + "; ".join(parts) + ".")
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -567,6 +591,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "block-intervals": block_intervals,
     "adaptive-schemes": adaptive_schemes,
     "adaptive-intervals": adaptive_intervals,
+    "adaptive-verdicts": adaptive_verdicts,
     "calibration": calibration,
     "recording-conditions": recording_conditions,
     "predictor-replay": predictor_replay,
