@@ -14,7 +14,8 @@ name below; the README's headline figures are generated the same way
 
 rendered as ``format(value, FORMAT)`` of the value at ``KEY`` (dotted keys,
 which may hold spaces and, where a key has them, dots; list indices as
-numbers; and a last ``|min``, ``|max`` or ``|median`` over a list) in ``benchmarks/results/FILE`` (:func:`figure`). Run after a benchmark
+numbers; and a last ``|min``, ``|max`` or ``|median`` over a list; a
+``FORMAT`` ending in ``pt`` formats 100 × the value, percentage points) in ``benchmarks/results/FILE`` (:func:`figure`). Run after a benchmark
 to refresh the tables and figures; ``--check`` exits with status 1 if any
 differs from its JSON (the test suite runs it).
 
@@ -633,6 +634,8 @@ def figure(file: str, key: str, spec: str) -> str:
         del parts[:n]
     if reduction:
         value = REDUCTIONS[reduction](list(value))
+    if spec.endswith("pt"):  # a share in percentage points: 100 × value, formatted by the rest of the spec
+        value, spec = 100 * value, spec[:-2]
     return format(value, spec).replace("-", "−")
 
 
