@@ -577,6 +577,17 @@ def adaptive_verdicts() -> str:
     return "\n".join(lines)
 
 
+def model_card(name: str) -> str:
+    """A shipped model card's held-out evaluation: accuracy, mean log P and Brier, learned / shortest path."""
+    card = json.loads((HERE.parent / "models" / f"{name}.json").read_text())["evaluation"]
+    lines = [_header(["fraction", "accuracy learned / shortest-path", "mean log P(true)", "Brier"])]
+    for mine, line in zip(card["learned"], card["shortest_path"]):
+        lines.append(_row([f"{mine['fraction']:g}", f"{_num(mine['accuracy'])} / {_num(line['accuracy'])}",
+                           f"{_num(mine['mean_log_prob'])} / {_num(line['mean_log_prob'])}",
+                           f"{_num(mine['brier'])} / {_num(line['brier'])}"]))
+    return "\n".join(lines)
+
+
 TABLES: dict[str, Callable[[], str]] = {
     "spread-calibration": spread_calibration,
     "expected-estimator": expected_estimator,
@@ -594,6 +605,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "adaptive-intervals": adaptive_intervals,
     "adaptive-verdicts": adaptive_verdicts,
     "calibration": calibration,
+    "model-card-walking": lambda: model_card("walking"),
+    "model-card-reaching": lambda: model_card("reaching"),
     "recording-conditions": recording_conditions,
     "predictor-replay": predictor_replay,
     "predictor-commitments": predictor_commitments,
