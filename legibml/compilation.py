@@ -14,10 +14,10 @@ cache when another process saved it first.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import multiprocessing
 import os
+import signal
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -110,7 +110,12 @@ WORKLOADS: tuple[Workload, ...] = (
 )
 
 
-def _run(index: int) -> WorkloadTime:
+def _ignore_interrupts() -> None:
+    """A worker's start: Ctrl-C is the parent's to handle (it ends the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run(index: int) -> tuple[int, WorkloadTime]:
     """Run :data:`WORKLOADS` ``[index]`` in this (worker) process, one torch thread, quietly."""
     import torch
 
@@ -122,7 +127,8 @@ def _run(index: int) -> WorkloadTime:
     before = compiled.compile_count()
     started = time.perf_counter()
     WORKLOADS[index].run()
-    return WorkloadTime(WORKLOADS[index].name, time.perf_counter() - started, compiled.compile_count() - before)
+    return index, WorkloadTime(WORKLOADS[index].name, time.perf_counter() - started,
+                               compiled.compile_count() - before)
 
 
 def compile_all(processes: int | None = None, progress: bool = True) -> list[WorkloadTime]:
@@ -137,6 +143,7 @@ def compile_all(processes: int | None = None, progress: bool = True) -> list[Wor
 
     Raises:
         ValueError: ``processes`` is not positive.
+        KeyboardInterrupt: Ctrl-C, once the workers are ended (what they compiled so far stays cached).
     """
     from tqdm import tqdm
 
@@ -145,16 +152,22 @@ def compile_all(processes: int | None = None, progress: bool = True) -> list[Wor
         raise ValueError(f"processes must be positive, got {count}")
     results: dict[int, WorkloadTime] = {}
     context = multiprocessing.get_context("spawn")  # a fresh interpreter: no threads of this one carried over
-    with concurrent.futures.ProcessPoolExecutor(count, mp_context=context) as pool, \
-            tqdm(total=len(WORKLOADS), desc="compile", unit="path", disable=not progress) as bar:
-        futures = {pool.submit(_run, i): i for i in range(len(WORKLOADS))}
-        pending = list(range(len(WORKLOADS)))  # the pool takes them in order: the first `count` are running
-        bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
-        for future in concurrent.futures.as_completed(futures):
-            results[futures[future]] = future.result()
-            pending.remove(futures[future])
+    pool = context.Pool(count, initializer=_ignore_interrupts)
+    try:
+        with tqdm(total=len(WORKLOADS), desc="compile", unit="path", disable=not progress) as bar:
+            pending = list(range(len(WORKLOADS)))  # the pool takes them in order: the first `count` are running
             bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
-            bar.update()
+            for index, result in pool.imap_unordered(_run, range(len(WORKLOADS))):
+                results[index] = result
+                pending.remove(index)
+                bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
+                bar.update()
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
     return [results[i] for i in range(len(WORKLOADS))]
 
 

@@ -109,10 +109,10 @@ def test_a_workload_compiles_its_loops_once_and_counts_them(monkeypatch) -> None
     threads = torch.get_num_threads()
     index = [w.name for w in WORKLOADS].index("predictor, shortest path, tabletop")
     try:
-        first = _run(index)
-        again = _run(index)
+        (at, first), (_, again) = _run(index), _run(index)
     finally:
         torch.set_num_threads(threads)
+    assert at == index
     assert first.name == again.name == "predictor, shortest path, tabletop"
     assert first.seconds > 0 and first.compiled >= 0
     assert again.compiled == 0
@@ -144,3 +144,21 @@ def test_the_cache_folders_are_numbas_own_or_beside_the_sources(monkeypatch, tmp
     assert cache_folders() == [tmp_path]
     monkeypatch.setattr(numba.config, "CACHE_DIR", "")
     assert cache_folders() == sorted({(PACKAGE / name).parent / "__pycache__" for name in SOURCES})
+
+
+def test_ctrl_c_ends_compile_at_once(tmp_path: Path) -> None:
+    """SIGINT to the command's process group (what Ctrl-C sends) mid-compile: the workers ignore it, the parent
+    ends them and exits 130 with one line, within seconds rather than after the compile."""
+    import signal
+    import time
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}  # empty: minutes of compiling ahead
+    job = subprocess.Popen([sys.executable, "-m", "legibml", "compile", "--quiet"], env=env, start_new_session=True,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(6)
+    os.killpg(job.pid, signal.SIGINT)
+    started = time.perf_counter()
+    _, err = job.communicate(timeout=120)
+    assert job.returncode == 130 and time.perf_counter() - started < 15
+    assert err.strip().splitlines()[-1] == "legibml: interrupted" and "Traceback" not in err
+
