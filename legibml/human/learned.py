@@ -257,6 +257,11 @@ class LearnedModel(HumanModel):
         lifted = torch.cat([points[..., :2], points[..., 2:].clamp(min=-TABLE_TOLERANCE)], -1)
         return lifted, low
 
+    @property
+    def has_arm(self) -> bool:
+        """A reaching model (3-D, on the table) has the seated person's arm; a walking model none."""
+        return self.dim == 3
+
     def _shoulder(self, scene: SceneBatch | None) -> Tensor | None:
         shoulder = self.context(scene).shoulder
         return None if shoulder is None else shoulder[:, None, None]

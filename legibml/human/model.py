@@ -149,6 +149,11 @@ class HumanModel(ABC):
         """``(B, 1, 1, 3)`` the reaching arm's shoulder in each layout, or ``None`` (no arm)."""
         return None
 
+    @property
+    def has_arm(self) -> bool:
+        """Whether the model's person reaches with an arm from a shoulder (:meth:`reach_shortfall`)."""
+        return False
+
     def reach_shortfall(self, scene: SceneBatch, targets: Tensor) -> Tensor | None:
         """How far the seated person's arm falls short of each target (:func:`~legibml.human.arm.reach_shortfall`).
 
@@ -159,7 +164,7 @@ class HumanModel(ABC):
         Returns:
             ``(B, T)`` metres (0 where the arm reaches), or ``None`` for a model without an arm.
         """
-        shoulder = self._shoulder(scene)
+        shoulder = self._shoulder(scene) if self.has_arm else None
         if shoulder is None:
             return None
         lifted = torch.cat([targets, torch.zeros_like(targets[..., :1])], -1)  # on the table

@@ -299,11 +299,15 @@ class TaskObjective:
             pairs[group.start + 1, list(group.valid)] = True
         return (outside & pairs).sum((1, 2)).to(torch.float64) / pairs.sum()
 
+    def reach_shortfall(self, batch: SceneBatch, model: HumanModel) -> Tensor | None:
+        """``(B, m)`` metres by which a seated person's arm falls short of each goal item from the layout's start
+        (:meth:`~legibml.human.HumanModel.reach_shortfall`); ``None`` for a model without an arm."""
+        return model.reach_shortfall(batch, batch.items[:, self.goal_items])
+
     def out_of_reach(self, batch: SceneBatch, model: HumanModel) -> Tensor:
-        """``(B,)`` the share of goal items a seated person's arm does not reach from the layout's start, beyond
-        :data:`~legibml.human.arm.REACH_TOLERANCE` (:meth:`~legibml.human.HumanModel.reach_shortfall`); 0 for a
-        model without an arm."""
-        shortfall = model.reach_shortfall(batch, batch.items[:, self.goal_items])
+        """``(B,)`` the share of goal items the arm falls short of by more than
+        :data:`~legibml.human.arm.REACH_TOLERANCE` (:meth:`reach_shortfall`); 0 for a model without an arm."""
+        shortfall = self.reach_shortfall(batch, model)
         if shortfall is None:
             return torch.zeros(batch.size, dtype=torch.float64)
         return (shortfall > REACH_TOLERANCE).to(torch.float64).mean(-1)

@@ -153,8 +153,7 @@ def score_scene(
 
 def _out_of_reach(scene: Scene, model: HumanModel, objective: TaskObjective) -> dict[str, float]:
     """Goal item id to the metres the seated person's arm falls short of it, for those beyond the tolerance."""
-    batch = scene.to_batch()
-    shortfall = model.reach_shortfall(batch, batch.items[:, objective.goal_items])
+    shortfall = objective.reach_shortfall(scene.to_batch(), model)
     if shortfall is None:
         return {}
     ids = [scene.item_ids[i] for i in objective.goal_items]

@@ -22,7 +22,7 @@ import torch
 
 from legibml.human import HumanModel
 from legibml.legibility import TaskObjective
-from legibml.scene import Scene
+from legibml.scene import Scene, SceneBatch
 from legibml.search.encoding import LayoutEncoding
 from legibml.search.measures import measure_values
 
@@ -125,6 +125,16 @@ class LayoutProblem:
                              self.constraint_weight, self.chunk_size, self.beta, self.objective, replay, evaluator,
                              self.domain, self.reach)
 
+    def _model_constraints(self) -> list[Callable[[SceneBatch, HumanModel], torch.Tensor]]:
+        """The constraints of the human model in force, each a layout's share ``(B,)`` that breaks it: the
+        planned reaches outside the model's domain, the goal items beyond the arm's reach."""
+        constraints: list[Callable[[SceneBatch, HumanModel], torch.Tensor]] = []
+        if self.domain == "inside" and self.model.domain is not None:
+            constraints.append(self.objective.outside_domain)
+        if self.reach == "inside" and self.model.has_arm:
+            constraints.append(self.objective.out_of_reach)
+        return constraints
+
     def _replayed(self, solutions: np.ndarray, jacobian: bool) -> dict[str, torch.Tensor] | None:
         """The next recorded call, checked against ``solutions``; ``None`` once the record is used up."""
         if not self.replay:
@@ -211,16 +221,13 @@ class LayoutProblem:
         feasible = self.encoding.feasible(x.numpy())
         objective = np.full(len(x), self.floor - 1.0)
         rows = np.flatnonzero(feasible)
-        if self.domain == "inside" and len(rows) and self.model.domain is not None:
+        for share in self._model_constraints():  # infeasible where any share is above 0
+            if not len(rows):
+                break
             with torch.no_grad():
-                outside = self.objective.outside_domain(self.encoding.decode(x[rows]), self.model).numpy() > 0
-            feasible[rows[outside]] = False
-            rows = rows[~outside]
-        if self.reach == "inside" and len(rows):
-            with torch.no_grad():
-                short = self.objective.out_of_reach(self.encoding.decode(x[rows]), self.model).numpy() > 0
-            feasible[rows[short]] = False
-            rows = rows[~short]
+                broken = share(self.encoding.decode(x[rows]), self.model).numpy() > 0
+            feasible[rows[broken]] = False
+            rows = rows[~broken]
         with torch.no_grad():
             measures = measure_values(self.measures, self.encoding.decode(x), x, smooth=False).numpy()
             if len(rows):  # infeasible layouts score floor - 1 without the human model
