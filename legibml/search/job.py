@@ -71,10 +71,10 @@ from legibml.checkpoint import config_digest, load_checkpoint, record_digest, sa
 from legibml.compiled import compiled_here
 from legibml.configfile import relative_to
 from legibml.errors import ConfigError
-from legibml.human import HumanSetup, LearnedModel, resolve_human
+from legibml.human import HumanModel, HumanSetup, LearnedModel, resolve_human
 from legibml.lock import FolderLock
 from legibml.legibility import ScheduleObjective, TaskObjective
-from legibml.scene import Scene, done_names
+from legibml.scene import Scene, SceneBatch, done_names
 from legibml.search.algorithms import GRADIENT_ALGORITHMS, Searcher
 from legibml.search.config import DistributedSpec, SearchConfig, load_search_config
 from legibml.search.encoding import LayoutEncoding
@@ -121,6 +121,14 @@ def _archive(config: SearchConfig, encoding: LayoutEncoding, floor: float, learn
     ranges = spec.ranges or [MEASURES[name].range_for(encoding) for name in spec.measures]
     return GridArchive(solution_dim=encoding.solution_dim, dims=list(spec.dims), ranges=[(lo, hi) for lo, hi in ranges],
                        learning_rate=learning_rate, threshold_min=floor, qd_score_offset=floor, seed=seed)
+
+
+def _archives(config: SearchConfig, encoding: LayoutEncoding, floor: float) -> tuple[GridArchive, GridArchive | None]:
+    """The job's archive, and CMA-MAEGA's annealed archive beside it (``None`` for the other algorithms)."""
+    alg = config.algorithm
+    train = (_archive(config, encoding, floor, alg.archive_learning_rate, config.seed) if alg.name == "cma-maega"
+             else None)
+    return _archive(config, encoding, floor, 1.0, config.seed), train
 
 
 #: Version of the search checkpoint layout.
@@ -256,10 +264,7 @@ def _static_search(config_path: Path, config: SearchConfig, out: Path, progress:
     scene, setup, model_name = _setup(config, config_path, log)
     encoding, definition = _problem(config, config_path, scene, setup)
     alg = config.algorithm
-    archive = _archive(config, encoding, definition.floor, 1.0, config.seed)
-    train_archive = None
-    if alg.name == "cma-maega":
-        train_archive = _archive(config, encoding, definition.floor, alg.archive_learning_rate, config.seed)
+    archive, train_archive = _archives(config, encoding, definition.floor)
     # The cluster first, then the output folder: a failed connection leaves nothing behind.
     with _evaluator(config, config_path, definition) as evaluator, FolderLock(out):
         ckpt = out / "checkpoint.pt"
@@ -319,11 +324,8 @@ def warm_up_search(config_path: str | Path, model: str | None = None) -> None:
         definition.objective(scene.to_batch(), setup.model)
     for jacobian in (False, True):
         _warm_up(definition, encoding, config.seed, jacobian)
-    alg = config.algorithm
-    train = _archive(config, encoding, definition.floor, alg.archive_learning_rate, config.seed) \
-        if alg.name == "cma-maega" else None
-    archive = _archive(config, encoding, definition.floor, 1.0, config.seed)
-    Searcher(alg, definition.running(), archive, encoding.encode(scene), config.seed, train).step()
+    archive, train = _archives(config, encoding, definition.floor)
+    Searcher(config.algorithm, definition.running(), archive, encoding.encode(scene), config.seed, train).step()
 
 
 def _problem(config: SearchConfig, config_path: Path, scene: Scene,
@@ -730,13 +732,7 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
     for stale in ("best.toml", "best.png", "heatmap.png"):
         (out / stale).unlink(missing_ok=True)
     best_objective = best_scene = None
-    with torch.no_grad():
-        outside: dict[str, float | None] = {
-            "baseline": float(problem.objective.outside_domain(scene.to_batch(), model)[0]), "best": None,
-            "elites_max": None}
-        short: dict[str, float | None] = {
-            "baseline": float(problem.objective.out_of_reach(scene.to_batch(), model)[0]), "best": None,
-            "elites_max": None}
+    layouts = {"baseline": scene.to_batch()}  # the layouts whose shares outside the domain and reach are reported
     if len(frame):
         in_elites = _scored_by(config, config_path, elites, model)
         for idx, sol in zip(data["index"], data["solution"]):
@@ -745,13 +741,17 @@ def _write_outputs(config: SearchConfig, config_path: Path, scene: Scene, setup:
         best_objective = float(best["objective"])
         best_scene = encoding.to_scene(best["solution"]).with_human(*_scored_by(config, config_path, out, model))
         best_scene.save(out / "best.toml")
-        with torch.no_grad():
-            outside["best"] = float(problem.objective.outside_domain(best_scene.to_batch(), model)[0])
-            elites_batch = encoding.decode(torch.as_tensor(data["solution"], dtype=torch.float64))
-            outside["elites_max"] = float(problem.objective.outside_domain(elites_batch, model).max())
-            short["best"] = float(problem.objective.out_of_reach(best_scene.to_batch(), model)[0])
-            short["elites_max"] = float(problem.objective.out_of_reach(elites_batch, model).max())
+        layouts["best"] = best_scene.to_batch()
+        layouts["elites_max"] = encoding.decode(torch.as_tensor(data["solution"], dtype=torch.float64))
     objective = problem.objective
+
+    def shares(share: Callable[[SceneBatch, HumanModel], torch.Tensor]) -> dict[str, float | None]:
+        """The baseline's, the best layout's and the largest elite's share (``None``: no elites)."""
+        with torch.no_grad():
+            return {which: float(share(layouts[which], model).max()) if which in layouts else None
+                    for which in ("baseline", "best", "elites_max")}
+
+    outside, short = shares(objective.outside_domain), shares(objective.out_of_reach)
     report = {
         "qd_score": float(stats.qd_score),
         "qd_above_baseline": float(np.maximum(np.asarray(data["objective"]) - baseline, 0.0).sum()),
