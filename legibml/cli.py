@@ -598,9 +598,9 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_compile(args: argparse.Namespace) -> int:
     import time
 
-    from legibml.compilation import WORKLOADS, cache_folders, compile_all
+    from legibml.compilation import WORKLOADS, cache_folders, compile_all, default_processes
 
-    count = min(os.cpu_count() or 1, len(WORKLOADS)) if args.processes is None else args.processes
+    count = default_processes() if args.processes is None else args.processes
     print(f"legibml: compiling the numba loops of {len(WORKLOADS)} paths in {count} processes (about 2 minutes on "
           "2 cores when the cache is empty)", file=sys.stderr, flush=True)
     started = time.perf_counter()

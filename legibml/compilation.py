@@ -131,6 +131,11 @@ def _run(index: int) -> tuple[int, WorkloadTime]:
                                compiled.compile_count() - before)
 
 
+def default_processes() -> int:
+    """Worker processes of :func:`compile_all` by default: one per core, at most one per workload."""
+    return min(os.cpu_count() or 1, len(WORKLOADS))
+
+
 def compile_all(processes: int | None = None, progress: bool = True) -> list[WorkloadTime]:
     """Compile the loops of every workload, in ``processes`` worker processes.
 
@@ -147,7 +152,7 @@ def compile_all(processes: int | None = None, progress: bool = True) -> list[Wor
     """
     from tqdm import tqdm
 
-    count = min(os.cpu_count() or 1, len(WORKLOADS)) if processes is None else processes
+    count = default_processes() if processes is None else processes
     if count < 1:
         raise ValueError(f"processes must be positive, got {count}")
     results: dict[int, WorkloadTime] = {}
@@ -155,12 +160,15 @@ def compile_all(processes: int | None = None, progress: bool = True) -> list[Wor
     pool = context.Pool(count, initializer=_ignore_interrupts)
     try:
         with tqdm(total=len(WORKLOADS), desc="compile", unit="path", disable=not progress) as bar:
-            pending = list(range(len(WORKLOADS)))  # the pool takes them in order: the first `count` are running
-            bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
+
+            def show_running() -> None:  # the pool takes the workloads in order: the first `count` not done
+                running = [w.name for i, w in enumerate(WORKLOADS) if i not in results][:count]
+                bar.set_postfix_str("; ".join(running))
+
+            show_running()
             for index, result in pool.imap_unordered(_run, range(len(WORKLOADS))):
                 results[index] = result
-                pending.remove(index)
-                bar.set_postfix_str("; ".join(WORKLOADS[i].name for i in pending[:count]))
+                show_running()
                 bar.update()
         pool.close()
     except BaseException:
@@ -181,4 +189,4 @@ def cache_folders() -> list[Path]:
     return sorted({(root / name).parent / "__pycache__" for name in compiled.SOURCES})
 
 
-__all__ = ["WORKLOADS", "Workload", "WorkloadTime", "cache_folders", "compile_all"]
+__all__ = ["WORKLOADS", "Workload", "WorkloadTime", "cache_folders", "compile_all", "default_processes"]
