@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -28,3 +29,10 @@ def tabletop_barriers() -> Scene:
 def warehouse() -> Scene:
     """The shipped warehouse scene."""
     return Scene.from_file(SCENES / "warehouse.toml")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Let the tests' subprocesses receive Ctrl-C: a process started in the background by a shell without job
+    control inherits SIGINT ignored, and so would every command a test interrupts."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
