@@ -284,22 +284,35 @@ class AdaptivePredictor:
         Raises:
             ValueError: As :meth:`GoalPredictor.update` (no predictor's state changes).
         """
-        first = self.predictors[0].update(t, position)  # raises before any state changes
-        beliefs = [first] + [p.update(t, position) for p in self.predictors[1:]]
-        if first.flags:  # the last belief, flagged (every predictor ignored the observation)
-            last = self._last if self._last is not None else dataclasses.replace(first, models=self.model_belief)
-            return dataclasses.replace(last, t=t, flags=first.flags)
-        if not first.probabilities:
-            self._last = Belief(t, {}, None, 0.0, None, first.beta, first.reaching, (), self.model_belief)
+        first = self.predictors[0]
+        t = float(t)
+        point = first._checked(position)
+        observed = [first._advance(t, point)]  # raises before any state changes
+        observed += [p._advance(t, point) for p in self.predictors[1:]]
+        if observed[0] is None:  # the last belief, flagged (the first predictor ignored the observation)
+            last = self._last if self._last is not None else \
+                dataclasses.replace(first._last_belief(t), models=self.model_belief)
+            return dataclasses.replace(last, t=t, flags=("outside the workspace",))
+        # A predictor that ignored the point (outside its workspace) gives its belief at its last point.
+        marginals = [seen if seen is not None else (*p._marginal(), False) for p, seen in zip(self.predictors, observed)]
+        for p, seen in zip(self.predictors, marginals):
+            if seen[3]:
+                p._end_reach()
+        weights = self._weights.tolist()
+        reaching = marginals[0][2]
+        valid = first.goals
+        beta = float(sum(w * seen[1] for w, seen in zip(weights, marginals)))
+        if not valid:
+            self._last = Belief(t, {}, None, 0.0, None, beta, reaching, (), self.model_belief)
             return self._last
         # Every predictor lists the same valid goals in the same order (one task, one set of goals).
-        mixed = self._weights @ np.array([list(b.probabilities.values()) for b in beliefs])
-        probabilities = dict(zip(first.probabilities, mixed.tolist()))
+        mixed = sum(w * seen[0] for w, seen in zip(weights, marginals))
+        probabilities = dict(zip(valid, mixed.tolist()))  # type: ignore[union-attr]
         best = max(probabilities, key=probabilities.__getitem__)
-        self._committed = commitment(self._committed, probabilities, self.commit_threshold, self.release_threshold)
-        beta = float(self._weights @ np.array([b.beta for b in beliefs]))
-        self._last = Belief(t, probabilities, best, probabilities[best], self._committed, beta, first.reaching, (),
+        committed = commitment(self._committed, probabilities, self.commit_threshold, self.release_threshold)
+        self._last = Belief(t, probabilities, best, probabilities[best], committed, beta, reaching, (),
                             self.model_belief)
+        self._committed = None if marginals[0][3] else committed  # a reach that ended ends its commitment
         return self._last
 
 

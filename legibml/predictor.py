@@ -324,6 +324,9 @@ class GoalPredictor:
             raise ValueError("expected 0 < release_threshold <= commit_threshold <= 1")
         self.model = model
         self.dim = int(getattr(model, "dim", None) or dim or len(next(iter(goals.values()))))
+        # Whether the model's costs are plain lengths of 3-D straight lines (the straight line's for 3-D points,
+        # which go straight whatever the layout): they are then computed here, with no tensors.
+        self._straight = self.dim == 3 and isinstance(model, ShortestPathModel)
         self.goal_ids = tuple(goals)
         self._goal_index = {g: i for i, g in enumerate(self.goal_ids)}
         points = np.stack([np.asarray(p, dtype=np.float64) for p in goals.values()])
@@ -428,6 +431,7 @@ class GoalPredictor:
             valid = self.task.valid_goals(self._mask)
             self._valid = tuple(name for i, name in enumerate(self.task.subtasks) if (valid >> i) & 1)
         self._valid_index = np.array([self._goal_index[g] for g in self._valid], dtype=np.int64)
+        self._valid_points = self._goal_array[self._valid_index]  # (V, D)
         (low_x, low_y), (high_x, high_y) = self.scene.bounds[0].tolist()
         margin = self.max_distance
         self._bounds = (low_x - margin, low_y - margin, high_x + margin, high_y + margin)  # beyond: outside
@@ -532,14 +536,33 @@ class GoalPredictor:
             ValueError: The position is not finite or of the wrong dimension,
                 or ``t`` is not after the last observation's time.
         """
-        point = self._checked(position)
         t = float(t)
+        observed = self._advance(t, self._checked(position))
+        if observed is None:  # the last belief, flagged: nothing is planned for an unused observation
+            return dataclasses.replace(self._last_belief(t), t=t, flags=("outside the workspace",))
+        p, beta, reaching, ended = observed
+        belief = self._belief(t, p, beta, reaching)
+        if ended:
+            self._end_reach()
+        return belief
+
+    def _advance(self, t: float, point: np.ndarray) -> tuple[np.ndarray, float, bool, bool] | None:
+        """Observe ``point`` (checked, ``(D,)``) at ``t`` (s): the stream's state moves on.
+
+        Returns:
+            The goal marginal ``(V,)`` over the goals valid now, the posterior-mean β, whether a reach was
+            under way, and whether it has ended (the hand came to rest: the caller then calls
+            :meth:`_end_reach`); ``None`` for a point outside the workspace (unused: nothing changes).
+
+        Raises:
+            ValueError: ``t`` is not finite, or not after the last observation's time (nothing changes).
+        """
         if not math.isfinite(t):
             raise ValueError(f"time must be finite, got {t}")
         if self._last_t is not None and t <= self._last_t:
             raise ValueError(f"time must increase: got {t} after {self._last_t}")
-        if self._outside(point):  # the last belief, flagged: nothing is planned for an unused observation
-            return dataclasses.replace(self._last_belief(t), t=t, flags=("outside the workspace",))
+        if self._outside(point):
+            return None
         self._last_t = t
         self._recent.append((t, point))
         while len(self._recent) > 2 and self._recent[1][0] <= t - max(self.hold, self.heading_window or 0.0):
@@ -554,19 +577,21 @@ class GoalPredictor:
                 reach.moving = True
             else:
                 self._rest_at(point)
-            return self._belief(t)
+            return (*self._marginal(), False)
         if reach.times[0] == -math.inf:
             reach.times[0] = t - self.hold  # a start given without a time: observed `hold` before this
         reach.append(t, point)
-        belief = self._belief(t)
+        observed = self._marginal()
         speed = self._speed()
         reach.moving = reach.moving or (speed is not None and speed > self.onset_speed)
-        if self.detect_end and reach.moving and speed is not None and speed < self.rest_speed:
-            self._reset_state(keep_time=True)  # the reach has ended: wait for the next onset
-            table = self._tables.get(id(self.scene))
-            if table is not None:  # the hand rests where the reach ended: solve from there as Q was
-                table.follow(_START, _NOW)
-        return belief
+        return (*observed, self.detect_end and reach.moving and speed is not None and speed < self.rest_speed)
+
+    def _end_reach(self) -> None:
+        """The reach has ended: wait for the next onset."""
+        self._reset_state(keep_time=True)
+        table = self._tables.get(id(self.scene))
+        if table is not None:  # the hand rests where the reach ended: solve from there as Q was
+            table.follow(_START, _NOW)
 
     # --------------------------------------------------------------- internals
     def _reset_state(self, keep_time: bool = False) -> None:
@@ -676,37 +701,41 @@ class GoalPredictor:
         return Belief(t, probabilities, valid[0] if valid else None, p, None, float(self.betas[-1]),
                       self._reach is not None)
 
-    def _belief(self, t: float) -> Belief:
-        valid = self.goals
+    def _marginal(self) -> tuple[np.ndarray, float, bool]:
+        """The goal marginal ``(V,)`` over the goals valid now (uniform until a reach has two points), the
+        posterior-mean β and whether a reach is under way."""
+        reach, count = self._reach, len(self._valid)
+        if not count or reach is None or reach.count < 2:
+            return np.full(count, 1.0 / max(count, 1)), float(self.betas[-1]), reach is not None
+        p, beta = self._posterior(reach, self._valid_index)
+        return p, beta, True
+
+    def _belief(self, t: float, p: np.ndarray, beta: float, reaching: bool) -> Belief:
+        """The belief at ``t`` of a marginal :meth:`_marginal` gave, with its commitment."""
+        valid = self._valid
         if not valid:
-            self._previous = Belief(t, {}, None, 0.0, None, float(self.betas[-1]), self._reach is not None)
+            self._previous = Belief(t, {}, None, 0.0, None, beta, reaching)
             return self._previous
-        index = self._valid_index
-        reach = self._reach
-        if reach is None or len(reach.points) < 2:
-            p = np.full(len(valid), 1.0 / len(valid))
-            beta = float(self.betas[-1])
-        else:
-            p, beta = self._posterior(reach, index)
         probabilities = dict(zip(valid, p.tolist()))
         best = max(probabilities, key=probabilities.__getitem__)
         committed = self._committed = commitment(self._committed, probabilities, self.commit_threshold,
                                                  self.release_threshold)
-        self._previous = Belief(t, probabilities, best, probabilities[best], committed, beta, reach is not None)
+        self._previous = Belief(t, probabilities, best, probabilities[best], committed, beta, reaching)
         return self._previous
 
     def _posterior(self, reach: _Reach, index: np.ndarray) -> tuple[np.ndarray, float]:
         """Goal marginal ``(V,)`` and posterior-mean β of the joint belief at the reach's last point."""
         times, points = reach.times, reach.points
+        assert reach.from_start is not None  # set by _begin, which makes every reach
+        if self._straight:  # the straight line in 3-D: lengths
+            from_q = np.sqrt(((self._valid_points - points[-1]) ** 2).sum(-1))
+            return self._joint(reach, reach.length, from_q, reach.from_start[index])
         heading = None
         if self.heading_window is not None:
             heading = recorded_heading(times, points, len(points), self.heading_window, self.model.rest_speed,
                                        self.model.heading_lead)
         trackers = self._trackers_now()
-        if self._straight:  # the straight line in 3-D: lengths
-            from_q = np.sqrt(((self._goal_array[index] - points[-1]) ** 2).sum(-1))
-            prefix = float(np.sqrt((np.diff(points, axis=0) ** 2).sum(-1)).sum())
-        elif trackers is not None:  # a learned model: warm-started compiled solves, no tensors
+        if trackers is not None:  # a learned model: warm-started compiled solves, no tensors
             assert isinstance(self.model, LearnedModel)
             from_start, tracker = trackers
             if not (reach.tabulated or from_start.converged):  # the start's solves go on, a few iterations an update
@@ -730,15 +759,8 @@ class GoalPredictor:
                 head = None if heading is None else torch.as_tensor(heading)[None, None]
                 from_q = self.model.cost_to_go(self.scene, q, self.goal_points[index][None], heading=head)[0, 0].numpy()
                 prefix = self._prefix_cost(reach)
-        assert reach.from_start is not None  # set by _begin, which makes every reach
         return self._joint(reach, float(prefix), np.ascontiguousarray(from_q, dtype=np.float64),
                            np.ascontiguousarray(reach.from_start[index], dtype=np.float64))
-
-    @property
-    def _straight(self) -> bool:
-        """Whether the model's costs are plain lengths of 3-D straight lines (the straight line's for 3-D
-        points, which go straight whatever the layout): they are then computed here, with no tensors."""
-        return self.dim == 3 and isinstance(self.model, ShortestPathModel)
 
     def _prefix_cost(self, reach: _Reach) -> float:
         """``C(ξ_{S→Q})`` of the reach so far, as the model's ``trajectory_cost`` gives it.

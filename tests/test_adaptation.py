@@ -102,6 +102,19 @@ def test_the_mixture_is_the_models_beliefs_weighed_and_sums_to_one() -> None:
         assert belief.models == {"true": 0.3, "swapped": 0.7}
 
 
+def test_a_reach_that_ends_by_itself_ends_the_mixtures_commitment_as_one_models() -> None:
+    models = [GoalPredictor(_straight(), GOALS, _scene()), GoalPredictor(_straight(4.0), GOALS, _scene())]
+    adaptive, alone = AdaptivePredictor(models, ["a", "b"]), GoalPredictor(_straight(), GOALS, _scene())
+    streams = []
+    for predictor in (adaptive, alone):
+        reach = _reach(predictor, "left", 0.0, steps=12)
+        assert reach[-1].reaching and reach[-1].committed == "left"
+        rest = [predictor.update(0.6 + 0.05 * k, GOALS["left"]) for k in range(1, 6)]
+        assert not rest[-1].reaching and rest[-1].committed is None  # ended by the speed: nothing committed
+        streams.append([b.reaching for b in reach + rest])
+    assert streams[0] == streams[1]  # the mixture's reach ends where one model's does
+
+
 def test_the_belief_moves_to_the_model_that_generated_the_reaches_and_new_person_forgets() -> None:
     adaptive = _pair()
     t = 0.0
@@ -295,8 +308,8 @@ def test_the_straight_lines_closed_form_belief_in_3d_equals_the_models(monkeypat
     fast.reset([0.0, 0.0, 0.0], 0.0)
     path = [np.array([0.02 * k, 0.03 * k, 0.01 * math.sin(k / 3)]) for k in range(1, 15)]
     expected = [fast.update(0.05 * k, p) for k, p in enumerate(path, 1)]
-    monkeypatch.setattr(GoalPredictor, "_straight", property(lambda self: False))
     slow = GoalPredictor(_straight(), goals, _scene(), detect_end=False)
+    monkeypatch.setattr(slow, "_straight", False)  # the model's tensor costs instead of the closed form
     slow.reset([0.0, 0.0, 0.0], 0.0)
     for k, (p, belief) in enumerate(zip(path, expected), 1):
         other = slow.update(0.05 * k, p)
