@@ -19,7 +19,7 @@ from legibml.human import (
     HumanModel,
     LearnedModel,
     Observation,
-    Paths,
+    PlannedTrajectories,
     ShortestPathModel,
     densify,
     leaves_free_space,
@@ -45,7 +45,7 @@ FRACTIONS = [0.1, 0.2, 0.3]
 class DriftingModel(ShortestPathModel):
     """Shortest paths observed off the path (by a fixed function of the point), so that predictions can miss."""
 
-    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: torch.Tensor) -> Observation:
+    def observe(self, scene: SceneBatch | None, paths: PlannedTrajectories, fractions: torch.Tensor) -> Observation:
         obs = super().observe(scene, paths, fractions)
         x, y = obs.points[..., 0], obs.points[..., 1]
         drift = 0.15 * torch.stack([torch.sin(9 * y), torch.cos(7 * x)], -1)

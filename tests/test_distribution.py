@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from legibml.datasets import Trajectory, TrajectoryDataset
-from legibml.human import Paths, ShortestPathModel, load_model
+from legibml.human import PlannedTrajectories, ShortestPathModel, load_model
 from legibml.human.distribution import (
     PRECISION_FLOOR,
     Spread,
@@ -92,7 +92,7 @@ def test_precision_factor_inverts_the_precision_with_a_small_ridge() -> None:
 def test_shortest_path_bends_have_the_spectrum_sd_kappa_chord_over_j() -> None:
     model = ShortestPathModel(spread=0.2)
     line = torch.tensor([[0.0, 0.0], [2.0, 0.0]], dtype=torch.float64).expand(1, 1, 1, 2, 2)
-    waypoints = model.draw_waypoints(Paths(torch.ones((1, 1, 1), dtype=torch.float64), line))
+    waypoints = model.draw_waypoints(PlannedTrajectories(torch.ones((1, 1, 1), dtype=torch.float64), line))
     basis = mode_basis(waypoints, model.spread.modes)
     factor = model.bend_factor(None, waypoints, basis)[0, 0, 0]
     assert torch.allclose(factor.diagonal(), 0.2 * 2.0 / torch.arange(1, 5, dtype=torch.float64))
@@ -160,7 +160,7 @@ def test_calibration_recovers_the_scale_of_draws_taken_as_recordings() -> None:
         ends = torch.tensor(np.stack([gen.uniform(-2, 2, 2), goals[goal]]), dtype=torch.float64)[None, None, None]
         noise = torch.randn((1, 1, 1, model.bend_count(2)), generator=torch.Generator().manual_seed(i),
                             dtype=torch.float64)
-        walk = model.draw(None, Paths(torch.ones((1, 1, 1), dtype=torch.float64), ends), noise)[0, 0, 0, 0].numpy()
+        walk = model.draw(None, PlannedTrajectories(torch.ones((1, 1, 1), dtype=torch.float64), ends), noise)[0, 0, 0, 0].numpy()
         recorded.append(Trajectory(f"t{i}", np.linspace(0, 1, len(walk)), walk, goal, f"group{i % 5}"))
     data = TrajectoryDataset("synthetic", tuple(recorded), goals, "test", "test")
     calibration = calibrate_spread(data, ShortestPathModel(), draws=64)

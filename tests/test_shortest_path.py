@@ -354,7 +354,7 @@ def test_batched_equals_one_by_one():
         one = sc.to_batch()
         one_paths = model.plan(one, sources[k : k + 1], one.items)
         assert torch.allclose(cost[k : k + 1], one_paths.cost, atol=1e-12, rtol=0)  # inf == inf
-        # Paths are padded with their end point to the batch's node count, which depends on its fullest layout.
+        # Planned trajectories are padded with their end point to the batch's node count, which depends on its fullest layout.
         mine, alone = paths.waypoints[k : k + 1], one_paths.waypoints
         pad = alone[..., -1:, :].expand(*alone.shape[:-2], mine.shape[-2] - alone.shape[-2], 2)
         assert torch.allclose(mine, torch.cat([alone, pad], -2), atol=1e-12)

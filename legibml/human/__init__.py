@@ -5,7 +5,7 @@ from legibml.human.features import FEATURES, Context
 from legibml.human.learned import LearnedModel
 from legibml.human.domain import ModelDomain
 from legibml.human.frame import ModelFrame
-from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.model import HumanModel, Observation, PlannedTrajectories
 from legibml.human.perturbations import (
     densify,
     leaves_free_space,
@@ -28,7 +28,7 @@ __all__ = [
     "ModelDomain",
     "ModelFrame",
     "Observation",
-    "Paths",
+    "PlannedTrajectories",
     "ShortestPathModel",
     "densify",
     "leaves_free_space",

@@ -51,7 +51,7 @@ from legibml.human.features import (
     trajectory_features,
 )
 from legibml.human.frame import ModelFrame
-from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.model import HumanModel, Observation, PlannedTrajectories
 from legibml.human.optimiser import RELATIVE_TOLERANCE, TOLERANCE, minimise_trajectories
 from legibml.human.shortest_path import ShortestPathModel
 from legibml.scene import SceneBatch
@@ -424,7 +424,7 @@ class LearnedModel(HumanModel):
 
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
-    ) -> Paths:
+    ) -> PlannedTrajectories:
         """Optimal trajectories; cost and trajectories differentiable w.r.t. sources, targets and the scene.
 
         The cost's gradient is the envelope theorem's (the partial ``∂C/∂θ``
@@ -440,7 +440,7 @@ class LearnedModel(HumanModel):
     def _plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None, trajectories: bool,
         pairs: Tensor | None = None,
-    ) -> Paths:
+    ) -> PlannedTrajectories:
         """Optimal trajectories of every (source, target) pair, or of the ``pairs`` ``(P, T)`` only (NaN elsewhere)."""
         sources, targets = self._lift(sources), self._lift(targets)
         if heading is not None:
@@ -469,7 +469,7 @@ class LearnedModel(HumanModel):
         cost = cost.reshape(b, p, t)
         if reachable is not None:  # unreachable pairs cost inf; the ones not asked for stay NaN
             cost = torch.where(reachable | cost.isnan(), cost, torch.full_like(cost, math.inf))
-        return Paths(cost, path.reshape(b, p, t, self.waypoints + 1, d))
+        return PlannedTrajectories(cost, path.reshape(b, p, t, self.waypoints + 1, d))
 
     def _implicit(self, src: Tensor, inner: Tensor, dst: Tensor, context: Context, heading: Tensor | None) -> Tensor:
         """The optimum's interior ``(B, R, L − 1, D)``, differentiable in the problem by the implicit function theorem.
@@ -599,7 +599,7 @@ class LearnedModel(HumanModel):
         schur = uu - torch.where(strict, uy @ torch.cholesky_solve(uy.transpose(-1, -2), factor), torch.zeros_like(uu))
         return grad[..., :e], schur
 
-    def _recorded(self, paths: Paths, context: Context, heading: Tensor | None, rows: Tensor, gradient: Tensor,
+    def _recorded(self, paths: PlannedTrajectories, context: Context, heading: Tensor | None, rows: Tensor, gradient: Tensor,
                   hessian: Tensor) -> tuple[Tensor, Tensor]:
         """The expansion's gradient ``(B, P, T, E)`` and Hessian ``(B, P, T, E, E)`` at the ``rows`` asked for
         as functions of the layout (:meth:`_second_order`, through the optima's implicit derivative): the
@@ -668,7 +668,7 @@ class LearnedModel(HumanModel):
             raise ValueError(f"a {self.dim}-D model got {points.shape[-1]}-D points")
         return points
 
-    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
+    def observe(self, scene: SceneBatch | None, paths: PlannedTrajectories, fractions: Tensor) -> Observation:
         """Points at fractions of arc length; the prefix cost is that of the sub-trajectory up to ``Q``."""
         fractions = fractions.to(paths.waypoints.dtype)
         points, _ = points_at_arc_length(paths.waypoints, fractions)  # (B, P, T, F, D)

@@ -38,11 +38,12 @@ from legibml.scene import SceneBatch
 
 
 @dataclass(frozen=True)
-class Paths:
-    """Optimal trajectories for every (layout, source, target).
+class PlannedTrajectories:
+    """The trajectories a human model plans for every (layout, source, target): its optima ``ξ*``
+    (:meth:`HumanModel.plan`), or draws about them (:func:`~legibml.human.noisy_paths`).
 
     Attributes:
-        cost: ``(B, P, T)`` cost-to-go ``C(ξ*)``; ``inf`` where unreachable.
+        cost: ``(B, P, T)`` cost-to-go ``C(ξ*)`` of the optima; ``inf`` where unreachable.
         waypoints: ``(B, P, T, L, D)`` the trajectories, metres, each from
             its source to its target; shorter ones repeat their last point.
     """
@@ -197,11 +198,11 @@ class HumanModel(ABC):
     @abstractmethod
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
-    ) -> Paths:
+    ) -> PlannedTrajectories:
         """Optimal trajectories from every source to every target (arguments as :meth:`cost_to_go`)."""
 
     @abstractmethod
-    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
+    def observe(self, scene: SceneBatch | None, paths: PlannedTrajectories, fractions: Tensor) -> Observation:
         """The first part of each planned trajectory, up to each fraction of its arc length.
 
         Args:
@@ -234,7 +235,7 @@ class HumanModel(ABC):
             raise ValueError(f"the {self.name} model has no spread: it draws no trajectories")
         return self.spread.modes * (dim - 1)
 
-    def draw_waypoints(self, paths: Paths) -> Tensor:
+    def draw_waypoints(self, paths: PlannedTrajectories) -> Tensor:
         """``(B, P, T, L', D)`` the waypoints of planned paths that draws bend (the paths' own by default)."""
         return paths.waypoints
 
@@ -248,7 +249,7 @@ class HumanModel(ABC):
         """
         raise NotImplementedError(f"the {self.name} model draws no trajectories")
 
-    def draw(self, scene: SceneBatch | None, paths: Paths, noise: Tensor, free: bool = True) -> Tensor:
+    def draw(self, scene: SceneBatch | None, paths: PlannedTrajectories, noise: Tensor, free: bool = True) -> Tensor:
         """Trajectories drawn about planned optima (the model's distribution, G_H).
 
         Args:
@@ -270,7 +271,7 @@ class HumanModel(ABC):
             return waypoints.unsqueeze(-3) + bend
         return keep_free(scene, waypoints, bend, self.clearance)
 
-    def draw_observed(self, scene: SceneBatch, paths: Paths, noise: Tensor, fractions: Tensor,
+    def draw_observed(self, scene: SceneBatch, paths: PlannedTrajectories, noise: Tensor, fractions: Tensor,
                       heading: bool) -> tuple[Tensor, Tensor | None]:
         """Where :meth:`draw`'s trajectories pass at fractions of their arc length, without the trajectories.
 
@@ -292,7 +293,7 @@ class HumanModel(ABC):
         points, tangents = observed_draws(scene, waypoints, basis, amplitude, fractions, self.clearance)
         return points, tangents if heading else None
 
-    def _bends(self, scene: SceneBatch | None, paths: Paths, noise: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def _bends(self, scene: SceneBatch | None, paths: PlannedTrajectories, noise: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """The waypoints draws bend ``(B, P, T, L', D)``, their bends ``(B, P, T, M, L', D)`` and each draw's
         amplitudes ``(B, P, T, K, M)`` (zero for an unreachable pair)."""
         if self.spread is None:

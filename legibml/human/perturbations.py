@@ -25,7 +25,7 @@ from legibml.geometry import (
     safe_norm,
     segments_intersect,
 )
-from legibml.human.model import Paths
+from legibml.human.model import PlannedTrajectories
 from legibml.scene import SceneBatch
 
 
@@ -139,13 +139,13 @@ def leaves_free_space(batch: SceneBatch, waypoints: Tensor) -> Tensor:
 
 
 def noisy_paths(
-    paths: Paths,
+    paths: PlannedTrajectories,
     amplitude: float,
     generator: torch.Generator,
     batch: SceneBatch | None = None,
     extra: int = 32,
     retries: int = 8,
-) -> Paths:
+) -> PlannedTrajectories:
     """Planned trajectories with smooth random noise that keeps their end points.
 
     Each path is densified (:func:`densify`) and bent by
@@ -165,7 +165,7 @@ def noisy_paths(
         retries: Redraws of a path that leaves free space.
 
     Returns:
-        Paths with the same costs and ``(B, P, T, L + extra, D)`` waypoints.
+        Trajectories with the same costs and ``(B, P, T, L + extra, D)`` waypoints.
     """
     dense, tau = densify(paths.waypoints, extra)
     shape = dense.shape
@@ -184,7 +184,7 @@ def noisy_paths(
             bad = bad & leaves_free_space(batch, out)
         out = torch.where(bad[..., None, None], dense, out)
     out = torch.where(paths.reachable[..., None, None], out, dense)
-    return Paths(paths.cost, out)
+    return PlannedTrajectories(paths.cost, out)
 
 
 def _perturbation_spreads(amplitudes: np.ndarray, dim: int, points: int, modes: int, samples: int,

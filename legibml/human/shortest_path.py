@@ -49,7 +49,7 @@ from legibml.geometry import (
 )
 from legibml.human.distribution import Spread
 from legibml.human.expansion import CostExpansion, corner_cone, shortest_path_expansion
-from legibml.human.model import HumanModel, Observation, Paths
+from legibml.human.model import HumanModel, Observation, PlannedTrajectories
 from legibml.human.perturbations import densify
 from legibml.human.visibility import (
     Blockers,
@@ -201,17 +201,17 @@ class ShortestPathModel(HumanModel):
 
     def plan(
         self, scene: SceneBatch | None, sources: Tensor, targets: Tensor, heading: Tensor | None = None
-    ) -> Paths:
+    ) -> PlannedTrajectories:
         """Shortest paths; ``heading`` is ignored (no dynamics); 3-D points go straight."""
         if scene is None or sources.shape[-1] != 2:
             b, p, t, d = *sources.shape[:2], targets.shape[1], sources.shape[2]
             ends = [sources[:, :, None, None, :].expand(b, p, t, 1, d), targets[:, None, :, None, :].expand(b, p, t, 1, d)]
-            return Paths(distances(sources, targets), torch.cat(ends, 3))
+            return PlannedTrajectories(distances(sources, targets), torch.cat(ends, 3))
         cost, waypoints = self._solve(scene, sources, targets, want_paths=True)
         assert waypoints is not None  # _solve returns waypoints when asked for paths
-        return Paths(cost, waypoints)
+        return PlannedTrajectories(cost, waypoints)
 
-    def observe(self, scene: SceneBatch | None, paths: Paths, fractions: Tensor) -> Observation:
+    def observe(self, scene: SceneBatch | None, paths: PlannedTrajectories, fractions: Tensor) -> Observation:
         """Points at fractions of arc length; the prefix cost is the arc length; no heading (lengths take none)."""
         points, arc = points_at_arc_length(paths.waypoints, fractions.to(paths.waypoints.dtype))
         return Observation(points, arc, None)
@@ -220,7 +220,7 @@ class ShortestPathModel(HumanModel):
         """Length of each trajectory, ``(B, P)`` metres (obstacles do not change it)."""
         return safe_norm(waypoints[..., 1:, :] - waypoints[..., :-1, :]).sum(-1)
 
-    def draw_waypoints(self, paths: Paths) -> Tensor:
+    def draw_waypoints(self, paths: PlannedTrajectories) -> Tensor:
         """The routes with :data:`DRAW_POINTS` points added along them, their corners kept."""
         return densify(paths.waypoints, DRAW_POINTS)[0]
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from legibml.human import HumanModel, Paths, noisy_paths
+from legibml.human import HumanModel, PlannedTrajectories, noisy_paths
 from legibml.legibility.objective import Evaluation, StateGroup, TaskObjective
 from legibml.legibility.posterior import _others_max
 from legibml.scene import SceneBatch
@@ -159,14 +159,14 @@ def sampled_prediction_accuracy(
         c = len(part)
         repeated = batch.repeat(c)
 
-        def observed(paths: Paths, part: list[int] = part) -> Paths:
+        def observed(paths: PlannedTrajectories, part: list[int] = part) -> PlannedTrajectories:
             # Rows i·B … (i + 1)·B − 1 of the repeated batch are sample i's copy of ``batch``.
             pieces = [
-                noisy_paths(Paths(paths.cost[i * b:(i + 1) * b], paths.waypoints[i * b:(i + 1) * b]), amplitude,
+                noisy_paths(PlannedTrajectories(paths.cost[i * b:(i + 1) * b], paths.waypoints[i * b:(i + 1) * b]), amplitude,
                             torch.Generator().manual_seed(seed), batch).waypoints
                 for i, seed in enumerate(part)
             ]
-            return Paths(paths.cost, torch.cat(pieces))
+            return PlannedTrajectories(paths.cost, torch.cat(pieces))
 
         with torch.no_grad():
             result = prediction_accuracy(objective.evaluate(repeated, model, observed=observed), objective.task)

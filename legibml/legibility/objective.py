@@ -26,7 +26,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from legibml.human import REACH_TOLERANCE, HumanModel, Paths
+from legibml.human import REACH_TOLERANCE, HumanModel, PlannedTrajectories
 from legibml.legibility.expectation import Method, expected_evaluation
 from legibml.legibility.posterior import (
     exact_env_legibility,
@@ -326,7 +326,7 @@ class TaskObjective:
         batch: SceneBatch,
         model: HumanModel,
         temperature: float | None = None,
-        observed: Callable[[Paths], Paths] | None = None,
+        observed: Callable[[PlannedTrajectories], PlannedTrajectories] | None = None,
         method: Method | None = None,
     ) -> Evaluation:
         """Score a batch of layouts.

@@ -17,7 +17,7 @@ from collections.abc import Callable, Collection, Sequence
 
 from torch import Tensor
 
-from legibml.human import HumanModel, Paths
+from legibml.human import HumanModel, PlannedTrajectories
 from legibml.legibility.objective import Evaluation, TaskObjective
 from legibml.scene import Scene, SceneBatch
 
@@ -69,7 +69,7 @@ class ScheduleObjective:
         batches: Sequence[SceneBatch],
         model: HumanModel,
         temperature: float | None = None,
-        observed: Callable[[Paths], Paths] | None = None,
+        observed: Callable[[PlannedTrajectories], PlannedTrajectories] | None = None,
     ) -> Evaluation:
         """Score layouts whose barriers change with the task state.
 
