@@ -6,6 +6,7 @@ import json
 import os
 import re
 import signal
+import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,7 +23,7 @@ from legibml.errors import ConfigError
 from legibml.human import ShortestPathModel
 from legibml.scene import Scene
 from legibml.search import ALGORITHMS, LayoutEncoding, LayoutProblem, job, load_search_config, run_search
-from legibml.search.algorithms import OWN_LOOPS, SCHEDULERS, Searcher, SwitchingEmitter
+from legibml.search.algorithms import OWN_LOOPS, SCHEDULERS, RandomEmitter, Searcher, SwitchingEmitter
 from legibml.search.config import AlgorithmSpec
 from tests.differences import central_differences
 
@@ -271,6 +272,24 @@ def test_emitters_get_distinct_starts(tabletop: Scene, algorithm: str) -> None:
         starts = [np.asarray(e.x0) for e in emitters if not isinstance(e, GaussianEmitter)]
         assert len(starts) == 2 and not np.array_equal(starts[0], starts[1])
         assert problem.encoding.feasible(np.stack(starts)).all()
+
+
+def test_random_search_is_one_emitter_of_random_layouts_on_pyribs_scheduler(tabletop: Scene) -> None:
+    searcher, problem = _searcher(tabletop, "random")
+    (emitter,) = searcher.scheduler.emitters
+    assert isinstance(emitter, RandomEmitter) and emitter.batch_size == 2 * 4  # emitters x batch size
+    again, _ = _searcher(tabletop, "random")
+    np.testing.assert_array_equal(again.scheduler.ask(), emitter.ask())  # the search's seed draws the same layouts
+    searcher, problem = _searcher(tabletop, "random")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # pyribs: an archive still empty after an infeasible batch
+        while searcher.archive.empty:
+            searcher.step()
+    assert all(len(call["solutions"]) == 8 for call in problem.log)  # one call a step, one batch
+    rows = np.concatenate([call["solutions"].numpy() for call in problem.log])
+    assert len(np.unique(rows, axis=0)) == len(rows)
+    kept = searcher.archive.data()["solution"]
+    assert all(any(np.array_equal(elite, row) for row in rows) for elite in kept)  # the archive holds only them
 
 
 def test_switching_emitter_toggles_one_switch_in_half_of_its_children() -> None:

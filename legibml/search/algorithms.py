@@ -11,13 +11,18 @@
   the archive itself.
 * ``cma-me``: pyribs' CMA-ES emitters with improvement ranking.
 * ``map-elites``: pyribs' Gaussian emitters (isotropic mutation of elites).
-* ``random``: random layouts.
+* ``random``: random layouts (:class:`RandomEmitter`).
 * ``tung2023``: Algorithms 1 and 2 of Tung et al. (VAM-HRI 2023), the paper
   this project implements: random initial layouts,
   then from a random elite, greedy hill climbing over perturbations — a
   Gaussian move of each movable item, switching each barrier on
   (at a random place) or off — until no perturbation improves, and the
   result goes into the archive.
+
+Every algorithm but ``tung2023`` is pyribs' scheduler over emitters, built
+by name (:data:`SCHEDULERS`), one ask–tell a step. ``tung2023`` runs its own
+loop (:meth:`Searcher.step`): its hill climbing evaluates perturbations that
+it does not archive, and pyribs' scheduler adds every solution it is told.
 
 The first CMA emitter starts at the scene's own layout, the others at
 random feasible layouts; each Gaussian emitter gets its own random initial
@@ -85,6 +90,27 @@ class SwitchingEmitter(GaussianEmitter):
         return children
 
 
+class RandomEmitter(EmitterBase):
+    """Random layouts, ``batch_size`` an ask: random search as an emitter on pyribs' scheduler.
+
+    Args:
+        archive: The archive the scheduler adds the layouts to.
+        sample: ``sample(n)`` gives ``(n, solution_dim)`` random solutions
+            (:meth:`~legibml.search.encoding.LayoutEncoding.sample`).
+        batch_size: Layouts per :meth:`ask`.
+    """
+
+    def __init__(self, archive: GridArchive, sample: Callable[[int], np.ndarray], batch_size: int) -> None:
+        super().__init__(archive, solution_dim=archive.solution_dim, bounds=None, lower_bounds=None,
+                         upper_bounds=None)
+        self._sample = sample
+        self.batch_size = int(batch_size)
+
+    def ask(self) -> np.ndarray:
+        """``(batch_size, solution_dim)`` random layouts."""
+        return self._sample(self.batch_size)
+
+
 class Searcher:
     """One algorithm over one archive.
 
@@ -117,11 +143,10 @@ class Searcher:
         self._fill: np.ndarray | None = None
         self._archives = [archive] if train_archive is None else [train_archive, archive]
         self._train_archive = train_archive
+        self._gradients = spec.name in GRADIENT_ALGORITHMS  # each step asks the gradient emitters first
         seeds = self.rng.integers(0, 2**31 - 1, spec.emitters)
         build = SCHEDULERS.get(spec.name)
         self.scheduler: Scheduler | None = None if build is None else build(self, seeds)
-        self._step = {"random": self._random_step, "tung2023": self._tung2023_step}.get(spec.name,
-                                                                                      self._scheduler_step)
 
     # ------------------------------------------------- pyribs' schedulers, by name
     def _gradient_scheduler(self, seeds: np.ndarray) -> Scheduler:
@@ -171,6 +196,11 @@ class Searcher:
         ]
         return Scheduler(self.archive, emitters)
 
+    def _random_scheduler(self, seeds: np.ndarray) -> Scheduler:
+        """Random search: one emitter of random layouts, ``batch_size`` per emitter of the spec an ask."""
+        return Scheduler(self.archive, [RandomEmitter(self.archive, self._random,
+                                                      self.spec.batch_size * self.spec.emitters)])
+
     def _starts(self, count: int, tries: int = 64) -> list[np.ndarray]:
         """Where ``count`` emitters start: the baseline, then random feasible layouts (the baseline if none is found).
 
@@ -195,21 +225,20 @@ class Searcher:
         return objective, measures
 
     def step(self, deadline: float | None = None) -> None:
-        """One iteration of the algorithm.
+        """One iteration: one ask–tell of pyribs' scheduler (the gradient emitters' ask_dqd–tell_dqd first),
+        or for ``tung2023`` one climb.
 
         Args:
             deadline: ``time.perf_counter()`` value after which tung2023's
                 hill climbing stops early (the other algorithms do one batch).
         """
-        self._step(deadline)
-
-    def _scheduler_step(self, deadline: float | None = None) -> None:
-        """One ask–tell of pyribs' scheduler (the gradient emitters' ask_dqd–tell_dqd first)."""
-        assert self.scheduler is not None  # set for every algorithm this step is chosen for
+        if self.scheduler is None:
+            self._tung2023_step(deadline)
+            return
         if self._fill is not None:  # the switching emitter's random initial layouts, before the gradients
             self._add(self._fill)
             self._fill = None
-        if self.spec.name in GRADIENT_ALGORITHMS:
+        if self._gradients:
             sols = self.scheduler.ask_dqd()
             obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
             self.scheduler.tell_dqd(obj, meas, jac)
@@ -217,12 +246,8 @@ class Searcher:
         obj, meas, _ = self.problem.values(sols)
         self.scheduler.tell(obj, meas)
 
-    def _random_step(self, deadline: float | None = None) -> None:
-        """Random search: one batch of random layouts per emitter."""
-        self._add(self._random(self.spec.batch_size * self.spec.emitters))
-
     # --------------------------------------------------- Tung et al.'s algorithm
-    def _tung2023_step(self, deadline: float | None = None) -> None:
+    def _tung2023_step(self, deadline: float | None) -> None:
         """Algorithm 1: fill with random layouts, then hill-climb from random elites (Algorithm 2)."""
         if self.archive.empty or self.problem.evaluations < self.spec.initial:
             self._add(self._random(self.spec.batch_size))
@@ -267,7 +292,7 @@ class Searcher:
 GRADIENT_ALGORITHMS = frozenset({"cma-mega", "cma-maega"})
 
 #: The algorithms that run their own loop instead of pyribs' scheduler (:meth:`Searcher.step`).
-OWN_LOOPS = ("random", "tung2023")
+OWN_LOOPS = ("tung2023",)
 
 #: How each algorithm on pyribs' scheduler builds it, by name (the others are :data:`OWN_LOOPS`).
 SCHEDULERS: dict[str, Callable[[Searcher, np.ndarray], Scheduler]] = {
@@ -275,4 +300,5 @@ SCHEDULERS: dict[str, Callable[[Searcher, np.ndarray], Scheduler]] = {
     "cma-maega": Searcher._gradient_scheduler,
     "cma-me": Searcher._cma_me_scheduler,
     "map-elites": Searcher._map_elites_scheduler,
+    "random": Searcher._random_scheduler,
 }
