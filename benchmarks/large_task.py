@@ -2,6 +2,7 @@
 
 Times the DP objective on one layout (both start modes) and, for scale, the
 literal reference on its first orderings, extrapolated to all of them.
+Writes ``benchmarks/results/large_task.json``.
 
     python benchmarks/large_task.py [--repeats 5] [--reference-orderings 20]
 """
@@ -10,6 +11,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -53,6 +56,7 @@ def main() -> None:
     parser.add_argument("--reference-orderings", type=int, default=20)
     args = parser.parse_args()
     print(f"machine: {machine()}")
+    rows = []
     for mode in ("fixed", "previous-goal"):
         scene = twelve_item_scene(np.random.default_rng(1), mode)
         model = ShortestPathModel(scene.clearance)
@@ -85,6 +89,13 @@ def main() -> None:
         print(f"  DP objective: {seconds:.3f} s (median of {args.repeats}), task DP setup {setup:.3f} s; "
               f"literal reference ~{per_ordering * n:.0f} s (extrapolated from {args.reference_orderings} "
               f"orderings), {per_ordering * n / seconds:.0f}x")
+        rows.append({"start_mode": mode, "orderings": n, "state_groups": len(objective.groups), "objective": value,
+                     "dp_seconds": seconds, "setup_seconds": setup, "literal_seconds_extrapolated": per_ordering * n,
+                     "reference_orderings": args.reference_orderings})
+    out = {"machine": machine(), "load_1min": os.getloadavg()[0], "repeats": args.repeats, "modes": rows}
+    path = Path(__file__).resolve().parent / "results" / "large_task.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

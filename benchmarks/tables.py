@@ -206,6 +206,17 @@ def threads() -> str:
     return "\n".join(lines)
 
 
+def large_task() -> str:
+    """The exact objective's dynamic programme on a 12-subtask task against the literal enumeration."""
+    data = _load("large_task.json")
+    lines = [_header(["start mode", "valid orderings", "state groups", "DP objective s (median)",
+                      "literal enumeration s (extrapolated)"])]
+    for r in data["modes"]:
+        lines.append(_row([r["start_mode"], f"{r['orderings']:,}", str(r["state_groups"]), _num(r["dp_seconds"]),
+                           f"~{r['literal_seconds_extrapolated']:,.0f} (from {r['reference_orderings']} orderings)"]))
+    return "\n".join(lines) + f"\n\n{data['machine']}; median of {data['repeats']}; load {data['load_1min']:.2f}."
+
+
 def first_run() -> str:
     """A newcomer's first commands on an empty numba cache and on a warm one, fresh processes."""
     d = _load("first_run.json")
@@ -618,6 +629,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-check-expected": lambda: gradient_check(("gradient_check_expected.json",)),
     "gradient-scan": gradient_scan,
     "threads": threads,
+    "large-task": large_task,
     "first-run": first_run,
     "study-tabletop": lambda: study("tabletop"),
     "study-warehouse": lambda: study("warehouse"),
