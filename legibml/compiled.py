@@ -16,14 +16,20 @@ once per folder and process).
 Compiling them all takes minutes on 2 cores, once: the first compile of a
 process prints :data:`MESSAGE` to stderr, and :func:`compiled_here` tells
 whether one ran (a search then compiles the rest before its progress bar).
+Processes that need the same loop at once (the test suite's workers, the
+workers of ``legibml compile``, two commands started together) compile it
+once: each function's compile holds a lock file beside its cache
+(:func:`compile_lock`), and a process that waited for it loads what the
+other one cached.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +37,11 @@ import numba
 from numba.core import event as numba_event
 
 from legibml.atomic import write_text_atomically
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: processes that need one loop at once each compile it
+    fcntl = None  # type: ignore[assignment]
 
 #: The package's sources the compiled loops are built from, relative to it: every module with compiled
 #: functions, and :mod:`legibml.human.features`, whose constants they read (``tests/test_compiled.py`` checks
@@ -62,6 +73,7 @@ _PACKAGE = Path(__file__).resolve().parent
 _refreshed: set[Path] = set()  # the cache folders checked in this process
 _compiles = 0  # legibml functions (signatures) compiled in this process
 _quiet = False  # whether the first compile's line is left out
+_held: set[Path] = set()  # the compile locks this process holds
 
 
 def sources_digest() -> str:
@@ -103,8 +115,42 @@ def refresh(folder: Path, digest: str) -> None:
         pass
 
 
+@contextlib.contextmanager
+def compile_lock(path: Path) -> Iterator[None]:
+    """Hold the lock file ``path`` (an exclusive ``flock``, waiting while another process holds it).
+
+    Re-entrant within a process; the operating system releases it if the
+    process dies. Where the file cannot be opened (a read-only cache
+    folder) or the system has no ``fcntl``, nothing is locked.
+
+    Args:
+        path: The lock file, created if absent (and left for the next compile).
+    """
+    if path in _held or fcntl is None:
+        yield
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle = open(path, "a+b")  # held across the yield
+    except OSError:
+        yield
+        return
+    with handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        _held.add(path)
+        try:
+            yield
+        finally:
+            _held.discard(path)
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
-    """``numba.njit(cache=True, **options)``, its cache folder refreshed (:func:`refresh`) first.
+    """``numba.njit(cache=True, **options)``, its cache folder refreshed (:func:`refresh`) first, and each of its
+    compiles (a signature not yet loaded in this process) under its :func:`compile_lock`.
+
+    numba's compile loads a signature from the cache when it is there, so a
+    process that waited for another's compile loads its result.
 
     Args:
         options: numba's options (``parallel``, ``inline``, ...).
@@ -115,6 +161,14 @@ def njit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
         if folder not in _refreshed:
             _refreshed.add(folder)
             refresh(folder, _digest())
+        lock = folder / f"{function.__module__}.{function.__qualname__}.lock"
+        compile_signature = dispatcher.compile
+
+        def compile(signature: Any) -> Any:
+            with compile_lock(lock):
+                return compile_signature(signature)
+
+        dispatcher.compile = compile
         return dispatcher
 
     return decorate

@@ -5,11 +5,13 @@ from __future__ import annotations
 import ast
 import os
 import shutil
+import importlib
 import subprocess
 import sys
+import time
 from pathlib import Path
 
-from legibml.compiled import MESSAGE, SOURCES, STAMP, refresh
+from legibml.compiled import MESSAGE, SOURCES, STAMP, compile_lock, refresh
 
 PACKAGE = Path(__file__).resolve().parents[1] / "legibml"
 
@@ -162,3 +164,36 @@ def test_ctrl_c_ends_compile_at_once(tmp_path: Path) -> None:
     assert job.returncode == 130 and time.perf_counter() - started < 15
     assert err.strip().splitlines()[-1] == "legibml: interrupted" and "Traceback" not in err
 
+
+
+LOCK_PROBE = """
+from legibml.compiled import njit
+
+
+@njit()
+def triple(x):
+    return 3 * x
+"""
+
+
+def test_a_process_that_needs_a_loop_another_compiles_waits_and_loads_it(tmp_path: Path, monkeypatch) -> None:
+    """This process holds the probe's compile lock, as a process compiling it would; a second process that calls
+    it waits, then loads what this one compiled and cached instead of compiling it again."""
+    (tmp_path / "lockprobe.py").write_text(LOCK_PROBE, encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    probe = importlib.import_module("lockprobe")
+    lock = Path(probe.triple.stats.cache_path) / "lockprobe.triple.lock"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(PACKAGE.parent)])}
+    code = ("import lockprobe; print('ready', flush=True); stats = lockprobe.triple.stats; "
+            "print(lockprobe.triple(2), sum(stats.cache_misses.values()), sum(stats.cache_hits.values()))")
+    with compile_lock(lock):
+        other = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                                 stderr=subprocess.PIPE, text=True)
+        assert other.stdout.readline() == "ready\n"
+        time.sleep(0.5)  # it calls the loop now: without the lock it would compile it
+        assert other.poll() is None  # waiting for the lock
+        assert probe.triple(2) == 6  # compiled here, and cached, under the lock this process holds
+    out, err = other.communicate(timeout=120)
+    assert other.returncode == 0, err
+    assert out.split() == ["6", "0", "1"]  # no cache miss there: loaded from the cache, nothing compiled
+    assert lock.is_file()
