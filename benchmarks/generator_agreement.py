@@ -63,7 +63,8 @@ def main() -> None:
         return values, time.perf_counter() - started
 
     reference, seconds = score(args.reference)
-    print(f"reference ({args.reference} iterations): {batch.size / seconds:.2f} layouts/s")
+    reference_speed = batch.size / seconds
+    print(f"reference ({args.reference} iterations): {reference_speed:.2f} layouts/s")
     rows = []
     for iterations in args.iterations:
         values, seconds = score(iterations)
@@ -80,8 +81,9 @@ def main() -> None:
               f"Spearman {row['spearman']:.4f}", flush=True)
     name = "generator_agreement" + ("" if args.job == "tabletop" else f"_{args.job}")
     out = Path(__file__).resolve().parent / "results" / f"{name}.json"
-    out.write_text(json.dumps({"machine": machine(), "threads": 1, "job": args.job, "layouts": batch.size,
-                               "reference_iterations": args.reference, "rows": rows}, indent=2))
+    out.write_text(json.dumps({"machine": machine(), "threads": 1, "load_1min": os.getloadavg()[0], "job": args.job,
+                               "layouts": batch.size, "reference_iterations": args.reference,
+                               "reference_layouts_per_second": reference_speed, "rows": rows}, indent=2) + "\n")
     print(f"wrote {out}")
 
 

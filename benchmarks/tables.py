@@ -206,6 +206,22 @@ def threads() -> str:
     return "\n".join(lines)
 
 
+def generator_agreement(source: str, model_iterations: int) -> str:
+    """The learned objective at a few optimiser iterations against the converged reference, per iteration count."""
+    data = _load(source)
+    lines = [_header(["iterations", "layouts / s", "relative difference: median", "max", "layouts over 1 %",
+                      "Spearman"])]
+    lines.append(_row([f"{data['reference_iterations']:,} (reference)", _num(data["reference_layouts_per_second"], 1),
+                       "0", "0", "0", "1"]))
+    for r in data["rows"]:
+        share = r["share_over_1_percent"]
+        lines.append(_row([f"{r['iterations']}" + (" (the model's)" if r["iterations"] == model_iterations else ""),
+                           _num(r["layouts_per_second"], 1), f"{r['median_relative_difference']:.1e}",
+                           f"{r['max_relative_difference']:.1e}", f"{100 * share:.1f} %" if share else "0",
+                           _num(r["spearman"], 4)]))
+    return "\n".join(lines) + (f"\n\n{data['layouts']} layouts, {data['machine']}; load {data['load_1min']:.2f}.")
+
+
 def large_task() -> str:
     """The exact objective's dynamic programme on a 12-subtask task against the literal enumeration."""
     data = _load("large_task.json")
@@ -630,6 +646,8 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-scan": gradient_scan,
     "threads": threads,
     "large-task": large_task,
+    "generator-agreement": lambda: generator_agreement("generator_agreement.json", 40),
+    "generator-agreement-warehouse": lambda: generator_agreement("generator_agreement_warehouse.json", 40),
     "first-run": first_run,
     "study-tabletop": lambda: study("tabletop"),
     "study-warehouse": lambda: study("warehouse"),
