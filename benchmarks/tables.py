@@ -222,6 +222,41 @@ def generator_agreement(source: str, model_iterations: int) -> str:
     return "\n".join(lines) + (f"\n\n{data['layouts']} layouts, {data['machine']}; load {data['load_1min']:.2f}.")
 
 
+def per_state_barriers(sources: tuple[str, ...]) -> str:
+    """Barriers per task state against one static set: medians over seeds per job and budget, and each seed's
+    change of the objective; the better objective and the better mean accuracy in bold."""
+    lines = [_header(["job", "budget (layouts)", "barriers", "objective (median)", "vs static",
+                      "per seed vs static", "noisy-path accuracy 10 / 20 / 30 % (median)", "layouts scored",
+                      "job s"])]
+    for source in sources:
+        data = _load(source)
+        jobs = list(dict.fromkeys(r["job"] for r in data["rows"]))
+        for job in jobs:
+            runs = {c: sorted((r for r in data["rows"] if r["job"] == job and r["condition"] == c),
+                              key=lambda r: r["seed"]) for c in ("static", "per state")}
+            median = {c: {"objective": statistics.median(r["objective"] for r in rs),
+                          "accuracy": [statistics.median(r["accuracy"][k] for r in rs)
+                                       for k in range(len(data["fractions"]))],
+                          "evaluations": statistics.median(r["evaluations"] for r in rs),
+                          "seconds": statistics.median(r["seconds"] for r in rs)} for c, rs in runs.items()}
+            best = max(median, key=lambda c: round(median[c]["objective"], 1))
+            tie = round(median["static"]["objective"], 1) == round(median["per state"]["objective"], 1)
+            sharper = max(median, key=lambda c: statistics.fmean(median[c]["accuracy"]))
+            budget = f"{int(median['static']['evaluations']):,} (scale {data['scale']:g})"
+            for condition, m in median.items():
+                objective = f"{m['objective']:.1f}"
+                accuracy = " / ".join(f"{a:.3f}" for a in m["accuracy"])
+                change = per_seed = ""
+                if condition == "per state":
+                    change = f"{100 * (m['objective'] / median['static']['objective'] - 1):+.1f} %".replace("-", "−")
+                    per_seed = " / ".join(f"{100 * (p['objective'] / q['objective'] - 1):+.1f}".replace("-", "−")
+                                          for p, q in zip(runs["per state"], runs["static"])) + " %"
+                lines.append(_row([job, budget, condition, objective if tie or condition != best else f"**{objective}**",
+                                   change, per_seed, f"**{accuracy}**" if condition == sharper else accuracy,
+                                   f"{int(m['evaluations']):,}", f"{m['seconds']:.0f}"]))
+    return "\n".join(lines)
+
+
 def large_task() -> str:
     """The exact objective's dynamic programme on a 12-subtask task against the literal enumeration."""
     data = _load("large_task.json")
@@ -646,6 +681,9 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-scan": gradient_scan,
     "threads": threads,
     "large-task": large_task,
+    "per-state-barriers": lambda: per_state_barriers(("per_state_barriers.json", "per_state_barriers_scale1.json")),
+    "per-state-barriers-learned": lambda: per_state_barriers(("per_state_barriers_learned_warehouse.json",
+                                                              "per_state_barriers_learned_tabletop.json")),
     "generator-agreement": lambda: generator_agreement("generator_agreement.json", 40),
     "generator-agreement-warehouse": lambda: generator_agreement("generator_agreement_warehouse.json", 40),
     "first-run": first_run,
