@@ -7,11 +7,13 @@ circling 5 cm above the table at 0.31 m/s, always above the onset speed, so
 that the reach never ends. Each line goes through
 :func:`legibml.stream.handle` (JSON in, the belief's JSON out) and is timed;
 the script prints the median µs per line over the 1,000 lines up to each
-power of ten (1e3, 1e4, 1e5 lines; 1e6 with ``--lines 1000000``), with
-torch's thread count and the machine's load. Run it against another
+power of ten (1e3, 1e4, 1e5 lines; 1e6 with ``--lines 1000000``), the
+median of ``--repeats`` runs, with
+torch's thread count and the machine's load, and writes them to
+``benchmarks/results/endless_reach.json``. Run it against another
 checkout's ``legibml`` (``PYTHONPATH=<checkout>``) to compare.
 
-    python benchmarks/endless_reach.py [--lines 100000]
+    python benchmarks/endless_reach.py [--lines 100000] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -38,21 +40,18 @@ PERIOD = 1.0  # s a turn: 0.31 m/s
 WINDOW = 1000  # lines timed before each checkpoint
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--lines", type=int, default=100_000, help="observation lines (default 1e5)")
-    args = parser.parse_args()
-    torch.set_num_threads(1)
-    load = os.getloadavg()[0]
+def run(lines: int) -> list[tuple[int, float]]:
+    """One endless reach of ``lines`` observation lines: (line count, median µs per line of the last
+    :data:`WINDOW`) at each power of ten."""
     predictor = GoalPredictor.load(LearnedModel.load(ROOT / "models" / "reaching.pt"),
                                    ROOT / "search" / "scenes" / "tabletop.toml")
     centre = (0.2, 0.15)
     start = [centre[0] + RADIUS, centre[1], 0.05]
     handle(predictor, json.dumps({"reset": True, "start": start, "t": 0.0}), 1)
-    checkpoints = [n for n in (10**3, 10**4, 10**5, 10**6) if n <= args.lines]
+    checkpoints = [n for n in (10**3, 10**4, 10**5, 10**6) if n <= lines]
     times: list[float] = []
     rows = []
-    for k in range(1, args.lines + 1):
+    for k in range(1, lines + 1):
         t = k / RATE
         angle = 2 * math.pi * t / PERIOD
         line = json.dumps({"t": t, "position": [centre[0] + RADIUS * math.cos(angle),
@@ -65,12 +64,33 @@ def main() -> None:
             rows.append((k, 1e6 * statistics.median(times[-WINDOW:])))
         if len(times) > WINDOW:
             del times[:-WINDOW]
-    print(f"one endless reach, tabletop, reaching model, {len(predictor.goals)} goals; {machine()}; "
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--lines", type=int, default=100_000, help="observation lines (default 1e5)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs; each figure is their median (default 3)")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    load = os.getloadavg()[0]
+    runs = [run(args.lines) for _ in range(args.repeats)]
+    rows = [(k, statistics.median(r[i][1] for r in runs)) for i, (k, _) in enumerate(runs[0])]
+    goals = len(GoalPredictor.load(LearnedModel.load(ROOT / "models" / "reaching.pt"),
+                                   ROOT / "search" / "scenes" / "tabletop.toml").goals)
+    print(f"one endless reach, tabletop, reaching model, {goals} goals; {machine()}; median of {args.repeats} runs; "
           f"load average {load:.2f} at the start, {os.getloadavg()[0]:.2f} at the end")
-    print("| lines | median µs per line (last 1,000) |")
-    print("| --- | --- |")
-    for k, micro in rows:
-        print(f"| {k:,} | {micro:.0f} |")
+    print("| lines | median µs per line (last 1,000) | each run |")
+    print("| --- | --- | --- |")
+    for i, (k, micro) in enumerate(rows):
+        print(f"| {k:,} | {micro:.0f} | {' / '.join(f'{r[i][1]:.0f}' for r in runs)} |")
+    out = {"machine": machine(), "goals": goals, "load_1min_start": load, "load_1min_end": os.getloadavg()[0],
+           "window": WINDOW, "repeats": args.repeats,
+           "rows": [{"lines": k, "median_us": micro, "runs_us": [r[i][1] for r in runs]}
+                    for i, (k, micro) in enumerate(rows)]}
+    path = ROOT / "benchmarks" / "results" / "endless_reach.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

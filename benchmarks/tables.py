@@ -257,6 +257,16 @@ def per_state_barriers(sources: tuple[str, ...]) -> str:
     return "\n".join(lines)
 
 
+def endless_reach() -> str:
+    """Median µs per stream line of one reach that never ends, over the lines before each count."""
+    data = _load("endless_reach.json")
+    lines = [_header(["lines of one reach", f"median µs per line (the last {data['window']:,})", "each run"])]
+    lines += [_row([f"{r['lines']:,}", f"{r['median_us']:.0f}", " / ".join(f"{v:.0f}" for v in r["runs_us"])])
+              for r in data["rows"]]
+    return "\n".join(lines) + (f"\n\n{data['goals']} goals; {data['machine']}; median of {data['repeats']} runs; "
+                                f"load {data['load_1min_start']:.2f} at the start, {data['load_1min_end']:.2f} at the end.")
+
+
 def large_task() -> str:
     """The exact objective's dynamic programme on a 12-subtask task against the literal enumeration."""
     data = _load("large_task.json")
@@ -681,6 +691,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-scan": gradient_scan,
     "threads": threads,
     "large-task": large_task,
+    "endless-reach": endless_reach,
     "per-state-barriers": lambda: per_state_barriers(("per_state_barriers.json", "per_state_barriers_scale1.json")),
     "per-state-barriers-learned": lambda: per_state_barriers(("per_state_barriers_learned_warehouse.json",
                                                               "per_state_barriers_learned_tabletop.json")),
