@@ -4,14 +4,16 @@ Two cases, each one batched tensor computation: free space (as in
 THÖR-MAGNI), and 512 random layouts of the warehouse scene (shelving,
 packing table, two AR barriers placed at random), one start and one goal per
 layout. The shortest-path model on the same triples is timed for
-comparison. Medians of several runs.
+comparison. Medians of several runs, at each of ``--threads``; writes
+``benchmarks/results/generator_speed.json``.
 
-    python benchmarks/generator_speed.py [--model models/walking.pt] [--repeats 3] [--threads 2]
+    python benchmarks/generator_speed.py [--model models/walking.pt] [--repeats 3] [--threads 1 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 
@@ -30,14 +32,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=ROOT / "models" / "walking.pt")
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (the machine's 2 cores)")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to time at")
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
     model = LearnedModel.load(args.model)
-    print(f"machine: {machine()}; load {os.getloadavg()[0]:.2f}")
+    load = os.getloadavg()[0]
+    print(f"machine: {machine()}; load {load:.2f}")
     print(f"model: {args.model.name}: {model.waypoints} segments, {model.iterations} L-BFGS iterations at most")
     rng = np.random.default_rng(0)
-
     starts = torch.as_tensor(rng.uniform(-4, 4, (512, 1, 2)))
     goals = torch.as_tensor(rng.uniform(-4, 4, (512, 1, 2)))
     angle = torch.as_tensor(rng.uniform(0, 2 * np.pi, (512, 1)))
@@ -46,9 +47,6 @@ def main() -> None:
     def free() -> None:
         with torch.no_grad():
             model.plan(None, starts, goals, heading)
-
-    seconds = median_seconds(free, repeats=args.repeats)
-    print(f"free space, 512 (start, heading, goal) triples: learned {seconds:.3f} s")
 
     base = Scene.from_file(ROOT / "search" / "scenes" / "warehouse.toml")
     data = base.to_dict()
@@ -66,7 +64,7 @@ def main() -> None:
     targets = batch.items[torch.arange(512), goal_index][:, None]
     sources = batch.start[:, None]
 
-    def layouts() -> None:
+    def warehouse() -> None:
         with torch.no_grad():
             model.plan(batch, sources, targets)
 
@@ -74,10 +72,24 @@ def main() -> None:
         with torch.no_grad():
             ShortestPathModel(model.clearance).plan(batch, sources, targets)
 
-    seconds = median_seconds(layouts, repeats=args.repeats)
-    base_seconds = median_seconds(shortest, repeats=args.repeats)
-    print(f"warehouse, 512 layouts x 1 start x 1 goal: learned {seconds:.3f} s, shortest-path {base_seconds:.3f} s "
-          f"({seconds / base_seconds:.1f}x)")
+    runs = []
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        run = {"threads": threads, "free_seconds": median_seconds(free, repeats=args.repeats),
+               "warehouse_seconds": median_seconds(warehouse, repeats=args.repeats),
+               "shortest_path_seconds": median_seconds(shortest, repeats=args.repeats)}
+        run["ratio"] = run["warehouse_seconds"] / run["shortest_path_seconds"]
+        runs.append(run)
+        print(f"{threads} thread(s): free space, 512 (start, heading, goal) triples: learned "
+              f"{run['free_seconds']:.3f} s; warehouse, 512 layouts x 1 start x 1 goal: learned "
+              f"{run['warehouse_seconds']:.3f} s, shortest-path {run['shortest_path_seconds']:.3f} s "
+              f"({run['ratio']:.1f}x)")
+    out = {"machine": machine(), "load_1min_start": load, "load_1min_end": os.getloadavg()[0],
+           "repeats": args.repeats, "model": args.model.name, "segments": model.waypoints,
+           "iterations": model.iterations, "runs": runs}
+    path = ROOT / "benchmarks" / "results" / "generator_speed.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

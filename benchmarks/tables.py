@@ -267,6 +267,23 @@ def endless_reach() -> str:
                                 f"load {data['load_1min_start']:.2f} at the start, {data['load_1min_end']:.2f} at the end.")
 
 
+def generator_speed() -> str:
+    """Seconds of the learned walking model's ξ* for 512 triples, per case and torch thread count."""
+    data = _load("generator_speed.json")
+    runs = data["runs"]
+    lines = [_header(["case"] + [f"{r['threads']} thread{'s' if r['threads'] > 1 else ''}" for r in runs])]
+    cases = (("free_seconds", "free space, 512 (start, heading, goal) triples"),
+             ("warehouse_seconds", "warehouse, 512 random layouts (two barriers anywhere), 1 start × 1 goal each"),
+             ("shortest_path_seconds", "the same warehouse pairs, shortest-path model"))
+    for key, case in cases:
+        lines.append(_row([case] + [f"{r[key]:.3f} s" for r in runs]))
+    where = ", ".join(part for part in data["machine"].split(", ") if not part.endswith("torch threads"))
+    return "\n".join(lines) + (f"\n\n{data['model']}, {data['segments']} segments, {data['iterations']} L-BFGS "
+                                f"iterations; {where}; median of "
+                                f"{data['repeats']}; load {data['load_1min_start']:.2f} at the start, "
+                                f"{data['load_1min_end']:.2f} at the end.")
+
+
 def large_task() -> str:
     """The exact objective's dynamic programme on a 12-subtask task against the literal enumeration."""
     data = _load("large_task.json")
@@ -691,6 +708,7 @@ TABLES: dict[str, Callable[[], str]] = {
     "gradient-scan": gradient_scan,
     "threads": threads,
     "large-task": large_task,
+    "generator-speed": generator_speed,
     "endless-reach": endless_reach,
     "per-state-barriers": lambda: per_state_barriers(("per_state_barriers.json", "per_state_barriers_scale1.json")),
     "per-state-barriers-learned": lambda: per_state_barriers(("per_state_barriers_learned_warehouse.json",
