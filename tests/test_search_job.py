@@ -282,7 +282,7 @@ def test_random_search_is_one_emitter_of_random_layouts_on_pyribs_scheduler(tabl
     np.testing.assert_array_equal(again.scheduler.ask(), emitter.ask())  # the search's seed draws the same layouts
     searcher, problem = _searcher(tabletop, "random")
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # pyribs: an archive still empty after an infeasible batch
+        warnings.simplefilter("error")  # an infeasible batch is no warning
         while searcher.archive.empty:
             searcher.step()
     assert all(len(call["solutions"]) == 8 for call in problem.log)  # one call a step, one batch

@@ -35,6 +35,7 @@ threshold (:class:`~legibml.search.problem.LayoutProblem`).
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -244,7 +245,10 @@ class Searcher:
             self.scheduler.tell_dqd(obj, meas, jac)
         sols = self.scheduler.ask()
         obj, meas, _ = self.problem.values(sols)
-        self.scheduler.tell(obj, meas)
+        with warnings.catch_warnings():
+            # A batch of infeasible layouts leaves an empty archive empty: they score below its threshold on purpose.
+            warnings.filterwarnings("ignore", message="`archive` was empty before adding solutions", category=UserWarning)
+            self.scheduler.tell(obj, meas)
 
     # --------------------------------------------------- Tung et al.'s algorithm
     def _tung2023_step(self, deadline: float | None) -> None:
