@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import ast
+import importlib
 import os
 import shutil
-import importlib
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import pytest
 
 from legibml.compiled import MESSAGE, SOURCES, STAMP, compile_lock, refresh
 
@@ -176,6 +178,20 @@ def triple(x):
 """
 
 
+def _waits_for_a_lock(pid: int, seconds: float = 60.0) -> bool:
+    """Whether process ``pid`` comes to wait for a ``flock`` within ``seconds`` (Linux's ``/proc/locks`` lists a
+    waiter as ``-> FLOCK ... PID``)."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        for line in Path("/proc/locks").read_text().splitlines():
+            fields = line.split()
+            if "->" in fields and fields[fields.index("->") + 1] == "FLOCK" and str(pid) in fields:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/locks").is_file(), reason="needs Linux's /proc/locks to see a process wait")
 def test_a_process_that_needs_a_loop_another_compiles_waits_and_loads_it(tmp_path: Path, monkeypatch) -> None:
     """This process holds the probe's compile lock, as a process compiling it would; a second process that calls
     it waits, then loads what this one compiled and cached instead of compiling it again."""
@@ -190,8 +206,7 @@ def test_a_process_that_needs_a_loop_another_compiles_waits_and_loads_it(tmp_pat
         other = subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
         assert other.stdout.readline() == "ready\n"
-        time.sleep(0.5)  # it calls the loop now: without the lock it would compile it
-        assert other.poll() is None  # waiting for the lock
+        assert _waits_for_a_lock(other.pid)  # it calls the loop: it waits for the lock instead of compiling
         assert probe.triple(2) == 6  # compiled here, and cached, under the lock this process holds
     out, err = other.communicate(timeout=120)
     assert other.returncode == 0, err
