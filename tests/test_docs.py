@@ -60,7 +60,8 @@ def test_the_readme_test_command_is_what_ci_runs() -> None:
     assert steps[0].startswith("(command -v chromium"), "the README's test command installs chromium first"
     ci = [line.strip().replace(" --quiet", "") for line in (ROOT / ".ci" / "run").read_text().splitlines()
           if line.strip().startswith(("python3 -m venv", ".venv/bin/"))]
-    assert steps[1:] == ci
+    # A step with a fallback (`a || b`) is parenthesised in the README's chain, a line of its own in .ci/run.
+    assert [s[1:-1] if s.startswith("(") and s.endswith(")") else s for s in steps[1:]] == ci
 
 
 def test_the_readme_main_command_compiles_then_runs_the_demo() -> None:
