@@ -221,17 +221,17 @@ class LayoutProblem:
         feasible = self.encoding.feasible(x.numpy())
         objective = np.full(len(x), self.floor - 1.0)
         rows = np.flatnonzero(feasible)
-        for share in self._model_constraints():  # infeasible where any share is above 0
-            if not len(rows):
-                break
-            with torch.no_grad():
-                broken = share(self.encoding.decode(x[rows]), self.model).numpy() > 0
-            feasible[rows[broken]] = False
-            rows = rows[~broken]
         with torch.no_grad():
-            measures = measure_values(self.measures, self.encoding.decode(x), x, smooth=False).numpy()
+            layouts = self.encoding.decode(x)  # row by row: a selection of it is the selected rows' decoding
+            for share in self._model_constraints():  # infeasible where any share is above 0
+                if not len(rows):
+                    break
+                broken = share(layouts.select(torch.as_tensor(rows)), self.model).numpy() > 0
+                feasible[rows[broken]] = False
+                rows = rows[~broken]
+            measures = measure_values(self.measures, layouts, x, smooth=False).numpy()
             if len(rows):  # infeasible layouts score floor - 1 without the human model
-                objective[rows] = self.objective(self.encoding.decode(x[rows]), self.model).numpy()
+                objective[rows] = self.objective(layouts.select(torch.as_tensor(rows)), self.model).numpy()
         objective = np.where(np.isfinite(objective), objective, self.floor - 1.0)
         results = {"objective": objective, "measures": measures, "feasible": feasible}
         if jacobian:
