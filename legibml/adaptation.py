@@ -51,6 +51,7 @@ from legibml.predictor import (
     LEARN_FRACTIONS,
     Belief,
     GoalPredictor,
+    _Observed,
     check_completion,
     commitment,
     joint_posterior,
@@ -294,25 +295,25 @@ class AdaptivePredictor:
                 dataclasses.replace(first._last_belief(t), models=self.model_belief)
             return dataclasses.replace(last, t=t, flags=("outside the workspace",))
         # A predictor that ignored the point (outside its workspace) gives its belief at its last point.
-        marginals = [seen if seen is not None else (*p._marginal(), False) for p, seen in zip(self.predictors, observed)]
-        for p, seen in zip(self.predictors, marginals):
-            if seen[3]:
+        seen = [o if o is not None else _Observed(*p._marginal(), False) for p, o in zip(self.predictors, observed)]
+        for p, o in zip(self.predictors, seen):
+            if o.ended:
                 p._end_reach()
         weights = self._weights.tolist()
-        reaching = marginals[0][2]
+        reaching = seen[0].reaching
         valid = first.goals
-        beta = float(sum(w * seen[1] for w, seen in zip(weights, marginals)))
+        beta = float(sum(w * o.beta for w, o in zip(weights, seen)))
         if not valid:
             self._last = Belief(t, {}, None, 0.0, None, beta, reaching, (), self.model_belief)
             return self._last
         # Every predictor lists the same valid goals in the same order (one task, one set of goals).
-        mixed = sum(w * seen[0] for w, seen in zip(weights, marginals))
+        mixed = sum(w * o.marginal for w, o in zip(weights, seen))
         probabilities = dict(zip(valid, mixed.tolist()))  # type: ignore[union-attr]
         best = max(probabilities, key=probabilities.__getitem__)
         committed = commitment(self._committed, probabilities, self.commit_threshold, self.release_threshold)
         self._last = Belief(t, probabilities, best, probabilities[best], committed, beta, reaching, (),
                             self.model_belief)
-        self._committed = None if marginals[0][3] else committed  # a reach that ended ends its commitment
+        self._committed = None if seen[0].ended else committed  # a reach that ended ends its commitment
         return self._last
 
 

@@ -82,7 +82,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -146,6 +146,23 @@ class Belief:
         if self.models is not None:
             message["models"] = self.models
         return message
+
+
+class _Observed(NamedTuple):
+    """What one used observation gives (:meth:`GoalPredictor._advance`).
+
+    Attributes:
+        marginal: ``(V,)`` the goal marginal over the goals valid now.
+        beta: The posterior-mean β.
+        reaching: Whether a reach was under way.
+        ended: Whether it has ended (the hand came to rest): the caller then calls
+            :meth:`GoalPredictor._end_reach`.
+    """
+
+    marginal: np.ndarray
+    beta: float
+    reaching: bool
+    ended: bool
 
 
 class _Reach:
@@ -540,19 +557,17 @@ class GoalPredictor:
         observed = self._advance(t, self._checked(position))
         if observed is None:  # the last belief, flagged: nothing is planned for an unused observation
             return dataclasses.replace(self._last_belief(t), t=t, flags=("outside the workspace",))
-        p, beta, reaching, ended = observed
-        belief = self._belief(t, p, beta, reaching)
-        if ended:
+        belief = self._belief(t, observed.marginal, observed.beta, observed.reaching)
+        if observed.ended:
             self._end_reach()
         return belief
 
-    def _advance(self, t: float, point: np.ndarray) -> tuple[np.ndarray, float, bool, bool] | None:
+    def _advance(self, t: float, point: np.ndarray) -> _Observed | None:
         """Observe ``point`` (checked, ``(D,)``) at ``t`` (s): the stream's state moves on.
 
         Returns:
-            The goal marginal ``(V,)`` over the goals valid now, the posterior-mean β, whether a reach was
-            under way, and whether it has ended (the hand came to rest: the caller then calls
-            :meth:`_end_reach`); ``None`` for a point outside the workspace (unused: nothing changes).
+            What the observation gives, or ``None`` for a point outside the workspace (unused: nothing
+            changes).
 
         Raises:
             ValueError: ``t`` is not finite, or not after the last observation's time (nothing changes).
@@ -577,14 +592,14 @@ class GoalPredictor:
                 reach.moving = True
             else:
                 self._rest_at(point)
-            return (*self._marginal(), False)
+            return _Observed(*self._marginal(), False)
         if reach.times[0] == -math.inf:
             reach.times[0] = t - self.hold  # a start given without a time: observed `hold` before this
         reach.append(t, point)
-        observed = self._marginal()
+        marginal = self._marginal()
         speed = self._speed()
         reach.moving = reach.moving or (speed is not None and speed > self.onset_speed)
-        return (*observed, self.detect_end and reach.moving and speed is not None and speed < self.rest_speed)
+        return _Observed(*marginal, self.detect_end and reach.moving and speed is not None and speed < self.rest_speed)
 
     def _end_reach(self) -> None:
         """The reach has ended: wait for the next onset."""
