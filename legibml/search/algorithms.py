@@ -239,15 +239,16 @@ class Searcher:
         if self._fill is not None:  # the switching emitter's random initial layouts, before the gradients
             self._add(self._fill)
             self._fill = None
-        if self._gradients:
-            sols = self.scheduler.ask_dqd()
-            obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
-            self.scheduler.tell_dqd(obj, meas, jac)
-        sols = self.scheduler.ask()
-        obj, meas, _ = self.problem.values(sols)
         with warnings.catch_warnings():
-            # A batch of infeasible layouts leaves an empty archive empty: they score below its threshold on purpose.
-            warnings.filterwarnings("ignore", message="`archive` was empty before adding solutions", category=UserWarning)
+            # pyribs warns when a tell leaves an empty archive (or result archive) empty: a batch of infeasible
+            # layouts does, scoring below the threshold on purpose.
+            warnings.filterwarnings("ignore", message=".* was empty before adding solutions", category=UserWarning)
+            if self._gradients:
+                sols = self.scheduler.ask_dqd()
+                obj, meas, jac, _ = self.problem.values_and_jacobians(sols)
+                self.scheduler.tell_dqd(obj, meas, jac)
+            sols = self.scheduler.ask()
+            obj, meas, _ = self.problem.values(sols)
             self.scheduler.tell(obj, meas)
 
     # --------------------------------------------------- Tung et al.'s algorithm
