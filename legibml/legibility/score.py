@@ -23,7 +23,7 @@ from legibml.legibility.schedule_objective import ScheduleObjective
 if TYPE_CHECKING:
     from legibml.human import HumanModel, HumanSetup
     from legibml.legibility.objective import TaskObjective
-    from legibml.scene import Scene
+    from legibml.scene import Scene, SceneBatch
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +117,7 @@ def score_scene(
     with torch.no_grad():
         evaluation = schedule.evaluate(batches, human)
     outside = max(float(task_objective.outside_domain(batch, human)[0]) for batch in batches)
-    short = _out_of_reach(scene, human, task_objective)
+    short = _out_of_reach(scene, batches[0], human, task_objective)
     states = evaluation.breakdown(scene.task.subtasks, task_objective.fractions)
     leg = scene.spec.legibility
     accuracy = prediction_accuracy(evaluation, task_objective.task).accuracy[0]
@@ -151,9 +151,10 @@ def score_scene(
     return SceneScore(report, setup)
 
 
-def _out_of_reach(scene: Scene, model: HumanModel, objective: TaskObjective) -> dict[str, float]:
-    """Goal item id to the metres the seated person's arm falls short of it, for those beyond the tolerance."""
-    shortfall = objective.reach_shortfall(scene.to_batch(), model)
+def _out_of_reach(scene: Scene, batch: SceneBatch, model: HumanModel, objective: TaskObjective) -> dict[str, float]:
+    """Goal item id to the metres the seated person's arm falls short of it, for those beyond the tolerance
+    (``batch``: the scene's layout; its barriers do not matter)."""
+    shortfall = objective.reach_shortfall(batch, model)
     if shortfall is None:
         return {}
     ids = [scene.item_ids[i] for i in objective.goal_items]
